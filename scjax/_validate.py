@@ -45,7 +45,9 @@ def check_finite(name: str, value) -> None:
         return
     bad = ~np.isfinite(arr)
     if bad.any():
-        raise InputError(f"{name} must be finite, got {_first_bad(arr, bad)!r} in {_describe(value)}")
+        raise InputError(
+            f"{name} must be finite, got {_first_bad(arr, bad)!r} in {_describe(value)}"
+        )
 
 
 def check_positive(name: str, value) -> None:
@@ -100,6 +102,6 @@ def check_less(name_a: str, a: float, name_b: str, b: float) -> None:
 
 def check_shape(name: str, value, ndim: int, *, trailing: tuple[int, ...] = ()) -> None:
     shape = np.shape(value)
-    if len(shape) != ndim or (trailing and tuple(shape[-len(trailing):]) != trailing):
+    if len(shape) != ndim or (trailing and tuple(shape[-len(trailing) :]) != trailing):
         want = f"{ndim}-d" + (f" ending in {trailing}" if trailing else "")
         raise InputError(f"{name} must be {want}, got shape {shape}")

@@ -18,7 +18,9 @@ class InputError(ScjaxError, ValueError):
 class SolverError(ScjaxError, RuntimeError):
     """A convex program or batched solver failed (message names geometry index and status)."""
 
-    def __init__(self, message: str, *, geometry_index: int | None = None, status: str | None = None):
+    def __init__(
+        self, message: str, *, geometry_index: int | None = None, status: str | None = None
+    ):
         super().__init__(message)
         self.geometry_index = geometry_index
         self.status = status

@@ -33,8 +33,18 @@ TX_POWER_MW = 8.0
 N_SUBCHANNELS = 3
 
 # --- Sensing and data volume -------------------------------------------------------
-#: Communication range, m (OpenCOOD ``COM_RANGE = 70``; SmartCooper: "up to 70 m").
+#: OpenCOOD's communication range, m (``COM_RANGE = 70``); SmartCooper: "sensing coverage
+#: of up to 70 m". scjax reads it as the MCSC radius d_max (see ``D_MAX_M``).
 COM_RANGE_M = 70.0
+#: Default MCSC radius d_max, m: the maximum collaborative sensing coverage (= 70 m above).
+D_MAX_M = 70.0
+#: Default single-CAV sensing radius d_single, m: d_max / 2, so the judger's distance
+#: condition ``D > 0.5 d_max`` reads "the collaborator sits outside the ego's own disk".
+D_SINGLE_M = 35.0
+#: Default collaborator pool radius, m: every vehicle whose sensing disk reaches into the
+#: MCSC, d_max + d_single, so all four cases of Fig. 2 (up to "entirely out of MCSC")
+#: occur. C-V2X sidelinks reach well beyond it (TR 37.885 evaluates highway links to 320 m+).
+COLLABORATOR_RANGE_M = D_MAX_M + D_SINGLE_M
 #: Camera frame volume of one CAV: 4 RGB cameras x 800 x 600 x 24 bit (OPV2V rig), bit.
 FRAME_BITS = 4 * 800 * 600 * 24.0
 #: Frame interval of the OPV2V sensors, s (10 Hz); used as the latency budget of Eq. 2.

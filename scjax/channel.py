@@ -1,0 +1,336 @@
+"""V2V channel: 3GPP TR 37.885 highway path loss, blockage, shadowing, fading, capacity.
+
+The capacity of a link over a bandwidth share ``b`` is ``b log2(1 + s / b)`` with the
+*spectral SNR* ``s = H P_T / rho_n`` (Hz). Eq. 1 of the paper is the special case
+``b = W / N``. The random terms (NLOSv blockage loss, shadowing, fast fading) are separate
+functions so a caller can switch each off; :func:`link_gain_linear` composes them for a
+batch of geometries.
+
+References: 3GPP TR 37.885 V15.3.0, Sec. 6.2 (highway scenario); the same model as ns-3
+``ThreeGppV2vHighwayPropagationLossModel`` and WiLabV2Xsim.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+
+from scjax import _validate as v
+from scjax import units
+from scjax.errors import InputError
+
+FadingKind = Literal["auto", "rayleigh", "rician", "none"]
+BlockageKind = Literal["geometric", "probabilistic", "los"]
+
+
+@dataclasses.dataclass(frozen=True)
+class ChannelConfig:
+    """Channel model settings (hashable: pass as a static argument).
+
+    Attributes:
+        fc_ghz: carrier frequency, GHz (5.9, ITS band).
+        shadowing_sigma_db: log-normal shadowing std, dB (3 dB for highway LOS and NLOSv).
+        fading: ``"auto"`` (Rician K for LOS links, Rayleigh for NLOSv), ``"rayleigh"``,
+            ``"rician"`` or ``"none"``.
+        rician_k_db: Rician K-factor, dB (9 dB, the highway LOS cluster model).
+        antenna_gain_dbi: gain of each of the two antennas, dBi (3 dBi in TR 37.885's
+            evaluation assumptions; 0 reproduces a gain-free link budget).
+        blockage: ``"geometric"`` (NLOSv when another vehicle's box cuts the line of sight),
+            ``"probabilistic"`` (NLOSv with probability 1 - P_LOS(d)) or ``"los"`` (never).
+        blocker_above_antennas: NLOSv case of TR 37.885 Table 6.2.1-2. Passenger cars block
+            each other with antennas at roof height, the "otherwise" case (5 dB, sigma 4 dB);
+            True selects the "both antennas below the blocker" case (9 dB, sigma 4.5 dB).
+    """
+
+    fc_ghz: float = units.CARRIER_GHZ
+    shadowing_sigma_db: float = units.SHADOWING_SIGMA_DB
+    fading: FadingKind = "auto"
+    rician_k_db: float = units.RICIAN_K_DB
+    antenna_gain_dbi: float = units.ANTENNA_GAIN_DBI
+    blockage: BlockageKind = "geometric"
+    blocker_above_antennas: bool = False
+
+    def __post_init__(self):
+        v.check_positive("fc_ghz", self.fc_ghz)
+        v.check_nonnegative("shadowing_sigma_db", self.shadowing_sigma_db)
+        v.check_finite("rician_k_db", self.rician_k_db)
+        v.check_finite("antenna_gain_dbi", self.antenna_gain_dbi)
+        if self.fading not in ("auto", "rayleigh", "rician", "none"):
+            raise InputError(f"fading must be auto/rayleigh/rician/none, got {self.fading!r}")
+        if self.blockage not in ("geometric", "probabilistic", "los"):
+            raise InputError(f"blockage must be geometric/probabilistic/los, got {self.blockage!r}")
+
+
+# --- Deterministic terms ----------------------------------------------------------------
+
+
+def path_loss_db(distance_m, *, fc_ghz: float = units.CARRIER_GHZ):
+    """Mean highway LOS path loss, dB: ``32.4 + 20 log10(d) + 20 log10(fc)``.
+
+    TR 37.885 Table 6.2.1-1 (highway LOS); no random terms. ``distance_m`` any shape,
+    metres (> 0; the 3GPP model is specified from a few metres up).
+    """
+    v.check_positive("distance_m", distance_m)
+    v.check_positive("fc_ghz", fc_ghz)
+    return _path_loss_db(jnp.asarray(distance_m), fc_ghz)
+
+
+def _path_loss_db(distance_m, fc_ghz):
+    return 32.4 + 20.0 * jnp.log10(distance_m) + 20.0 * jnp.log10(fc_ghz)
+
+
+def los_probability(distance_m):
+    """Highway LOS probability ``min(1, 2.1013e-6 d^2 - 0.002 d + 1.0193)`` (d <= 475 m).
+
+    TR 37.885 Table 6.2.1-2 (highway); beyond 475 m it is ``max(0.54, ...)`` clipped here
+    to the value at 475 m. ``distance_m`` any shape, metres.
+    """
+    v.check_nonnegative("distance_m", distance_m)
+    return _los_probability(jnp.asarray(distance_m))
+
+
+def _los_probability(distance_m):
+    d = jnp.minimum(distance_m, 475.0)
+    return jnp.clip(2.1013e-6 * d**2 - 0.002 * d + 1.0193, 0.0, 1.0)
+
+
+def nlosv_loss_mean_db(distance_m, *, blocker_above_antennas: bool = False):
+    """Mean of the NLOSv additional blockage loss A, dB (TR 37.885 Table 6.2.1-2)."""
+    base = 9.0 if blocker_above_antennas else 5.0
+    return base + jnp.maximum(0.0, 15.0 * jnp.log10(jnp.asarray(distance_m)) - 41.0)
+
+
+def nlosv_loss_sigma_db(*, blocker_above_antennas: bool = False) -> float:
+    """Std of the NLOSv additional blockage loss A, dB (TR 37.885 Table 6.2.1-2)."""
+    return 4.5 if blocker_above_antennas else 4.0
+
+
+# --- Random terms -----------------------------------------------------------------------
+
+
+def nlosv_loss_db(key, distance_m, *, blocker_above_antennas: bool = False):
+    """One draw of the log-normal NLOSv blockage loss A, dB, same shape as ``distance_m``.
+
+    A ~ N(mean(d), sigma^2) in dB, truncated at 0 dB (a blocker never adds gain).
+    """
+    d = jnp.asarray(distance_m)
+    mean = nlosv_loss_mean_db(d, blocker_above_antennas=blocker_above_antennas)
+    sigma = nlosv_loss_sigma_db(blocker_above_antennas=blocker_above_antennas)
+    return jnp.maximum(0.0, mean + sigma * jax.random.normal(key, d.shape, d.dtype))
+
+
+def shadowing_db(key, shape, *, sigma_db: float = units.SHADOWING_SIGMA_DB, dtype=None):
+    """Log-normal shadowing in dB: ``N(0, sigma_db^2)`` of the given shape."""
+    dtype = dtype or jnp.result_type(float)
+    return sigma_db * jax.random.normal(key, shape, dtype)
+
+
+def fading_power(key, shape, *, k_factor_db=None, dtype=None):
+    """Fast-fading power gain ``|h|^2`` with unit mean.
+
+    ``k_factor_db=None`` gives Rayleigh (``|h|^2 ~ Exp(1)``); otherwise Rician with
+    K = 10^(k/10): ``h = sqrt(K/(K+1)) + sqrt(1/(K+1)) CN(0, 1)``. ``k_factor_db`` may be
+    an array broadcastable to ``shape`` (use ``-inf`` for Rayleigh entries).
+    """
+    dtype = dtype or jnp.result_type(float)
+    z = jax.random.normal(key, (*shape, 2), dtype) * jnp.sqrt(0.5).astype(dtype)
+    if k_factor_db is None:
+        return jnp.sum(z**2, axis=-1)
+    k = units.db_to_linear(jnp.asarray(k_factor_db, dtype))
+    los = jnp.sqrt(k / (k + 1.0))
+    scat = jnp.sqrt(1.0 / (k + 1.0))
+    re = los + scat * z[..., 0]
+    im = scat * z[..., 1]
+    return re**2 + im**2
+
+
+# --- Blockage geometry ------------------------------------------------------------------
+
+
+def segment_hits_box(p0, p1, centre, heading_rad, length_m, width_m):
+    """Whether the segment p0-p1 intersects a rotated rectangle (slab clipping).
+
+    ``p0, p1, centre``: ``[2]`` metres; ``heading_rad`` scalar. One segment and one box:
+    batch with ``jax.vmap``. Liang-Barsky clipping in the box's own frame.
+    """
+    c, s = jnp.cos(heading_rad), jnp.sin(heading_rad)
+    rot = jnp.array([[c, s], [-s, c]])  # world -> box frame
+    a = rot @ (p0 - centre)
+    d = rot @ (p1 - p0)
+    half = jnp.array([0.5 * length_m, 0.5 * width_m])
+    # Parametric interval t in [0, 1] inside each slab |a + t d| <= half.
+    safe_d = jnp.where(jnp.abs(d) > 1e-12, d, 1.0)
+    t1 = (-half - a) / safe_d
+    t2 = (half - a) / safe_d
+    lo = jnp.where(
+        jnp.abs(d) > 1e-12, jnp.minimum(t1, t2), jnp.where(jnp.abs(a) <= half, -jnp.inf, jnp.inf)
+    )
+    hi = jnp.where(
+        jnp.abs(d) > 1e-12, jnp.maximum(t1, t2), jnp.where(jnp.abs(a) <= half, jnp.inf, -jnp.inf)
+    )
+    t_enter = jnp.maximum(jnp.max(lo), 0.0)
+    t_exit = jnp.minimum(jnp.min(hi), 1.0)
+    return t_enter <= t_exit
+
+
+def line_of_sight_blocked(geometry):
+    """``[G, K]`` bool: another vehicle's box cuts the ego-collaborator line of sight.
+
+    The ego and the collaborator themselves are excluded (antennas sit on their roofs).
+    """
+    return jax.jit(_blocked)(geometry)
+
+
+def _blocked(geometry):
+    def one_geometry(vxy, vhead, cav_idx):
+        ego = vxy[0]
+        n_veh = vxy.shape[0]
+
+        def one_link(k_idx):
+            tgt = vxy[k_idx]
+            hits = jax.vmap(segment_hits_box, in_axes=(None, None, 0, 0, None, None))(
+                ego, tgt, vxy, vhead, geometry.vehicle_length_m, geometry.vehicle_width_m
+            )
+            others = (jnp.arange(n_veh) != 0) & (jnp.arange(n_veh) != k_idx)
+            return jnp.any(hits & others)
+
+        return jax.vmap(one_link)(cav_idx)
+
+    return jax.vmap(one_geometry)(
+        geometry.vehicle_xy_m, geometry.vehicle_heading_rad, geometry.cav_index
+    )
+
+
+# --- Composition ------------------------------------------------------------------------
+
+
+def link_gain_linear(key, geometry, *, config: ChannelConfig = ChannelConfig()):
+    """Linear power gain H of every ego <- collaborator link, ``[G, K]``.
+
+    H = G_ant^2 * 10^(-(PL_LOS + A_NLOSv * blocked + X_shadow) / 10) * |h|^2, with
+    blockage decided by ``config.blockage`` (TR 37.885 Sec. 6.2.1) and ``|h|^2`` by
+    ``config.fading``. ``key`` a PRNG key; ``geometry`` a :class:`scjax.geometry.Geometry`.
+    """
+    if config.blockage == "geometric":
+        blocked = line_of_sight_blocked(geometry)
+    else:
+        blocked = None
+    return _link_gain(key, geometry.cav_distance_m, blocked, config)
+
+
+def link_gain_from_distance(
+    key, distance_m, blocked=None, *, config: ChannelConfig = ChannelConfig()
+):
+    """As :func:`link_gain_linear` for bare distances ``[...]`` m and an optional blocked mask.
+
+    With ``config.blockage == "geometric"`` the mask is required; ``"probabilistic"``
+    draws it from :func:`los_probability`; ``"los"`` ignores it.
+    """
+    v.check_positive("distance_m", distance_m)
+    if config.blockage == "geometric" and blocked is None:
+        raise InputError("blocked must be given when config.blockage is 'geometric', got None")
+    return _link_gain(key, jnp.asarray(distance_m), blocked, config)
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def _link_gain(key, distance_m, blocked, config: ChannelConfig):
+    k_block, k_nlos, k_shadow, k_fade = jax.random.split(key, 4)
+    d = jnp.maximum(distance_m, 1.0)  # the model is not meant for sub-metre links
+    if config.blockage == "probabilistic":
+        blocked = jax.random.uniform(k_block, d.shape, d.dtype) >= _los_probability(d)
+    elif config.blockage == "los":
+        blocked = jnp.zeros(d.shape, bool)
+    loss_db = _path_loss_db(d, config.fc_ghz)
+    loss_db = loss_db + jnp.where(
+        blocked, nlosv_loss_db(k_nlos, d, blocker_above_antennas=config.blocker_above_antennas), 0.0
+    )
+    loss_db = loss_db + shadowing_db(
+        k_shadow, d.shape, sigma_db=config.shadowing_sigma_db, dtype=d.dtype
+    )
+    if config.fading == "none":
+        fade = jnp.ones_like(d)
+    elif config.fading == "rayleigh":
+        fade = fading_power(k_fade, d.shape, dtype=d.dtype)
+    elif config.fading == "rician":
+        fade = fading_power(k_fade, d.shape, k_factor_db=config.rician_k_db, dtype=d.dtype)
+    else:  # auto: Rician on LOS links, Rayleigh on NLOSv links
+        k_db = jnp.where(blocked, -jnp.inf, config.rician_k_db)
+        fade = fading_power(k_fade, d.shape, k_factor_db=k_db, dtype=d.dtype)
+    return units.db_to_linear(2.0 * config.antenna_gain_dbi - loss_db) * fade
+
+
+# --- Capacity (Eq. 1) -------------------------------------------------------------------
+
+
+def spectral_snr_hz(
+    *,
+    gain_linear,
+    tx_power_mw,
+    noise_psd_dbm_hz: float = units.THERMAL_NOISE_DBM_HZ,
+    noise_figure_db: float = units.NOISE_FIGURE_DB,
+):
+    """``s = H P_T / rho_n`` in Hz: the SNR times the bandwidth, so C(b) = b log2(1 + s/b)."""
+    v.check_nonnegative("gain_linear", gain_linear)
+    v.check_nonnegative("tx_power_mw", tx_power_mw)
+    v.check_finite("noise_psd_dbm_hz", noise_psd_dbm_hz)
+    v.check_finite("noise_figure_db", noise_figure_db)
+    rho = units.noise_psd_mw_hz(noise_psd_dbm_hz, noise_figure_db)
+    return jnp.asarray(gain_linear) * jnp.asarray(tx_power_mw) / rho
+
+
+def _capacity(snr_hz, bandwidth_hz):
+    b = jnp.asarray(bandwidth_hz)
+    safe_b = jnp.where(b > 0, b, 1.0)
+    return jnp.where(b > 0, safe_b * jnp.log1p(snr_hz / safe_b) / jnp.log(2.0), 0.0)
+
+
+def capacity_bps(
+    *,
+    gain_linear,
+    tx_power_mw,
+    bandwidth_hz,
+    noise_psd_dbm_hz: float = units.THERMAL_NOISE_DBM_HZ,
+    noise_figure_db: float = units.NOISE_FIGURE_DB,
+):
+    """Shannon capacity over an arbitrary bandwidth share, bit/s: ``b log2(1 + H P / (rho b))``.
+
+    ``bandwidth_hz`` >= 0 (a zero share carries nothing). Broadcasts its arguments.
+    """
+    v.check_nonnegative("bandwidth_hz", bandwidth_hz)
+    snr = spectral_snr_hz(
+        gain_linear=gain_linear,
+        tx_power_mw=tx_power_mw,
+        noise_psd_dbm_hz=noise_psd_dbm_hz,
+        noise_figure_db=noise_figure_db,
+    )
+    return _capacity(snr, bandwidth_hz)
+
+
+def subchannel_capacity_bps(
+    *,
+    gain_linear,
+    tx_power_mw,
+    bandwidth_hz,
+    n_subchannels,
+    noise_psd_dbm_hz: float = units.THERMAL_NOISE_DBM_HZ,
+    noise_figure_db: float = units.NOISE_FIGURE_DB,
+):
+    """Eq. 1: ``SC = (W/N) log2(1 + H P_T / (rho_n W/N))``, bit/s.
+
+    ``gain_linear`` linear power gain H (any shape), ``tx_power_mw`` P_T in mW,
+    ``bandwidth_hz`` total W > 0, ``n_subchannels`` N >= 1, noise PSD rho_n = thermal PSD
+    (dBm/Hz) plus the receiver noise figure (dB).
+    """
+    v.check_positive("bandwidth_hz", bandwidth_hz)
+    n = v.check_int_range("n_subchannels", n_subchannels, 1, 1 << 20)
+    return capacity_bps(
+        gain_linear=gain_linear,
+        tx_power_mw=tx_power_mw,
+        bandwidth_hz=jnp.asarray(bandwidth_hz) / n,
+        noise_psd_dbm_hz=noise_psd_dbm_hz,
+        noise_figure_db=noise_figure_db,
+    )

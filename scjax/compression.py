@@ -1,0 +1,67 @@
+"""Frame volume, the channel-aware compression ratio (Eq. 2) and data age.
+
+Eq. 2 writes ``alpha* = SC / V``: a rate over a volume. It is read here with the frame
+interval T as the latency budget: a CAV must deliver one frame per interval, so it can send
+``SC * T`` bits of a ``V``-bit frame, ``alpha* = min(1, SC * T / V)`` (the paper's
+``0 <= alpha* <= 1``). Uncompressed sending (TWD) instead takes ``V / SC`` seconds, which is
+its data age.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from scjax import _validate as v
+from scjax import units
+
+
+def frame_bits(
+    *, n_cameras: int = 4, width_px: int = 800, height_px: int = 600, bits_per_pixel: int = 24
+) -> float:
+    """Raw volume of one CAV's camera frame, bits (default: the OPV2V rig, 46.08 Mbit)."""
+    for name, value in (
+        ("n_cameras", n_cameras),
+        ("width_px", width_px),
+        ("height_px", height_px),
+        ("bits_per_pixel", bits_per_pixel),
+    ):
+        v.check_int_range(name, value, 1, 1 << 20)
+    return float(n_cameras * width_px * height_px * bits_per_pixel)
+
+
+def compression_ratio(
+    capacity_bps, *, frame_bits=units.FRAME_BITS, frame_interval_s=units.FRAME_INTERVAL_S
+):
+    """Eq. 2: ``alpha* = min(1, SC T / V)`` in [0, 1], same shape as ``capacity_bps``.
+
+    ``capacity_bps`` >= 0 (bit/s); ``frame_bits`` V > 0; ``frame_interval_s`` T > 0.
+    """
+    v.check_nonnegative("capacity_bps", capacity_bps)
+    v.check_positive("frame_bits", frame_bits)
+    v.check_positive("frame_interval_s", frame_interval_s)
+    return _alpha(jnp.asarray(capacity_bps), frame_bits, frame_interval_s)
+
+
+def _alpha(capacity_bps, frame_bits, frame_interval_s):
+    return jnp.clip(capacity_bps * frame_interval_s / frame_bits, 0.0, 1.0)
+
+
+def transmit_time_s(capacity_bps, *, frame_bits=units.FRAME_BITS):
+    """Time to send ``frame_bits`` at ``capacity_bps``, s (``inf`` where the capacity is 0)."""
+    v.check_nonnegative("capacity_bps", capacity_bps)
+    v.check_positive("frame_bits", frame_bits)
+    c = jnp.asarray(capacity_bps)
+    return jnp.where(c > 0, frame_bits / jnp.where(c > 0, c, 1.0), jnp.inf)
+
+
+def data_age_s(capacity_bps, alpha, *, frame_bits=units.FRAME_BITS):
+    """Age of a frame compressed to ``alpha`` when it arrives: ``alpha V / SC``, s."""
+    v.check_unit_interval("alpha", alpha)
+    return jnp.asarray(alpha) * transmit_time_s(capacity_bps, frame_bits=frame_bits)
+
+
+def frames_late(latency_s, *, frame_interval_s=units.FRAME_INTERVAL_S):
+    """Whole frames a delivery lags behind, ``floor(latency / T)`` (OpenCOOD's async mode)."""
+    v.check_nonnegative("latency_s", latency_s)
+    v.check_positive("frame_interval_s", frame_interval_s)
+    return jnp.floor(jnp.asarray(latency_s) / frame_interval_s + 1e-9).astype(jnp.int32)

@@ -1,0 +1,212 @@
+"""Coverage-union scores of the judger (SmartCooper Eq. 3-6).
+
+Every CAV senses a disk of radius ``d_single``; the ego collaborates inside its maximum
+collaborative sensing coverage (MCSC), a disk of radius ``d_max > d_single`` around it.
+A collaborator's usable coverage is its disk clipped to the MCSC (Eq. 4,
+``s = pi d_single^2 - s_otr``) and its score is what that adds to the ego's own disk
+(Eq. 5): ``score = |s_cav U s_ego| - |s_ego| = |(C_cav n D_max) \\ C_ego|``.
+
+Because ``C_ego`` lies inside ``D_max`` the score has a closed form in two lens areas,
+``lens(d_single, d_max, D) - lens(d_single, d_single, D)``, used as the exact reference.
+:func:`coverage_scores` is the Monte Carlo estimator (randomised quasi-Monte Carlo: a
+rank-1 lattice with independent Cranley-Patterson shifts per replicate), which returns an
+honest standard error from the spread of the replicates and generalises to coverage shapes
+without a closed form.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from scjax import _validate as v
+from scjax import units
+from scjax.errors import InputError
+
+D_SINGLE_M = units.D_SINGLE_M  # defaults and their reading: scjax.units, README "Judger defaults"
+D_MAX_M = units.D_MAX_M
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+
+
+def _check_radii(d_single_m, d_max_m):
+    v.check_positive("d_single_m", d_single_m)
+    v.check_positive("d_max_m", d_max_m)
+    v.check_less("d_single_m", d_single_m, "d_max_m", d_max_m)
+
+
+def lens_area_m2(r1_m, r2_m, distance_m):
+    """Area of the intersection of two disks with radii r1, r2 at centre distance d, m^2.
+
+    Closed form (e.g. Weisstein, "Circle-Circle Intersection", MathWorld); broadcasts.
+    """
+    r1, r2, d = jnp.broadcast_arrays(
+        *(jnp.asarray(x, dtype=jnp.result_type(float)) for x in (r1_m, r2_m, distance_m))
+    )
+    disjoint = d >= r1 + r2
+    nested = d <= jnp.abs(r1 - r2)
+    partial = ~(disjoint | nested)
+    ds = jnp.where(partial, d, 1.0)
+    r1s = jnp.where(partial, r1, 1.0)
+    r2s = jnp.where(partial, r2, 1.0)
+    a1 = jnp.arccos(jnp.clip((ds**2 + r1s**2 - r2s**2) / (2 * ds * r1s), -1.0, 1.0))
+    a2 = jnp.arccos(jnp.clip((ds**2 + r2s**2 - r1s**2) / (2 * ds * r2s), -1.0, 1.0))
+    k = (-ds + r1s + r2s) * (ds + r1s - r2s) * (ds - r1s + r2s) * (ds + r1s + r2s)
+    area = r1s**2 * a1 + r2s**2 * a2 - 0.5 * jnp.sqrt(jnp.maximum(k, 0.0))
+    small = jnp.minimum(r1, r2)
+    return jnp.where(disjoint, 0.0, jnp.where(nested, jnp.pi * small**2, area))
+
+
+def exact_scores_m2(distance_m, *, d_single_m: float = D_SINGLE_M, d_max_m: float = D_MAX_M):
+    """Closed-form Eq. 5 score, m^2, for collaborators at ``distance_m`` (any shape) from the ego.
+
+    ``lens(d_single, d_max, D) - lens(d_single, d_single, D)``: 0 at D = 0, a single
+    interior maximum, 0 for D >= d_max + d_single (the four cases of Fig. 2).
+    """
+    v.check_nonnegative("distance_m", distance_m)
+    _check_radii(d_single_m, d_max_m)
+    return _exact(jnp.asarray(distance_m), d_single_m, d_max_m)
+
+
+def _exact(distance_m, d_single_m, d_max_m):
+    score = lens_area_m2(d_single_m, d_max_m, distance_m) - lens_area_m2(
+        d_single_m, d_single_m, distance_m
+    )
+    return jnp.maximum(score, 0.0)
+
+
+def peak_score_m2(*, d_single_m: float = D_SINGLE_M, d_max_m: float = D_MAX_M, n_grid: int = 4097):
+    """``(max_D score, argmax D)`` of the exact score, by a dense grid and golden refinement."""
+    _check_radii(d_single_m, d_max_m)
+    hi = d_single_m + d_max_m
+    grid = jnp.linspace(0.0, hi, n_grid)
+    i = int(jnp.argmax(_exact(grid, d_single_m, d_max_m)))
+    a, b = float(grid[max(i - 1, 0)]), float(grid[min(i + 1, n_grid - 1)])
+    for _ in range(60):  # golden-section search on the bracketing interval
+        c, d = b - _GOLDEN * (b - a), a + _GOLDEN * (b - a)
+        if float(_exact(jnp.asarray(c), d_single_m, d_max_m)) > float(
+            _exact(jnp.asarray(d), d_single_m, d_max_m)
+        ):
+            b = d
+        else:
+            a = c
+    x = 0.5 * (a + b)
+    return float(_exact(jnp.asarray(x), d_single_m, d_max_m)), x
+
+
+def _lattice(n: int, dtype):
+    """``[n, 2]`` rank-1 lattice in [0, 1)^2 with a golden-ratio generator (Fibonacci-like)."""
+    i = jnp.arange(n, dtype=dtype)
+    return jnp.stack([(i + 0.5) / n, jnp.mod(i * _GOLDEN, 1.0)], axis=-1)
+
+
+def coverage_scores(
+    key,
+    ego_xy,
+    cav_xy,
+    *,
+    d_single_m: float = D_SINGLE_M,
+    d_max_m: float = D_MAX_M,
+    n_samples: int = 1024,
+    n_replicates: int = 16,
+):
+    """Monte Carlo Eq. 5 score of every collaborator, with its standard error.
+
+    Args:
+        key: PRNG key (fixes the random shifts).
+        ego_xy: ``[G, 2]`` ego positions, metres.
+        cav_xy: ``[G, K, 2]`` collaborator positions, metres.
+        d_single_m: single-CAV sensing radius (< ``d_max_m``).
+        d_max_m: MCSC radius around the ego.
+        n_samples: points per collaborator in total (split over the replicates; rounded
+            up to a multiple of ``n_replicates``).
+        n_replicates: independent randomly shifted lattices; the standard error is their
+            spread over sqrt(n_replicates) (>= 2).
+
+    Returns:
+        ``(score_m2, stderr_m2)``, each ``[G, K]``: the estimate of
+        ``|(C_cav n D_max) \\ C_ego|`` in m^2 and its standard error.
+    """
+    v.check_shape("ego_xy", ego_xy, 2, trailing=(2,))
+    v.check_shape("cav_xy", cav_xy, 3, trailing=(2,))
+    if np.shape(cav_xy)[0] != np.shape(ego_xy)[0]:
+        raise InputError(
+            f"cav_xy has {np.shape(cav_xy)[0]} geometries, ego_xy {np.shape(ego_xy)[0]}"
+        )
+    v.check_finite("ego_xy", ego_xy)
+    v.check_finite("cav_xy", cav_xy)
+    _check_radii(d_single_m, d_max_m)
+    n_samples = v.check_int_range("n_samples", n_samples, 2, 1 << 24)
+    n_replicates = v.check_int_range("n_replicates", n_replicates, 2, 4096)
+    n_per = -(-n_samples // n_replicates)
+    return _scores(
+        key,
+        jnp.asarray(ego_xy),
+        jnp.asarray(cav_xy),
+        float(d_single_m),
+        float(d_max_m),
+        n_per,
+        n_replicates,
+    )
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4, 5, 6))
+def _scores(key, ego_xy, cav_xy, d_single_m, d_max_m, n_per, n_replicates):
+    dtype = cav_xy.dtype
+    base = _lattice(n_per, dtype)
+    disk_m2 = jnp.pi * d_single_m**2
+    n_geom, n_cav = cav_xy.shape[:2]
+    shifts = jax.random.uniform(key, (n_geom, n_cav, n_replicates, 2), dtype)
+
+    def one(ego, cav, shift):
+        # Replicate r: lattice shifted by shift[r] (mod 1), mapped to the CAV's disk by
+        # the area-preserving polar map (r = R sqrt(u), theta = 2 pi w).
+        u = jnp.mod(base[None, :, :] + shift[:, None, :], 1.0)  # [R, n, 2]
+        rad = d_single_m * jnp.sqrt(u[..., 0])
+        ang = 2.0 * jnp.pi * u[..., 1]
+        px = cav[0] - ego[0] + rad * jnp.cos(ang)
+        py = cav[1] - ego[1] + rad * jnp.sin(ang)
+        r2 = px**2 + py**2
+        hit = (r2 <= d_max_m**2) & (r2 > d_single_m**2)
+        frac = jnp.mean(hit.astype(dtype), axis=1)  # [R]
+        est = disk_m2 * jnp.mean(frac)
+        se = disk_m2 * jnp.std(frac, ddof=1) / jnp.sqrt(n_replicates)
+        return est, se
+
+    per_geom = jax.vmap(one, in_axes=(None, 0, 0))
+    return jax.vmap(per_geom)(ego_xy, cav_xy, shifts)
+
+
+def coverage_scores_iid(
+    key, ego_xy, cav_xy, *, d_single_m=D_SINGLE_M, d_max_m=D_MAX_M, n_samples=1024
+):
+    """Plain Monte Carlo (i.i.d. uniform points in each CAV's disk) of the Eq. 5 score.
+
+    Same contract as :func:`coverage_scores`; the standard error is the binomial one,
+    ``pi d^2 sqrt(p (1 - p) / n)``. Kept as the textbook estimator the benchmark compares.
+    """
+    v.check_shape("ego_xy", ego_xy, 2, trailing=(2,))
+    v.check_shape("cav_xy", cav_xy, 3, trailing=(2,))
+    _check_radii(d_single_m, d_max_m)
+    n_samples = v.check_int_range("n_samples", n_samples, 2, 1 << 24)
+    return _scores_iid(
+        key, jnp.asarray(ego_xy), jnp.asarray(cav_xy), float(d_single_m), float(d_max_m), n_samples
+    )
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4, 5))
+def _scores_iid(key, ego_xy, cav_xy, d_single_m, d_max_m, n_samples):
+    dtype = cav_xy.dtype
+    u = jax.random.uniform(key, cav_xy.shape[:2] + (n_samples, 2), dtype)
+    rad = d_single_m * jnp.sqrt(u[..., 0])
+    ang = 2.0 * jnp.pi * u[..., 1]
+    rel = cav_xy - ego_xy[:, None, :]
+    px = rel[..., 0:1] + rad * jnp.cos(ang)
+    py = rel[..., 1:2] + rad * jnp.sin(ang)
+    r2 = px**2 + py**2
+    p = jnp.mean(((r2 <= d_max_m**2) & (r2 > d_single_m**2)).astype(dtype), axis=-1)
+    disk_m2 = jnp.pi * d_single_m**2
+    return disk_m2 * p, disk_m2 * jnp.sqrt(p * (1 - p) / (n_samples - 1))

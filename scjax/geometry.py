@@ -1,0 +1,225 @@
+"""Highway scene sampler: ego plus collaborating CAVs on a 3+3-lane bilateral highway.
+
+World frame: x along the road (m), y across it. Lane centres at
+``y = +-(i + 0.5) * lane_width_m``, ``i = 0 .. n_lanes_per_direction - 1``; vehicles on
+``y < 0`` drive towards +x (heading 0), on ``y > 0`` towards -x (heading pi). Vehicle 0 is
+the ego, at ``x = 0`` (the centre of the sampled road section).
+
+Vehicles are "uniformly distributed on the road" (SmartCooper Sec. V-C): in every lane the
+positions are i.i.d. uniform on the section conditioned on a minimum bumper-to-bumper gap
+(a hard-core process, sampled exactly by the spacing transform: sort m uniforms on the
+shortened section, then add ``i * spacing``). The default density, 12 vehicles per lane on
+400 m (one per 33 m), is close to TR 37.885's highway drop (2.5 s headway at 50 km/h,
+~35 m). Speeds are uniform on [0, 50] km/h.
+
+Collaborators are drawn uniformly at random from the vehicles within ``com_range_m`` of
+the ego and listed nearest first, so "adding collaborators by distance" (Table I) takes a
+prefix of the collaborator axis. The default range is d_max + d_single = 105 m: every
+vehicle whose sensing disk reaches into the 70-m MCSC, so the judger sees all four cases
+of Fig. 2 (``units.COLLABORATOR_RANGE_M``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from scjax import _validate as v
+from scjax import units
+from scjax.errors import InputError
+
+MAX_CAVS = 5  # counting the ego; OpenCOOD's shipped configurations fuse at most 5 CAVs
+
+
+@dataclasses.dataclass(frozen=True)
+class HighwayConfig:
+    """Highway section and traffic settings (hashable: a static argument of the sampler)."""
+
+    n_lanes_per_direction: int = units.N_LANES_PER_DIRECTION
+    lane_width_m: float = units.LANE_WIDTH_M
+    road_length_m: float = 400.0
+    vehicles_per_lane: int = 12
+    min_gap_m: float = 2.0
+    speed_max_kmh: float = units.SPEED_MAX_KMH
+    com_range_m: float = units.COLLABORATOR_RANGE_M
+    vehicle_length_m: float = units.VEHICLE_LENGTH_M
+    vehicle_width_m: float = units.VEHICLE_WIDTH_M
+
+    def __post_init__(self):
+        v.check_int_range("n_lanes_per_direction", self.n_lanes_per_direction, 1, 16)
+        v.check_int_range("vehicles_per_lane", self.vehicles_per_lane, 1, 1000)
+        for name in (
+            "lane_width_m",
+            "road_length_m",
+            "com_range_m",
+            "vehicle_length_m",
+            "vehicle_width_m",
+        ):
+            v.check_positive(name, getattr(self, name))
+        v.check_nonnegative("min_gap_m", self.min_gap_m)
+        v.check_nonnegative("speed_max_kmh", self.speed_max_kmh)
+        spacing = self.vehicle_length_m + self.min_gap_m
+        if self.vehicles_per_lane * spacing >= self.road_length_m:
+            raise InputError(
+                f"vehicles_per_lane={self.vehicles_per_lane} do not fit on road_length_m="
+                f"{self.road_length_m} with spacing {spacing} m"
+            )
+
+    @property
+    def n_vehicles(self) -> int:
+        return 2 * self.n_lanes_per_direction * self.vehicles_per_lane
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Geometry:
+    """A batch of G highway scenes with V vehicles and K = n_cavs - 1 collaborators each.
+
+    Attributes:
+        vehicle_xy_m: ``[G, V, 2]`` vehicle centres, metres (vehicle 0 = ego at x = 0).
+        vehicle_heading_rad: ``[G, V]`` headings, radians (0 or pi).
+        vehicle_speed_mps: ``[G, V]`` speeds, m/s (>= 0, along the heading).
+        cav_index: ``[G, K]`` int32 indices of the collaborators into the vehicle axis,
+            nearest to the ego first.
+        cav_in_range: ``[G, K]`` bool, collaborator within the communication range.
+        vehicle_length_m, vehicle_width_m: box size (static).
+    """
+
+    vehicle_xy_m: jax.Array
+    vehicle_heading_rad: jax.Array
+    vehicle_speed_mps: jax.Array
+    cav_index: jax.Array
+    cav_in_range: jax.Array
+    vehicle_length_m: float = dataclasses.field(
+        default=units.VEHICLE_LENGTH_M, metadata=dict(static=True)
+    )
+    vehicle_width_m: float = dataclasses.field(
+        default=units.VEHICLE_WIDTH_M, metadata=dict(static=True)
+    )
+
+    @property
+    def n_geometries(self) -> int:
+        return self.vehicle_xy_m.shape[0]
+
+    @property
+    def n_collaborators(self) -> int:
+        return self.cav_index.shape[1]
+
+    @property
+    def ego_xy_m(self):
+        """``[G, 2]`` metres."""
+        return self.vehicle_xy_m[:, 0, :]
+
+    def _take(self, arr):
+        return jnp.take_along_axis(
+            arr, self.cav_index.reshape(self.cav_index.shape + (1,) * (arr.ndim - 2)), axis=1
+        )
+
+    @property
+    def cav_xy_m(self):
+        """``[G, K, 2]`` metres."""
+        return self._take(self.vehicle_xy_m)
+
+    @property
+    def cav_distance_m(self):
+        """``[G, K]`` Euclidean distance to the ego, metres."""
+        return jnp.linalg.norm(self.cav_xy_m - self.ego_xy_m[:, None, :], axis=-1)
+
+    @property
+    def cav_speed_mps(self):
+        """``[G, K]`` m/s."""
+        return self._take(self.vehicle_speed_mps)
+
+    @property
+    def cav_heading_rad(self):
+        """``[G, K]`` radians."""
+        return self._take(self.vehicle_heading_rad)
+
+    def prefix(self, n_collaborators: int) -> Geometry:
+        """The same scenes keeping only the ``n_collaborators`` nearest collaborators."""
+        return dataclasses.replace(
+            self,
+            cav_index=self.cav_index[:, :n_collaborators],
+            cav_in_range=self.cav_in_range[:, :n_collaborators],
+        )
+
+
+def lane_centres_m(config: HighwayConfig = HighwayConfig()):
+    """``[2 n_lanes]`` lane-centre y coordinates, metres: the +x lanes (y < 0) first."""
+    i = jnp.arange(config.n_lanes_per_direction) + 0.5
+    return jnp.concatenate([-i[::-1], i]) * config.lane_width_m
+
+
+def sample_highway(
+    key, n_geometries: int, *, n_cavs: int = 3, config: HighwayConfig = HighwayConfig()
+):
+    """Draw ``n_geometries`` independent highway scenes with ``n_cavs`` CAVs (ego included).
+
+    Args:
+        key: PRNG key; the same key gives the same scenes.
+        n_geometries: G >= 1.
+        n_cavs: CAVs counting the ego, 1..5 (1 = ego alone, no collaborator).
+        config: :class:`HighwayConfig`.
+
+    Returns:
+        :class:`Geometry` with K = n_cavs - 1 collaborators.
+    """
+    n_geometries = v.check_int_range("n_geometries", n_geometries, 1, 1 << 31)
+    n_cavs = v.check_int_range("n_cavs", n_cavs, 1, MAX_CAVS)
+    if n_cavs - 1 > config.n_vehicles - 1:
+        raise InputError(f"n_cavs={n_cavs} exceeds the {config.n_vehicles} vehicles of the scene")
+    return _sample(key, n_geometries, n_cavs - 1, config)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2, 3))
+def _sample(key, n_geometries, n_collab, config):
+    keys = jax.random.split(key, n_geometries)
+    xy, heading, speed, idx, in_range = jax.vmap(lambda k: _one_scene(k, n_collab, config))(keys)
+    return Geometry(
+        vehicle_xy_m=xy,
+        vehicle_heading_rad=heading,
+        vehicle_speed_mps=speed,
+        cav_index=idx,
+        cav_in_range=in_range,
+        vehicle_length_m=config.vehicle_length_m,
+        vehicle_width_m=config.vehicle_width_m,
+    )
+
+
+def _one_scene(key, n_collab, config: HighwayConfig):
+    n_lanes = 2 * config.n_lanes_per_direction
+    m = config.vehicles_per_lane
+    spacing = config.vehicle_length_m + config.min_gap_m
+    k_pos, k_ego, k_speed, k_pick = jax.random.split(key, 4)
+
+    # Hard-core uniform positions per lane (exact spacing transform).
+    free = config.road_length_m - m * spacing
+    u = jnp.sort(jax.random.uniform(k_pos, (n_lanes, m)) * free, axis=1)
+    x = u + jnp.arange(m) * spacing + 0.5 * spacing - 0.5 * config.road_length_m
+    y = jnp.broadcast_to(lane_centres_m(config)[:, None], (n_lanes, m))
+    heading = jnp.where(y < 0, 0.0, jnp.pi)
+
+    # Ego: the vehicle nearest to the section's centre in a random lane; recentre on it.
+    ego_lane = jax.random.randint(k_ego, (), 0, n_lanes)
+    ego_slot = jnp.argmin(jnp.abs(x[ego_lane]))
+    ego_flat = ego_lane * m + ego_slot
+    x, y, heading = x.reshape(-1), y.reshape(-1), heading.reshape(-1)
+    x = x - x[ego_flat]
+    # Put the ego at index 0 (swap with whoever was there).
+    perm = jnp.arange(n_lanes * m)
+    perm = perm.at[0].set(ego_flat).at[ego_flat].set(0)
+    x, y, heading = x[perm], y[perm], heading[perm]
+    speed = jax.random.uniform(k_speed, x.shape) * config.speed_max_kmh * units.KMH_TO_MPS
+    xy = jnp.stack([x, y], axis=-1)
+
+    # Collaborators: uniform among vehicles in range, then sorted nearest first.
+    dist = jnp.linalg.norm(xy - xy[0], axis=-1)
+    in_range = (dist <= config.com_range_m) & (jnp.arange(x.shape[0]) > 0)
+    priority = jax.random.uniform(k_pick, x.shape) + jnp.where(in_range, 0.0, 2.0)
+    priority = priority.at[0].set(jnp.inf)
+    chosen = jnp.argsort(priority)[:n_collab]
+    chosen = chosen[jnp.argsort(dist[chosen])]
+    return xy, heading, speed, chosen.astype(jnp.int32), in_range[chosen]

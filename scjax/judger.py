@@ -1,0 +1,99 @@
+"""The judger of SmartCooper Sec. III-C / V-C: normalised coverage score and drop rule.
+
+Rule (Sec. V-C): in a scene of ``n_cavs`` CAVs (ego included) a collaborator is dropped
+when its normalised score is below the scene's threshold (0.4 for three CAVs, 0.3 for
+four) **and** its distance to the ego exceeds ``distance_factor * d_max`` (0.5 d_max).
+Scenes of two CAVs use the three-CAV threshold and scenes of five the four-CAV one (the
+paper sets only these two; a sparser scene keeps the stricter value).
+
+Normalisation (an open reading of the paper, see README "Judger defaults"):
+``"disk"`` divides by the largest area a collaborator could ever cover, ``pi d_single^2``
+(the default: a fixed, geometry-free scale, so a threshold means "adds at least this
+fraction of a full sensing disk"); ``"peak"`` by the largest score reachable for these
+radii (the Fig. 2(b) maximum); ``"peer"`` by the best collaborator of the same scene.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import jax.numpy as jnp
+import numpy as np
+
+from scjax import _validate as v
+from scjax.coverage import D_MAX_M, D_SINGLE_M, peak_score_m2
+from scjax.errors import InputError
+from scjax.geometry import MAX_CAVS
+
+Normalisation = Literal["disk", "peak", "peer"]
+THRESHOLD_3CAV = 0.4
+THRESHOLD_4CAV = 0.3
+DISTANCE_FACTOR = 0.5
+
+
+def normalised_score(
+    score_m2,
+    *,
+    d_single_m: float = D_SINGLE_M,
+    d_max_m: float = D_MAX_M,
+    normalisation: Normalisation = "disk",
+):
+    """Eq. 5 score scaled to [0, 1]. ``score_m2``: ``[..., K]`` m^2 (K last for ``"peer"``)."""
+    v.check_nonnegative("score_m2", score_m2)
+    v.check_positive("d_single_m", d_single_m)
+    v.check_positive("d_max_m", d_max_m)
+    v.check_less("d_single_m", d_single_m, "d_max_m", d_max_m)
+    s = jnp.asarray(score_m2)
+    if normalisation == "disk":
+        scale = jnp.pi * d_single_m**2
+    elif normalisation == "peak":
+        scale = peak_score_m2(d_single_m=d_single_m, d_max_m=d_max_m)[0]
+    elif normalisation == "peer":
+        best = jnp.max(s, axis=-1, keepdims=True)
+        scale = jnp.where(best > 0, best, 1.0)
+    else:
+        raise InputError(f"normalisation must be disk/peak/peer, got {normalisation!r}")
+    return jnp.clip(s / scale, 0.0, 1.0)
+
+
+def scene_threshold(
+    n_cavs: int, *, threshold_3cav=THRESHOLD_3CAV, threshold_4cav=THRESHOLD_4CAV
+) -> float:
+    """The score threshold that applies to a scene of ``n_cavs`` CAVs (ego included)."""
+    n_cavs = v.check_int_range("n_cavs", n_cavs, 1, MAX_CAVS)
+    return float(threshold_3cav if n_cavs <= 3 else threshold_4cav)
+
+
+def judge(
+    *,
+    score_norm,
+    distance_m,
+    n_cavs: int,
+    d_max_m: float = D_MAX_M,
+    threshold_3cav: float = THRESHOLD_3CAV,
+    threshold_4cav: float = THRESHOLD_4CAV,
+    distance_factor: float = DISTANCE_FACTOR,
+):
+    """Keep mask of the judger, ``[G, K]`` bool (True = fused).
+
+    Args:
+        score_norm: ``[G, K]`` normalised scores in [0, 1].
+        distance_m: ``[G, K]`` collaborator-to-ego distances, metres (>= 0).
+        n_cavs: CAVs in the scene, ego included (1..5); picks the threshold.
+        d_max_m: MCSC radius, metres.
+        threshold_3cav, threshold_4cav: score thresholds in [0, 1].
+        distance_factor: the distance condition ``distance > factor * d_max``, in [0, 1].
+    """
+    v.check_unit_interval("score_norm", score_norm)
+    v.check_nonnegative("distance_m", distance_m)
+    v.check_positive("d_max_m", d_max_m)
+    v.check_unit_interval("threshold_3cav", threshold_3cav)
+    v.check_unit_interval("threshold_4cav", threshold_4cav)
+    v.check_unit_interval("distance_factor", distance_factor)
+    if np.shape(score_norm) != np.shape(distance_m):
+        raise InputError(
+            f"score_norm shape {np.shape(score_norm)} != distance_m shape {np.shape(distance_m)}"
+        )
+    thr = scene_threshold(n_cavs, threshold_3cav=threshold_3cav, threshold_4cav=threshold_4cav)
+    drop = (jnp.asarray(score_norm) < thr) & (jnp.asarray(distance_m) > distance_factor * d_max_m)
+    return ~drop
