@@ -1,0 +1,29 @@
+"""Sweeps: Table I, Table II, the minimum-bandwidth curve and the score figure in one command.
+
+``python -m scjax.sweep`` (see :mod:`scjax.sweep.cli`). A sweep is data: a TOML file in
+``sweeps/`` resolved once and validated once by :func:`resolve`, run by
+:class:`Runner`, and written atomically beside its resolved configuration.
+"""
+
+from scjax.sweep.config import (
+    SCHEMES,
+    Plan,
+    Study,
+    find_sweep,
+    known_sweeps,
+    parse_overrides,
+    resolve,
+)
+from scjax.sweep.keys import KEYS, Key
+
+__all__ = [
+    "KEYS",
+    "SCHEMES",
+    "Key",
+    "Plan",
+    "Study",
+    "find_sweep",
+    "known_sweeps",
+    "parse_overrides",
+    "resolve",
+]

@@ -1,0 +1,7 @@
+"""``python -m scjax.sweep``: see :mod:`scjax.sweep.cli`."""
+
+import sys
+
+from scjax.sweep.cli import main
+
+sys.exit(main())

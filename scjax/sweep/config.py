@@ -1,0 +1,372 @@
+"""A sweep resolved once: sweep file + command-line overrides -> validated settings.
+
+Sweep files (TOML, read with :mod:`tomllib`) live in ``sweeps/``::
+
+    description = "..."
+    [settings]                 # values for keys; keys not named keep their defaults
+    geometries = 10000
+    [[schemes]]                # one grid of the scheme comparison (results, Table II);
+    power = [4, 8, 12]         # a list is an axis, a scalar a fixed value; several
+    [[schemes]]                # [[schemes]] grids give the union of their products
+    bandwidth = [100, 150, 200]
+    [table1]                   # Table I: collaborators added by distance (own option: cavs)
+    cavs = [1, 2, 3, 4]
+    [min_bandwidth]            # minimum bandwidth vs power (own option: schemes)
+    power = [2, 4, 8, 12, 16]
+    [score_distance]           # Fig. 2-style score vs distance (max_distance, n_distances)
+
+Each product section may be one table or an array of tables (grids); it runs when present.
+
+Command line (Hydra's basic grammar): ``key=value`` or ``key=a,b,c``. A key given on the
+command line replaces that key everywhere in the sweep: it is taken out of every grid and
+its value(s) become an axis of every grid, so several keys give the cartesian product and
+keys not given keep the sweep's values (or their defaults). Without ``--sweep`` the sweep
+is ``default`` (both halves of Table II, Table I, the minimum-bandwidth curve and the
+score figure) when no key has a list, and ``point`` (the scheme comparison alone) when one
+does, so ``power=4,8,12`` is exactly the power half of Table II.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import os
+import tempfile
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from scjax.errors import InputError
+from scjax.sweep.keys import KEYS, check_point, defaults, format_value
+
+SCHEMES = ("No Fusion", "TWD", "TWF", "C-AOL", "SmartCooper")
+KINDS = ("schemes", "table1", "min_bandwidth", "score_distance")
+
+#: Keys that do not change a product's numbers (two settings differing only in them are one).
+_IRRELEVANT = {
+    "schemes": {"alpha_target", "min_bandwidth_quantile"},
+    "table1": {"alpha_target", "min_bandwidth_quantile", "n_cavs", "threshold_3cav",
+               "threshold_4cav", "distance_factor"},
+    "min_bandwidth": {"bandwidth", "bootstrap", "ci", "ap_table"},
+    "score_distance": {"power", "bandwidth", "subchannels", "frame", "frame_interval",
+                       "noise_psd", "noise_figure", "fading", "blockage", "shadowing",
+                       "antenna_gain", "joint_power", "solver", "alpha_target",
+                       "min_bandwidth_quantile", "bootstrap", "ci", "ap_table", "coverage",
+                       "chunk"},
+}
+#: Product options that are not keys, with their defaults.
+_OPTIONS = {
+    "schemes": {},
+    "table1": {"cavs": (1, 2, 3, 4)},
+    "min_bandwidth": {"schemes": SCHEMES[1:]},
+    "score_distance": {"max_distance": None, "n_distances": 121},
+}
+#: Columns every row of a product carries whatever varies (the other varying keys are added).
+_FIXED_COLUMNS = {
+    "schemes": ("power", "bandwidth"),
+    "table1": (),
+    "min_bandwidth": ("power",),
+    "score_distance": (),
+}
+
+
+def sweeps_dir() -> Path:
+    """``sweeps/`` of the source tree (beside the package), else of the working directory."""
+    here = Path(__file__).resolve().parents[2] / "sweeps"
+    return here if here.is_dir() else Path.cwd() / "sweeps"
+
+
+def known_sweeps() -> list[str]:
+    d = sweeps_dir()
+    return sorted(p.stem for p in d.glob("*.toml")) if d.is_dir() else []
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """One product of a sweep and its settings.
+
+    Attributes:
+        kind: ``schemes`` | ``table1`` | ``min_bandwidth`` | ``score_distance``.
+        points: the distinct settings, each a full ``{key: value}`` dict.
+        options: the product's own options (``cavs``, ``schemes``, ...).
+        varying: keys (besides the product's fixed columns) whose value differs between
+            points; they become columns of the product's tables.
+    """
+
+    kind: str
+    points: tuple[dict[str, Any], ...]
+    options: dict[str, Any]
+    varying: tuple[str, ...]
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        return _FIXED_COLUMNS[self.kind] + self.varying
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """A fully resolved, validated sweep."""
+
+    name: str
+    source: str
+    source_sha256: str
+    description: str
+    overrides: tuple[str, ...]
+    settings: dict[str, Any]
+    studies: tuple[Study, ...]
+    out: Path
+
+    def study(self, kind: str) -> Study | None:
+        return next((s for s in self.studies if s.kind == kind), None)
+
+    def to_json(self) -> dict[str, Any]:
+        """The resolved configuration as JSON-ready data (scene mixes as lists)."""
+        return {
+            "sweep": self.name,
+            "source": self.source,
+            "source_sha256": self.source_sha256,
+            "description": self.description,
+            "overrides": list(self.overrides),
+            "settings": _jsonable(self.settings),
+            "units": {k.name: k.unit for k in KEYS.values() if k.unit},
+            "studies": [
+                {
+                    "kind": s.kind,
+                    "options": _jsonable(s.options),
+                    "varying": list(s.varying),
+                    "points": [_jsonable(p) for p in s.points],
+                }
+                for s in self.studies
+            ],
+        }
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, tuple | list):
+        return [_jsonable(v) for v in obj]
+    return obj
+
+
+# --- Command line ---------------------------------------------------------------------
+
+
+def parse_overrides(args: list[str] | tuple[str, ...]) -> dict[str, tuple]:
+    """``["power=4,8", "seed=1"]`` -> ``{"power": (4.0, 8.0), "seed": (1,)}`` (validated)."""
+    out: dict[str, tuple] = {}
+    for arg in args:
+        name, sep, text = arg.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise InputError(f"{arg}: expected key=value or key=a,b,c")
+        if name not in KEYS:
+            raise InputError(f"{arg}: unknown key {name!r} (--help lists the keys)")
+        if name in out:
+            raise InputError(f"{arg}: key {name!r} given twice")
+        if text.strip() == "":
+            raise InputError(f"{name}={text}: empty value")
+        items = text.split(",")
+        if any(item.strip() == "" for item in items):
+            raise InputError(f"{name}={text}: empty list item")
+        out[name] = _dedupe(KEYS[name].parse(item.strip()) for item in items)
+    return out
+
+
+def _dedupe(values) -> tuple:
+    seen: list = []
+    for v in values:
+        if v not in seen:
+            seen.append(v)
+    return tuple(seen)
+
+
+# --- Sweep files ----------------------------------------------------------------------
+
+
+def find_sweep(name_or_path: str) -> Path:
+    """A sweep by name (``sweeps/NAME.toml``) or by path."""
+    text = name_or_path.strip()
+    if not text:
+        raise InputError("--sweep=: empty value")
+    p = Path(text)
+    if p.is_file():
+        return p
+    cand = sweeps_dir() / f"{text}.toml"
+    if cand.is_file() and os.sep not in text:
+        return cand
+    known = ", ".join(known_sweeps()) or "none"
+    raise InputError(f"--sweep={text}: no such sweep (known: {known}) and no such file")
+
+
+def _load_toml(path: Path) -> dict:
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"--sweep={path}: not valid TOML ({exc})") from None
+    except OSError as exc:
+        raise InputError(f"--sweep={path}: cannot read ({exc.strerror})") from None
+
+
+def _parse_values(where: str, name: str, value, *, allow_list: bool) -> tuple:
+    if name not in KEYS:
+        raise InputError(f"{where}: unknown key {name!r}")
+    items = value if isinstance(value, list) else [value]
+    if isinstance(value, list) and not allow_list:
+        raise InputError(f"{where}: {name} must be a single value in [settings], got a list")
+    if not items:
+        raise InputError(f"{where}: {name}=[]: empty list")
+    try:
+        return _dedupe(KEYS[name].parse(v) for v in items)
+    except InputError as exc:
+        raise InputError(f"{where}: {exc}") from None
+
+
+def _parse_option(where: str, kind: str, name: str, value):
+    if kind == "table1" and name == "cavs":
+        if not isinstance(value, list) or not value or not all(
+            isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 5 for v in value
+        ):
+            raise InputError(f"{where}: cavs={value!r}: must be a list of CAV counts in [1, 5]")
+        return tuple(sorted(set(value)))
+    if kind == "min_bandwidth" and name == "schemes":
+        if not isinstance(value, list) or not value or any(v not in SCHEMES for v in value):
+            raise InputError(f"{where}: schemes={value!r}: must be a list of {', '.join(SCHEMES)}")
+        return tuple(s for s in SCHEMES if s in value)
+    if kind == "score_distance" and name == "max_distance":
+        try:
+            return KEYS["d_max"].parse(value)
+        except InputError:
+            raise InputError(f"{where}: max_distance={value!r}: must be > 0 (m)") from None
+    if kind == "score_distance" and name == "n_distances":
+        if not isinstance(value, int) or isinstance(value, bool) or not 3 <= value <= 10_001:
+            raise InputError(f"{where}: n_distances={value!r}: must be an integer in [3, 10001]")
+        return value
+    raise AssertionError(name)
+
+
+def load_sweep(path: Path) -> dict:
+    """Read and validate a sweep file's structure: ``{settings, products: {kind: (grids, options)}}``."""
+    raw = _load_toml(path)
+    where = path.name
+    unknown = set(raw) - {"description", "settings", *KINDS}
+    if unknown:
+        raise InputError(f"{where}: unknown section {sorted(unknown)[0]!r} (sections: settings, "
+                         f"{', '.join(KINDS)})")
+    settings: dict[str, Any] = {}
+    for name, value in raw.get("settings", {}).items():
+        settings[name] = _parse_values(f"{where} [settings]", name, value, allow_list=False)[0]
+    products = {}
+    for kind in KINDS:
+        if kind not in raw:
+            continue
+        tables = raw[kind] if isinstance(raw[kind], list) else [raw[kind]]
+        grids, options = [], dict(_OPTIONS[kind])
+        for table in tables:
+            grid = {}
+            for name, value in table.items():
+                loc = f"{where} [{kind}]"
+                if name in _OPTIONS[kind]:
+                    options[name] = _parse_option(loc, kind, name, value)
+                else:
+                    grid[name] = _parse_values(loc, name, value, allow_list=True)
+            grids.append(grid)
+        products[kind] = (grids, options)
+    if not products:
+        raise InputError(f"{where}: no product section (one of {', '.join(KINDS)})")
+    return {"description": str(raw.get("description", "")), "settings": settings,
+            "products": products}
+
+
+# --- Resolution -----------------------------------------------------------------------
+
+
+def _points(kind: str, grids: list[dict], base: dict, cli: dict[str, tuple]) -> list[dict]:
+    relevant = [k for k in KEYS if k not in _IRRELEVANT[kind]]
+    points, seen = [], set()
+    for grid in grids:
+        axes = {k: v for k, v in grid.items() if k not in cli}
+        axes.update(cli)
+        names = list(axes)
+        for combo in itertools.product(*(axes[n] for n in names)):
+            values = dict(base)
+            values.update(zip(names, combo, strict=True))
+            check_point(values)
+            sig = tuple(values[k] for k in relevant)
+            if sig not in seen:
+                seen.add(sig)
+                points.append(values)
+    return points
+
+
+def resolve(sweep: str | None, overrides: list[str] | tuple[str, ...], out: str | None = None) -> Plan:
+    """Resolve and validate a sweep: the only place settings are combined."""
+    cli = parse_overrides(overrides)
+    if sweep is None:
+        sweep = "point" if any(len(v) > 1 for v in cli.values()) else "default"
+    path = find_sweep(sweep)
+    spec = load_sweep(path)
+    base = defaults()
+    base.update(spec["settings"])
+    for name, values in cli.items():
+        if len(values) == 1:
+            base[name] = values[0]
+    check_point(base)
+    studies = []
+    for kind, (grids, options) in spec["products"].items():
+        pts = _points(kind, grids, base, cli)
+        fixed = _FIXED_COLUMNS[kind]
+        varying = tuple(
+            k for k in KEYS
+            if k not in fixed and k not in _IRRELEVANT[kind]
+            and len({format_value(p[k]) for p in pts}) > 1
+        )
+        if kind == "table1":
+            for p in pts:
+                if max(options["cavs"]) - 1 > p["subchannels"]:
+                    raise InputError(f"subchannels={p['subchannels']}: Table I's "
+                                     f"{max(options['cavs'])}-CAV scenes need at least "
+                                     f"{max(options['cavs']) - 1}")
+        studies.append(Study(kind, tuple(pts), options, varying))
+    name = path.stem
+    out_path = Path(out) if out is not None else default_out(name, overrides)
+    check_out_dir(out_path)
+    return Plan(
+        name=name,
+        source=str(path),
+        source_sha256=hashlib.sha256(path.read_bytes()).hexdigest(),
+        description=spec["description"],
+        overrides=tuple(overrides),
+        settings=base,
+        studies=tuple(studies),
+        out=out_path,
+    )
+
+
+def default_out(name: str, overrides) -> Path:
+    """``outputs/NAME`` or, with overrides, ``outputs/NAME-<hash of the overrides>``."""
+    if not overrides:
+        return Path("outputs") / name
+    digest = hashlib.sha256(json.dumps(list(overrides)).encode()).hexdigest()[:8]
+    return Path("outputs") / f"{name}-{digest}"
+
+
+def check_out_dir(out: Path) -> None:
+    """Fail now (before any work) when ``out`` could not be written; leaves nothing behind."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out={out}: exists and is not a directory")
+    anchor = out
+    while not anchor.exists():
+        if anchor.parent == anchor:
+            break
+        anchor = anchor.parent
+    if not anchor.is_dir():
+        raise InputError(f"--out={out}: {anchor} is not a directory")
+    try:
+        probe = tempfile.mkdtemp(prefix=".scjax-probe-", dir=anchor)
+        os.rmdir(probe)
+    except OSError as exc:
+        raise InputError(f"--out={out}: cannot write in {anchor} ({exc.strerror})") from None

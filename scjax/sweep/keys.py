@@ -1,0 +1,298 @@
+"""The sweep's keys: name, unit, default, parser and meaning of every setting.
+
+A key's value arrives either as command-line text (``power=8``) or as a TOML value from a
+sweep file (``power = 8``); :meth:`Key.parse` turns both into one canonical Python value
+and raises :class:`~scjax.errors.InputError` with a one-line message that names the key
+and the value. Defaults follow SmartCooper Sec. V-C (200 MHz, 8 mW, at most 3
+sub-channels, 3- and 4-CAV scenes, thresholds 0.4 / 0.3 at 0.5 d_max) and the constants
+with sources in :mod:`scjax.units`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import Any
+
+from scjax import units
+from scjax.errors import InputError
+
+MAX_CAVS = 5  # counting the ego (scjax.geometry.MAX_CAVS)
+
+
+@dataclasses.dataclass(frozen=True)
+class Key:
+    """One sweep setting.
+
+    Attributes:
+        name: the key as typed on the command line.
+        default: canonical default value.
+        unit: unit of the value as typed ("" for counts and names).
+        help: one-line meaning.
+        parse_one: text or TOML value -> canonical value (raises ``ValueError`` with a
+            reason, which :meth:`parse` turns into an ``InputError`` naming the key).
+        column: the key's column name in result tables (units in the name).
+    """
+
+    name: str
+    default: Any
+    unit: str
+    help: str
+    parse_one: Callable[[Any], Any]
+    column: str
+
+    def parse(self, value: Any) -> Any:
+        text = value if isinstance(value, str) else _toml_text(value)
+        if isinstance(value, str) and value.strip() == "":
+            raise InputError(f"{self.name}={value}: empty value")
+        try:
+            return self.parse_one(value)
+        except ValueError as exc:
+            unit = f" ({self.unit})" if self.unit else ""
+            raise InputError(f"{self.name}={text}: {exc}{unit}") from None
+
+    def describe_default(self) -> str:
+        return format_value(self.default)
+
+
+def _toml_text(value) -> str:
+    if isinstance(value, bool):
+        return str(value).lower()
+    return str(value)
+
+
+def format_value(value) -> str:
+    """Canonical text of a value, the inverse of :meth:`Key.parse` (``3+4`` for scene mixes)."""
+    if isinstance(value, tuple):
+        return "+".join(str(v) for v in value)
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, float) and value.is_integer() and abs(value) < 1e15:
+        return str(int(value))
+    return str(value)
+
+
+# --- Parsers --------------------------------------------------------------------------
+
+
+def _number(value) -> float:
+    if isinstance(value, bool):
+        raise ValueError("not a number")
+    if isinstance(value, int | float):
+        x = float(value)
+    else:
+        try:
+            x = float(str(value).strip())
+        except ValueError:
+            raise ValueError("not a number") from None
+    if not math.isfinite(x):
+        raise ValueError("must be a finite number")
+    return x
+
+
+def _positive(value) -> float:
+    x = _number(value)
+    if x <= 0:
+        raise ValueError("must be > 0")
+    return x
+
+
+def _finite(value) -> float:
+    return _number(value)
+
+
+def _nonnegative(value) -> float:
+    x = _number(value)
+    if x < 0:
+        raise ValueError("must be >= 0")
+    return x
+
+
+def _unit_interval(value) -> float:
+    x = _number(value)
+    if not 0.0 <= x <= 1.0:
+        raise ValueError("must be in [0, 1]")
+    return x
+
+
+def _open_closed_unit(value) -> float:
+    x = _number(value)
+    if not 0.0 < x <= 1.0:
+        raise ValueError("must be in (0, 1]")
+    return x
+
+
+def _open_unit(value) -> float:
+    x = _number(value)
+    if not 0.0 < x < 1.0:
+        raise ValueError("must be in (0, 1)")
+    return x
+
+
+def _integer(low: int, high: int):
+    def parse(value) -> int:
+        if isinstance(value, bool):
+            raise ValueError(f"must be an integer in [{low}, {high}]")
+        if isinstance(value, int):
+            n = value
+        else:
+            x = _number(value)
+            if not x.is_integer():
+                raise ValueError(f"must be an integer in [{low}, {high}]")
+            n = int(x)
+        if not low <= n <= high:
+            raise ValueError(f"must be an integer in [{low}, {high}]")
+        return n
+
+    return parse
+
+
+def _choice(*options: str):
+    def parse(value) -> str:
+        s = str(value).strip()
+        if s not in options:
+            raise ValueError(f"must be one of {', '.join(options)}")
+        return s
+
+    return parse
+
+
+def _boolean(value) -> bool:
+    if isinstance(value, bool):
+        return value
+    s = str(value).strip().lower()
+    if s in ("true", "yes", "1", "on"):
+        return True
+    if s in ("false", "no", "0", "off"):
+        return False
+    raise ValueError("must be true or false")
+
+
+def _scene_mix(value) -> tuple[int, ...]:
+    """``"3+4"`` -> ``(3, 4)``: the scene sizes a setting mixes in equal shares."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        parts = [value]
+    else:
+        text = str(value).strip()
+        items = text.split("+")
+        if any(item.strip() == "" for item in items):
+            raise ValueError("empty item in a scene mix (write e.g. 3+4)")
+        try:
+            parts = [_integer(1, MAX_CAVS)(item.strip()) for item in items]
+        except ValueError:
+            raise ValueError(f"must be CAV counts in [1, {MAX_CAVS}] joined by + (e.g. 3+4)") from None
+    if not all(1 <= p <= MAX_CAVS for p in parts):
+        raise ValueError(f"must be CAV counts in [1, {MAX_CAVS}] joined by + (e.g. 3+4)")
+    if len(set(parts)) != len(parts):
+        raise ValueError("repeats a scene size")
+    return tuple(sorted(parts))
+
+
+def _ap_table(value) -> str:
+    s = str(value).strip()
+    if not s:
+        raise ValueError("empty value")
+    return s
+
+
+# --- The keys -------------------------------------------------------------------------
+
+KEYS: dict[str, Key] = {
+    k.name: k
+    for k in (
+        Key("power", units.TX_POWER_MW, "mW", "transmit power of every CAV", _positive, "power_mw"),
+        Key("bandwidth", units.BANDWIDTH_HZ / 1e6, "MHz", "total bandwidth W shared by the links",
+            _positive, "bandwidth_mhz"),
+        Key("geometries", 10_000, "", "highway geometries per setting (split equally over the scene mix)",
+            _integer(1, 100_000_000), "geometries"),
+        Key("seed", 0, "", "seed of every random draw (geometries, channel, Monte Carlo, bootstrap)",
+            _integer(0, 2**31 - 1), "seed"),
+        Key("n_cavs", (3, 4), "", "scene mix: CAVs per scene counting the ego, joined by + "
+            "(3+4 = half 3-CAV, half 4-CAV scenes)", _scene_mix, "n_cavs"),
+        Key("subchannels", units.N_SUBCHANNELS, "", "OFDM sub-channels N (upper bound, Eq. 1)",
+            _integer(1, 64), "subchannels"),
+        Key("threshold_3cav", 0.4, "", "judger score threshold in 3-CAV scenes", _unit_interval,
+            "threshold_3cav"),
+        Key("threshold_4cav", 0.3, "", "judger score threshold in 4-CAV scenes", _unit_interval,
+            "threshold_4cav"),
+        Key("distance_factor", 0.5, "", "judger drops only beyond distance_factor * d_max",
+            _unit_interval, "distance_factor"),
+        Key("d_single", 35.0, "m", "sensing radius of one CAV", _positive, "d_single_m"),
+        Key("d_max", units.COM_RANGE_M, "m", "maximum collaborative sensing coverage (MCSC) radius",
+            _positive, "d_max_m"),
+        Key("normalisation", "disk", "", "score normalisation of the judger: disk, peak or peer",
+            _choice("disk", "peak", "peer"), "normalisation"),
+        Key("coverage", "mc", "", "coverage scores: mc (Monte Carlo) or exact (closed form)",
+            _choice("mc", "exact"), "coverage"),
+        Key("coverage_samples", 1024, "", "Monte Carlo points per collaborator",
+            _integer(32, 1 << 20), "coverage_samples"),
+        Key("ap_table", "default", "", "AP lookup table: default (shipped) or a path",
+            _ap_table, "ap_table"),
+        Key("frame", units.FRAME_BITS / 1e6, "Mbit", "raw camera frame volume V of one CAV",
+            _positive, "frame_mbit"),
+        Key("frame_interval", units.FRAME_INTERVAL_S * 1e3, "ms",
+            "frame interval T, the latency budget of Eq. 2", _positive, "frame_interval_ms"),
+        Key("noise_psd", units.THERMAL_NOISE_DBM_HZ, "dBm/Hz", "thermal noise PSD", _finite,
+            "noise_psd_dbm_hz"),
+        Key("noise_figure", units.NOISE_FIGURE_DB, "dB", "receiver noise figure", _finite,
+            "noise_figure_db"),
+        Key("fading", "auto", "", "fast fading: auto (Rician LOS, Rayleigh NLOSv), rayleigh, "
+            "rician or none", _choice("auto", "rayleigh", "rician", "none"), "fading"),
+        Key("blockage", "geometric", "", "NLOSv blockage: geometric, probabilistic or los",
+            _choice("geometric", "probabilistic", "los"), "blockage"),
+        Key("shadowing", units.SHADOWING_SIGMA_DB, "dB", "log-normal shadowing std",
+            _nonnegative, "shadowing_db"),
+        Key("antenna_gain", units.ANTENNA_GAIN_DBI, "dBi", "gain of each antenna", _finite,
+            "antenna_gain_dbi"),
+        Key("vehicles_per_lane", 12, "", "vehicles per lane on the 400 m highway section",
+            _integer(1, 60), "vehicles_per_lane"),
+        Key("com_range", units.COM_RANGE_M, "m", "communication range: collaborators are drawn "
+            "within it", _positive, "com_range_m"),
+        Key("joint_power", False, "", "allocate power jointly with bandwidth (true/false)",
+            _boolean, "joint_power"),
+        Key("solver", "jax", "", "allocation solver: jax (batched) or cvxpy (reference)",
+            _choice("jax", "cvxpy"), "solver"),
+        Key("alpha_target", 1.0, "", "compression ratio a link must reach for the minimum "
+            "bandwidth (1 = full-quality data)", _open_closed_unit, "alpha_target"),
+        Key("min_bandwidth_quantile", 0.95, "", "statistic of the minimum bandwidth over "
+            "geometries: this quantile (0.95 = enough for 95% of geometries)",
+            _open_closed_unit, "min_bandwidth_quantile"),
+        Key("bootstrap", 1000, "", "bootstrap resamples for the confidence intervals",
+            _integer(10, 100_000), "bootstrap"),
+        Key("ci", 0.95, "", "confidence level of the bootstrap intervals", _open_unit, "ci"),
+        Key("chunk", 16_384, "", "geometries per streamed chunk (bounds memory; fixed shapes)",
+            _integer(1, 1 << 22), "chunk"),
+    )
+}
+
+
+def defaults() -> dict[str, Any]:
+    """Every key with its default."""
+    return {name: key.default for name, key in KEYS.items()}
+
+
+def check_point(values: dict[str, Any]) -> None:
+    """Checks that involve several keys of one setting (one line, naming both)."""
+    most = max(values["n_cavs"]) - 1
+    if most > values["subchannels"]:
+        raise InputError(
+            f"n_cavs={format_value(values['n_cavs'])}: {most} collaborators need subchannels >= "
+            f"{most} (each transmitting CAV occupies one sub-channel), got "
+            f"subchannels={values['subchannels']}"
+        )
+    if not values["d_single"] < values["d_max"]:
+        raise InputError(
+            f"d_single={format_value(values['d_single'])}: must be < d_max="
+            f"{format_value(values['d_max'])} (m)"
+        )
+
+
+def help_table() -> str:
+    """The key listing for ``--help``: key, default with unit, meaning."""
+    rows = []
+    width = max(len(k) for k in KEYS) + 2
+    for key in KEYS.values():
+        unit = f" {key.unit}" if key.unit else ""
+        rows.append(f"  {key.name:<{width}}{key.describe_default() + unit:<16}{key.help}")
+    return "\n".join(rows)

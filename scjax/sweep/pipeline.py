@@ -1,0 +1,467 @@
+"""The sweep pipeline: compose the stages for every setting of a resolved plan.
+
+Per setting (DESIGN.md data flow)::
+
+    sample geometries (3- and 4-CAV scenes)  -> link gains [G, K]
+    -> coverage scores (Monte Carlo or exact) -> normalised scores -> judger keep mask
+    -> allocation per scheme (weights = normalised scores for C-AOL / SmartCooper)
+    -> alpha, latency, fused -> AP table -> AP per geometry
+    -> mean AP, 95% paired bootstrap interval over geometries, link statistics
+
+Geometries stream in chunks of a fixed size (the last one is drawn full size and cut), so
+every chunk has the same shapes and nothing recompiles; only per-geometry AP (one float
+per geometry and scheme) is kept for the bootstrap, which bounds the memory of a
+million-geometry setting.
+
+Random numbers: every draw of a scene (positions, channel, Monte Carlo points) comes from
+``fold_in(fold_in(PRNGKey(seed), n_cavs), chunk_index)`` and nothing else, so all
+settings and all schemes of a sweep see the *same* scenes (common random numbers): a
+difference between two cells is the setting's, not the sample's. Scene stages that do not
+depend on power, bandwidth or the judger are cached across settings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from scjax import allocation, ap_table, channel, coverage, geometry, judger
+from scjax.sweep.config import SCHEMES, Plan, Study
+from scjax.sweep.keys import KEYS, format_value
+from scjax.sweep.stats import bootstrap_mean_ci, quantile_over_geometries
+
+_SCENE_KEYS = ("seed", "d_single", "d_max", "normalisation", "coverage", "coverage_samples",
+               "fading", "blockage", "shadowing", "antenna_gain", "vehicles_per_lane", "com_range")
+_CACHE_BYTES = 256 << 20
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneChunk:
+    """One chunk of scenes on the host, after the setting-independent stages.
+
+    Attributes (``[c, K]``, K = n_cavs - 1 collaborators, nearest first):
+        distance_m: collaborator-to-ego distance, m.
+        in_range: collaborator within the communication range.
+        gain_linear: linear power gain of the ego <- collaborator link.
+        score_m2: Eq. 5 coverage score, m^2.
+        score_norm: normalised score in [0, 1].
+    """
+
+    n_cavs: int
+    distance_m: np.ndarray
+    in_range: np.ndarray
+    gain_linear: np.ndarray
+    score_m2: np.ndarray
+    score_norm: np.ndarray
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in (self.distance_m, self.in_range, self.gain_linear,
+                                      self.score_m2, self.score_norm))
+
+    def prefix(self, k: int) -> SceneChunk:
+        """The same scenes with only the ``k`` nearest collaborators."""
+        return SceneChunk(self.n_cavs if k == self.distance_m.shape[1] else k + 1,
+                          self.distance_m[:, :k], self.in_range[:, :k], self.gain_linear[:, :k],
+                          self.score_m2[:, :k], self.score_norm[:, :k])
+
+
+def chunk_sizes(n_geometries: int, chunk: int) -> tuple[int, int]:
+    """``(size, count)``: chunks of one fixed size covering ``n_geometries``."""
+    size = min(chunk, n_geometries)
+    return size, math.ceil(n_geometries / size)
+
+
+def scene_split(n_geometries: int, mix: tuple[int, ...]) -> list[tuple[int, int]]:
+    """``[(n_cavs, geometries)]``: equal shares of the mix, the remainder to the first ones."""
+    q, r = divmod(n_geometries, len(mix))
+    return [(n, q + (i < r)) for i, n in enumerate(mix) if q + (i < r) > 0]
+
+
+def highway_config(values: dict) -> geometry.HighwayConfig:
+    return geometry.HighwayConfig(vehicles_per_lane=values["vehicles_per_lane"],
+                                  com_range_m=values["com_range"])
+
+
+def channel_config(values: dict) -> channel.ChannelConfig:
+    return channel.ChannelConfig(fading=values["fading"], blockage=values["blockage"],
+                                 shadowing_sigma_db=values["shadowing"],
+                                 antenna_gain_dbi=values["antenna_gain"])
+
+
+def scene_key(seed: int, n_cavs: int, chunk_index: int):
+    """The PRNG key of one chunk of ``n_cavs``-CAV scenes (independent of every other key)."""
+    return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), n_cavs), chunk_index)
+
+
+def compute_scene_chunk(values: dict, n_cavs: int, chunk_index: int, size: int) -> SceneChunk:
+    """Geometries, link gains and coverage scores of one chunk (no setting-dependent stage)."""
+    k_geo, k_chan, k_cov = jax.random.split(scene_key(values["seed"], n_cavs, chunk_index), 3)
+    geo = geometry.sample_highway(k_geo, size, n_cavs=n_cavs, config=highway_config(values))
+    dist = np.asarray(geo.cav_distance_m)
+    in_range = np.asarray(geo.cav_in_range)
+    if n_cavs == 1:
+        empty = np.zeros((size, 0), dist.dtype)
+        return SceneChunk(1, dist, in_range, empty, empty, empty)
+    gain = np.asarray(channel.link_gain_linear(k_chan, geo, config=channel_config(values)))
+    radii = dict(d_single_m=values["d_single"], d_max_m=values["d_max"])
+    if values["coverage"] == "exact":
+        score = coverage.exact_scores_m2(dist, **radii)
+    else:
+        score, _ = coverage.coverage_scores(k_cov, geo.ego_xy_m, geo.cav_xy_m,
+                                            n_samples=values["coverage_samples"], **radii)
+    score = np.asarray(score)
+    norm = np.asarray(judger.normalised_score(score, normalisation=values["normalisation"], **radii))
+    return SceneChunk(n_cavs, dist, in_range, gain, score, norm)
+
+
+def keep_mask(values: dict, scene: SceneChunk) -> np.ndarray:
+    """The judger's keep mask, ``[c, K]`` bool, for this setting's thresholds."""
+    return np.asarray(judger.judge(
+        score_norm=scene.score_norm, distance_m=scene.distance_m, n_cavs=scene.n_cavs,
+        d_max_m=values["d_max"], threshold_3cav=values["threshold_3cav"],
+        threshold_4cav=values["threshold_4cav"], distance_factor=values["distance_factor"],
+    ))
+
+
+def _radio(values: dict) -> dict:
+    return dict(
+        tx_power_mw=values["power"],
+        frame_bits=values["frame"] * 1e6,
+        frame_interval_s=values["frame_interval"] * 1e-3,
+        noise_psd_dbm_hz=values["noise_psd"],
+        noise_figure_db=values["noise_figure"],
+        solver=values["solver"],
+    )
+
+
+def allocate(values: dict, scheme: str, scene: SceneChunk, keep: np.ndarray | None):
+    """One scheme's allocation over a chunk; collaborators out of range never fuse."""
+    weighted = scheme in ("C-AOL", "SmartCooper")
+    mask = None
+    if scheme == "SmartCooper":
+        mask = keep & scene.in_range
+    res = allocation.allocate(
+        scheme,
+        gain_linear=scene.gain_linear,
+        bandwidth_hz=values["bandwidth"] * 1e6,
+        weights=scene.score_norm if weighted else None,
+        keep=mask,
+        n_subchannels=values["subchannels"],
+        joint_power=values["joint_power"],
+        **_radio(values),
+    )
+    fused = np.asarray(res.fused) & scene.in_range
+    return dict(
+        fused=fused,
+        alpha=np.asarray(res.alpha),
+        latency_s=np.asarray(res.latency_s),
+        bandwidth_hz=np.asarray(res.bandwidth_hz),
+    )
+
+
+def predict(table, scene: SceneChunk, fused, alpha, latency_s) -> tuple[np.ndarray, np.ndarray]:
+    """Per-geometry ``(ap50, ap70)`` from the AP table (scenes without collaborators: ego only)."""
+    dist = scene.distance_m
+    if dist.shape[1] == 0:  # no collaborator: the ego alone, as No Fusion
+        shape = (dist.shape[0], 1)
+        fused = np.zeros(shape, bool)
+        alpha = np.zeros(shape)
+        latency_s = np.zeros(shape)
+        dist = np.ones(shape)
+    ap50, ap70 = table.predict(fused=fused, alpha=alpha, latency_ms=np.asarray(latency_s) * 1e3,
+                               distance_m=dist)
+    return np.asarray(ap50, np.float64), np.asarray(ap70, np.float64)
+
+
+class _LinkStats:
+    """Running sums of the link statistics of one scheme at one setting."""
+
+    def __init__(self):
+        self.alpha = self.latency_s = self.bandwidth_hz = 0.0
+        self.fused = self.links = self.geometries = 0
+
+    def add(self, res: dict, n: int) -> None:
+        f = res["fused"][:n]
+        self.alpha += float(np.sum(res["alpha"][:n], where=f))
+        self.latency_s += float(np.sum(res["latency_s"][:n], where=f))
+        self.bandwidth_hz += float(np.sum(res["bandwidth_hz"][:n]))
+        self.fused += int(f.sum())
+        self.links += f.size
+        self.geometries += n
+
+    def row(self) -> dict:
+        nan = float("nan")
+        return dict(
+            mean_alpha=self.alpha / self.fused if self.fused else nan,
+            mean_latency_ms=1e3 * self.latency_s / self.fused if self.fused else nan,
+            fused_fraction=self.fused / self.links if self.links else nan,
+            bandwidth_used_mhz=self.bandwidth_hz / self.geometries / 1e6,
+        )
+
+
+@dataclasses.dataclass
+class Results:
+    """Everything a sweep computed (frames are ``None`` for products the sweep lacks)."""
+
+    results: pd.DataFrame | None = None
+    table1: pd.DataFrame | None = None
+    min_bandwidth: pd.DataFrame | None = None
+    score_distance: pd.DataFrame | None = None
+    score_scatter: pd.DataFrame | None = None
+    tables: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+class Runner:
+    """Runs a :class:`~scjax.sweep.config.Plan`; ``tick(n)`` reports finished chunks."""
+
+    def __init__(self, plan: Plan, tick: Callable[[int], None] | None = None):
+        self.plan = plan
+        self.tick = tick or (lambda n: None)
+        self._cache: dict[tuple, SceneChunk] = {}
+        self._cache_bytes = 0
+        self.tables: dict[str, Any] = {}
+
+    # -- shared pieces ---------------------------------------------------------------
+    def table(self, name: str):
+        if name not in self.tables:
+            self.tables[name] = ap_table.load(name)
+        return self.tables[name]
+
+    def load_tables(self) -> None:
+        """Load every AP table the plan names (fails before any computation)."""
+        for study in self.plan.studies:
+            if study.kind in ("schemes", "table1"):
+                for p in study.points:
+                    self.table(p["ap_table"])
+
+    def scenes(self, values: dict, n_cavs: int, n_geometries: int) -> Iterator[tuple[SceneChunk, int]]:
+        """``(chunk, n_valid)`` for ``n_geometries`` scenes of ``n_cavs`` CAVs."""
+        size, count = chunk_sizes(n_geometries, values["chunk"])
+        for i in range(count):
+            sig = (n_cavs, i, size) + tuple(values[k] for k in _SCENE_KEYS)
+            chunk = self._cache.get(sig)
+            if chunk is None:
+                chunk = compute_scene_chunk(values, n_cavs, i, size)
+                if self._cache_bytes + chunk.nbytes <= _CACHE_BYTES:
+                    self._cache[sig] = chunk
+                    self._cache_bytes += chunk.nbytes
+            yield chunk, min(size, n_geometries - i * size)
+
+    def total_chunks(self) -> int:
+        total = 0
+        for study in self.plan.studies:
+            for p in study.points:
+                if study.kind == "table1":
+                    total += chunk_sizes(p["geometries"], p["chunk"])[1]
+                elif study.kind in ("schemes", "min_bandwidth"):
+                    total += sum(chunk_sizes(g, p["chunk"])[1]
+                                 for _, g in scene_split(p["geometries"], p["n_cavs"]))
+        return total
+
+    def run(self) -> Results:
+        self.load_tables()
+        out = Results()
+        for study in self.plan.studies:
+            if study.kind == "schemes":
+                out.results = self.run_schemes(study)
+            elif study.kind == "table1":
+                out.table1 = self.run_table1(study)
+            elif study.kind == "min_bandwidth":
+                out.min_bandwidth = self.run_min_bandwidth(study)
+            elif study.kind == "score_distance":
+                out.score_distance, out.score_scatter = self.run_score_distance(study)
+        out.tables = dict(self.tables)
+        return out
+
+    # -- products --------------------------------------------------------------------
+    def scheme_point(self, values: dict) -> list[dict]:
+        """The five schemes at one setting: one row each (AP, interval, link statistics)."""
+        table = self.table(values["ap_table"])
+        ap50 = {s: [] for s in SCHEMES}
+        ap70 = {s: [] for s in SCHEMES}
+        stats = {s: _LinkStats() for s in SCHEMES}
+        for n_cavs, n_geom in scene_split(values["geometries"], values["n_cavs"]):
+            for scene, n in self.scenes(values, n_cavs, n_geom):
+                keep = keep_mask(values, scene) if n_cavs > 1 else None
+                for scheme in SCHEMES:
+                    if n_cavs == 1:
+                        res = _nothing_fused(scene)
+                    else:
+                        res = allocate(values, scheme, scene, keep)
+                    a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["latency_s"])
+                    ap50[scheme].append(a50[:n])
+                    ap70[scheme].append(a70[:n])
+                    stats[scheme].add(res, n)
+                self.tick(1)
+        a50 = np.stack([np.concatenate(ap50[s]) for s in SCHEMES], axis=1)
+        a70 = np.stack([np.concatenate(ap70[s]) for s in SCHEMES], axis=1)
+        low, high = bootstrap_mean_ci(a50, n_resamples=values["bootstrap"], level=values["ci"],
+                                      seed=values["seed"])
+        rows = []
+        for j, scheme in enumerate(SCHEMES):
+            rows.append(dict(scheme=scheme, ap50=float(a50[:, j].mean()),
+                             ap70=float(a70[:, j].mean()), ap50_ci_low=float(low[j]),
+                             ap50_ci_high=float(high[j]), **stats[scheme].row()))
+        return rows
+
+    def run_schemes(self, study: Study) -> pd.DataFrame:
+        rows = []
+        for values in study.points:
+            for row in self.scheme_point(values):
+                rows.append(_key_columns(study, values) | row)
+        frame = pd.DataFrame(rows)
+        cols = ["scheme", *(KEYS[k].column for k in study.columns), "ap50", "ap70", "ap50_ci_low",
+                "ap50_ci_high", "mean_alpha", "mean_latency_ms", "fused_fraction",
+                "bandwidth_used_mhz"]
+        return frame[cols]
+
+    def table1_point(self, values: dict, cavs: tuple[int, ...]) -> list[dict]:
+        """Table I at one setting: the nearest n-1 collaborators of max(cavs)-CAV scenes."""
+        table = self.table(values["ap_table"])
+        scene_n = max(cavs)
+        sums = {(n, c): np.zeros(2) for n in cavs for c in ("ideal", "non-ideal")}
+        count = 0
+        for scene, n in self.scenes(values, scene_n, values["geometries"]):
+            for m in cavs:
+                sub = scene.prefix(m - 1)
+                for cond in ("ideal", "non-ideal"):
+                    if m == 1:
+                        res = _nothing_fused(scene)
+                    elif cond == "ideal":  # every one of the nearest m-1 fused, alpha 1, no delay
+                        res = _pad(scene, dict(fused=sub.in_range.copy(),
+                                               alpha=np.ones(sub.distance_m.shape),
+                                               latency_s=np.zeros(sub.distance_m.shape)))
+                    else:
+                        res = _pad(scene, allocate(values, "C-AOL", sub, None))
+                    a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["latency_s"])
+                    sums[(m, cond)] += (a50[:n].sum(), a70[:n].sum())
+            count += n
+            self.tick(1)
+        rows = []
+        for (m, cond), (s50, s70) in sums.items():
+            rows.append(dict(n_cavs=m, condition=cond, ap50=s50 / count, ap70=s70 / count))
+        return rows
+
+    def run_table1(self, study: Study) -> pd.DataFrame:
+        rows = []
+        for values in study.points:
+            extra = {KEYS[k].column: _column_value(k, values[k]) for k in study.varying}
+            for row in self.table1_point(values, study.options["cavs"]):
+                rows.append(extra | row)
+        frame = pd.DataFrame(rows)
+        cols = [*(KEYS[k].column for k in study.varying), "n_cavs", "condition", "ap50", "ap70"]
+        return frame[cols].reset_index(drop=True)
+
+    def min_bandwidth_point(self, values: dict, schemes: tuple[str, ...]) -> list[dict]:
+        """Each scheme's least total bandwidth giving every fused link alpha >= alpha_target,
+        per geometry, summarised by the ``min_bandwidth_quantile`` over geometries."""
+        need = {s: [] for s in schemes}
+        for n_cavs, n_geom in scene_split(values["geometries"], values["n_cavs"]):
+            for scene, n in self.scenes(values, n_cavs, n_geom):
+                keep = keep_mask(values, scene) if n_cavs > 1 else None
+                for scheme in schemes:
+                    if n_cavs == 1 or scheme == "No Fusion":
+                        need[scheme].append(np.zeros(n))
+                        continue
+                    mask = (keep & scene.in_range) if scheme == "SmartCooper" else None
+                    w = allocation.min_bandwidth_hz(
+                        scheme,
+                        gain_linear=scene.gain_linear,
+                        weights=scene.score_norm if scheme in ("C-AOL", "SmartCooper") else None,
+                        keep=mask,
+                        alpha_target=values["alpha_target"],
+                        **_radio(values),
+                    )
+                    need[scheme].append(np.asarray(w, np.float64)[:n])
+                self.tick(1)
+        q = values["min_bandwidth_quantile"]
+        return [dict(scheme=s, min_bandwidth_mhz=quantile_over_geometries(np.concatenate(need[s]), q)
+                     / 1e6) for s in schemes]
+
+    def run_min_bandwidth(self, study: Study) -> pd.DataFrame:
+        rows = []
+        for values in study.points:
+            for row in self.min_bandwidth_point(values, study.options["schemes"]):
+                rows.append(_key_columns(study, values) | row)
+        frame = pd.DataFrame(rows)
+        cols = ["scheme", *(KEYS[k].column for k in study.columns), "min_bandwidth_mhz"]
+        return frame[cols]
+
+    def run_score_distance(self, study: Study) -> tuple[pd.DataFrame, pd.DataFrame]:
+        """Exact score curve, Monte Carlo check points and sampled collaborators (first setting)."""
+        curves = []
+        for values in study.points:
+            c = score_curve(values, study.options["max_distance"], study.options["n_distances"])
+            for k in study.varying:
+                c.insert(0, KEYS[k].column, _column_value(k, values[k]))
+            curves.append(c)
+        first = study.points[0]
+        scatter = []
+        for n_cavs, n_geom in scene_split(min(first["geometries"], 2000), first["n_cavs"]):
+            if n_cavs == 1:
+                continue
+            scene = compute_scene_chunk(first, n_cavs, 0, n_geom)
+            keep = keep_mask(first, scene) & scene.in_range
+            scatter.append(pd.DataFrame(dict(distance_m=scene.distance_m.ravel(),
+                                             score_norm=scene.score_norm.ravel(),
+                                             n_cavs=n_cavs, kept=keep.ravel())))
+        scat = pd.concat(scatter, ignore_index=True) if scatter else None
+        return pd.concat(curves, ignore_index=True), scat
+
+
+def score_curve(values: dict, max_distance: float | None, n_distances: int) -> pd.DataFrame:
+    """Normalised score vs distance: closed form everywhere, Monte Carlo every 4th distance."""
+    d_single, d_max = values["d_single"], values["d_max"]
+    hi = max_distance if max_distance is not None else 1.1 * (d_single + d_max)
+    dist = np.linspace(0.0, hi, n_distances)
+    radii = dict(d_single_m=d_single, d_max_m=d_max)
+    norm_kind = "disk" if values["normalisation"] == "peer" else values["normalisation"]
+    exact = np.asarray(coverage.exact_scores_m2(dist, **radii))
+    mc_at = dist[::4]
+    cav = np.stack([mc_at, np.zeros_like(mc_at)], axis=-1)[None]
+    mc, se = coverage.coverage_scores(jax.random.PRNGKey(values["seed"]), jnp.zeros((1, 2)), cav,
+                                      n_samples=values["coverage_samples"], **radii)
+    scale = float(np.asarray(judger.normalised_score(np.asarray([1.0]), normalisation=norm_kind,
+                                                     **radii))[0])
+    mc_full = np.full(n_distances, np.nan)
+    se_full = np.full(n_distances, np.nan)
+    mc_full[::4] = np.asarray(mc)[0] * scale
+    se_full[::4] = np.asarray(se)[0] * scale
+    return pd.DataFrame(dict(distance_m=dist, score_m2_exact=exact, score_norm_exact=exact * scale,
+                             score_norm_mc=mc_full, score_norm_mc_stderr=se_full))
+
+
+def _nothing_fused(scene: SceneChunk) -> dict:
+    shape = scene.distance_m.shape
+    return dict(fused=np.zeros(shape, bool), alpha=np.zeros(shape), latency_s=np.zeros(shape),
+                bandwidth_hz=np.zeros(shape))
+
+
+def _pad(scene: SceneChunk, res: dict) -> dict:
+    """Extend a prefix result to all K collaborators (the others not fused)."""
+    k_all = scene.distance_m.shape[1]
+    out = {}
+    for name in ("fused", "alpha", "latency_s"):
+        a = np.asarray(res[name])
+        pad = np.zeros((a.shape[0], k_all - a.shape[1]), a.dtype)
+        out[name] = np.concatenate([a, pad], axis=1)
+    return out
+
+
+def _column_value(key: str, value):
+    return format_value(value) if isinstance(value, tuple) else value
+
+
+def _key_columns(study: Study, values: dict) -> dict:
+    out = {}
+    for k in study.columns:
+        out[KEYS[k].column] = _column_value(k, values[k])
+    return out

@@ -1,0 +1,241 @@
+"""Sweep configuration: keys, the override grammar, sweep files, resolution, bad input.
+
+No pipeline runs here (see tests/test_sweep_run.py); every bad input must be refused
+before any work, with exit code 2, one line naming the key and the value, nothing written.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from scjax.errors import InputError
+from scjax.sweep import cli, config, keys
+
+# --- keys ------------------------------------------------------------------------------
+
+
+def test_defaults_follow_the_paper_settings():
+    d = keys.defaults()
+    assert d["power"] == 8.0 and d["bandwidth"] == 200.0  # Sec. V-C: 8 mW, 200 MHz
+    assert d["subchannels"] == 3 and d["n_cavs"] == (3, 4)
+    assert (d["threshold_3cav"], d["threshold_4cav"], d["distance_factor"]) == (0.4, 0.3, 0.5)
+    assert d["geometries"] == 10_000
+
+
+@pytest.mark.parametrize(
+    ("name", "text", "value"),
+    [("power", "4", 4.0), ("power", "12.5", 12.5), ("geometries", "1e6", 1_000_000),
+     ("n_cavs", "3+4", (3, 4)), ("n_cavs", "4+3", (3, 4)), ("n_cavs", "3", (3,)),
+     ("joint_power", "true", True), ("coverage", "exact", "exact"), ("seed", "7", 7)],
+)
+def test_key_parses_text(name, text, value):
+    assert keys.KEYS[name].parse(text) == value
+
+
+def test_key_parses_toml_values_like_text():
+    assert keys.KEYS["power"].parse(4) == keys.KEYS["power"].parse("4")
+    assert keys.KEYS["geometries"].parse(200) == 200
+    with pytest.raises(InputError, match="geometries=true"):
+        keys.KEYS["geometries"].parse(True)
+
+
+def test_format_value_inverts_parse():
+    for name, key in keys.KEYS.items():
+        assert key.parse(keys.format_value(key.default)) == key.default, name
+
+
+def test_help_lists_every_key_with_unit_and_default(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out.split("keys (default, unit, meaning):")[1]
+    for name, key in keys.KEYS.items():
+        line = next(ln for ln in text.splitlines() if ln.strip().startswith(name + " "))
+        assert key.describe_default() in line
+        if key.unit:
+            assert key.unit in line
+
+
+# --- override grammar -------------------------------------------------------------------
+
+
+def test_parse_overrides_lists_and_singles():
+    got = config.parse_overrides(["power=4,8,12", "seed=3", "n_cavs=3+4,4"])
+    assert got == {"power": (4.0, 8.0, 12.0), "seed": (3,), "n_cavs": ((3, 4), (4,))}
+
+
+def test_parse_overrides_drops_repeated_values():
+    assert config.parse_overrides(["power=4,4,8"])["power"] == (4.0, 8.0)
+
+
+@pytest.mark.parametrize(
+    ("arg", "needle"),
+    [("power", "expected key=value"), ("=4", "expected key=value"),
+     ("foo=1", "unknown key 'foo'"), ("power=", "power=: empty value"),
+     ("power=4,", "empty list item"), ("power=,4", "empty list item")],
+)
+def test_parse_overrides_rejects(arg, needle):
+    with pytest.raises(InputError, match=needle):
+        config.parse_overrides([arg])
+
+
+def test_parse_overrides_rejects_a_key_twice():
+    with pytest.raises(InputError, match="given twice"):
+        config.parse_overrides(["power=4", "power=8"])
+
+
+# --- resolution -------------------------------------------------------------------------
+
+
+def _settings(study):
+    return [(p["power"], p["bandwidth"]) for p in study.points]
+
+
+def test_default_sweep_has_every_product(tmp_path):
+    plan = config.resolve(None, [], str(tmp_path / "o"))
+    assert plan.name == "default"
+    assert [s.kind for s in plan.studies] == ["schemes", "table1", "min_bandwidth", "score_distance"]
+    # Both halves of Table II; the shared 8 mW / 200 MHz setting runs once.
+    assert _settings(plan.study("schemes")) == [(4, 200), (8, 200), (12, 200), (8, 100), (8, 150)]
+    assert plan.study("schemes").columns == ("power", "bandwidth")
+    assert plan.study("table1").options["cavs"] == (1, 2, 3, 4)
+
+
+def test_a_list_on_the_command_line_runs_that_grid_alone(tmp_path):
+    plan = config.resolve(None, ["power=4,8,12"], str(tmp_path / "o"))
+    assert plan.name == "point" and [s.kind for s in plan.studies] == ["schemes"]
+    assert _settings(plan.study("schemes")) == [(4, 200), (8, 200), (12, 200)]
+    plan = config.resolve(None, ["bandwidth=100,150,200"], str(tmp_path / "o"))
+    assert _settings(plan.study("schemes")) == [(8, 100), (8, 150), (8, 200)]
+
+
+def test_several_keys_give_the_cartesian_product(tmp_path):
+    plan = config.resolve(None, ["power=4,8", "bandwidth=100,200", "seed=1"], str(tmp_path / "o"))
+    assert _settings(plan.study("schemes")) == [(4, 100), (4, 200), (8, 100), (8, 200)]
+    assert all(p["seed"] == 1 for p in plan.study("schemes").points)
+
+
+def test_a_command_line_key_replaces_it_everywhere(tmp_path):
+    plan = config.resolve("table2", ["power=4"], str(tmp_path / "o"))
+    assert _settings(plan.study("schemes")) == [(4, 200), (4, 100), (4, 150)]
+    plan = config.resolve(None, ["geometries=200"], str(tmp_path / "o"))
+    assert plan.name == "default"
+    assert all(p["geometries"] == 200 for s in plan.studies for p in s.points)
+    assert plan.study("min_bandwidth").points[0]["power"] == 2
+
+
+def test_irrelevant_keys_do_not_duplicate_settings(tmp_path):
+    plan = config.resolve("min_bandwidth", ["bandwidth=100,200"], str(tmp_path / "o"))
+    assert len(plan.study("min_bandwidth").points) == 8  # the power axis only
+
+
+def test_varying_keys_become_columns(tmp_path):
+    plan = config.resolve(None, ["threshold_3cav=0.2,0.4"], str(tmp_path / "o"))
+    assert plan.study("schemes").columns == ("power", "bandwidth", "threshold_3cav")
+
+
+def test_every_shipped_sweep_resolves(tmp_path):
+    for name in config.known_sweeps():
+        plan = config.resolve(name, [], str(tmp_path / name))
+        assert plan.studies, name
+        assert plan.to_json()["sweep"] == name
+
+
+def test_sweep_by_path_and_file_errors(tmp_path):
+    good = tmp_path / "mine.toml"
+    good.write_text("[[schemes]]\npower = [1, 2]\n[settings]\ngeometries = 50\n")
+    plan = config.resolve(str(good), [], str(tmp_path / "o"))
+    assert plan.name == "mine" and len(plan.study("schemes").points) == 2
+    cases = {
+        "[[schemes]]\npower = [0]\n": "power=0: must be > 0",
+        "[[schemes]]\nfoo = 1\n": "unknown key 'foo'",
+        "[bogus]\n": "unknown section 'bogus'",
+        "[settings]\npower = [1, 2]\n": "single value",
+        "[settings]\ngeometries = 10\n": "no product section",
+        "[[schemes]]\npower = []\n": "empty list",
+        "[table1]\ncavs = [0, 9]\n": "cavs=",
+        "[[schemes]\n": "not valid TOML",
+    }
+    for text, needle in cases.items():
+        bad = tmp_path / "bad.toml"
+        bad.write_text(text)
+        with pytest.raises(InputError, match=needle.replace("[", r"\[")):
+            config.resolve(str(bad), [], str(tmp_path / "o"))
+
+
+def test_default_out_is_per_configuration():
+    assert str(config.default_out("default", [])) == os.path.join("outputs", "default")
+    a = config.default_out("point", ["power=4,8"])
+    assert a == config.default_out("point", ["power=4,8"]) != config.default_out("point", ["power=4"])
+
+
+# --- bad input through the command line -------------------------------------------------
+
+BAD_INPUT = [
+    (["foo=1"], "foo"),
+    (["power=abc"], "power=abc"),
+    (["power=nan"], "power=nan"),
+    (["bandwidth=NaN"], "bandwidth=NaN"),
+    (["power=0"], "power=0"),
+    (["power=-4"], "power=-4"),
+    (["bandwidth=0"], "bandwidth=0"),
+    (["bandwidth=-100"], "bandwidth=-100"),
+    (["power="], "power="),
+    (["power=4,,12"], "power=4,,12"),
+    (["bandwidth=100,"], "bandwidth=100,"),
+    (["threshold_3cav=1.5"], "threshold_3cav=1.5"),
+    (["threshold_4cav=-0.1"], "threshold_4cav=-0.1"),
+    (["distance_factor=2"], "distance_factor=2"),
+    (["geometries=0"], "geometries=0"),
+    (["geometries=-5"], "geometries=-5"),
+    (["--sweep", "no_such_sweep"], "no_such_sweep"),
+    (["d_single=90"], "d_single=90"),
+    (["n_cavs=6"], "n_cavs=6"),
+    (["seed=x"], "seed=x"),
+]
+
+
+@pytest.mark.parametrize(("argv", "needle"), BAD_INPUT)
+def test_bad_input_exits_2_with_one_line_and_writes_nothing(argv, needle, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and needle in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unwritable_output_directory_exits_2(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    for out in (blocker, blocker / "sub"):
+        assert cli.main(["--out", str(out), "geometries=10"]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"--out={out}" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root may write anywhere")
+def test_read_only_output_directory_exits_2(tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        assert cli.main(["--out", str(ro / "out")]) == 2
+        assert "--out=" in capsys.readouterr().err
+        assert list(ro.iterdir()) == []
+    finally:
+        ro.chmod(0o700)
+
+
+def test_module_entry_point_exit_code_and_single_line(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "scjax.sweep", "power=4,nan"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "python -m scjax.sweep: error: power=nan: must be a finite number (mW)"]
+    assert proc.stdout == "" and list(tmp_path.iterdir()) == []
