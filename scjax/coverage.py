@@ -29,7 +29,7 @@ from scjax.errors import InputError
 
 D_SINGLE_M = units.D_SINGLE_M  # defaults and their reading: scjax.units, README "Judger defaults"
 D_MAX_M = units.D_MAX_M
-_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # generator of the rank-1 lattice
 
 
 def _check_radii(d_single_m, d_max_m):
@@ -78,23 +78,16 @@ def _exact(distance_m, d_single_m, d_max_m):
     return jnp.maximum(score, 0.0)
 
 
-def peak_score_m2(*, d_single_m: float = D_SINGLE_M, d_max_m: float = D_MAX_M, n_grid: int = 4097):
-    """``(max_D score, argmax D)`` of the exact score, by a dense grid and golden refinement."""
+def peak_score_m2(*, d_single_m: float = D_SINGLE_M, d_max_m: float = D_MAX_M, n_grid: int = 2049):
+    """``(max_D score, argmax D)`` of the exact score: three nested grid refinements."""
     _check_radii(d_single_m, d_max_m)
-    hi = d_single_m + d_max_m
-    grid = jnp.linspace(0.0, hi, n_grid)
-    i = int(jnp.argmax(_exact(grid, d_single_m, d_max_m)))
-    a, b = float(grid[max(i - 1, 0)]), float(grid[min(i + 1, n_grid - 1)])
-    for _ in range(60):  # golden-section search on the bracketing interval
-        c, d = b - _GOLDEN * (b - a), a + _GOLDEN * (b - a)
-        if float(_exact(jnp.asarray(c), d_single_m, d_max_m)) > float(
-            _exact(jnp.asarray(d), d_single_m, d_max_m)
-        ):
-            b = d
-        else:
-            a = c
-    x = 0.5 * (a + b)
-    return float(_exact(jnp.asarray(x), d_single_m, d_max_m)), x
+    lo, hi = 0.0, float(d_single_m + d_max_m)
+    for _ in range(3):
+        grid = np.linspace(lo, hi, n_grid)
+        vals = np.asarray(_exact(jnp.asarray(grid), d_single_m, d_max_m))
+        i = int(np.argmax(vals))
+        lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, n_grid - 1)]
+    return float(vals[i]), float(grid[i])
 
 
 def _lattice(n: int, dtype):
@@ -153,29 +146,33 @@ def coverage_scores(
     )
 
 
+def _score_one(ego, cav, shift, base, d_single_m, d_max_m):
+    """RQMC estimate for one collaborator: ``ego, cav`` ``[2]``, ``shift`` ``[R, 2]``,
+    ``base`` ``[n, 2]`` lattice. Replicate r is the lattice shifted by ``shift[r]``
+    (mod 1) and mapped to the CAV's disk by the area-preserving polar map."""
+    dtype = base.dtype
+    n_replicates = shift.shape[0]
+    u = jnp.mod(base[None, :, :] + shift[:, None, :], 1.0)  # [R, n, 2]
+    rad = d_single_m * jnp.sqrt(u[..., 0])
+    ang = 2.0 * jnp.pi * u[..., 1]
+    px = cav[0] - ego[0] + rad * jnp.cos(ang)
+    py = cav[1] - ego[1] + rad * jnp.sin(ang)
+    r2 = px**2 + py**2
+    hit = (r2 <= d_max_m**2) & (r2 > d_single_m**2)
+    frac = jnp.mean(hit.astype(dtype), axis=1)  # [R]
+    disk_m2 = jnp.pi * d_single_m**2
+    est = disk_m2 * jnp.mean(frac)
+    se = disk_m2 * jnp.std(frac, ddof=1) / jnp.sqrt(n_replicates)
+    return est, se
+
+
 @functools.partial(jax.jit, static_argnums=(3, 4, 5, 6))
 def _scores(key, ego_xy, cav_xy, d_single_m, d_max_m, n_per, n_replicates):
     dtype = cav_xy.dtype
     base = _lattice(n_per, dtype)
-    disk_m2 = jnp.pi * d_single_m**2
     n_geom, n_cav = cav_xy.shape[:2]
     shifts = jax.random.uniform(key, (n_geom, n_cav, n_replicates, 2), dtype)
-
-    def one(ego, cav, shift):
-        # Replicate r: lattice shifted by shift[r] (mod 1), mapped to the CAV's disk by
-        # the area-preserving polar map (r = R sqrt(u), theta = 2 pi w).
-        u = jnp.mod(base[None, :, :] + shift[:, None, :], 1.0)  # [R, n, 2]
-        rad = d_single_m * jnp.sqrt(u[..., 0])
-        ang = 2.0 * jnp.pi * u[..., 1]
-        px = cav[0] - ego[0] + rad * jnp.cos(ang)
-        py = cav[1] - ego[1] + rad * jnp.sin(ang)
-        r2 = px**2 + py**2
-        hit = (r2 <= d_max_m**2) & (r2 > d_single_m**2)
-        frac = jnp.mean(hit.astype(dtype), axis=1)  # [R]
-        est = disk_m2 * jnp.mean(frac)
-        se = disk_m2 * jnp.std(frac, ddof=1) / jnp.sqrt(n_replicates)
-        return est, se
-
+    one = functools.partial(_score_one, base=base, d_single_m=d_single_m, d_max_m=d_max_m)
     per_geom = jax.vmap(one, in_axes=(None, 0, 0))
     return jax.vmap(per_geom)(ego_xy, cav_xy, shifts)
 

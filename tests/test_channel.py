@@ -1,0 +1,269 @@
+"""Channel: TR 37.885 terms against closed forms, SciPy distributions and shapely."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import stats
+
+from scjax import channel, geometry, units
+from scjax.errors import InputError
+
+NF_DB = 9.0
+
+
+def _ref_path_loss_db(d_m, fc_ghz=5.9):
+    # TR 37.885 Table 6.2.1-1, highway LOS, written out independently with math.log10.
+    return 32.4 + 20 * math.log10(d_m) + 20 * math.log10(fc_ghz)
+
+
+@pytest.mark.parametrize("d_m, expected_db", [(10.0, 67.8), (100.0, 87.8)])
+def test_path_loss_design_values(d_m, expected_db):
+    assert float(channel.path_loss_db(d_m)) == pytest.approx(expected_db, abs=0.05)
+    assert float(channel.path_loss_db(d_m)) == pytest.approx(_ref_path_loss_db(d_m), abs=1e-4)
+
+
+@pytest.mark.parametrize("d_m, snr_db, cap_mbps", [(70.0, 11.1, 252.0), (10.0, 28.0, 620.0)])
+def test_eq1_worked_check(d_m, snr_db, cap_mbps, x64):
+    # DESIGN.md worked check: no gains, no fading, NF 9 dB, W/N = 200/3 MHz, 8 mW.
+    gain = 10 ** (-_ref_path_loss_db(d_m) / 10)
+    w_n = 200e6 / 3
+    noise_mw = 10 ** ((-174 + NF_DB) / 10) * w_n
+    snr = gain * 8.0 / noise_mw
+    assert 10 * math.log10(snr) == pytest.approx(snr_db, abs=0.1)
+    ref = w_n * math.log2(1 + snr)
+    cap = channel.subchannel_capacity_bps(
+        gain_linear=gain, tx_power_mw=8.0, bandwidth_hz=200e6, n_subchannels=3
+    )
+    assert float(cap) == pytest.approx(ref, rel=1e-12)
+    assert float(cap) / 1e6 == pytest.approx(cap_mbps, abs=2.0)
+
+
+def test_capacity_share_generalises_eq1(x64):
+    g = jnp.array([1e-8, 3e-9, 2e-7])
+    eq1 = channel.subchannel_capacity_bps(
+        gain_linear=g, tx_power_mw=8.0, bandwidth_hz=150e6, n_subchannels=3
+    )
+    share = channel.capacity_bps(gain_linear=g, tx_power_mw=8.0, bandwidth_hz=50e6)
+    np.testing.assert_allclose(eq1, share, rtol=1e-14)
+
+
+def test_capacity_wideband_limit(x64):
+    # b log2(1 + s/b) -> s / ln 2 as b -> infinity (closed form).
+    g, p = 1e-9, 8.0
+    s = float(channel.spectral_snr_hz(gain_linear=g, tx_power_mw=p))
+    cap = float(channel.capacity_bps(gain_linear=g, tx_power_mw=p, bandwidth_hz=1e6 * s))
+    assert cap == pytest.approx(s / math.log(2), rel=1e-6)
+
+
+def test_zero_share_carries_nothing():
+    cap = channel.capacity_bps(
+        gain_linear=jnp.array([1e-8, 1e-8]), tx_power_mw=8.0, bandwidth_hz=jnp.array([0.0, 1e6])
+    )
+    assert float(cap[0]) == 0.0 and float(cap[1]) > 0
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    p1=st.floats(0.1, 100.0),
+    p2=st.floats(0.1, 100.0),
+    b1=st.floats(1e5, 1e9),
+    b2=st.floats(1e5, 1e9),
+    gain_db=st.floats(-120.0, -40.0),
+)
+def test_capacity_monotone_in_power_and_bandwidth(p1, p2, b1, b2, gain_db):
+    with jax.enable_x64(True):
+        g = 10 ** (gain_db / 10)
+        lo_p, hi_p = sorted((p1, p2))
+        lo_b, hi_b = sorted((b1, b2))
+        c = lambda p, b: float(channel.capacity_bps(gain_linear=g, tx_power_mw=p, bandwidth_hz=b))  # noqa: E731
+        assert c(hi_p, lo_b) >= c(lo_p, lo_b)
+        assert c(lo_p, hi_b) >= c(lo_p, lo_b)
+
+
+def test_capacity_jit_equals_eager_and_vmap_equals_loop():
+    g = jnp.logspace(-11, -6, 12).reshape(3, 4)
+    b = jnp.linspace(1e6, 1e8, 12).reshape(3, 4)
+    eager = channel._capacity(g * 8.0 / units.noise_psd_mw_hz(), b)
+    jitted = jax.jit(channel._capacity)(g * 8.0 / units.noise_psd_mw_hz(), b)
+    np.testing.assert_allclose(eager, jitted, rtol=1e-6)
+    vm = jax.vmap(
+        lambda gi, bi: channel.capacity_bps(gain_linear=gi, tx_power_mw=8.0, bandwidth_hz=bi)
+    )(g, b)
+    loop = jnp.stack(
+        [
+            channel.capacity_bps(gain_linear=g[i], tx_power_mw=8.0, bandwidth_hz=b[i])
+            for i in range(3)
+        ]
+    )
+    np.testing.assert_allclose(vm, loop, rtol=1e-6)
+
+
+def test_los_probability_closed_form():
+    d = np.array([0.0, 50.0, 100.0, 300.0, 475.0])
+    ref = np.minimum(1.0, 2.1013e-6 * d**2 - 0.002 * d + 1.0193)
+    np.testing.assert_allclose(channel.los_probability(d), ref, rtol=1e-6)
+    assert float(channel.los_probability(0.0)) == 1.0
+
+
+def test_nlosv_loss_parameters():
+    assert float(channel.nlosv_loss_mean_db(100.0)) == pytest.approx(5.0)
+    assert float(channel.nlosv_loss_mean_db(1000.0)) == pytest.approx(5.0 + 15 * 3 - 41)
+    assert float(channel.nlosv_loss_mean_db(100.0, blocker_above_antennas=True)) == pytest.approx(
+        9.0
+    )
+    draws = channel.nlosv_loss_db(jax.random.key(0), jnp.full((200_000,), 100.0))
+    # E[max(0, X)], X ~ N(mu, sigma^2): mu Phi(mu/sigma) + sigma phi(mu/sigma).
+    mu, sigma = 5.0, 4.0
+    ref = mu * stats.norm.cdf(mu / sigma) + sigma * stats.norm.pdf(mu / sigma)
+    assert float(draws.mean()) == pytest.approx(ref, abs=0.03)
+
+
+def test_shadowing_std():
+    x = channel.shadowing_db(jax.random.key(1), (200_000,), sigma_db=3.0)
+    assert float(x.std()) == pytest.approx(3.0, rel=0.01)
+    assert abs(float(x.mean())) < 0.03
+
+
+def test_rayleigh_fading_is_exponential():
+    x = np.asarray(channel.fading_power(jax.random.key(2), (20_000,)))
+    assert stats.kstest(x, stats.expon().cdf).pvalue > 1e-3
+    assert x.mean() == pytest.approx(1.0, rel=0.03)
+
+
+def test_rician_fading_matches_scipy_rice():
+    k = 10 ** (9.0 / 10)
+    x = np.asarray(channel.fading_power(jax.random.key(3), (20_000,), k_factor_db=9.0))
+    amp = np.sqrt(x)
+    scale = math.sqrt(1 / (2 * (k + 1)))
+    ref = stats.rice(b=math.sqrt(k / (k + 1)) / scale, scale=scale)
+    assert stats.kstest(amp, ref.cdf).pvalue > 1e-3
+    assert x.mean() == pytest.approx(1.0, rel=0.02)
+
+
+def _box(cx, cy, heading, length, width):
+    c, s = math.cos(heading), math.sin(heading)
+    pts = [(dx * length / 2, dy * width / 2) for dx, dy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+    return shapely.Polygon([(cx + c * x - s * y, cy + s * x + c * y) for x, y in pts])
+
+
+def test_segment_box_intersection_matches_shapely():
+    rng = np.random.default_rng(0)
+    n = 2000
+    p0 = rng.uniform(-10, 10, (n, 2))
+    p1 = rng.uniform(-10, 10, (n, 2))
+    centre = rng.uniform(-5, 5, (n, 2))
+    head = rng.uniform(-math.pi, math.pi, n)
+    got = np.asarray(
+        jax.vmap(channel.segment_hits_box, in_axes=(0, 0, 0, 0, None, None))(
+            p0, p1, centre, head, 4.5, 1.9
+        )
+    )
+    ref = np.empty(n, bool)
+    margin = np.empty(n)
+    for i in range(n):
+        box = _box(*centre[i], head[i], 4.5, 1.9)
+        seg = shapely.LineString([p0[i], p1[i]])
+        ref[i] = seg.intersects(box)
+        margin[i] = box.exterior.distance(seg) if ref[i] else seg.distance(box)
+    clear = margin > 1e-4  # grazing contacts are ill-posed in float32
+    assert ref.mean() > 0.2 and (~ref).mean() > 0.2
+    np.testing.assert_array_equal(got[clear | ~ref], ref[clear | ~ref])
+
+
+def test_line_of_sight_blocked_matches_shapely():
+    geo = geometry.sample_highway(jax.random.key(4), 20, n_cavs=5)
+    got = np.asarray(channel.line_of_sight_blocked(geo))
+    xy = np.asarray(geo.vehicle_xy_m)
+    hd = np.asarray(geo.vehicle_heading_rad)
+    idx = np.asarray(geo.cav_index)
+    for g in range(20):
+        for k in range(idx.shape[1]):
+            seg = shapely.LineString([xy[g, 0], xy[g, idx[g, k]]])
+            hit = any(
+                seg.intersects(_box(*xy[g, v], hd[g, v], 4.5, 1.9))
+                for v in range(1, xy.shape[1])
+                if v != idx[g, k]
+            )
+            assert got[g, k] == hit, (g, k)
+    assert 0 < got.mean() < 1
+
+
+def test_link_gain_deterministic_part_is_path_loss(x64):
+    cfg = channel.ChannelConfig(
+        shadowing_sigma_db=0.0, fading="none", blockage="los", antenna_gain_dbi=3.0
+    )
+    d = jnp.array([[10.0, 50.0, 100.0]])
+    gain = channel.link_gain_from_distance(jax.random.key(0), d, config=cfg)
+    ref = np.array([[10 ** ((6.0 - _ref_path_loss_db(x)) / 10) for x in (10.0, 50.0, 100.0)]])
+    np.testing.assert_allclose(gain, ref, rtol=1e-10)
+
+
+def test_link_gain_statistics():
+    # Mean of the dB gain under shadowing + no fading equals -PL + 2 G_ant (shadowing zero-mean).
+    cfg = channel.ChannelConfig(fading="none", blockage="los", antenna_gain_dbi=0.0)
+    d = jnp.full((100_000,), 50.0)
+    gain_db = 10 * jnp.log10(channel.link_gain_from_distance(jax.random.key(5), d, config=cfg))
+    assert float(gain_db.mean()) == pytest.approx(-_ref_path_loss_db(50.0), abs=0.05)
+    assert float(gain_db.std()) == pytest.approx(3.0, rel=0.02)
+
+
+def test_link_gain_on_geometry_shape_and_blockage_effect():
+    geo = geometry.sample_highway(jax.random.key(6), 2000, n_cavs=4)
+    cfg = channel.ChannelConfig(fading="none", shadowing_sigma_db=0.0)
+    gain = channel.link_gain_linear(jax.random.key(7), geo, config=cfg)
+    assert gain.shape == (2000, 3)
+    blocked = np.asarray(channel.line_of_sight_blocked(geo))
+    pl = np.asarray(channel.path_loss_db(geo.cav_distance_m))
+    extra = -10 * np.log10(np.asarray(gain)) - pl + 2 * units.ANTENNA_GAIN_DBI
+    assert np.all(np.abs(extra[~blocked]) < 1e-3)
+    assert extra[blocked].mean() == pytest.approx(5.0, abs=0.5)  # NLOSv mean 5 dB (truncated at 0)
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        (dict(gain_linear=-1.0, tx_power_mw=8.0, bandwidth_hz=1e6, n_subchannels=3), "gain_linear"),
+        (
+            dict(gain_linear=1e-9, tx_power_mw=float("nan"), bandwidth_hz=1e6, n_subchannels=3),
+            "tx_power_mw",
+        ),
+        (
+            dict(gain_linear=1e-9, tx_power_mw=-2.0, bandwidth_hz=1e6, n_subchannels=3),
+            "tx_power_mw",
+        ),
+        (
+            dict(gain_linear=1e-9, tx_power_mw=8.0, bandwidth_hz=0.0, n_subchannels=3),
+            "bandwidth_hz",
+        ),
+        (
+            dict(gain_linear=1e-9, tx_power_mw=8.0, bandwidth_hz=float("nan"), n_subchannels=3),
+            "bandwidth_hz",
+        ),
+        (
+            dict(gain_linear=1e-9, tx_power_mw=8.0, bandwidth_hz=1e6, n_subchannels=0),
+            "n_subchannels",
+        ),
+    ],
+)
+def test_bad_input_names_argument(kwargs, name):
+    with pytest.raises(InputError, match=name):
+        channel.subchannel_capacity_bps(**kwargs)
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), 0.0])
+def test_path_loss_bad_distance(bad):
+    with pytest.raises(ValueError, match="distance_m"):
+        channel.path_loss_db(jnp.array([10.0, bad]))
+
+
+def test_channel_config_validation():
+    with pytest.raises(InputError, match="fading"):
+        channel.ChannelConfig(fading="nakagami")
+    with pytest.raises(InputError, match="shadowing_sigma_db"):
+        channel.ChannelConfig(shadowing_sigma_db=-1.0)

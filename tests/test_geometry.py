@@ -1,0 +1,126 @@
+"""Highway sampler: layout invariants, reproducibility, collaborator choice, uniformity."""
+
+import jax
+import numpy as np
+import pytest
+from scipy import stats
+
+from scjax import geometry, units
+from scjax.errors import InputError
+
+CFG = geometry.HighwayConfig()
+
+
+@pytest.fixture(scope="module")
+def geo():
+    return geometry.sample_highway(jax.random.key(0), 2000, n_cavs=5)
+
+
+def test_shapes_and_ego(geo):
+    assert geo.vehicle_xy_m.shape == (2000, CFG.n_vehicles, 2)
+    assert geo.cav_index.shape == (2000, 4)
+    assert geo.cav_index.dtype == np.int32
+    np.testing.assert_array_equal(np.asarray(geo.ego_xy_m[:, 0]), 0.0)
+    assert np.all(np.asarray(geo.cav_index) > 0)
+
+
+def test_lanes_headings_speeds(geo):
+    y = np.asarray(geo.vehicle_xy_m[..., 1])
+    lanes = np.asarray(geometry.lane_centres_m(CFG))
+    assert np.allclose(np.min(np.abs(y[..., None] - lanes), axis=-1), 0.0, atol=1e-5)
+    np.testing.assert_allclose(lanes, [-8.75, -5.25, -1.75, 1.75, 5.25, 8.75])
+    head = np.asarray(geo.vehicle_heading_rad)
+    np.testing.assert_array_equal(head, np.where(y < 0, 0.0, np.pi).astype(head.dtype))
+    v = np.asarray(geo.vehicle_speed_mps)
+    assert v.min() >= 0 and v.max() <= 50 * units.KMH_TO_MPS + 1e-6
+    assert v.max() > 0.95 * 50 * units.KMH_TO_MPS
+
+
+def test_no_overlap_within_lane(geo):
+    xy = np.asarray(geo.vehicle_xy_m)
+    for g in range(0, 2000, 97):
+        for lane_y in np.unique(xy[g, :, 1]):
+            xs = np.sort(xy[g, xy[g, :, 1] == lane_y, 0])
+            assert np.all(np.diff(xs) >= CFG.vehicle_length_m + CFG.min_gap_m - 1e-3)
+
+
+def test_collaborators_distinct_sorted_in_range(geo):
+    idx = np.asarray(geo.cav_index)
+    assert all(len(set(row)) == len(row) for row in idx)
+    d = np.asarray(geo.cav_distance_m)
+    assert np.all(np.diff(d, axis=1) >= 0)
+    assert np.all(d <= CFG.com_range_m + 1e-4)
+    assert np.all(np.asarray(geo.cav_in_range))
+
+
+def test_collaborator_choice_is_uniform_over_range(geo):
+    # Uniform choice: every in-range vehicle of a scene is a collaborator with probability
+    # K / n_in_range. Chi-square of chosen counts by distance-rank tercile vs that expectation.
+    xy = np.asarray(geo.vehicle_xy_m)
+    d_all = np.linalg.norm(xy[:, 1:], axis=-1)
+    k = geo.cav_index.shape[1]
+    observed = np.zeros(3)
+    expected = np.zeros(3)
+    chosen = np.asarray(geo.cav_index) - 1
+    for g in range(xy.shape[0]):
+        in_range = np.flatnonzero(d_all[g] <= CFG.com_range_m)
+        order = in_range[np.argsort(d_all[g, in_range])]
+        tercile = np.zeros(d_all.shape[1], int)
+        tercile[order] = (3 * np.arange(order.size)) // order.size
+        observed += np.bincount(tercile[chosen[g]], minlength=3)
+        expected += np.bincount(tercile[order], minlength=3) * k / order.size
+    assert stats.chisquare(observed, expected).pvalue > 1e-3
+
+
+def test_positions_uniform_along_road():
+    # Far from the section's ends the hard-core process is uniform. The ego's own lane is
+    # excluded: its neighbours keep the minimum spacing from the ego (a real exclusion).
+    geo = geometry.sample_highway(jax.random.key(1), 3000, n_cavs=1)
+    xy = np.asarray(geo.vehicle_xy_m)
+    other_lane = xy[:, 1:, 1] != xy[:, :1, 1]
+    x = np.abs(xy[:, 1:, 0])[other_lane]
+    x = x[x < 120.0]
+    assert stats.kstest(x, stats.uniform(0, 120).cdf).pvalue > 1e-3
+
+
+def test_reproducible_and_key_dependent():
+    a = geometry.sample_highway(jax.random.key(3), 50, n_cavs=3)
+    b = geometry.sample_highway(jax.random.key(3), 50, n_cavs=3)
+    c = geometry.sample_highway(jax.random.key(4), 50, n_cavs=3)
+    np.testing.assert_array_equal(a.vehicle_xy_m, b.vehicle_xy_m)
+    np.testing.assert_array_equal(a.cav_index, b.cav_index)
+    assert not np.array_equal(np.asarray(a.vehicle_xy_m), np.asarray(c.vehicle_xy_m))
+
+
+def test_many_geometries_one_call():
+    geo = geometry.sample_highway(jax.random.key(5), 10_000, n_cavs=4)
+    assert geo.cav_distance_m.shape == (10_000, 3)
+
+
+def test_ego_alone_and_prefix(geo):
+    alone = geometry.sample_highway(jax.random.key(6), 10, n_cavs=1)
+    assert alone.cav_index.shape == (10, 0)
+    two = geo.prefix(2)
+    np.testing.assert_array_equal(two.cav_distance_m, geo.cav_distance_m[:, :2])
+
+
+def test_geometry_is_a_pytree(geo):
+    leaves = jax.tree_util.tree_leaves(geo)
+    assert len(leaves) == 5
+    doubled = jax.tree_util.tree_map(lambda x: x, geo)
+    assert doubled.vehicle_length_m == geo.vehicle_length_m
+
+
+@pytest.mark.parametrize("n_cavs", [0, 6, 2.5])
+def test_bad_n_cavs(n_cavs):
+    with pytest.raises(InputError, match="n_cavs"):
+        geometry.sample_highway(jax.random.key(0), 10, n_cavs=n_cavs)
+
+
+def test_bad_n_geometries_and_config():
+    with pytest.raises(InputError, match="n_geometries"):
+        geometry.sample_highway(jax.random.key(0), 0)
+    with pytest.raises(InputError, match="vehicles_per_lane"):
+        geometry.HighwayConfig(vehicles_per_lane=100, road_length_m=100.0)
+    with pytest.raises(InputError, match="lane_width_m"):
+        geometry.HighwayConfig(lane_width_m=-3.5)
