@@ -75,11 +75,12 @@ def test_rule_monotone_in_threshold_and_distance_factor(t1, t2, f1, f2, seed):
     dist = rng.uniform(0, 105, (4, 3))
     lo_t, hi_t = sorted((t1, t2))
     lo_f, hi_f = sorted((f1, f2))
-    keep = lambda t, f: np.asarray(
-        judger.judge(
-            score_norm=score, distance_m=dist, n_cavs=3, threshold_3cav=t, distance_factor=f
-        )
-    )  # noqa: E731
+    def keep(t, f):
+        return np.asarray(
+            judger.judge(
+                score_norm=score, distance_m=dist, n_cavs=3, threshold_3cav=t, distance_factor=f
+            )
+        )  # noqa: E731
     assert np.all(keep(hi_t, lo_f) <= keep(lo_t, lo_f))  # stricter threshold keeps no more
     assert np.all(keep(lo_t, hi_f) >= keep(lo_t, lo_f))  # larger distance factor drops no more
 
