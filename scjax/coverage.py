@@ -149,21 +149,30 @@ def coverage_scores(
 def _score_one(ego, cav, shift, base, d_single_m, d_max_m):
     """RQMC estimate for one collaborator: ``ego, cav`` ``[2]``, ``shift`` ``[R, 2]``,
     ``base`` ``[n, 2]`` lattice. Replicate r is the lattice shifted by ``shift[r]``
-    (mod 1) and mapped to the CAV's disk by the area-preserving polar map."""
+    (mod 1) and mapped to the CAV's disk by the area-preserving polar map
+    ``(u, w) -> (d sqrt(u), 2 pi w)``. The angular shift is a rotation, applied with the
+    angle-sum identity so the lattice's cos/sin are computed once for every pair."""
     dtype = base.dtype
     n_replicates = shift.shape[0]
-    u = jnp.mod(base[None, :, :] + shift[:, None, :], 1.0)  # [R, n, 2]
-    rad = d_single_m * jnp.sqrt(u[..., 0])
-    ang = 2.0 * jnp.pi * u[..., 1]
-    px = cav[0] - ego[0] + rad * jnp.cos(ang)
-    py = cav[1] - ego[1] + rad * jnp.sin(ang)
-    r2 = px**2 + py**2
+    rad = d_single_m * jnp.sqrt(jnp.mod(base[None, :, 0] + shift[:, 0:1], 1.0))  # [R, n]
+    cos_b, sin_b = jnp.cos(2 * jnp.pi * base[:, 1]), jnp.sin(2 * jnp.pi * base[:, 1])  # [n]
+    cos_s, sin_s = (
+        jnp.cos(2 * jnp.pi * shift[:, 1:2]),
+        jnp.sin(2 * jnp.pi * shift[:, 1:2]),
+    )  # [R, 1]
+    dx, dy = cav[0] - ego[0], cav[1] - ego[1]
+    # |rel + rad * dir|^2 with dir = rotation of the lattice direction by the shift angle.
+    proj = dx * (cos_b * cos_s - sin_b * sin_s) + dy * (sin_b * cos_s + cos_b * sin_s)
+    r2 = dx * dx + dy * dy + rad * rad + 2.0 * rad * proj
     hit = (r2 <= d_max_m**2) & (r2 > d_single_m**2)
     frac = jnp.mean(hit.astype(dtype), axis=1)  # [R]
     disk_m2 = jnp.pi * d_single_m**2
     est = disk_m2 * jnp.mean(frac)
     se = disk_m2 * jnp.std(frac, ddof=1) / jnp.sqrt(n_replicates)
     return est, se
+
+
+_PAIRS_PER_BLOCK = 1024  # pairs per lax.map step: keeps the working set in cache, memory flat
 
 
 @functools.partial(jax.jit, static_argnums=(3, 4, 5, 6))
@@ -173,8 +182,14 @@ def _scores(key, ego_xy, cav_xy, d_single_m, d_max_m, n_per, n_replicates):
     n_geom, n_cav = cav_xy.shape[:2]
     shifts = jax.random.uniform(key, (n_geom, n_cav, n_replicates, 2), dtype)
     one = functools.partial(_score_one, base=base, d_single_m=d_single_m, d_max_m=d_max_m)
-    per_geom = jax.vmap(one, in_axes=(None, 0, 0))
-    return jax.vmap(per_geom)(ego_xy, cav_xy, shifts)
+    # Flatten (geometry, collaborator) pairs and stream them in blocks (vmapped inside).
+    pairs = (
+        jnp.repeat(ego_xy, n_cav, axis=0),
+        cav_xy.reshape(-1, 2),
+        shifts.reshape(-1, n_replicates, 2),
+    )
+    est, se = jax.lax.map(lambda a: one(*a), pairs, batch_size=_PAIRS_PER_BLOCK)
+    return est.reshape(n_geom, n_cav), se.reshape(n_geom, n_cav)
 
 
 def coverage_scores_iid(
