@@ -49,12 +49,12 @@ _IRRELEVANT = {
     "schemes": {"alpha_target", "min_bandwidth_quantile"},
     "table1": {"alpha_target", "min_bandwidth_quantile", "n_cavs", "threshold_3cav",
                "threshold_4cav", "distance_factor"},
-    "min_bandwidth": {"bandwidth", "bootstrap", "ci", "ap_table"},
+    "min_bandwidth": {"bandwidth", "bootstrap", "ci", "ap_table", "clamp_latency"},
     "score_distance": {"power", "bandwidth", "subchannels", "frame", "frame_interval",
                        "noise_psd", "noise_figure", "fading", "blockage", "shadowing",
                        "antenna_gain", "joint_power", "solver", "alpha_target",
                        "min_bandwidth_quantile", "bootstrap", "ci", "ap_table", "coverage",
-                       "chunk"},
+                       "chunk", "clamp_latency"},
 }
 #: Product options that are not keys, with their defaults.
 _OPTIONS = {
@@ -336,7 +336,7 @@ def resolve(sweep: str | None, overrides: list[str] | tuple[str, ...], out: str 
     check_out_dir(out_path)
     return Plan(
         name=name,
-        source=str(path),
+        source=_display_path(path),
         source_sha256=hashlib.sha256(path.read_bytes()).hexdigest(),
         description=spec["description"],
         overrides=tuple(overrides),
@@ -344,6 +344,14 @@ def resolve(sweep: str | None, overrides: list[str] | tuple[str, ...], out: str 
         studies=tuple(studies),
         out=out_path,
     )
+
+
+def _display_path(path: Path) -> str:
+    """``sweeps/NAME.toml`` for a shipped sweep (machine-independent), else the path given."""
+    try:
+        return str(path.resolve().relative_to(sweeps_dir().resolve().parent))
+    except ValueError:
+        return str(path)
 
 
 def default_out(name: str, overrides) -> Path:

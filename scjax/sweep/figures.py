@@ -71,9 +71,9 @@ def score_distance_figure(curve: pd.DataFrame, scatter: pd.DataFrame | None, *, 
                           normalisation: str, peak_distance_m: float) -> Figure:
     """Fig. 2-style normalised score vs collaborator distance.
 
-    ``curve``: columns ``distance_m``, ``score_norm_exact``, ``score_norm_mc``,
-    ``score_norm_mc_stderr`` (NaN where not estimated). ``scatter``: sampled collaborators,
-    columns ``distance_m``, ``score_norm``, ``n_cavs``, ``kept``. The judger drops a
+    ``curve``: the closed form, columns ``distance_m``, ``score_norm``. ``scatter``: sampled
+    collaborators with the pipeline's own (Monte Carlo) scores, columns ``distance_m``,
+    ``score_norm``, ``n_cavs``, ``kept``. The judger drops a
     collaborator in the shaded region (score below the scene's threshold and farther than
     ``distance_factor * d_max``).
     """
@@ -88,16 +88,13 @@ def score_distance_figure(curve: pd.DataFrame, scatter: pd.DataFrame | None, *, 
                   label=f"threshold, {n}-CAV scenes ({format_value(thr)})")
     if scatter is not None and len(scatter):
         kept = scatter.kept.to_numpy(bool)
-        ax.scatter(scatter.distance_m[kept], scatter.score_norm[kept], s=4, alpha=0.25,
-                   color="tab:green", label="sampled collaborators, kept", lw=0)
-        ax.scatter(scatter.distance_m[~kept], scatter.score_norm[~kept], s=4, alpha=0.4,
-                   color="tab:red", label="sampled collaborators, dropped", lw=0)
-    ax.plot(curve.distance_m, curve.score_norm_exact, color="k", lw=1.5, label="exact (closed form)")
-    mc = curve.dropna(subset=["score_norm_mc"])
-    if len(mc):
-        ax.errorbar(mc.distance_m, mc.score_norm_mc, yerr=2 * mc.score_norm_mc_stderr, fmt="o",
-                    ms=3, color="tab:blue", label="Monte Carlo (2 s.e.)")
-    ymax = max(1.0, float(np.nanmax(curve.score_norm_exact)) * 1.05)
+        ax.scatter(scatter.distance_m[kept], scatter.score_norm[kept], s=4, alpha=0.3,
+                   color="tab:green", label=f"sampled collaborators, kept ({kept.sum()})", lw=0)
+        ax.scatter(scatter.distance_m[~kept], scatter.score_norm[~kept], s=6, alpha=0.6,
+                   color="tab:red", label=f"sampled collaborators, dropped ({(~kept).sum()})",
+                   lw=0)
+    ax.plot(curve.distance_m, curve.score_norm, color="k", lw=1.5, label="exact (closed form)")
+    ymax = max(1.0, float(np.nanmax(curve.score_norm)) * 1.05)
     for x, text in ((peak_distance_m, "(b) peak"), (x_far, f"{format_value(distance_factor)} d_max"),
                     (d_max_m, "d_max"), (d_max_m + d_single_m, "(d) d_max + d_single")):
         ax.axvline(x, color="0.5", lw=0.8, ls="-.")
@@ -112,5 +109,5 @@ def score_distance_figure(curve: pd.DataFrame, scatter: pd.DataFrame | None, *, 
     ax.set_title(f"Coverage-union score (Eq. 5), d_single = {format_value(d_single_m)} m, "
                  f"d_max = {format_value(d_max_m)} m", fontsize=9)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, loc="upper right")
+    ax.legend(fontsize=7, loc="center right")
     return fig

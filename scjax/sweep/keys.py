@@ -229,6 +229,8 @@ KEYS: dict[str, Key] = {
             _integer(32, 1 << 20), "coverage_samples"),
         Key("ap_table", "default", "", "AP lookup table: default (shipped) or a path",
             _ap_table, "ap_table"),
+        Key("clamp_latency", True, "", "data ages beyond the AP table's largest count as that "
+            "one (false: such a setting fails)", _boolean, "clamp_latency"),
         Key("frame", units.FRAME_BITS / 1e6, "Mbit", "raw camera frame volume V of one CAV",
             _positive, "frame_mbit"),
         Key("frame_interval", units.FRAME_INTERVAL_S * 1e3, "ms",

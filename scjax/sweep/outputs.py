@@ -19,6 +19,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from scjax.sweep.keys import KEYS, format_value
+
 #: Every file name this package writes into an output directory (stale ones are removed).
 KNOWN_OUTPUTS = (
     "config.json",
@@ -168,11 +170,19 @@ def render(plan, results, stage: Path) -> dict[str, str]:
         write_text(stage / "table1.md", tables.table1_markdown(results.table1, study.varying, meta))
     if results.min_bandwidth is not None:
         study = plan.study("min_bandwidth")
-        write_csv(stage / "min_bandwidth.csv", results.min_bandwidth)
+        frame = results.min_bandwidth
+        write_csv(stage / "min_bandwidth.csv", frame)
         q = study.points[0]["min_bandwidth_quantile"]
         stat = f"{100 * q:g}th percentile over geometries" if q < 1 else "maximum over geometries"
-        fig = figures.min_bandwidth_figure(results.min_bandwidth, statistic=stat)
-        save_figure(fig, stage / "min_bandwidth")
+        extra = ""
+        if study.varying:  # the figure shows the first setting of the other varying keys
+            first = {KEYS[k].column: frame[KEYS[k].column].iloc[0] for k in study.varying}
+            for col, val in first.items():
+                frame = frame[frame[col] == val]
+            extra = ", ".join(f"{c}={format_value(v)}" for c, v in first.items())
+        if frame.power_mw.nunique() > 1:
+            fig = figures.min_bandwidth_figure(frame, statistic=stat, title_extra=extra)
+            save_figure(fig, stage / "min_bandwidth")
     if results.score_distance is not None:
         study = plan.study("score_distance")
         write_csv(stage / "score_distance.csv", results.score_distance)
@@ -180,9 +190,7 @@ def render(plan, results, stage: Path) -> dict[str, str]:
         from scjax.coverage import peak_score_m2
 
         fig = figures.score_distance_figure(
-            results.score_distance[results.score_distance.columns[-5:]].iloc[
-                : study.options["n_distances"]],
-            results.score_scatter, d_single_m=v["d_single"], d_max_m=v["d_max"],
+            results.score_distance.iloc[: study.options["n_distances"]], results.score_scatter, d_single_m=v["d_single"], d_max_m=v["d_max"],
             distance_factor=v["distance_factor"],
             thresholds={3: v["threshold_3cav"], 4: v["threshold_4cav"]},
             normalisation=v["normalisation"],

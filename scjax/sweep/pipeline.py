@@ -28,7 +28,6 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
@@ -40,6 +39,7 @@ from scjax.sweep.stats import bootstrap_mean_ci, quantile_over_geometries
 _SCENE_KEYS = ("seed", "d_single", "d_max", "normalisation", "coverage", "coverage_samples",
                "fading", "blockage", "shadowing", "antenna_gain", "vehicles_per_lane", "com_range")
 _CACHE_BYTES = 256 << 20
+_SCATTER_PER_SCENE = 1000  # sampled collaborators per scene size in the score figure
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,12 +71,6 @@ class SceneChunk:
         return SceneChunk(self.n_cavs if k == self.distance_m.shape[1] else k + 1,
                           self.distance_m[:, :k], self.in_range[:, :k], self.gain_linear[:, :k],
                           self.score_m2[:, :k], self.score_norm[:, :k])
-
-
-def chunk_sizes(n_geometries: int, chunk: int) -> tuple[int, int]:
-    """``(size, count)``: chunks of one fixed size covering ``n_geometries``."""
-    size = min(chunk, n_geometries)
-    return size, math.ceil(n_geometries / size)
 
 
 def scene_split(n_geometries: int, mix: tuple[int, ...]) -> list[tuple[int, int]]:
@@ -167,17 +161,11 @@ def allocate(values: dict, scheme: str, scene: SceneChunk, keep: np.ndarray | No
     )
 
 
-def predict(table, scene: SceneChunk, fused, alpha, latency_s) -> tuple[np.ndarray, np.ndarray]:
-    """Per-geometry ``(ap50, ap70)`` from the AP table (scenes without collaborators: ego only)."""
-    dist = scene.distance_m
-    if dist.shape[1] == 0:  # no collaborator: the ego alone, as No Fusion
-        shape = (dist.shape[0], 1)
-        fused = np.zeros(shape, bool)
-        alpha = np.zeros(shape)
-        latency_s = np.zeros(shape)
-        dist = np.ones(shape)
+def predict(table, scene: SceneChunk, fused, alpha, latency_s, *, clamp_latency: bool
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Per-geometry ``(ap50, ap70)`` from the AP table (no collaborator fused: the ego alone)."""
     ap50, ap70 = table.predict(fused=fused, alpha=alpha, latency_ms=np.asarray(latency_s) * 1e3,
-                               distance_m=dist)
+                               distance_m=scene.distance_m, clamp_latency=clamp_latency)
     return np.asarray(ap50, np.float64), np.asarray(ap70, np.float64)
 
 
@@ -242,10 +230,22 @@ class Runner:
                 for p in study.points:
                     self.table(p["ap_table"])
 
+    def chunk_size(self, values: dict) -> int:
+        """One chunk size for every scene stream of the plan (shared shapes: one compilation
+        per scene size, and the 4-CAV scenes of Table I are those of the scheme comparison)."""
+        streams = [values["chunk"]]
+        for study in self.plan.studies:
+            for p in study.points:
+                if study.kind == "table1":
+                    streams.append(p["geometries"])
+                elif study.kind in ("schemes", "min_bandwidth"):
+                    streams += [g for _, g in scene_split(p["geometries"], p["n_cavs"])]
+        return min(streams)
+
     def scenes(self, values: dict, n_cavs: int, n_geometries: int) -> Iterator[tuple[SceneChunk, int]]:
         """``(chunk, n_valid)`` for ``n_geometries`` scenes of ``n_cavs`` CAVs."""
-        size, count = chunk_sizes(n_geometries, values["chunk"])
-        for i in range(count):
+        size = self.chunk_size(values)
+        for i in range(math.ceil(n_geometries / size)):
             sig = (n_cavs, i, size) + tuple(values[k] for k in _SCENE_KEYS)
             chunk = self._cache.get(sig)
             if chunk is None:
@@ -259,10 +259,11 @@ class Runner:
         total = 0
         for study in self.plan.studies:
             for p in study.points:
+                size = self.chunk_size(p)
                 if study.kind == "table1":
-                    total += chunk_sizes(p["geometries"], p["chunk"])[1]
+                    total += math.ceil(p["geometries"] / size)
                 elif study.kind in ("schemes", "min_bandwidth"):
-                    total += sum(chunk_sizes(g, p["chunk"])[1]
+                    total += sum(math.ceil(g / size)
                                  for _, g in scene_split(p["geometries"], p["n_cavs"]))
         return total
 
@@ -296,7 +297,8 @@ class Runner:
                         res = _nothing_fused(scene)
                     else:
                         res = allocate(values, scheme, scene, keep)
-                    a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["latency_s"])
+                    a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["latency_s"],
+                                       clamp_latency=values["clamp_latency"])
                     ap50[scheme].append(a50[:n])
                     ap70[scheme].append(a70[:n])
                     stats[scheme].add(res, n)
@@ -341,7 +343,8 @@ class Runner:
                                                latency_s=np.zeros(sub.distance_m.shape)))
                     else:
                         res = _pad(scene, allocate(values, "C-AOL", sub, None))
-                    a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["latency_s"])
+                    a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["latency_s"],
+                                       clamp_latency=values["clamp_latency"])
                     sums[(m, cond)] += (a50[:n].sum(), a70[:n].sum())
             count += n
             self.tick(1)
@@ -395,8 +398,9 @@ class Runner:
         cols = ["scheme", *(KEYS[k].column for k in study.columns), "min_bandwidth_mhz"]
         return frame[cols]
 
-    def run_score_distance(self, study: Study) -> tuple[pd.DataFrame, pd.DataFrame]:
-        """Exact score curve, Monte Carlo check points and sampled collaborators (first setting)."""
+    def run_score_distance(self, study: Study) -> tuple[pd.DataFrame, pd.DataFrame | None]:
+        """Exact score curve per setting, and the sampled collaborators of the first setting
+        (their scores are the pipeline's own, Monte Carlo unless ``coverage=exact``)."""
         curves = []
         for values in study.points:
             c = score_curve(values, study.options["max_distance"], study.options["n_distances"])
@@ -405,38 +409,30 @@ class Runner:
             curves.append(c)
         first = study.points[0]
         scatter = []
-        for n_cavs, n_geom in scene_split(min(first["geometries"], 2000), first["n_cavs"]):
+        for n_cavs, n_geom in scene_split(first["geometries"], first["n_cavs"]):
             if n_cavs == 1:
                 continue
-            scene = compute_scene_chunk(first, n_cavs, 0, n_geom)
-            keep = keep_mask(first, scene) & scene.in_range
-            scatter.append(pd.DataFrame(dict(distance_m=scene.distance_m.ravel(),
-                                             score_norm=scene.score_norm.ravel(),
-                                             n_cavs=n_cavs, kept=keep.ravel())))
+            scene, n = next(self.scenes(first, n_cavs, n_geom))
+            n = min(n, _SCATTER_PER_SCENE)
+            keep = keep_mask(first, scene)[:n] & scene.in_range[:n]
+            scatter.append(pd.DataFrame(dict(
+                distance_m=scene.distance_m[:n].ravel(), score_norm=scene.score_norm[:n].ravel(),
+                n_cavs=n_cavs, kept=keep.ravel())))
         scat = pd.concat(scatter, ignore_index=True) if scatter else None
         return pd.concat(curves, ignore_index=True), scat
 
 
 def score_curve(values: dict, max_distance: float | None, n_distances: int) -> pd.DataFrame:
-    """Normalised score vs distance: closed form everywhere, Monte Carlo every 4th distance."""
+    """Closed-form Eq. 5 score vs collaborator distance, in m^2 and normalised."""
     d_single, d_max = values["d_single"], values["d_max"]
     hi = max_distance if max_distance is not None else 1.1 * (d_single + d_max)
     dist = np.linspace(0.0, hi, n_distances)
     radii = dict(d_single_m=d_single, d_max_m=d_max)
-    norm_kind = "disk" if values["normalisation"] == "peer" else values["normalisation"]
     exact = np.asarray(coverage.exact_scores_m2(dist, **radii))
-    mc_at = dist[::4]
-    cav = np.stack([mc_at, np.zeros_like(mc_at)], axis=-1)[None]
-    mc, se = coverage.coverage_scores(jax.random.PRNGKey(values["seed"]), jnp.zeros((1, 2)), cav,
-                                      n_samples=values["coverage_samples"], **radii)
-    scale = float(np.asarray(judger.normalised_score(np.asarray([1.0]), normalisation=norm_kind,
-                                                     **radii))[0])
-    mc_full = np.full(n_distances, np.nan)
-    se_full = np.full(n_distances, np.nan)
-    mc_full[::4] = np.asarray(mc)[0] * scale
-    se_full[::4] = np.asarray(se)[0] * scale
-    return pd.DataFrame(dict(distance_m=dist, score_m2_exact=exact, score_norm_exact=exact * scale,
-                             score_norm_mc=mc_full, score_norm_mc_stderr=se_full))
+    # "peer" normalises by the best collaborator of a scene, which a curve does not have.
+    norm_kind = "disk" if values["normalisation"] == "peer" else values["normalisation"]
+    norm = np.asarray(judger.normalised_score(exact, normalisation=norm_kind, **radii))
+    return pd.DataFrame(dict(distance_m=dist, score_m2=exact, score_norm=norm))
 
 
 def _nothing_fused(scene: SceneChunk) -> dict:

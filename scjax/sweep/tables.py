@@ -85,7 +85,7 @@ def caption(meta: dict, cols, metric: str) -> str:
     scenes = (f"{mix[0]}-CAV scenes" if len(mix) == 1
               else " and ".join(str(n) for n in mix) + "-CAV scenes in equal shares")
     return (
-        f"{_AP_NAMES[metric]} (BEV, IoU threshold {metric[2]}.{metric[3]}), mean over "
+        f"{_AP_NAMES[metric]} (BEV boxes, IoU threshold 0.{metric[2]}), mean over "
         f"{meta['geometries']} geometries per setting, {scenes} (CAV counts include the ego); "
         + "; ".join(fixed)
         + f". AP table: {meta['ap_table']} (sha256 {meta['ap_sha256'][:12]})."
