@@ -221,7 +221,7 @@ def test_default_sweep_writes_every_product_with_the_spec_columns(tmp_path, doub
     one = t1[t1.n_cavs == 1]
     assert one.ap50.nunique() == 1  # the ego alone: the same under both conditions
     mb = pd.read_csv(out / "min_bandwidth.csv")
-    assert list(mb.columns) == ["scheme", "power_mw", "min_bandwidth_mhz"]
+    assert list(mb.columns) == ["scheme", "power_mw", "min_bandwidth_mhz", "infeasible_fraction"]
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["sweep"] == "default" and cfg["overrides"] == TINY
     assert cfg["ap_tables"]["default"]["sha256"] == "f" * 64

@@ -44,7 +44,7 @@ def min_bandwidth_figure(frame: pd.DataFrame, *, statistic: str, title_extra: st
             continue
         sub = sub.sort_values("power_mw")
         finite = np.isfinite(sub.min_bandwidth_mhz)
-        label = scheme + ("" if finite.all() else f" ({(~finite).sum()} infinite)")
+        label = scheme + ("" if finite.all() else f" (infinite at {(~finite).sum()} powers)")
         ax.plot(sub.power_mw[finite], sub.min_bandwidth_mhz[finite], label=label,
                 **_STYLE.get(scheme, {}))
     red = reduction_percent(frame)
@@ -61,6 +61,8 @@ def min_bandwidth_figure(frame: pd.DataFrame, *, statistic: str, title_extra: st
     ax.set_title(head + (f"\n{title_extra}" if title_extra else ""), fontsize=9)
     ax.set_xlabel("transmit power per CAV (mW)")
     ax.set_ylabel(f"minimum bandwidth (MHz), {statistic}")
+    if np.isfinite(frame.min_bandwidth_mhz).any() and (frame.min_bandwidth_mhz > 0).any():
+        ax.set_yscale("log")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     return fig

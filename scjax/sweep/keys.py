@@ -11,14 +11,19 @@ with sources in :mod:`scjax.units`.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 from collections.abc import Callable
 from typing import Any
 
-from scjax import units
+from scjax import channel, coverage, geometry, judger, units
 from scjax.errors import InputError
 
-MAX_CAVS = 5  # counting the ego (scjax.geometry.MAX_CAVS)
+MAX_CAVS = geometry.MAX_CAVS  # counting the ego
+# The models' own defaults, so that a sweep without overrides runs the models as shipped.
+_HIGHWAY = geometry.HighwayConfig()
+_CHANNEL = channel.ChannelConfig()
+_MC_SAMPLES = inspect.signature(coverage.coverage_scores).parameters["n_samples"].default
 
 
 @dataclasses.dataclass(frozen=True)
@@ -212,20 +217,20 @@ KEYS: dict[str, Key] = {
             "(3+4 = half 3-CAV, half 4-CAV scenes)", _scene_mix, "n_cavs"),
         Key("subchannels", units.N_SUBCHANNELS, "", "OFDM sub-channels N (upper bound, Eq. 1)",
             _integer(1, 64), "subchannels"),
-        Key("threshold_3cav", 0.4, "", "judger score threshold in 3-CAV scenes", _unit_interval,
+        Key("threshold_3cav", judger.THRESHOLD_3CAV, "", "judger score threshold in 3-CAV scenes", _unit_interval,
             "threshold_3cav"),
-        Key("threshold_4cav", 0.3, "", "judger score threshold in 4-CAV scenes", _unit_interval,
+        Key("threshold_4cav", judger.THRESHOLD_4CAV, "", "judger score threshold in 4-CAV scenes", _unit_interval,
             "threshold_4cav"),
-        Key("distance_factor", 0.5, "", "judger drops only beyond distance_factor * d_max",
+        Key("distance_factor", judger.DISTANCE_FACTOR, "", "judger drops only beyond distance_factor * d_max",
             _unit_interval, "distance_factor"),
-        Key("d_single", 35.0, "m", "sensing radius of one CAV", _positive, "d_single_m"),
-        Key("d_max", units.COM_RANGE_M, "m", "maximum collaborative sensing coverage (MCSC) radius",
+        Key("d_single", units.D_SINGLE_M, "m", "sensing radius of one CAV", _positive, "d_single_m"),
+        Key("d_max", units.D_MAX_M, "m", "maximum collaborative sensing coverage (MCSC) radius",
             _positive, "d_max_m"),
         Key("normalisation", "disk", "", "score normalisation of the judger: disk, peak or peer",
             _choice("disk", "peak", "peer"), "normalisation"),
         Key("coverage", "mc", "", "coverage scores: mc (Monte Carlo) or exact (closed form)",
             _choice("mc", "exact"), "coverage"),
-        Key("coverage_samples", 1024, "", "Monte Carlo points per collaborator",
+        Key("coverage_samples", _MC_SAMPLES, "", "Monte Carlo points per collaborator",
             _integer(32, 1 << 20), "coverage_samples"),
         Key("ap_table", "default", "", "AP lookup table: default (shipped) or a path",
             _ap_table, "ap_table"),
@@ -239,27 +244,30 @@ KEYS: dict[str, Key] = {
             "noise_psd_dbm_hz"),
         Key("noise_figure", units.NOISE_FIGURE_DB, "dB", "receiver noise figure", _finite,
             "noise_figure_db"),
-        Key("fading", "auto", "", "fast fading: auto (Rician LOS, Rayleigh NLOSv), rayleigh, "
+        Key("fading", _CHANNEL.fading, "", "fast fading: auto (Rician LOS, Rayleigh NLOSv), rayleigh, "
             "rician or none", _choice("auto", "rayleigh", "rician", "none"), "fading"),
-        Key("blockage", "geometric", "", "NLOSv blockage: geometric, probabilistic or los",
+        Key("blockage", _CHANNEL.blockage, "", "NLOSv blockage: geometric, probabilistic or los",
             _choice("geometric", "probabilistic", "los"), "blockage"),
-        Key("shadowing", units.SHADOWING_SIGMA_DB, "dB", "log-normal shadowing std",
+        Key("shadowing", _CHANNEL.shadowing_sigma_db, "dB", "log-normal shadowing std",
             _nonnegative, "shadowing_db"),
-        Key("antenna_gain", units.ANTENNA_GAIN_DBI, "dBi", "gain of each antenna", _finite,
+        Key("antenna_gain", _CHANNEL.antenna_gain_dbi, "dBi", "gain of each antenna", _finite,
             "antenna_gain_dbi"),
-        Key("vehicles_per_lane", 12, "", "vehicles per lane on the 400 m highway section",
+        Key("vehicles_per_lane", _HIGHWAY.vehicles_per_lane, "",
+            f"vehicles per lane on the {_HIGHWAY.road_length_m:g} m highway section",
             _integer(1, 60), "vehicles_per_lane"),
-        Key("com_range", units.COM_RANGE_M, "m", "communication range: collaborators are drawn "
-            "within it", _positive, "com_range_m"),
+        Key("collaborator_range", _HIGHWAY.com_range_m, "m", "collaborators are drawn among the "
+            "vehicles within this distance of the ego (default d_max + d_single)", _positive,
+            "collaborator_range_m"),
         Key("joint_power", False, "", "allocate power jointly with bandwidth (true/false)",
             _boolean, "joint_power"),
         Key("solver", "jax", "", "allocation solver: jax (batched) or cvxpy (reference)",
             _choice("jax", "cvxpy"), "solver"),
         Key("alpha_target", 1.0, "", "compression ratio a link must reach for the minimum "
             "bandwidth (1 = full-quality data)", _open_closed_unit, "alpha_target"),
-        Key("min_bandwidth_quantile", 0.95, "", "statistic of the minimum bandwidth over "
-            "geometries: this quantile (0.95 = enough for 95% of geometries)",
-            _open_closed_unit, "min_bandwidth_quantile"),
+        Key("min_bandwidth_quantile", 0.5, "", "statistic of the minimum bandwidth over "
+            "geometries: this quantile (0.5 = enough for half of the geometries; inf where a "
+            "larger share cannot reach the target at any bandwidth)", _open_closed_unit,
+            "min_bandwidth_quantile"),
         Key("bootstrap", 1000, "", "bootstrap resamples for the confidence intervals",
             _integer(10, 100_000), "bootstrap"),
         Key("ci", 0.95, "", "confidence level of the bootstrap intervals", _open_unit, "ci"),
@@ -283,6 +291,8 @@ def check_point(values: dict[str, Any]) -> None:
             f"{most} (each transmitting CAV occupies one sub-channel), got "
             f"subchannels={values['subchannels']}"
         )
+    if values["joint_power"] and values["solver"] != "cvxpy":
+        raise InputError(f"joint_power=true: needs solver=cvxpy, got solver={values['solver']}")
     if not values["d_single"] < values["d_max"]:
         raise InputError(
             f"d_single={format_value(values['d_single'])}: must be < d_max="

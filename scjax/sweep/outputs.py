@@ -118,7 +118,9 @@ STATISTICS = {
     "bandwidth_used_mhz": "mean over geometries of the total bandwidth allocated, MHz",
     "min_bandwidth_mhz": "the `min_bandwidth_quantile` quantile over geometries (inverted-CDF "
     "order statistic) of each geometry's least total bandwidth at which every fused link "
-    "reaches alpha >= `alpha_target`",
+    "reaches alpha >= `alpha_target` (TWD: arrives within one frame interval); inf for a "
+    "geometry with a link that cannot reach it at any bandwidth",
+    "infeasible_fraction": "share of geometries whose minimum bandwidth is infinite",
 }
 
 
@@ -173,7 +175,8 @@ def render(plan, results, stage: Path) -> dict[str, str]:
         frame = results.min_bandwidth
         write_csv(stage / "min_bandwidth.csv", frame)
         q = study.points[0]["min_bandwidth_quantile"]
-        stat = f"{100 * q:g}th percentile over geometries" if q < 1 else "maximum over geometries"
+        stat = ("median over geometries" if q == 0.5 else f"{100 * q:g}th percentile over geometries"
+                if q < 1 else "maximum over geometries")
         extra = ""
         if study.varying:  # the figure shows the first setting of the other varying keys
             first = {KEYS[k].column: frame[KEYS[k].column].iloc[0] for k in study.varying}

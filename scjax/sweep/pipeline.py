@@ -37,7 +37,7 @@ from scjax.sweep.keys import KEYS, format_value
 from scjax.sweep.stats import bootstrap_mean_ci, quantile_over_geometries
 
 _SCENE_KEYS = ("seed", "d_single", "d_max", "normalisation", "coverage", "coverage_samples",
-               "fading", "blockage", "shadowing", "antenna_gain", "vehicles_per_lane", "com_range")
+               "fading", "blockage", "shadowing", "antenna_gain", "vehicles_per_lane", "collaborator_range")
 _CACHE_BYTES = 256 << 20
 _SCATTER_PER_SCENE = 1000  # sampled collaborators per scene size in the score figure
 
@@ -81,7 +81,7 @@ def scene_split(n_geometries: int, mix: tuple[int, ...]) -> list[tuple[int, int]
 
 def highway_config(values: dict) -> geometry.HighwayConfig:
     return geometry.HighwayConfig(vehicles_per_lane=values["vehicles_per_lane"],
-                                  com_range_m=values["com_range"])
+                                  com_range_m=values["collaborator_range"])
 
 
 def channel_config(values: dict) -> channel.ChannelConfig:
@@ -136,18 +136,22 @@ def _radio(values: dict) -> dict:
     )
 
 
+def _links(scene: SceneChunk) -> np.ndarray:
+    """Gains with the collaborators beyond the communication range silenced (gain 0: no
+    scheme lets them transmit, so they take no bandwidth)."""
+    return np.where(scene.in_range, scene.gain_linear, 0.0).astype(scene.gain_linear.dtype)
+
+
 def allocate(values: dict, scheme: str, scene: SceneChunk, keep: np.ndarray | None):
-    """One scheme's allocation over a chunk; collaborators out of range never fuse."""
+    """One scheme's allocation over a chunk (weights = normalised scores for C-AOL and
+    SmartCooper, the judger's mask for SmartCooper)."""
     weighted = scheme in ("C-AOL", "SmartCooper")
-    mask = None
-    if scheme == "SmartCooper":
-        mask = keep & scene.in_range
     res = allocation.allocate(
         scheme,
-        gain_linear=scene.gain_linear,
+        gain_linear=_links(scene),
         bandwidth_hz=values["bandwidth"] * 1e6,
         weights=scene.score_norm if weighted else None,
-        keep=mask,
+        keep=keep if scheme == "SmartCooper" else None,
         n_subchannels=values["subchannels"],
         joint_power=values["joint_power"],
         **_radio(values),
@@ -374,20 +378,24 @@ class Runner:
                     if n_cavs == 1 or scheme == "No Fusion":
                         need[scheme].append(np.zeros(n))
                         continue
-                    mask = (keep & scene.in_range) if scheme == "SmartCooper" else None
                     w = allocation.min_bandwidth_hz(
                         scheme,
-                        gain_linear=scene.gain_linear,
+                        gain_linear=_links(scene),
                         weights=scene.score_norm if scheme in ("C-AOL", "SmartCooper") else None,
-                        keep=mask,
+                        keep=keep if scheme == "SmartCooper" else None,
                         alpha_target=values["alpha_target"],
+                        on_infeasible="inf",
                         **_radio(values),
                     )
                     need[scheme].append(np.asarray(w, np.float64)[:n])
                 self.tick(1)
         q = values["min_bandwidth_quantile"]
-        return [dict(scheme=s, min_bandwidth_mhz=quantile_over_geometries(np.concatenate(need[s]), q)
-                     / 1e6) for s in schemes]
+        rows = []
+        for s in schemes:
+            w = np.concatenate(need[s])
+            rows.append(dict(scheme=s, min_bandwidth_mhz=quantile_over_geometries(w, q) / 1e6,
+                             infeasible_fraction=float(np.mean(~np.isfinite(w)))))
+        return rows
 
     def run_min_bandwidth(self, study: Study) -> pd.DataFrame:
         rows = []
@@ -395,7 +403,8 @@ class Runner:
             for row in self.min_bandwidth_point(values, study.options["schemes"]):
                 rows.append(_key_columns(study, values) | row)
         frame = pd.DataFrame(rows)
-        cols = ["scheme", *(KEYS[k].column for k in study.columns), "min_bandwidth_mhz"]
+        cols = ["scheme", *(KEYS[k].column for k in study.columns), "min_bandwidth_mhz",
+                "infeasible_fraction"]
         return frame[cols]
 
     def run_score_distance(self, study: Study) -> tuple[pd.DataFrame, pd.DataFrame | None]:
