@@ -122,6 +122,8 @@ def doubles(monkeypatch):
 
 
 def _run(tmp_path, *args, name="out"):
+    """Run the command line (later overrides of a key win over earlier ones)."""
+    args = list({a.split("=", 1)[0]: a for a in args}.values())
     out = tmp_path / name
     assert cli.main([*args, "--out", str(out), "--quiet"]) == 0
     return out
@@ -265,7 +267,7 @@ def test_varying_extra_keys_become_columns(tmp_path, doubles):
 
 
 def test_ego_only_scenes(tmp_path, doubles):
-    out = _run(tmp_path, "n_cavs=1", "power=4,8", *TINY)
+    out = _run(tmp_path, "n_cavs=1", "power=4,8", *TINY, "geometries=30")
     res = pd.read_csv(out / "results.csv")
     assert res.ap50.nunique() == 1 and res.fused_fraction.isna().all()
 

@@ -46,31 +46,43 @@ _SCATTER_PER_SCENE = 1000  # sampled collaborators per scene size in the score f
 class SceneChunk:
     """One chunk of scenes on the host, after the setting-independent stages.
 
-    Attributes (``[c, K]``, K = n_cavs - 1 collaborators, nearest first):
+    Every chunk has :data:`SLOTS` collaborator slots whatever its scene size, and a
+    ``present`` mask says which slots hold one of the scene's ``n_cavs - 1`` collaborators
+    (within the collaborator range): every scene size then shares one compiled shape in
+    every stage, and an absent slot is a link with no gain, which no scheme lets transmit.
+
+    Attributes (``[c, SLOTS]``, nearest first):
+        n_cavs: CAVs per scene, ego included (picks the judger's threshold).
         distance_m: collaborator-to-ego distance, m.
-        in_range: collaborator within the communication range.
+        present: the slot holds a collaborator of the scene within the collaborator range.
         gain_linear: linear power gain of the ego <- collaborator link.
-        score_m2: Eq. 5 coverage score, m^2.
-        score_norm: normalised score in [0, 1].
+        score_m2: Eq. 5 coverage score, m^2 (0 where absent).
+        score_norm: normalised score in [0, 1] (0 where absent).
     """
 
     n_cavs: int
     distance_m: np.ndarray
-    in_range: np.ndarray
+    present: np.ndarray
     gain_linear: np.ndarray
     score_m2: np.ndarray
     score_norm: np.ndarray
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for a in (self.distance_m, self.in_range, self.gain_linear,
+        return sum(a.nbytes for a in (self.distance_m, self.present, self.gain_linear,
                                       self.score_m2, self.score_norm))
 
-    def prefix(self, k: int) -> SceneChunk:
-        """The same scenes with only the ``k`` nearest collaborators."""
-        return SceneChunk(self.n_cavs if k == self.distance_m.shape[1] else k + 1,
-                          self.distance_m[:, :k], self.in_range[:, :k], self.gain_linear[:, :k],
-                          self.score_m2[:, :k], self.score_norm[:, :k])
+    def nearest(self, k: int) -> SceneChunk:
+        """The same scenes with only their ``k`` nearest collaborators present (same shape)."""
+        order = np.argsort(~self.present, axis=1, kind="stable")  # present first, by distance
+        take = lambda a: np.take_along_axis(a, order, axis=1)  # noqa: E731
+        present = take(self.present) & (np.arange(self.present.shape[1]) < k)
+        return SceneChunk(k + 1, take(self.distance_m), present, take(self.gain_linear),
+                          take(self.score_m2), take(self.score_norm))
+
+
+#: Collaborator slots of every chunk: the most any scene has (scjax.geometry.MAX_CAVS - 1).
+SLOTS = geometry.MAX_CAVS - 1
 
 
 def scene_split(n_geometries: int, mix: tuple[int, ...]) -> list[tuple[int, int]]:
@@ -96,14 +108,22 @@ def scene_key(seed: int, n_cavs: int, chunk_index: int):
 
 
 def compute_scene_chunk(values: dict, n_cavs: int, chunk_index: int, size: int) -> SceneChunk:
-    """Geometries, link gains and coverage scores of one chunk (no setting-dependent stage)."""
-    k_geo, k_chan, k_cov = jax.random.split(scene_key(values["seed"], n_cavs, chunk_index), 3)
-    geo = geometry.sample_highway(k_geo, size, n_cavs=n_cavs, config=highway_config(values))
+    """Geometries, link gains and coverage scores of one chunk (no setting-dependent stage).
+
+    Scenes are drawn with :data:`SLOTS` collaborators and ``SLOTS - (n_cavs - 1)`` of them
+    are then removed at random (those beyond the collaborator range first). The sampler
+    draws its collaborators uniformly among the vehicles in range, so the ones left are
+    distributed exactly as a direct draw of ``n_cavs - 1``; the removed vehicles stay on
+    the road (they may still block a line of sight, as any other vehicle).
+    """
+    key = scene_key(values["seed"], n_cavs, chunk_index)
+    k_geo, k_chan, k_cov, k_drop = jax.random.split(key, 4)
+    geo = geometry.sample_highway(k_geo, size, n_cavs=SLOTS + 1, config=highway_config(values))
     dist = np.asarray(geo.cav_distance_m)
     in_range = np.asarray(geo.cav_in_range)
-    if n_cavs == 1:
-        empty = np.zeros((size, 0), dist.dtype)
-        return SceneChunk(1, dist, in_range, empty, empty, empty)
+    priority = np.asarray(jax.random.uniform(k_drop, in_range.shape)) + in_range
+    rank = np.argsort(np.argsort(priority, axis=1), axis=1)  # 0 = removed first
+    present = in_range & (rank >= SLOTS - (n_cavs - 1))
     gain = np.asarray(channel.link_gain_linear(k_chan, geo, config=channel_config(values)))
     radii = dict(d_single_m=values["d_single"], d_max_m=values["d_max"])
     if values["coverage"] == "exact":
@@ -111,9 +131,9 @@ def compute_scene_chunk(values: dict, n_cavs: int, chunk_index: int, size: int) 
     else:
         score, _ = coverage.coverage_scores(k_cov, geo.ego_xy_m, geo.cav_xy_m,
                                             n_samples=values["coverage_samples"], **radii)
-    score = np.asarray(score)
+    score = np.where(present, np.asarray(score), 0.0).astype(dist.dtype)
     norm = np.asarray(judger.normalised_score(score, normalisation=values["normalisation"], **radii))
-    return SceneChunk(n_cavs, dist, in_range, gain, score, norm)
+    return SceneChunk(n_cavs, dist, present, gain, score, np.where(present, norm, 0.0))
 
 
 def keep_mask(values: dict, scene: SceneChunk) -> np.ndarray:
@@ -137,9 +157,8 @@ def _radio(values: dict) -> dict:
 
 
 def _links(scene: SceneChunk) -> np.ndarray:
-    """Gains with the collaborators beyond the communication range silenced (gain 0: no
-    scheme lets them transmit, so they take no bandwidth)."""
-    return np.where(scene.in_range, scene.gain_linear, 0.0).astype(scene.gain_linear.dtype)
+    """Gains with the absent slots silenced (gain 0: no scheme lets them transmit)."""
+    return np.where(scene.present, scene.gain_linear, 0.0).astype(scene.gain_linear.dtype)
 
 
 def allocate(values: dict, scheme: str, scene: SceneChunk, keep: np.ndarray | None):
@@ -156,7 +175,7 @@ def allocate(values: dict, scheme: str, scene: SceneChunk, keep: np.ndarray | No
         joint_power=values["joint_power"],
         **_radio(values),
     )
-    fused = np.asarray(res.fused) & scene.in_range
+    fused = np.asarray(res.fused) & scene.present
     return dict(
         fused=fused,
         alpha=np.asarray(res.alpha),
@@ -180,13 +199,13 @@ class _LinkStats:
         self.alpha = self.latency_s = self.bandwidth_hz = 0.0
         self.fused = self.links = self.geometries = 0
 
-    def add(self, res: dict, n: int) -> None:
+    def add(self, res: dict, present: np.ndarray, n: int) -> None:
         f = res["fused"][:n]
         self.alpha += float(np.sum(res["alpha"][:n], where=f))
         self.latency_s += float(np.sum(res["latency_s"][:n], where=f))
         self.bandwidth_hz += float(np.sum(res["bandwidth_hz"][:n]))
         self.fused += int(f.sum())
-        self.links += f.size
+        self.links += int(present[:n].sum())
         self.geometries += n
 
     def row(self) -> dict:
@@ -305,7 +324,7 @@ class Runner:
                                        clamp_latency=values["clamp_latency"])
                     ap50[scheme].append(a50[:n])
                     ap70[scheme].append(a70[:n])
-                    stats[scheme].add(res, n)
+                    stats[scheme].add(res, scene.present, n)
                 self.tick(1)
         a50 = np.stack([np.concatenate(ap50[s]) for s in SCHEMES], axis=1)
         a70 = np.stack([np.concatenate(ap70[s]) for s in SCHEMES], axis=1)
@@ -337,17 +356,16 @@ class Runner:
         count = 0
         for scene, n in self.scenes(values, scene_n, values["geometries"]):
             for m in cavs:
-                sub = scene.prefix(m - 1)
+                sub = scene.nearest(m - 1)
                 for cond in ("ideal", "non-ideal"):
                     if m == 1:
-                        res = _nothing_fused(scene)
+                        res = _nothing_fused(sub)
                     elif cond == "ideal":  # every one of the nearest m-1 fused, alpha 1, no delay
-                        res = _pad(scene, dict(fused=sub.in_range.copy(),
-                                               alpha=np.ones(sub.distance_m.shape),
-                                               latency_s=np.zeros(sub.distance_m.shape)))
+                        shape = sub.distance_m.shape
+                        res = dict(fused=sub.present, alpha=np.ones(shape), latency_s=np.zeros(shape))
                     else:
-                        res = _pad(scene, allocate(values, "C-AOL", sub, None))
-                    a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["latency_s"],
+                        res = allocate(values, "C-AOL", sub, None)
+                    a50, a70 = predict(table, sub, res["fused"], res["alpha"], res["latency_s"],
                                        clamp_latency=values["clamp_latency"])
                     sums[(m, cond)] += (a50[:n].sum(), a70[:n].sum())
             count += n
@@ -423,10 +441,11 @@ class Runner:
                 continue
             scene, n = next(self.scenes(first, n_cavs, n_geom))
             n = min(n, _SCATTER_PER_SCENE)
-            keep = keep_mask(first, scene)[:n] & scene.in_range[:n]
+            here = scene.present[:n]
+            keep = keep_mask(first, scene)[:n]
             scatter.append(pd.DataFrame(dict(
-                distance_m=scene.distance_m[:n].ravel(), score_norm=scene.score_norm[:n].ravel(),
-                n_cavs=n_cavs, kept=keep.ravel())))
+                distance_m=scene.distance_m[:n][here], score_norm=scene.score_norm[:n][here],
+                n_cavs=n_cavs, kept=keep[here])))
         scat = pd.concat(scatter, ignore_index=True) if scatter else None
         return pd.concat(curves, ignore_index=True), scat
 
@@ -448,17 +467,6 @@ def _nothing_fused(scene: SceneChunk) -> dict:
     shape = scene.distance_m.shape
     return dict(fused=np.zeros(shape, bool), alpha=np.zeros(shape), latency_s=np.zeros(shape),
                 bandwidth_hz=np.zeros(shape))
-
-
-def _pad(scene: SceneChunk, res: dict) -> dict:
-    """Extend a prefix result to all K collaborators (the others not fused)."""
-    k_all = scene.distance_m.shape[1]
-    out = {}
-    for name in ("fused", "alpha", "latency_s"):
-        a = np.asarray(res[name])
-        pad = np.zeros((a.shape[0], k_all - a.shape[1]), a.dtype)
-        out[name] = np.concatenate([a, pad], axis=1)
-    return out
 
 
 def _column_value(key: str, value):
