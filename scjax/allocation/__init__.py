@@ -1,0 +1,16 @@
+"""Joint capacity allocation of the five schemes (stage 5 of the data flow).
+
+``allocate(scheme, ...)`` gives, per collaborator, its bandwidth share, power, capacity,
+compression ratio (Eq. 2) and data age under No Fusion, TWD, TWF, C-AOL or SmartCooper;
+``min_bandwidth_hz(scheme, ...)`` the least total bandwidth at which a scheme delivers
+full-quality data. Two solvers reach the same optimum: batched JAX KKT solvers
+(``solver="jax"``, :mod:`~scjax.allocation.kkt`, :mod:`~scjax.allocation.twd`) and the
+cvxpy/Clarabel reference programs (``solver="cvxpy"``, :mod:`~scjax.allocation.cvx`).
+The readings of each scheme are in :mod:`~scjax.allocation.schemes`.
+"""
+
+from scjax.allocation._common import SCHEMES, SOLVERS, Allocation, jain_index
+from scjax.allocation.minbw import min_bandwidth_hz
+from scjax.allocation.schemes import allocate
+
+__all__ = ["SCHEMES", "SOLVERS", "Allocation", "allocate", "jain_index", "min_bandwidth_hz"]

@@ -1,0 +1,244 @@
+"""Shared pieces of the allocation stage: the result type, Jain's index, input checks,
+and the scalar inverses every solver is built on.
+
+Units. A collaborator ``k`` with spectral SNR ``s_k = g_k p_k / rho_n`` (Hz) given the
+bandwidth share ``b_k`` (Hz) carries ``C_k = b_k log2(1 + s_k / b_k)`` bit/s (Eq. 1 with
+the equal split ``b = W/N`` generalised to any share). The solvers work per geometry in
+units of the total bandwidth W: ``beta_k = b_k / W``, ``sigma_k = s_k / W`` and rates in
+nats per Hz of W, ``rho_k = beta_k ln(1 + sigma_k / beta_k)``. With ``x = sigma / beta``
+(the SNR) and ``u = ln(1 + x)`` two scalar functions appear:
+
+* the marginal rate ``d rho / d beta = phi(x) = ln(1 + x) - x / (1 + x) = u + expm1(-u)``
+  (increasing, 0 at x = 0), inverted by :func:`phi_inverse_u`;
+* the rate per unit SNR-bandwidth ``rho / sigma = ln(1 + x) / x = u / expm1(u)``
+  (decreasing from 1), inverted through ``L = ln(sigma / rho)`` by :func:`psi_inverse_u`.
+
+Both inverses are Newton iterations from asymptotic starting points, accurate to ~1e-13
+relative in float64 after 3-4 steps over the whole range the solvers visit (checked
+against SciPy's brentq in the tests).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from scjax import _validate as v
+from scjax.errors import InputError
+
+#: The five schemes of the paper's Table II, in its order.
+SCHEMES = ("No Fusion", "TWD", "TWF", "C-AOL", "SmartCooper")
+SOLVERS = ("jax", "cvxpy")
+
+LN2 = math.log(2.0)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Allocation:
+    """Result of one scheme over a batch of geometries (a pytree; all leaves are arrays).
+
+    Attributes (``[G, K]`` unless noted; K collaborators, the ego excluded):
+        bandwidth_hz: share ``b_k`` of the total bandwidth W given to each collaborator, Hz
+            (0 where not fused; ``sum_k b_k <= W``).
+        tx_power_mw: transmit power used, mW (the input power, or the solved power with
+            ``joint_power=True``; 0 where not fused).
+        capacity_bps: ``b_k log2(1 + g_k p_k / (rho_n b_k))``, bit/s (0 where not fused).
+        alpha: compression ratio (Eq. 2), ``min(1, C T / V)`` for the compressing schemes,
+            1 for TWD (uncompressed), 0 where not fused.
+        latency_s: data age of the delivered frame, s: ``alpha V / C`` for the compressing
+            schemes (so at most T), ``V / C`` for TWD; 0 where not fused.
+        fused: bool, the collaborator's data reach the ego's fusion.
+        objective: ``[G]`` the scheme's own objective at the returned allocation, bit/s:
+            ``sum_k w_k C_k`` (C-AOL, SmartCooper), ``sum_k C_k`` (TWD), ``min_k C_k``
+            over the fused (TWF), 0 (No Fusion).
+        jain_index: ``[G]`` Jain's index of the fused collaborators' capacities (1 when
+            none or one is fused).
+        iterations: ``[G]`` int32, price broadcasts of TWD's distributed algorithm (0 for
+            the other schemes and for the centralised cvxpy solution).
+        gap: ``[G]`` TWD's relative objective gap to the centralised optimum, >= 0
+            (0 for the other schemes).
+    """
+
+    bandwidth_hz: jax.Array
+    tx_power_mw: jax.Array
+    capacity_bps: jax.Array
+    alpha: jax.Array
+    latency_s: jax.Array
+    fused: jax.Array
+    objective: jax.Array
+    jain_index: jax.Array
+    iterations: jax.Array
+    gap: jax.Array
+
+
+def jain_index(rates, mask=None):
+    """Jain's fairness index ``(sum x)^2 / (n sum x^2)`` over the last axis, in [1/n, 1].
+
+    ``rates``: ``[..., K]`` >= 0; ``mask``: ``[..., K]`` bool, the entries that count
+    (default all). Returns ``[...]``; 1 where fewer than one entry counts or all counted
+    rates are 0 (nobody is starved relative to anybody else).
+    """
+    v.check_nonnegative("rates", rates)
+    return _jain(jnp.asarray(rates), None if mask is None else jnp.asarray(mask, bool))
+
+
+def _jain(rates, mask):
+    if mask is None:
+        mask = jnp.ones(rates.shape, bool)
+    x = jnp.where(mask, rates, 0.0)
+    n = jnp.sum(mask, axis=-1)
+    s1 = jnp.sum(x, axis=-1)
+    s2 = jnp.sum(x * x, axis=-1)
+    ok = (n > 1) & (s2 > 0)
+    return jnp.where(ok, s1 * s1 / jnp.where(ok, n * s2, 1.0), 1.0).astype(rates.dtype)
+
+
+# --- scalar inverses (elementwise, any dtype) ------------------------------------------
+
+
+def phi_u(u):
+    """``phi = u + expm1(-u) = ln(1+x) - x/(1+x)`` for ``u = ln(1+x) >= 0`` (series near 0)."""
+    ser = u * u * (0.5 - u * (1 / 6 - u * (1 / 24 - u * (1 / 120 - u * (1 / 720 - u / 5040)))))
+    return jnp.where(u < 0.02, ser, u + jnp.expm1(-u))
+
+
+def one_minus_exp_neg(u):
+    """``1 - e^{-u}`` (accurate near 0)."""
+    return -jnp.expm1(-u)
+
+
+def phi_inverse_u(m, n_iter: int = 4):
+    """``u = ln(1 + x)`` with ``phi(x) = m`` (m > 0): Newton on the convex ``phi_u(u) - m``."""
+    a = jnp.sqrt(2.0 * m)
+    u = jnp.where(m < 1.0, a * (1.0 + a / 6.0), m + 1.0 - jnp.exp(-(m + 1.0)))
+    for _ in range(n_iter):
+        u = u - (phi_u(u) - m) / one_minus_exp_neg(u)
+    return u
+
+
+def _log_expm1_over_u(u):
+    """``ln(expm1(u) / u)`` (series near 0)."""
+    ser = u * (0.5 + u * (1 / 24 - u * u * (1 / 2880 - u * u / 181440)))
+    us = jnp.maximum(u, 0.05)
+    return jnp.where(u < 0.05, ser, jnp.log(jnp.expm1(us)) - jnp.log(us))
+
+
+def _d_log_expm1_over_u(u):
+    ser = 0.5 + u * (1 / 12 - u * u / 720 * (1 - u * u / 42))
+    us = jnp.maximum(u, 0.05)
+    return jnp.where(u < 0.05, ser, 1.0 / one_minus_exp_neg(us) - 1.0 / us)
+
+
+def psi_inverse_u(log_ratio, n_iter: int = 4):
+    """``u = ln(1 + x)`` with ``ln(1+x)/x = rho/sigma``, given ``L = ln(sigma/rho) > 0``.
+
+    This is the SNR at which a link of spectral SNR sigma reaches the rate rho; its
+    bandwidth is then ``rho / u``.
+    """
+    L = log_ratio
+    u = jnp.where(L < 1.0, 2.0 * L - L * L / 3.0, L + jnp.log(jnp.maximum(L, 1.0)) + 1.0)
+    for _ in range(n_iter):
+        u = u - (_log_expm1_over_u(u) - L) / _d_log_expm1_over_u(u)
+    return u
+
+
+def rate_nats(beta, sigma):
+    """``beta ln(1 + sigma/beta)`` (0 at beta = 0), the rate per Hz of W in nats."""
+    safe = jnp.where(beta > 0, beta, 1.0)
+    return jnp.where(beta > 0, safe * jnp.log1p(sigma / safe), 0.0)
+
+
+def u_max(dtype) -> float:
+    """Largest ``u = ln(1+x)`` the solvers use: beyond it ``beta = sigma / expm1(u)`` is
+    below every tolerance, and ``expm1`` stays finite."""
+    return 60.0 if jnp.dtype(dtype) == jnp.float64 else 30.0
+
+
+# --- host-side input handling ----------------------------------------------------------
+
+
+def float_dtype(gain_linear):
+    """float64 when the caller enabled x64 and passes float64 data, else float32."""
+    dt = jnp.asarray(np.zeros((), np.asarray(gain_linear).dtype)).dtype
+    return dt if jnp.issubdtype(dt, jnp.floating) else jnp.asarray(0.0).dtype
+
+
+def check_scheme(scheme):
+    if scheme not in SCHEMES:
+        raise InputError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
+
+
+def check_solver(solver):
+    if solver not in SOLVERS:
+        raise InputError(f"solver must be one of {SOLVERS}, got {solver!r}")
+
+
+def check_gains(gain_linear) -> np.ndarray:
+    arr = v.as_float_array("gain_linear", gain_linear)
+    if arr is None:
+        raise InputError("gain_linear must be a concrete array (call allocate outside jit)")
+    if arr.ndim != 2:
+        raise InputError(f"gain_linear must be 2-d [n_geometries, n_collaborators], got shape {arr.shape}")
+    if arr.shape[0] < 1:
+        raise InputError(f"gain_linear has no geometries (shape {arr.shape})")
+    if arr.shape[1] < 1:
+        raise InputError(f"gain_linear has no collaborators (shape {arr.shape}); K >= 1 required")
+    v.check_nonnegative("gain_linear", arr)
+    return arr
+
+
+def broadcast_gk(name, value, shape, *, default=None) -> np.ndarray:
+    """A scalar or ``[G, K]`` argument as a float ``[G, K]`` NumPy array (checked >= 0)."""
+    if value is None:
+        value = default
+    arr = v.as_float_array(name, value)
+    if arr is None:
+        raise InputError(f"{name} must be a concrete array (call allocate outside jit)")
+    v.check_nonnegative(name, arr)
+    try:
+        return np.broadcast_to(arr, shape).astype(float)
+    except ValueError as exc:
+        raise InputError(f"{name} must be a scalar or of shape {shape}, got {arr.shape}") from exc
+
+
+def broadcast_g(name, value, n_geometries) -> np.ndarray:
+    """A scalar or ``[G]`` argument (checked finite and > 0) as a float ``[G]`` array."""
+    arr = v.as_float_array(name, value)
+    if arr is None:
+        raise InputError(f"{name} must be concrete (call outside jit)")
+    v.check_positive(name, arr)
+    try:
+        return np.broadcast_to(arr, (n_geometries,)).astype(float)
+    except ValueError as exc:
+        raise InputError(f"{name} must be a scalar or of shape ({n_geometries},), got {arr.shape}") from exc
+
+
+def keep_mask(keep, shape) -> np.ndarray:
+    if keep is None:
+        return np.ones(shape, bool)
+    arr = np.asarray(keep)
+    if arr.dtype != bool:
+        raise InputError(f"keep must be a bool mask of shape {shape}, got dtype {arr.dtype}")
+    try:
+        return np.broadcast_to(arr, shape).copy()
+    except ValueError as exc:
+        raise InputError(f"keep must be of shape {shape}, got {arr.shape}") from exc
+
+
+def check_subchannels(n_subchannels, n_transmitting: np.ndarray, scheme: str) -> int:
+    """Each fused collaborator occupies one sub-channel: at most N transmit at once."""
+    n = v.check_int_range("n_subchannels", n_subchannels, 1, 1 << 16)
+    worst = int(n_transmitting.max(initial=0))
+    if worst > n:
+        g = int(np.argmax(n_transmitting))
+        raise InputError(
+            f"n_subchannels={n} is fewer than the {worst} collaborators that transmit under "
+            f"{scheme!r} in geometry {g}; each transmitting collaborator occupies one "
+            "sub-channel, so pass n_subchannels >= that count"
+        )
+    return n

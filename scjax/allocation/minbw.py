@@ -1,0 +1,187 @@
+"""Minimum required bandwidth of each scheme (the paper's Fig. "minimum required bandwidth").
+
+Reading. The least total bandwidth W at which the scheme's *own* allocation gives every
+collaborator it fuses full-quality data, or a stated quality: ``alpha* >= alpha_target``,
+i.e. a capacity of at least ``R = alpha_target V / T``. TWD does not compress; its
+criterion is its data arriving within one frame interval (``V / C <= T``, so ``R = V / T``
+whatever ``alpha_target``). No Fusion sends nothing and needs 0 Hz.
+
+Every scheme's per-link capacities grow with W, so the least W is where the last link
+reaches R. With ``U = R ln 2`` and ``u_k`` the log-SNR at which link k of spectral SNR
+``s_k`` reaches R (``s_k ln(1+x)/x = U``, :func:`~scjax.allocation._common.psi_inverse_u`):
+
+* TWF (equal rates): every link exactly at R, ``W = sum_k U / u_k``.
+* TWD (``b_k = W s_k / S``, a common SNR ``x = S / W``): the weakest link binds,
+  ``W = S / min_k expm1(u_k)``.
+* C-AOL, SmartCooper (weighted sum rate, common price ``mu = w_k phi(x_k)``): W grows as
+  mu falls, so the binding link is the one with the smallest ``w_k phi(expm1(u_k))``;
+  at that price ``W = sum_j s_j / phi^{-1}(mu / w_j)``. SmartCooper sums over fewer links
+  at a price no lower than C-AOL's, so its least W never exceeds C-AOL's.
+
+A link with ``s_k <= U`` cannot reach R at any bandwidth (``C -> s / ln 2`` as
+``b -> inf``): the target is infeasible for that geometry.
+
+``solver="cvxpy"`` computes the same quantities with Clarabel: a convex program for TWF
+(least total width with every rate >= R) and TWD (least width of the proportional split),
+and for the weighted schemes a bisection on W over Clarabel's allocations (their least W
+is not itself a convex program).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from scjax import _validate as v
+from scjax import channel, units
+from scjax.allocation import cvx
+from scjax.allocation._common import (
+    broadcast_gk,
+    check_gains,
+    check_scheme,
+    check_solver,
+    float_dtype,
+    keep_mask,
+    phi_inverse_u,
+    phi_u,
+    psi_inverse_u,
+    rate_nats,
+)
+from scjax.allocation.kkt import masked_max, masked_min
+from scjax.allocation.schemes import active_links
+from scjax.errors import InfeasibleError, InputError
+
+
+def _minbw_one(sigma_r, weights, active, *, rule: str):
+    """One geometry, ``sigma_r = s / U``: least W in units of U (inf when infeasible)."""
+    dtype = sigma_r.dtype
+    feasible = jnp.all(~active | (sigma_r > 1.0))
+    ok = active & (sigma_r > 1.0)
+    sr = jnp.where(ok, sigma_r, 2.0)
+    u = psi_inverse_u(jnp.log(sr))
+    if rule == "TWF":
+        total = jnp.sum(jnp.where(ok, 1.0 / u, 0.0))
+    elif rule == "TWD":
+        x_min = masked_min(jnp.expm1(u), ok)
+        total = jnp.sum(jnp.where(ok, sr, 0.0)) / x_min
+    else:
+        wmax = masked_max(weights, ok)
+        wn = jnp.where(ok, weights / wmax, 1.0)
+        mu = masked_min(wn * phi_u(u), ok)
+        u_at = phi_inverse_u(mu / wn)
+        total = jnp.sum(jnp.where(ok, sr / jnp.expm1(u_at), 0.0))
+    total = jnp.where(jnp.any(ok), total, 0.0)
+    return jnp.where(feasible, total, jnp.inf).astype(dtype)
+
+
+@functools.partial(jax.jit, static_argnames=("rule",))
+def min_bandwidth_units(sigma_r, weights, active, *, rule: str):
+    """Batched least bandwidth ``[G]`` in units of ``U = R ln 2`` (see the module docstring)."""
+    return jax.vmap(functools.partial(_minbw_one, rule=rule))(sigma_r, weights, active)
+
+
+def _bisect_weighted_cvxpy(s_hz, weights, active, rate_u, lower_hz):
+    """Least W of the weighted rule by bisection over Clarabel allocations, ``[G]`` Hz."""
+    out = np.zeros(s_hz.shape[0])
+    for g in range(s_hz.shape[0]):
+        if not active[g].any():
+            continue
+        sl, wl, al = s_hz[g : g + 1], weights[g : g + 1], active[g : g + 1]
+
+        def meets(w_hz, sl=sl, wl=wl, al=al):
+            beta = cvx.weighted_shares(sl / w_hz, wl, al)
+            cap = w_hz * rate_nats(beta, sl / w_hz)
+            return bool(np.all(cap[al] >= rate_u * (1 - 1e-9)))
+
+        lo = hi = lower_hz[g]
+        while not meets(hi):
+            lo, hi = hi, 2.0 * hi
+            if hi > 1e6 * lower_hz[g]:
+                raise InfeasibleError(
+                    f"no bandwidth below {hi:.3g} Hz meets the target in geometry {g}",
+                    geometry_index=g, status="bisection_bracket",
+                )
+        for _ in range(60):
+            if hi / lo - 1.0 < 1e-10:
+                break
+            mid = math.sqrt(lo * hi)
+            lo, hi = (lo, mid) if meets(mid) else (mid, hi)
+        out[g] = hi
+    return out
+
+
+def min_bandwidth_hz(
+    scheme,
+    *,
+    gain_linear,
+    tx_power_mw,
+    weights=None,
+    keep=None,
+    alpha_target=1.0,
+    frame_bits=units.FRAME_BITS,
+    frame_interval_s=units.FRAME_INTERVAL_S,
+    noise_psd_dbm_hz=units.THERMAL_NOISE_DBM_HZ,
+    noise_figure_db=units.NOISE_FIGURE_DB,
+    solver="jax",
+    on_infeasible="raise",
+):
+    """Least total bandwidth W, Hz ``[G]``, at which ``scheme`` meets the quality target.
+
+    Arguments as :func:`~scjax.allocation.allocate`; ``alpha_target`` in (0, 1] (ignored
+    by TWD, which needs ``V / C <= T``). ``on_infeasible``: ``"raise"`` (default) raises
+    :class:`~scjax.errors.InfeasibleError` naming the first geometry and collaborator that
+    cannot reach the target at any bandwidth; ``"inf"`` returns ``inf`` for them instead.
+    """
+    check_scheme(scheme)
+    check_solver(solver)
+    if on_infeasible not in ("raise", "inf"):
+        raise InputError(f"on_infeasible must be 'raise' or 'inf', got {on_infeasible!r}")
+    gain = check_gains(gain_linear)
+    shape = gain.shape
+    power = broadcast_gk("tx_power_mw", tx_power_mw, shape)
+    weights = broadcast_gk("weights", weights, shape, default=1.0)
+    keep = keep_mask(keep, shape) if scheme == "SmartCooper" else np.ones(shape, bool)
+    v.check_unit_interval("alpha_target", alpha_target)
+    v.check_positive("alpha_target", alpha_target)
+    v.check_positive("frame_bits", frame_bits)
+    v.check_positive("frame_interval_s", frame_interval_s)
+    dtype = float_dtype(gain_linear)
+    s_hz = np.asarray(channel.spectral_snr_hz(
+        gain_linear=gain, tx_power_mw=power,
+        noise_psd_dbm_hz=noise_psd_dbm_hz, noise_figure_db=noise_figure_db,
+    ), float)
+    target = 1.0 if scheme == "TWD" else float(alpha_target)
+    rate_u = target * float(frame_bits) / float(frame_interval_s) * math.log(2.0)  # U, Hz nats
+    active = active_links(scheme, s_hz, weights, keep)
+    sigma_r = s_hz / rate_u
+    bad = active & (sigma_r <= 1.0)
+    if bad.any() and on_infeasible == "raise":
+        g, k = (int(i) for i in np.argwhere(bad)[0])
+        raise InfeasibleError(
+            f"{scheme}: collaborator {k} of geometry {g} reaches at most "
+            f"{s_hz[g, k] / math.log(2.0):.4g} bit/s at any bandwidth, below the target "
+            f"{rate_u / math.log(2.0):.4g} bit/s (alpha_target={target})",
+            geometry_index=g, status="infeasible_target",
+        )
+    if scheme == "No Fusion":
+        return jnp.zeros(shape[0], dtype)
+    rule = "weighted" if scheme in ("C-AOL", "SmartCooper") else scheme
+    if solver == "jax":
+        out = min_bandwidth_units(
+            jnp.asarray(sigma_r, dtype), jnp.asarray(weights, dtype), jnp.asarray(active), rule=rule
+        )
+        return out * jnp.asarray(rate_u, dtype)
+    infeasible = bad.any(1)
+    ok = active & ~infeasible[:, None]
+    if rule == "TWF":
+        out = cvx.minbw_maxmin(sigma_r, ok) * rate_u
+    elif rule == "TWD":
+        out = cvx.minbw_proportional(sigma_r, ok) * rate_u
+    else:
+        lower = cvx.minbw_maxmin(sigma_r, ok) * rate_u
+        out = _bisect_weighted_cvxpy(s_hz, weights, ok, rate_u, lower)
+    return jnp.asarray(np.where(infeasible, np.inf, out), dtype)

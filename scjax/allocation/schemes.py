@@ -1,0 +1,241 @@
+"""The allocation rules of the five schemes and the one entry point, :func:`allocate`.
+
+Readings (DESIGN.md, "Open readings"; the paper's Sec. III-A and V-B):
+
+* Sub-channels. Each collaborator that transmits occupies one OFDM sub-channel of the
+  band W, and the allocation sets the sub-channels' widths ``b_k`` (``sum_k b_k <= W``).
+  Eq. 1's equal split ``b = W / N`` is one such allocation; the schemes differ in how they
+  choose the widths. ``n_subchannels`` N therefore bounds how many collaborators transmit
+  at once: more transmitting collaborators than N is an error (not silently merged), and
+  sub-channels left idle (fewer collaborators than N) lend their width to the others.
+* No Fusion: the ego alone; nobody transmits, every output is 0 and ``fused`` is False.
+* TWF (transmission with fairness, after Magsino et al.'s Jain's-index fairness): the
+  max-min fair allocation, i.e. equal rates for all collaborators (Jain's index 1), the
+  data compressed to ``alpha* = min(1, C T / V)`` (Eq. 2).
+* TWD (transmission with distribution, after Lyu et al.): the sum rate maximised by a
+  distributed dual decomposition (:mod:`scjax.allocation.twd`); frames are sent
+  uncompressed, so ``alpha = 1`` and the data age is ``V / C``, which may exceed T.
+* C-AOL (channel-aware only): the importance-weighted sum rate ``sum_k w_k C_k``, weights
+  the caller's importance scores (the sweep passes the normalised coverage scores); every
+  collaborator is kept and compresses to ``alpha*``. A zero weight gets no bandwidth.
+* SmartCooper: the judger runs first (its scores depend only on where the vehicles are,
+  which the ego knows before any image is sent), and C-AOL's rule is solved over the kept
+  collaborators only, so the bandwidth of those dropped goes to those kept. With a judger
+  that keeps everyone it runs the same computation as C-AOL and returns identical arrays.
+
+Joint power (``joint_power=True``). The powers become variables too. Without a shared
+budget the rate is increasing in each CAV's own power and the answer would be trivially
+"every CAV at its cap", so the powers share the budget of the fixed-power allocation,
+``sum_k p_k <= sum_k P_k`` over the collaborators that transmit, with per-CAV caps
+``0 <= p_k <= power_cap_mw`` (default: no cap beyond the budget). The rate
+``b log2(1 + g p / (rho b))`` is jointly concave in ``(b, p)``. Solved with
+``solver="cvxpy"``; the batched JAX solvers cover the fixed-power rules.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from scjax import _validate as v
+from scjax import channel, units
+from scjax.allocation import cvx, kkt, twd
+from scjax.allocation._common import (
+    LN2,
+    SCHEMES,
+    Allocation,
+    _jain,
+    broadcast_g,
+    broadcast_gk,
+    check_gains,
+    check_scheme,
+    check_solver,
+    check_subchannels,
+    float_dtype,
+    keep_mask,
+    rate_nats,
+)
+from scjax.errors import InputError, SolverError
+
+_COMPRESSING = ("TWF", "C-AOL", "SmartCooper")
+
+
+def active_links(scheme, sigma, weights, keep):
+    """``[G, K]`` bool: the collaborators the scheme lets transmit."""
+    if scheme == "No Fusion":
+        return np.zeros(sigma.shape, bool)
+    active = sigma > 0
+    if scheme in ("C-AOL", "SmartCooper"):
+        active &= weights > 0
+    if scheme == "SmartCooper":
+        active &= keep
+    return active
+
+
+@functools.partial(jax.jit, static_argnames=("scheme",))
+def _assemble(beta, sigma, bandwidth_hz, power_mw, weights, active, iterations, gap,
+              frame_bits, frame_interval_s, *, scheme):
+    """Per-collaborator outputs from the shares ``beta`` (fractions of W)."""
+    w_hz = bandwidth_hz[:, None]
+    capacity = w_hz * rate_nats(beta, sigma) / LN2
+    fused = active & (beta > 0) & (capacity > 0)
+    safe_c = jnp.where(fused, capacity, 1.0)
+    if scheme == "TWD":
+        alpha = jnp.where(fused, 1.0, 0.0).astype(beta.dtype)
+        latency = jnp.where(fused, frame_bits / safe_c, 0.0)
+    else:
+        # Eq. 2 with the frame interval as the latency budget: alpha* = min(1, C T / V).
+        alpha = jnp.where(fused, jnp.clip(capacity * frame_interval_s / frame_bits, 0.0, 1.0), 0.0)
+        latency = jnp.where(fused, alpha * frame_bits / safe_c, 0.0)
+    c_fused = jnp.where(fused, capacity, 0.0)
+    if scheme == "TWF":
+        objective = jnp.where(fused.any(-1), jnp.min(jnp.where(fused, capacity, jnp.inf), -1), 0.0)
+    elif scheme == "TWD":
+        objective = jnp.sum(c_fused, -1)
+    elif scheme == "No Fusion":
+        objective = jnp.zeros(beta.shape[0], beta.dtype)
+    else:
+        objective = jnp.sum(weights * c_fused, -1)
+    return Allocation(
+        bandwidth_hz=jnp.where(fused, beta * w_hz, 0.0),
+        tx_power_mw=jnp.where(fused, power_mw, 0.0),
+        capacity_bps=c_fused,
+        alpha=alpha,
+        latency_s=latency,
+        fused=fused,
+        objective=objective.astype(beta.dtype),
+        jain_index=_jain(c_fused, fused),
+        iterations=iterations.astype(jnp.int32),
+        gap=gap.astype(beta.dtype),
+    )
+
+
+def _check_finite_result(name, arr):
+    bad = ~np.isfinite(np.asarray(arr))
+    if bad.any():
+        g = int(np.argwhere(bad)[0][0])
+        raise SolverError(f"{name} is not finite for geometry {g}", geometry_index=g, status="nonfinite")
+
+
+def allocate(
+    scheme,
+    *,
+    gain_linear,
+    tx_power_mw,
+    bandwidth_hz,
+    weights=None,
+    keep=None,
+    n_subchannels=units.N_SUBCHANNELS,
+    frame_bits=units.FRAME_BITS,
+    frame_interval_s=units.FRAME_INTERVAL_S,
+    noise_psd_dbm_hz=units.THERMAL_NOISE_DBM_HZ,
+    noise_figure_db=units.NOISE_FIGURE_DB,
+    joint_power=False,
+    power_cap_mw=None,
+    solver="jax",
+) -> Allocation:
+    """Bandwidth (and optionally power) allocation of ``scheme`` over a batch of geometries.
+
+    Args:
+        scheme: one of :data:`SCHEMES` (see the module docstring for each reading).
+        gain_linear: ``[G, K]`` linear channel power gains of the K collaborators (>= 0).
+        tx_power_mw: scalar or ``[G, K]`` transmit power, mW (>= 0).
+        bandwidth_hz: total bandwidth W > 0, Hz (scalar, or ``[G]``).
+        weights: ``[G, K]`` importance >= 0 (C-AOL, SmartCooper); None = all 1.
+        keep: ``[G, K]`` bool judger mask (SmartCooper only; None = keep all).
+        n_subchannels: N, at most this many collaborators transmit (one sub-channel each).
+        frame_bits: V, raw frame volume, bit. frame_interval_s: T, latency budget, s.
+        noise_psd_dbm_hz, noise_figure_db: receiver noise (rho_n of Eq. 1).
+        joint_power: also choose the powers (shared budget, per-CAV caps); cvxpy only.
+        power_cap_mw: per-CAV power cap with ``joint_power`` (scalar or ``[G, K]``).
+        solver: ``"jax"`` (batched KKT solvers) or ``"cvxpy"`` (Clarabel, the reference).
+
+    Returns:
+        :class:`Allocation`; float64 when x64 is enabled and the gains are float64.
+    """
+    check_scheme(scheme)
+    check_solver(solver)
+    gain = check_gains(gain_linear)
+    shape = gain.shape
+    power = broadcast_gk("tx_power_mw", tx_power_mw, shape)
+    w_hz = broadcast_g("bandwidth_hz", bandwidth_hz, shape[0])
+    weights = broadcast_gk("weights", weights, shape, default=1.0)
+    keep = keep_mask(keep, shape) if scheme == "SmartCooper" else np.ones(shape, bool)
+    v.check_positive("frame_bits", frame_bits)
+    v.check_positive("frame_interval_s", frame_interval_s)
+    v.check_finite("noise_psd_dbm_hz", noise_psd_dbm_hz)
+    v.check_finite("noise_figure_db", noise_figure_db)
+    if not isinstance(joint_power, bool):
+        raise InputError(f"joint_power must be a bool, got {joint_power!r}")
+    dtype = float_dtype(gain_linear)
+    rho = float(units.noise_psd_mw_hz(noise_psd_dbm_hz, noise_figure_db))
+
+    iterations = np.zeros(shape[0], np.int32)
+    gap = np.zeros(shape[0])
+    if joint_power:
+        if solver != "cvxpy":
+            raise InputError("joint_power=True is solved by solver='cvxpy' (got solver='jax')")
+        active = active_links(scheme, gain, weights, keep)
+        budget = np.where(active, power, 0.0).sum(1)
+        active &= budget[:, None] > 0
+        cap = (np.full(shape, np.inf) if power_cap_mw is None
+               else broadcast_gk("power_cap_mw", power_cap_mw, shape))
+        active &= cap > 0
+        check_subchannels(n_subchannels, active.sum(1), scheme)
+        sigma_budget = gain * np.maximum(budget, 1e-300)[:, None] / (rho * w_hz[:, None])
+        cap_frac = np.minimum(cap / np.maximum(budget, 1e-300)[:, None], 1.0)
+        if scheme == "No Fusion":
+            beta = q = np.zeros(shape)
+        else:
+            w_use = np.ones(shape) if scheme == "TWD" else weights
+            beta, q = cvx.joint_shares(sigma_budget, w_use, active, cap_frac, maxmin=scheme == "TWF")
+        power = q * budget[:, None]
+        sigma = gain * power / (rho * w_hz[:, None])
+    else:
+        s_hz = np.asarray(channel.spectral_snr_hz(
+            gain_linear=gain, tx_power_mw=power,
+            noise_psd_dbm_hz=noise_psd_dbm_hz, noise_figure_db=noise_figure_db,
+        ), float)
+        sigma = s_hz / w_hz[:, None]
+        active = active_links(scheme, sigma, weights, keep)
+        check_subchannels(n_subchannels, active.sum(1), scheme)
+        beta, iterations, gap = _solve_fixed_power(scheme, sigma, weights, active, solver, dtype)
+    _check_finite_result("bandwidth share", beta)
+    return _assemble(
+        jnp.asarray(beta, dtype), jnp.asarray(sigma, dtype), jnp.asarray(w_hz, dtype),
+        jnp.asarray(power, dtype), jnp.asarray(weights, dtype), jnp.asarray(active),
+        jnp.asarray(iterations), jnp.asarray(gap, dtype),
+        jnp.asarray(frame_bits, dtype), jnp.asarray(frame_interval_s, dtype), scheme=scheme,
+    )
+
+
+def _solve_fixed_power(scheme, sigma, weights, active, solver, dtype):
+    """Shares ``[G, K]``, TWD iterations ``[G]`` and gap ``[G]`` (host arrays)."""
+    G = sigma.shape[0]
+    zeros_i, zeros_f = np.zeros(G, np.int32), np.zeros(G)
+    if scheme == "No Fusion":
+        return np.zeros(sigma.shape), zeros_i, zeros_f
+    if solver == "cvxpy":
+        if scheme == "TWF":
+            return cvx.maxmin_shares(sigma, active), zeros_i, zeros_f
+        w = np.ones_like(sigma) if scheme == "TWD" else weights
+        return cvx.weighted_shares(sigma, w, active), zeros_i, zeros_f
+    sg = jnp.asarray(sigma, dtype)
+    act = jnp.asarray(active)
+    if scheme == "TWF":
+        beta = kkt.maxmin_shares(sg, act, n_steps=kkt.newton_steps(dtype))
+        return np.asarray(beta), zeros_i, zeros_f
+    if scheme == "TWD":
+        beta, it, gap = twd.dual_decomposition(
+            sg, act, twd.default_tolerance(dtype), twd.DEFAULT_MAX_ITERATIONS
+        )
+        _check_finite_result("TWD gap", gap)
+        return np.asarray(beta), np.asarray(it), np.asarray(gap)
+    beta = kkt.weighted_shares(sg, jnp.asarray(weights, dtype), act, n_steps=kkt.newton_steps(dtype))
+    return np.asarray(beta), zeros_i, zeros_f
+
+
+__all__ = ["SCHEMES", "Allocation", "allocate", "active_links"]

@@ -1,0 +1,474 @@
+"""Allocation stage: the batched JAX KKT solvers against Clarabel (cvxpy) and SciPy,
+properties of each scheme's rule, and bad input.
+
+Geometries: highway LOS path loss (3GPP TR 37.885) for d in [5, 70] m, 3 dB shadowing,
+Rayleigh fading, 8 mW, 200 MHz; 500 per batch with 1..4 collaborators each (absent ones
+have gain 0, which no scheme lets transmit).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+from scjax import channel, compression, units
+from scjax.allocation import SCHEMES, Allocation, allocate, cvx, jain_index, kkt, twd
+from scjax.allocation._common import phi_inverse_u, psi_inverse_u
+from scjax.allocation._synthetic import distance_keep, sample_links
+from scjax.errors import InputError, SolverError
+
+W_HZ = 200e6
+P_MW = 8.0
+N_GEOM = 500
+K = 4
+FIELDS = [f for f in Allocation.__dataclass_fields__]
+SOLVED = ("TWD", "TWF", "C-AOL", "SmartCooper")
+
+
+@functools.cache
+def batch(seed=11, n_geom=N_GEOM):
+    """(gain [G, K] with 1..4 live links each, distance, weights, keep)."""
+    gain, dist, w = sample_links(jax.random.PRNGKey(seed), n_geom, K)
+    rng = np.random.default_rng(seed)
+    n_live = rng.integers(1, K + 1, n_geom)
+    live = np.argsort(rng.random((n_geom, K)), axis=1) < n_live[:, None]
+    gain = np.where(live, gain, 0.0)
+    return gain, dist, w, distance_keep(dist, w)
+
+
+def run(scheme, solver, *, seed=11, x64=True, **kw):
+    gain, dist, w, keep = batch(seed)
+    args = dict(gain_linear=gain, tx_power_mw=P_MW, bandwidth_hz=W_HZ, weights=w, keep=keep,
+                n_subchannels=K, solver=solver) | kw
+    with jax.enable_x64(x64):
+        res = allocate(scheme, **args)
+    return jax.tree.map(np.asarray, res)
+
+
+@functools.cache
+def solved(scheme, solver):
+    return run(scheme, solver)
+
+
+def sigma_of(gain, power=P_MW, w_hz=W_HZ):
+    return gain * power / float(units.noise_psd_mw_hz()) / w_hz
+
+
+# --- scalar inverses -------------------------------------------------------------------
+
+
+def _phi_u_ref(u):
+    return u + np.expm1(-u) if u > 1e-3 else u * u / 2 - u**3 / 6 + u**4 / 24 - u**5 / 120
+
+
+def _log_expm1_over_u_ref(u):
+    if u > 1e-2:
+        return np.log(np.expm1(u) / u)
+    return u / 2 + u * u / 24 - u**4 / 2880 + u**6 / 181440
+
+
+@pytest.mark.parametrize("dtype, tol", [("float64", 1e-12), ("float32", 2e-5)])
+def test_scalar_inverses_match_brentq(dtype, tol):
+    """Newton inverses of phi and of ln(1+x)/x against SciPy's brentq (float64)."""
+    ms = np.logspace(-10, 1.5, 300)
+    ls = np.logspace(-8, 1.5, 300)
+    ref_phi = np.array([brentq(lambda u, m=m: _phi_u_ref(u) - m, 1e-12, m + 2, xtol=1e-300, rtol=1e-15) for m in ms])
+    ref_psi = np.array([
+        brentq(lambda u, L=L: _log_expm1_over_u_ref(u) - L,
+               1e-14, 200, xtol=1e-300, rtol=1e-15) for L in ls
+    ])
+    with jax.enable_x64(dtype == "float64"):
+        got_phi = np.asarray(phi_inverse_u(jnp.asarray(ms, dtype)), float)
+        got_psi = np.asarray(psi_inverse_u(jnp.asarray(ls, dtype)), float)
+    np.testing.assert_allclose(got_phi, ref_phi, rtol=tol)
+    np.testing.assert_allclose(got_psi, ref_psi, rtol=tol)
+
+
+# --- JAX vs Clarabel --------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("scheme", SOLVED)
+def test_jax_matches_clarabel(scheme):
+    """Objective to 1e-6 relative, shares to 1e-4 of W, on 500 geometries (x64). The JAX
+    solution is never worse than Clarabel's (both are feasible)."""
+    a, b = solved(scheme, "jax"), solved(scheme, "cvxpy")
+    assert a.objective.shape == (N_GEOM,)
+    np.testing.assert_allclose(a.objective, b.objective, rtol=1e-6)
+    assert np.all(a.objective >= b.objective * (1 - 1e-9))
+    np.testing.assert_allclose(a.bandwidth_hz / W_HZ, b.bandwidth_hz / W_HZ, rtol=0, atol=1e-4)
+    np.testing.assert_array_equal(a.fused, b.fused)
+    np.testing.assert_allclose(a.alpha, b.alpha, rtol=0, atol=1e-3)
+
+
+def _phi_ref(x):
+    """ln(1+x) - x/(1+x), by its series below 1e-2 (float64)."""
+    if x < 1e-2:
+        return sum((-1) ** n * (n - 1) / n * x**n for n in range(2, 12))
+    return np.log1p(x) - x / (1 + x)
+
+
+def _weighted_ref(sig, w):
+    """Nested brentq on the KKT conditions (float64 SciPy): shares of W."""
+    def x_of(m):
+        return np.exp(brentq(lambda lx: _phi_ref(np.exp(lx)) - m, -60, 600, xtol=1e-15, rtol=1e-15))
+
+    def excess(lmu):
+        return sum(s / x_of(np.exp(lmu) / wk) for s, wk in zip(sig, w, strict=True)) - 1
+
+    if len(sig) == 1:
+        return np.ones(1)
+    lo = np.log(max(wk * _phi_ref(s) for s, wk in zip(sig, w, strict=True))) - 1e-9
+    hi = np.log(max(wk * _phi_ref(len(sig) * s) for s, wk in zip(sig, w, strict=True))) + 1e-9
+    lmu = brentq(excess, lo, hi, xtol=1e-15, rtol=1e-15)
+    return np.array([s / x_of(np.exp(lmu) / wk) for s, wk in zip(sig, w, strict=True)])
+
+
+def _maxmin_ref(sig):
+    def beta_of(r, s):
+        return np.exp(brentq(lambda lb: np.exp(lb) * np.log1p(s / np.exp(lb)) - r, -200, 60,
+                             xtol=1e-15, rtol=1e-15))
+
+    n = len(sig)
+    lo, hi = min(np.log1p(n * sig) / n), min(np.log1p(sig))
+    r = hi if n == 1 else brentq(lambda r: sum(beta_of(r, s) for s in sig) - 1, lo, hi,
+                                 xtol=1e-300, rtol=1e-14)
+    return np.array([beta_of(r, s) for s in sig])
+
+
+def test_kkt_shares_match_scipy_reference(x64):
+    """Weighted sum-rate and max-min shares against nested brentq (per-share relative)."""
+    gain, _, w, _ = batch(seed=3, n_geom=40)
+    sig = sigma_of(gain)
+    act = sig > 0
+    bw = np.asarray(kkt.weighted_shares(jnp.asarray(sig), jnp.asarray(w), jnp.asarray(act), n_steps=7))
+    bm = np.asarray(kkt.maxmin_shares(jnp.asarray(sig), jnp.asarray(act), n_steps=7))
+    for g in range(sig.shape[0]):
+        idx = np.flatnonzero(act[g])
+        ref_w = _weighted_ref(sig[g, idx], w[g, idx] / w[g, idx].max())
+        big = ref_w > 1e-9
+        np.testing.assert_allclose(bw[g, idx][big], ref_w[big], rtol=1e-9)
+        np.testing.assert_allclose(bw[g, idx][~big], ref_w[~big], atol=1e-9)
+        np.testing.assert_allclose(bm[g, idx], _maxmin_ref(sig[g, idx]), rtol=1e-9)
+
+
+def test_kkt_conditions_hold(x64):
+    """Weighted: w_k phi(x_k) is one price; TWF: one rate; TWD: one SNR (all to 1e-9)."""
+    gain, _, w, keep = batch()
+    sig = sigma_of(gain)
+    live = sig > 0
+    a = solved("C-AOL", "jax")
+    beta = a.bandwidth_hz / W_HZ
+    x = np.where(live, sig / np.where(beta > 0, beta, 1.0), 1.0)
+    price = w * (np.log1p(x) - x / (1 + x))
+    ok = live & (beta > 1e-12)
+    hi = np.max(np.where(ok, price, -np.inf), 1)
+    lo = np.min(np.where(ok, price, np.inf), 1)
+    assert np.all((hi - lo) <= 1e-9 * hi)
+    r = solved("TWF", "jax").capacity_bps
+    rmax = np.max(np.where(live, r, -np.inf), 1)
+    rmin = np.min(np.where(live, r, np.inf), 1)
+    assert np.all(rmax - rmin <= 1e-9 * rmax)
+    b = solved("TWD", "jax").bandwidth_hz
+    xt = np.where(live, sig * W_HZ / np.where(b > 0, b, 1.0), np.nan)
+    spread = np.nanmax(xt, 1) / np.nanmin(xt, 1) - 1
+    assert np.all(spread <= 1e-9)
+
+
+def test_vmap_equals_loop_and_jit_equals_eager(x64):
+    gain, _, w, _ = batch()
+    sig = jnp.asarray(sigma_of(gain[:6]))
+    ww, act = jnp.asarray(w[:6]), jnp.asarray(gain[:6] > 0)
+    batched = kkt.weighted_shares(sig, ww, act, n_steps=7)
+    with jax.disable_jit():
+        loop = jnp.stack([kkt.weighted_one(sig[i], ww[i], act[i], 7) for i in range(6)])
+        loop_mm = jnp.stack([kkt.maxmin_one(sig[i], act[i], 7) for i in range(6)])
+    np.testing.assert_allclose(batched, loop, rtol=1e-12, atol=1e-300)
+    np.testing.assert_allclose(kkt.maxmin_shares(sig, act, n_steps=7), loop_mm, rtol=1e-12)
+
+
+# --- properties of every scheme ---------------------------------------------------------
+
+
+@pytest.mark.parametrize("solver", ["jax", "cvxpy"])
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_shares_within_total_and_outputs_finite(scheme, solver):
+    res = solved(scheme, solver) if scheme != "No Fusion" else run(scheme, solver)
+    assert np.all(res.bandwidth_hz.sum(1) <= W_HZ * (1 + 1e-9))
+    assert np.all(res.bandwidth_hz >= 0)
+    for f in FIELDS:
+        assert np.all(np.isfinite(getattr(res, f))), f
+    assert np.all((res.alpha >= 0) & (res.alpha <= 1))
+    assert np.all(res.capacity_bps[~res.fused] == 0)
+    assert np.all(res.bandwidth_hz[~res.fused] == 0)
+    gain = batch()[0]
+    assert not np.any(res.fused & (gain == 0))
+
+
+@pytest.mark.parametrize("scheme", SOLVED)
+def test_capacity_alpha_latency_match_core_kernels(scheme):
+    """Capacity = channel.capacity_bps over the share; alpha = Eq. 2; latency per scheme."""
+    res = solved(scheme, "jax")
+    gain = batch()[0]
+    with jax.enable_x64(True):
+        cap = np.asarray(channel.capacity_bps(gain_linear=gain, tx_power_mw=P_MW,
+                                              bandwidth_hz=res.bandwidth_hz))
+        alpha = np.asarray(compression.compression_ratio(res.capacity_bps))
+        t_send = np.asarray(compression.transmit_time_s(np.where(res.fused, res.capacity_bps, 1.0)))
+    np.testing.assert_allclose(res.capacity_bps, cap, rtol=1e-12)
+    if scheme == "TWD":
+        np.testing.assert_array_equal(res.alpha, res.fused.astype(float))
+        np.testing.assert_allclose(res.latency_s, np.where(res.fused, t_send, 0.0), rtol=1e-12)
+    else:
+        np.testing.assert_allclose(res.alpha, np.where(res.fused, alpha, 0.0), rtol=1e-12)
+        np.testing.assert_allclose(res.latency_s, np.where(res.fused, res.alpha * t_send, 0.0),
+                                   rtol=1e-12)
+        assert np.all(res.latency_s <= units.FRAME_INTERVAL_S * (1 + 1e-12))
+
+
+@pytest.mark.parametrize("scheme", SOLVED)
+def test_invariant_to_collaborator_order(scheme):
+    gain, dist, w, keep = batch()
+    perm = np.random.default_rng(5).permutation(K)
+    base = solved(scheme, "jax")
+    with jax.enable_x64(True):
+        res = allocate(scheme, gain_linear=gain[:, perm], tx_power_mw=P_MW, bandwidth_hz=W_HZ,
+                       weights=w[:, perm], keep=keep[:, perm], n_subchannels=K)
+    np.testing.assert_allclose(np.asarray(res.bandwidth_hz), base.bandwidth_hz[:, perm],
+                               rtol=1e-10, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(res.objective), base.objective, rtol=1e-12)
+    np.testing.assert_array_equal(np.asarray(res.fused), base.fused[:, perm])
+
+
+def test_twf_is_equal_rate(x64):
+    for solver in ("jax", "cvxpy"):
+        res = solved("TWF", solver)
+        assert np.all(res.jain_index >= 0.999)
+    assert np.all(solved("TWF", "jax").jain_index >= 1 - 1e-12)
+    # the max-min rate beats the best equal split's worst link (Eq. 1 with N = K live)
+    gain = batch()[0]
+    n_live = (gain > 0).sum(1)
+    sig = sigma_of(gain)
+    equal = np.where(gain > 0, np.log1p(sig * n_live[:, None]) / n_live[:, None], np.inf)
+    worst = np.min(equal, 1) * W_HZ / np.log(2)
+    assert np.all(solved("TWF", "jax").objective >= worst * (1 - 1e-12))
+
+
+def test_twd_iterates_converge_to_centralised_optimum(x64):
+    """The feasible-side iterate's gap never grows and reaches round-off; the shares tend
+    to the closed-form optimum ``b_k = W s_k / S`` (and to Clarabel's)."""
+    gain = batch()[0]
+    sig = jnp.asarray(sigma_of(gain))
+    act = jnp.asarray(gain > 0)
+    gaps = []
+    for m in (2, 3, 4, 6, 8, 12, 16, 24, 100):
+        _, _, gap = twd.dual_decomposition(sig, act, 0.0, m)
+        gaps.append(np.asarray(gap))
+    gaps = np.array(gaps)
+    assert np.all(np.diff(gaps, axis=0) <= 1e-15)
+    assert gaps[-1].max() <= 1e-12
+    assert gaps[0].max() > 1e-3  # the first broadcasts are far from the optimum
+    res = solved("TWD", "jax")
+    central = np.asarray(twd.centralised_shares(sig, act))
+    np.testing.assert_allclose(res.bandwidth_hz / W_HZ, central, atol=1e-10)
+    assert np.all(res.gap <= 1e-12) and np.all(res.gap >= 0)
+    n_live = (gain > 0).sum(1)
+    assert np.all(res.iterations[n_live > 1] > 2)
+    assert np.all(res.iterations <= twd.DEFAULT_MAX_ITERATIONS)
+    np.testing.assert_allclose(res.objective, solved("TWD", "cvxpy").objective, rtol=1e-9)
+    # the centralised optimum in closed form: W log2(1 + S / W)
+    best = W_HZ * np.log2(1 + np.asarray(sig).sum(1))
+    np.testing.assert_allclose(res.objective, best, rtol=1e-12)
+
+
+@pytest.mark.parametrize("solver", ["jax", "cvxpy"])
+def test_smartcooper_keep_all_equals_caol_exactly(solver):
+    gain, _, w, _ = batch()
+    kw = dict(gain_linear=gain, tx_power_mw=P_MW, bandwidth_hz=W_HZ, weights=w, n_subchannels=K,
+              solver=solver)
+    with jax.enable_x64(True):
+        a = allocate("C-AOL", **kw)
+        b = allocate("SmartCooper", keep=np.ones(gain.shape, bool), **kw)
+        c = allocate("SmartCooper", **kw)  # keep=None: keep everyone
+    for f in FIELDS:
+        np.testing.assert_array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f)), f)
+        np.testing.assert_array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(c, f)), f)
+
+
+def test_smartcooper_gives_freed_bandwidth_to_those_kept():
+    gain, _, _, keep = batch()
+    sc, ca = solved("SmartCooper", "jax"), solved("C-AOL", "jax")
+    live = gain > 0
+    assert np.all(~sc.fused[~keep])
+    assert np.all(sc.fused[keep & live])
+    kept = keep & live
+    assert np.all(sc.bandwidth_hz[kept] >= ca.bandwidth_hz[kept] * (1 - 1e-12))
+    dropped_any = (live & ~keep).any(1) & kept.any(1)
+    np.testing.assert_allclose(sc.bandwidth_hz[dropped_any].sum(1), W_HZ, rtol=1e-12)
+
+
+def test_caol_zero_weight_gets_nothing(x64):
+    gain, _, w, _ = batch()
+    w = w.copy()
+    w[:, 0] = 0.0
+    res = allocate("C-AOL", gain_linear=gain, tx_power_mw=P_MW, bandwidth_hz=W_HZ, weights=w,
+                   n_subchannels=K)
+    assert not np.asarray(res.fused)[:, 0].any()
+    assert np.all(np.asarray(res.bandwidth_hz)[:, 0] == 0)
+
+
+def test_no_fusion_sends_nothing(x64):
+    res = run("No Fusion", "jax")
+    for f in FIELDS:
+        if f != "jain_index":
+            assert not np.asarray(getattr(res, f)).any(), f
+    np.testing.assert_array_equal(res.jain_index, 1.0)
+
+
+def test_single_collaborator_takes_the_whole_band(x64):
+    gain = batch()[0][:50, :1] + 1e-9
+    for scheme in SOLVED:
+        res = allocate(scheme, gain_linear=gain, tx_power_mw=P_MW, bandwidth_hz=W_HZ)
+        np.testing.assert_allclose(np.asarray(res.bandwidth_hz)[:, 0], W_HZ, rtol=1e-12)
+
+
+def test_real_shapes_k1_to_3_and_scalar_or_array_power(x64):
+    gain_all, _, w_all, _ = batch()
+    for k in (1, 2, 3):
+        gain = gain_all[:40, :k] + 1e-9
+        p = np.full(gain.shape, P_MW)
+        a = allocate("C-AOL", gain_linear=gain, tx_power_mw=P_MW, bandwidth_hz=W_HZ,
+                     weights=w_all[:40, :k])
+        b = allocate("C-AOL", gain_linear=gain, tx_power_mw=p, bandwidth_hz=W_HZ,
+                     weights=w_all[:40, :k], solver="cvxpy")
+        np.testing.assert_allclose(np.asarray(a.objective), np.asarray(b.objective), rtol=1e-6)
+        assert a.bandwidth_hz.shape == (40, k)
+
+
+def test_float32_without_x64():
+    """Default precision: finite, feasible, close to the float64 result."""
+    for scheme in SOLVED:
+        res = run(scheme, "jax", x64=False)
+        ref = solved(scheme, "jax")
+        assert res.objective.dtype == np.float32
+        for f in FIELDS:
+            assert np.all(np.isfinite(getattr(res, f))), (scheme, f)
+        assert np.all(res.bandwidth_hz.sum(1) <= W_HZ * (1 + 1e-6))
+        np.testing.assert_allclose(res.objective, ref.objective, rtol=1e-4)
+        np.testing.assert_allclose(res.bandwidth_hz / W_HZ, ref.bandwidth_hz / W_HZ, atol=1e-4)
+        if scheme == "TWF":
+            assert np.all(res.jain_index >= 0.999)
+        if scheme == "TWD":
+            assert np.all(res.gap <= 1e-5)
+
+
+def test_allocation_is_a_pytree(x64):
+    res = run("TWF", "jax")
+    leaves = jax.tree.leaves(res)
+    assert len(leaves) == len(FIELDS)
+    doubled = jax.tree.map(lambda x: x, res)
+    assert isinstance(doubled, Allocation)
+
+
+# --- joint bandwidth and power (cvxpy) --------------------------------------------------
+
+
+def test_joint_power(x64):
+    gain, _, w, _ = batch()
+    gain, w = gain[:25], w[:25]
+    kw = dict(gain_linear=gain, tx_power_mw=P_MW, bandwidth_hz=W_HZ, weights=w, n_subchannels=K,
+              solver="cvxpy")
+    for scheme in ("TWF", "TWD", "C-AOL"):
+        fixed = allocate(scheme, **kw)
+        capped = allocate(scheme, joint_power=True, power_cap_mw=P_MW, **kw)
+        free = allocate(scheme, joint_power=True, **kw)
+        # caps at the fixed power with the same budget: the fixed-power allocation again
+        np.testing.assert_allclose(np.asarray(capped.objective), np.asarray(fixed.objective),
+                                   rtol=1e-6)
+        # (a link with a negligible share has no say in its power: compare the others)
+        big = np.asarray(fixed.bandwidth_hz) > 1e-2 * W_HZ
+        np.testing.assert_allclose(np.asarray(capped.tx_power_mw)[big], P_MW, rtol=1e-4)
+        # freeing the powers never hurts, and they stay within the shared budget
+        assert np.all(np.asarray(free.objective) >= np.asarray(fixed.objective) * (1 - 1e-7))
+        budget = P_MW * (gain > 0).sum(1)
+        assert np.all(np.asarray(free.tx_power_mw).sum(1) <= budget * (1 + 1e-9))
+        assert np.all(np.asarray(free.bandwidth_hz).sum(1) <= W_HZ * (1 + 1e-9))
+    twf = allocate("TWF", joint_power=True, **kw)
+    assert np.all(np.asarray(twf.jain_index) >= 0.999)
+
+
+def test_joint_power_needs_cvxpy():
+    gain = batch()[0][:5] + 1e-9
+    with pytest.raises(InputError, match="cvxpy"):
+        allocate("TWF", gain_linear=gain, tx_power_mw=P_MW, bandwidth_hz=W_HZ, n_subchannels=K,
+                 joint_power=True)
+
+
+# --- cvxpy programs -------------------------------------------------------------------
+
+
+def test_programs_are_dpp_and_cached():
+    for kind in ("weighted", "maxmin", "weighted_joint", "maxmin_joint", "minbw_maxmin"):
+        prog = cvx.program(kind, 3)
+        assert prog.problem.is_dcp(dpp=True)
+        assert cvx.program(kind, 3) is prog
+
+
+def test_solver_failure_names_geometry_and_status(monkeypatch):
+    monkeypatch.setitem(cvx.CLARABEL_SETTINGS, "max_iter", 1)
+    gain = batch()[0][:3] + 1e-9
+    with pytest.raises(SolverError) as info:
+        allocate("C-AOL", gain_linear=gain, tx_power_mw=P_MW, bandwidth_hz=W_HZ,
+                 n_subchannels=K, solver="cvxpy")
+    assert info.value.geometry_index == 0
+    assert "geometry 0" in str(info.value) and info.value.status
+
+
+# --- Jain's index ---------------------------------------------------------------------
+
+
+def test_jain_index_closed_forms():
+    np.testing.assert_allclose(jain_index(np.array([[3.0, 3.0, 3.0]])), [1.0])
+    np.testing.assert_allclose(jain_index(np.array([[5.0, 0.0, 0.0, 0.0]])), [0.25])
+    x = np.array([[1.0, 2.0, 3.0, 100.0]])
+    np.testing.assert_allclose(jain_index(x, mask=np.array([[True, True, True, False]])),
+                               [36 / (3 * 14)], rtol=1e-6)
+    np.testing.assert_allclose(jain_index(np.zeros((2, 3))), [1.0, 1.0])
+    with pytest.raises(InputError, match="rates"):
+        jain_index(np.array([[-1.0, 1.0]]))
+
+
+# --- bad input --------------------------------------------------------------------------
+
+GOOD = dict(tx_power_mw=P_MW, bandwidth_hz=W_HZ)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(bandwidth_hz=0.0), "bandwidth_hz"),
+        (dict(bandwidth_hz=-1e6), "bandwidth_hz"),
+        (dict(tx_power_mw=-1.0), "tx_power_mw"),
+        (dict(gain_linear=np.array([[1e-8, np.nan]])), "gain_linear"),
+        (dict(gain_linear=np.array([[1e-8, -1e-9]])), "gain_linear"),
+        (dict(gain_linear=np.zeros((3, 0))), "no collaborators"),
+        (dict(gain_linear=np.ones(3)), "2-d"),
+        (dict(weights=np.array([[1.0, -0.5]])), "weights"),
+        (dict(keep=np.array([[1, 0]])), "keep"),
+        (dict(n_subchannels=1), "n_subchannels"),
+        (dict(n_subchannels=0), "n_subchannels"),
+        (dict(frame_bits=0.0), "frame_bits"),
+        (dict(solver="mosek"), "solver"),
+        (dict(scheme="TWX"), "scheme"),
+    ],
+)
+def test_bad_input_raises(kwargs, match):
+    kwargs = dict(kwargs)
+    scheme = kwargs.pop("scheme", "SmartCooper")
+    args = dict(GOOD, gain_linear=np.array([[1e-8, 2e-8]])) | kwargs
+    with pytest.raises(InputError, match=match):
+        allocate(scheme, **args)
