@@ -306,16 +306,16 @@ class Runner:
         return out
 
     # -- products --------------------------------------------------------------------
-    def scheme_point(self, values: dict) -> list[dict]:
-        """The five schemes at one setting: one row each (AP, interval, link statistics)."""
+    def scheme_point(self, values: dict, schemes: tuple[str, ...] = SCHEMES) -> list[dict]:
+        """The schemes at one setting: one row each (AP, interval, link statistics)."""
         table = self.table(values["ap_table"])
-        ap50 = {s: [] for s in SCHEMES}
-        ap70 = {s: [] for s in SCHEMES}
-        stats = {s: _LinkStats() for s in SCHEMES}
+        ap50 = {s: [] for s in schemes}
+        ap70 = {s: [] for s in schemes}
+        stats = {s: _LinkStats() for s in schemes}
         for n_cavs, n_geom in scene_split(values["geometries"], values["n_cavs"]):
             for scene, n in self.scenes(values, n_cavs, n_geom):
                 keep = keep_mask(values, scene) if n_cavs > 1 else None
-                for scheme in SCHEMES:
+                for scheme in schemes:
                     if n_cavs == 1:
                         res = _nothing_fused(scene)
                     else:
@@ -326,12 +326,12 @@ class Runner:
                     ap70[scheme].append(a70[:n])
                     stats[scheme].add(res, scene.present, n)
                 self.tick(1)
-        a50 = np.stack([np.concatenate(ap50[s]) for s in SCHEMES], axis=1)
-        a70 = np.stack([np.concatenate(ap70[s]) for s in SCHEMES], axis=1)
+        a50 = np.stack([np.concatenate(ap50[s]) for s in schemes], axis=1)
+        a70 = np.stack([np.concatenate(ap70[s]) for s in schemes], axis=1)
         low, high = bootstrap_mean_ci(a50, n_resamples=values["bootstrap"], level=values["ci"],
                                       seed=values["seed"])
         rows = []
-        for j, scheme in enumerate(SCHEMES):
+        for j, scheme in enumerate(schemes):
             rows.append(dict(scheme=scheme, ap50=float(a50[:, j].mean()),
                              ap70=float(a70[:, j].mean()), ap50_ci_low=float(low[j]),
                              ap50_ci_high=float(high[j]), **stats[scheme].row()))
