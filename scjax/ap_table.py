@@ -1,0 +1,311 @@
+"""AP lookup tables: load a cached table (default: the one shipped in ``scjax/data``) and
+predict the AP of a fused configuration, vectorised over geometries.
+
+A table is a directory holding ``table.csv`` (one row per measured cell) and
+``provenance.json`` (what produced it; ``sha256`` is the checksum of ``table.csv``, checked
+on every load). Rows:
+
+``role == "baseline"``
+    AP with ``n_collaborators`` clean collaborators drawn uniformly among the vehicles in
+    communication range (``n_collaborators == 0``: the ego alone, No Fusion).
+``role == "probe"``
+    AP with ``n_collaborators`` fused collaborators of which one, the probe, sits in the
+    distance bin ``[distance_lo_m, distance_hi_m)`` and is degraded to the budget
+    ``alpha`` (compressed / raw bits, 1 = uncompressed) and the data age ``latency_ms``;
+    the other ``n_collaborators - 1`` are clean and drawn as for the baseline.
+
+Join rule (``provenance["join_rule"] == "first_order"``): for a configuration with n fused
+collaborators of qualities (d_k, alpha_k, tau_k),
+
+    AP = B_n + sum_k [P_n(d_k, alpha_k, tau_k) - B_n],
+
+a first-order expansion around the clean baseline B_n: each collaborator adds the change it
+makes when it alone is the probe. P_n is interpolated multilinearly between the probe
+cells (distance at the bin centres, alpha and latency at the grid points); within half a
+bin of the range ends (d below the first or above the last bin centre) the distance is
+clamped to the outer centre, and the result is clipped to [0, 1]. These are the only
+clamps. The rule's error is measured by the builder on held-out mixed-quality
+configurations (``provenance["join_mae"]``).
+
+Tables imported from OpenCOOD runs (:mod:`scjax.perception.opencood`) hold one run per
+uniform degradation (every fused collaborator at the same alpha and latency) and carry
+``join_rule == "uniform"``: AP is interpolated at n and the fused collaborators' mean
+alpha and mean latency.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from scjax.errors import TableError
+
+TABLE_FILE = "table.csv"
+PROVENANCE_FILE = "provenance.json"
+REQUIRED_COLUMNS = ("role", "n_collaborators", "alpha", "latency_ms", "ap50", "ap70",
+                    "ap50_se", "ap70_se")
+REQUIRED_PROVENANCE = ("sha256", "join_mae", "seed", "model_sha256", "n_scenes",
+                       "code_version", "date", "join_rule")
+MAX_COLLABORATORS = 4
+
+
+def default_path() -> Path:
+    """Directory of the table shipped with the package."""
+    return Path(str(resources.files("scjax") / "data" / "ap_table_default"))
+
+
+def sha256_of(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+@dataclasses.dataclass(frozen=True)
+class _Grid:
+    """Probe cells of one join rule as dense arrays (built once on load)."""
+
+    n_values: np.ndarray  # [N] n_collaborators
+    distance_m: np.ndarray  # [D] bin centres
+    alpha: np.ndarray  # [A]
+    latency_ms: np.ndarray  # [L]
+    probe: np.ndarray  # [2, N, D, A, L] (ap50, ap70); NaN where not measured
+    baseline: np.ndarray  # [2, N + 1] indexed by n (0..4)
+
+
+class APTable:
+    """A loaded AP lookup table: ``frame`` (tidy cells), ``provenance`` and ``path``."""
+
+    def __init__(self, frame: pd.DataFrame, provenance: dict, path: Path):
+        self.frame = frame
+        self.provenance = provenance
+        self.path = path
+        self.join_rule = provenance.get("join_rule", "first_order")
+        if self.join_rule not in ("first_order", "uniform"):
+            raise TableError(f"{path}: unknown join_rule {self.join_rule!r} in provenance")
+        self._grid = _build_grid(frame, path, self.join_rule)
+
+    def __repr__(self):
+        return (f"APTable(path={str(self.path)!r}, cells={len(self.frame)}, "
+                f"join_rule={self.join_rule!r}, join_mae={self.provenance.get('join_mae')})")
+
+    @property
+    def alpha_range(self) -> tuple[float, float]:
+        return float(self._grid.alpha[0]), float(self._grid.alpha[-1])
+
+    @property
+    def latency_range_ms(self) -> tuple[float, float]:
+        return float(self._grid.latency_ms[0]), float(self._grid.latency_ms[-1])
+
+    @property
+    def distance_range_m(self) -> tuple[float, float]:
+        lo = float(self.frame["distance_lo_m"].min()) if "distance_lo_m" in self.frame else 0.0
+        hi = float(self.frame["distance_hi_m"].max()) if "distance_hi_m" in self.frame else np.inf
+        return lo, hi
+
+    def predict(self, *, fused, alpha, latency_ms, distance_m, clamp_latency: bool = False):
+        """AP (IoU 0.5, IoU 0.7) of each geometry's fused configuration.
+
+        Args:
+            fused: ``[G, K]`` bool, collaborators the ego fuses (K <= 4, nearest first).
+            alpha: ``[G, K]`` compression ratio in [0, 1] (1 = uncompressed).
+            latency_ms: ``[G, K]`` data age >= 0, milliseconds.
+            distance_m: ``[G, K]`` collaborator-to-ego distance, metres.
+            clamp_latency: take ages beyond the table's largest one (``inf`` included) as
+                that one (the collaborator's data is then at least as stale as the stalest
+                measured); off by default, so such a query raises.
+
+        Only the fused entries are checked and used. Returns two float64 arrays ``[G]``.
+
+        Raises:
+            TableError: a fused entry is outside the table's range (names the field).
+        """
+        fused = np.asarray(fused, bool)
+        if fused.ndim != 2 or fused.shape[1] > MAX_COLLABORATORS:
+            raise TableError(f"fused must be [G, K] with K <= {MAX_COLLABORATORS}, "
+                             f"got shape {fused.shape} (table {self.path})")
+        arrs = {}
+        for name, val in (("alpha", alpha), ("latency_ms", latency_ms),
+                          ("distance_m", distance_m)):
+            a = np.broadcast_to(np.asarray(val, float), fused.shape)
+            ok = np.isfinite(a)
+            if clamp_latency and name == "latency_ms":
+                ok = ok | (a == np.inf)  # never delivered in time: as stale as it gets
+            bad = fused & ~ok
+            if bad.any():
+                raise TableError(f"{name} must be finite where fused, got {a[bad][0]!r}")
+            arrs[name] = np.where(fused, a, 0.0)
+        g = self._grid
+        self._check_range("alpha", arrs["alpha"], fused, g.alpha[0], g.alpha[-1])
+        lat = arrs["latency_ms"]
+        if clamp_latency:
+            self._check_range("latency_ms", lat, fused, g.latency_ms[0], np.inf)
+            lat = np.minimum(lat, g.latency_ms[-1])
+        else:
+            self._check_range("latency_ms", lat, fused, g.latency_ms[0], g.latency_ms[-1])
+        d_lo, d_hi = self.distance_range_m
+        self._check_range("distance_m", arrs["distance_m"], fused, d_lo, d_hi)
+        n = fused.sum(axis=1)
+        if self.join_rule == "uniform":
+            return self._predict_uniform(fused, n, arrs["alpha"], lat)
+        return self._predict_first_order(fused, n, arrs["alpha"], lat, arrs["distance_m"])
+
+    def _check_range(self, name, a, fused, lo, hi):
+        bad = fused & ((a < lo - 1e-9) | (a > hi + 1e-9))
+        if bad.any():
+            raise TableError(f"{name}={a[bad][0]!r} is outside the table's range [{lo}, {hi}] "
+                             f"(table {self.path})")
+
+    def _n_index(self, n):
+        g = self._grid
+        want = np.maximum(n, 1)
+        n_idx = np.minimum(np.searchsorted(g.n_values, want), len(g.n_values) - 1)
+        bad = (g.n_values[n_idx] != want) & (n > 0)
+        if bad.any():
+            raise TableError(f"table {self.path} has no cells for n_collaborators="
+                             f"{int(n[bad][0])} (it holds {g.n_values.tolist()})")
+        return n_idx
+
+    def _predict_first_order(self, fused, n, alpha, lat, dist):
+        g = self._grid
+        base = g.baseline[:, n]  # [2, G]
+        n_idx = self._n_index(n)
+        probe = _interp3(g.probe, np.broadcast_to(n_idx[:, None], fused.shape),
+                         (g.distance_m, dist), (g.alpha, alpha), (g.latency_ms, lat))  # [2, G, K]
+        delta = np.where(fused[None], probe - base[..., None], 0.0).sum(axis=-1)
+        out = np.clip(base + delta, 0.0, 1.0)
+        if np.isnan(out).any():
+            raise TableError(f"table {self.path}: a queried cell is missing (NaN)")
+        return out[0].astype(np.float64), out[1].astype(np.float64)
+
+    def _predict_uniform(self, fused, n, alpha, lat):
+        g = self._grid
+        cnt = np.maximum(n, 1)
+        a = np.where(n > 0, (alpha * fused).sum(1) / cnt, 1.0)
+        t = np.where(n > 0, (lat * fused).sum(1) / cnt, 0.0)
+        n_idx = self._n_index(n)
+        vals = _interp3(g.probe, n_idx, (g.distance_m, np.zeros_like(a)), (g.alpha, a),
+                        (g.latency_ms, t))
+        out = np.where(n[None] > 0, vals, g.baseline[:, np.zeros_like(n)])
+        if np.isnan(out).any():
+            raise TableError(f"table {self.path}: a queried cell is missing (NaN)")
+        return out[0].astype(np.float64), out[1].astype(np.float64)
+
+
+def _axis_weights(grid, x):
+    """Lower index and weight of x on a sorted grid, clamped to the grid's ends."""
+    if len(grid) == 1:
+        return np.zeros(x.shape, int), np.zeros(x.shape)
+    xc = np.clip(x, grid[0], grid[-1])
+    i = np.clip(np.searchsorted(grid, xc, side="right") - 1, 0, len(grid) - 2)
+    w = (xc - grid[i]) / (grid[i + 1] - grid[i])
+    return i, w
+
+
+def _interp3(arr, n_idx, *axes):
+    """Multilinear interpolation of arr [2, N, D, A, L] at n_idx and three (grid, x) axes."""
+    (gd, xd), (ga, xa), (gl, xl) = axes
+    idx, wts = zip(*(_axis_weights(g, x) for g, x in ((gd, xd), (ga, xa), (gl, xl))),
+                   strict=True)
+    out = 0.0
+    for corner in range(8):
+        bits = [(corner >> b) & 1 for b in range(3)]
+        ii = [np.minimum(i + b, s - 1) for i, b, s in zip(idx, bits, arr.shape[2:], strict=True)]
+        w = np.ones(xd.shape)
+        for wt, b in zip(wts, bits, strict=True):
+            w = w * (wt if b else 1.0 - wt)
+        out = out + w * arr[:, n_idx, ii[0], ii[1], ii[2]]
+    return out
+
+
+def _build_grid(frame: pd.DataFrame, path: Path, join_rule: str) -> _Grid:
+    missing = [c for c in REQUIRED_COLUMNS if c not in frame.columns]
+    if missing:
+        raise TableError(f"{path}: missing columns {missing}")
+    base = frame[frame["role"] == "baseline"]
+    probe = frame[frame["role"] == "probe"]
+    if probe.empty:
+        raise TableError(f"{path}: no probe rows")
+    baseline = np.full((2, MAX_COLLABORATORS + 1), np.nan)
+    for _, r in base.iterrows():
+        baseline[:, int(r["n_collaborators"])] = r["ap50"], r["ap70"]
+    if np.isnan(baseline[:, 0]).any():
+        raise TableError(f"{path}: missing the n_collaborators=0 baseline row")
+    if join_rule == "first_order":
+        if "distance_lo_m" not in frame or "distance_hi_m" not in frame:
+            raise TableError(f"{path}: missing columns ['distance_lo_m', 'distance_hi_m']")
+        centre = 0.5 * (probe["distance_lo_m"] + probe["distance_hi_m"])
+    else:
+        centre = pd.Series(0.0, index=probe.index)
+    n_vals = np.sort(probe["n_collaborators"].astype(int).unique())
+    d_vals = np.sort(centre.unique())
+    a_vals = np.sort(probe["alpha"].astype(float).unique())
+    l_vals = np.sort(probe["latency_ms"].astype(float).unique())
+    arr = np.full((2, len(n_vals), len(d_vals), len(a_vals), len(l_vals)), np.nan)
+    ni = np.searchsorted(n_vals, probe["n_collaborators"].astype(int))
+    di = np.searchsorted(d_vals, centre)
+    ai = np.searchsorted(a_vals, probe["alpha"].astype(float))
+    li = np.searchsorted(l_vals, probe["latency_ms"].astype(float))
+    arr[0, ni, di, ai, li] = probe["ap50"].to_numpy(float)
+    arr[1, ni, di, ai, li] = probe["ap70"].to_numpy(float)
+    if join_rule == "first_order" and np.isnan(baseline[:, n_vals]).any():
+        raise TableError(f"{path}: missing baseline rows for n_collaborators in {list(n_vals)}")
+    return _Grid(n_vals, d_vals, a_vals, l_vals, arr, baseline)
+
+
+def from_frame(frame: pd.DataFrame, provenance: dict, path: str | Path = "<memory>") -> APTable:
+    """A table from an in-memory frame (the builder validates the join rule with it)."""
+    return APTable(frame, dict(provenance), Path(path))
+
+
+def load(name_or_path: str | Path = "default") -> APTable:
+    """Load a table: ``"default"`` (shipped), or a table directory / its ``table.csv``.
+
+    The checksum of ``table.csv`` must match ``provenance["sha256"]``.
+
+    Raises:
+        TableError: unknown name / missing file, checksum mismatch, missing columns or
+            provenance fields (the message names the file and the field).
+    """
+    if str(name_or_path) == "default":
+        root = default_path()
+    else:
+        p = Path(name_or_path)
+        if p.suffix == ".csv":
+            root = p.parent
+        elif p.is_dir():
+            root = p
+        else:
+            raise TableError(f"unknown AP table {str(name_or_path)!r}: not 'default', "
+                             "a table directory or a table.csv")
+    table_path, prov_path = root / TABLE_FILE, root / PROVENANCE_FILE
+    for f in (table_path, prov_path):
+        if not f.is_file():
+            raise TableError(f"AP table file {f} does not exist")
+    try:
+        prov = json.loads(prov_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise TableError(f"{prov_path}: not valid JSON ({exc})") from exc
+    missing = [k for k in REQUIRED_PROVENANCE if k not in prov]
+    if missing:
+        raise TableError(f"{prov_path}: missing provenance fields {missing}")
+    digest = sha256_of(table_path)
+    if digest != prov["sha256"]:
+        raise TableError(f"{table_path}: checksum mismatch (sha256 {digest}, provenance "
+                         f"says {prov['sha256']})")
+    frame = pd.read_csv(table_path)
+    return APTable(frame, prov, table_path)
+
+
+def write(frame: pd.DataFrame, provenance: dict, out_dir: str | Path) -> Path:
+    """Write ``table.csv`` and ``provenance.json`` (with the table's sha256) to out_dir."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    table_path = out / TABLE_FILE
+    frame.to_csv(table_path, index=False, float_format="%.6g")
+    prov = dict(provenance, sha256=sha256_of(table_path))
+    (out / PROVENANCE_FILE).write_text(json.dumps(prov, indent=2, sort_keys=True) + "\n")
+    return table_path

@@ -1,0 +1,59 @@
+"""Minimal convolution layers (pure functions over parameter dicts) and weight files.
+
+Layouts: activations NHWC, kernels HWIO (the faster layout of XLA on CPU). Parameters are flat ``dict[str, array]`` so they
+save to one ``.npz`` whose SHA-256 is the model's identity.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def conv_init(key, c_in: int, c_out: int, k: int = 3):
+    """He-normal kernel [k, k, c_in, c_out] and zero bias [c_out]."""
+    std = np.sqrt(2.0 / (c_in * k * k))
+    return std * jax.random.normal(key, (k, k, c_in, c_out), jnp.float32), jnp.zeros(c_out)
+
+
+def conv(x, w, b, *, stride: int = 1, dilation: int = 1):
+    """'SAME' 2-D convolution of x [N, H, W, C]."""
+    k = w.shape[0]
+    pad = dilation * (k - 1) // 2
+    y = jax.lax.conv_general_dilated(
+        x, w, (stride, stride), [(pad, pad), (pad, pad)], rhs_dilation=(dilation, dilation),
+        dimension_numbers=("NHWC", "HWIO", "NHWC"),
+    )
+    return y + b
+
+
+def upsample2(x):
+    """Nearest-neighbour x2 upsampling of [N, H, W, C]."""
+    return jnp.repeat(jnp.repeat(x, 2, axis=1), 2, axis=2)
+
+
+def dense_init(key, n_in: int, n_out: int):
+    return jax.random.normal(key, (n_in, n_out)) * np.sqrt(1.0 / n_in), jnp.zeros(n_out)
+
+
+def save_params(path: str | Path, params: dict) -> str:
+    """Write params to ``path`` (.npz); return the SHA-256 of the written bytes."""
+    buf = io.BytesIO()
+    np.savez(buf, **{k: np.asarray(params[k]) for k in sorted(params)})
+    data = buf.getvalue()
+    Path(path).write_bytes(data)
+    return hashlib.sha256(data).hexdigest()
+
+
+def load_params(path: str | Path) -> dict:
+    with np.load(path) as f:
+        return {k: jnp.asarray(f[k]) for k in f.files}
+
+
+def sha256_file(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()

@@ -1,0 +1,114 @@
+"""Import an AP table from OpenCOOD evaluation runs (one run per degradation setting).
+
+OpenCOOD's ``inference.py`` writes ``eval.yaml`` into the model directory with the keys
+``ap30``, ``ap_50`` and ``ap_70`` (plus precision/recall lists, ignored here). A manifest
+CSV lists the runs and the degradation each was evaluated under:
+
+    run,n_collaborators,alpha,latency_ms[,n_scenes]
+    runs/ego_only,0,1.0,0
+    runs/n2_a0.25_t200,2,0.25,200
+
+``run`` is a directory holding ``eval.yaml`` (or the file itself), relative to the
+manifest. Each run applies one uniform degradation (every fused collaborator at that
+alpha and latency), so the imported table carries the ``"uniform"`` join rule of
+:mod:`scjax.ap_table`. Runs at ``alpha == 1`` and ``latency_ms == 0`` double as the clean
+baselines. OpenCOOD reports no standard errors; those columns are NaN.
+"""
+
+from __future__ import annotations
+
+import datetime
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+import scjax
+from scjax import ap_table
+from scjax.errors import TableError
+
+EVAL_KEYS = {"ap30": "ap30", "ap_50": "ap50", "ap_70": "ap70"}
+MANIFEST_COLUMNS = ("run", "n_collaborators", "alpha", "latency_ms")
+_SCALAR = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\s*:\s*([^\s#\[{][^#]*?)\s*(#.*)?$")
+
+
+def read_eval_yaml(path: str | Path) -> dict:
+    """``{"ap30", "ap50", "ap70"}`` from an OpenCOOD ``eval.yaml``.
+
+    Uses PyYAML when installed; otherwise reads the file's top-level ``key: number`` lines
+    (the lists OpenCOOD also writes are skipped).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise TableError(f"OpenCOOD eval file {path} does not exist")
+    text = path.read_text()
+    try:
+        import yaml  # type: ignore[import-not-found]
+
+        doc = yaml.safe_load(text) or {}
+    except ImportError:
+        doc = {}
+        for line in text.splitlines():
+            m = _SCALAR.match(line)
+            if m:
+                doc[m.group(1)] = m.group(2)
+    out = {}
+    for key, name in EVAL_KEYS.items():
+        if key not in doc:
+            raise TableError(f"{path}: missing field {key!r}")
+        try:
+            val = float(doc[key])
+        except (TypeError, ValueError) as exc:
+            raise TableError(f"{path}: field {key!r} is not a number: {doc[key]!r}") from exc
+        if not 0.0 <= val <= 1.0:
+            raise TableError(f"{path}: field {key!r}={val} is outside [0, 1]")
+        out[name] = val
+    return out
+
+
+def import_runs(manifest: str | Path, *, out_dir: str | Path | None = None,
+                model_sha256: str = "", seed=None, com_range_m: float = 70.0):
+    """Build a table from the runs listed in ``manifest``; write it to ``out_dir`` if given.
+
+    Returns the :class:`scjax.ap_table.APTable` (loaded back from disk when written).
+    """
+    manifest = Path(manifest)
+    if not manifest.is_file():
+        raise TableError(f"OpenCOOD manifest {manifest} does not exist")
+    runs = pd.read_csv(manifest)
+    missing = [c for c in MANIFEST_COLUMNS if c not in runs.columns]
+    if missing:
+        raise TableError(f"{manifest}: missing columns {missing}")
+    rows = []
+    for _, r in runs.iterrows():
+        run = manifest.parent / str(r["run"])
+        ev = read_eval_yaml(run / "eval.yaml" if run.is_dir() else run)
+        n = int(r["n_collaborators"])
+        alpha, lat = float(r["alpha"]), float(r["latency_ms"])
+        if not 0.0 <= alpha <= 1.0:
+            raise TableError(f"{manifest}: run {r['run']}: alpha={alpha} outside [0, 1]")
+        if lat < 0:
+            raise TableError(f"{manifest}: run {r['run']}: latency_ms={lat} < 0")
+        base = dict(n_collaborators=n, distance_lo_m=0.0, distance_hi_m=com_range_m,
+                    alpha=alpha, latency_ms=lat, ap30_se=np.nan, ap50_se=np.nan,
+                    ap70_se=np.nan, n_scenes=r.get("n_scenes", np.nan), run=str(r["run"]), **ev)
+        clean = alpha == 1.0 and lat == 0.0
+        if n == 0 or clean:
+            rows.append(dict(base, role="baseline"))
+        if n > 0:
+            rows.append(dict(base, role="probe"))
+    frame = pd.DataFrame(rows)
+    n_sc = pd.to_numeric(runs.get("n_scenes", pd.Series(dtype=float)), errors="coerce")
+    prov = dict(
+        join_rule="uniform", source="opencood eval.yaml", manifest=str(manifest.name),
+        join_mae=float("nan"), seed=seed, model_sha256=model_sha256,
+        n_scenes=int(n_sc.sum()) if n_sc.notna().any() else None,
+        code_version=f"scjax {scjax.__version__}",
+        date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        sha256="",
+    )
+    if out_dir is None:
+        return ap_table.from_frame(frame, prov, manifest)
+    ap_table.write(frame, prov, out_dir)
+    return ap_table.load(out_dir)

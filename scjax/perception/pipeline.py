@@ -1,0 +1,118 @@
+"""Scenes -> sensor rasters -> codec / data age -> fusion net -> detections -> AP.
+
+The pieces the table builder composes: drawing scene batches with collaborators at chosen
+distances, rendering every CAV's raster at its data age, delivering the collaborators'
+rasters through the rate-controlled codec, detecting, matching and measuring AP with its
+bootstrap standard error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from scjax.geometry import HighwayConfig
+from scjax.perception import codec, evaluate, fusion, scenes, sensor
+from scjax.perception.scenes import SceneConfig
+from scjax.perception.sensor import SensorConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """Everything that fixes the perception experiment (written into the provenance)."""
+
+    scene: SceneConfig = SceneConfig()
+    sensor: SensorConfig = SensorConfig()
+    highway: HighwayConfig = HighwayConfig()
+    codec: codec.CodecConfig = codec.CodecConfig()
+    fusion: fusion.FusionConfig = fusion.FusionConfig()
+
+    def as_dict(self) -> dict:
+        return {k: dataclasses.asdict(getattr(self, k)) for k in
+                ("scene", "sensor", "highway", "codec", "fusion")}
+
+
+def quantise8(x):
+    """The raw raster format: every value sent as 8 bits."""
+    return jnp.round(jnp.clip(x, 0.0, 1.0) * 255.0) / 255.0
+
+
+@dataclasses.dataclass
+class SceneBatch:
+    xy_m: jax.Array
+    heading_rad: jax.Array
+    velocity_mps: jax.Array
+    collab_index: jax.Array  # [S, K]
+    gt_boxes: jax.Array
+    gt_mask: jax.Array
+
+    @property
+    def collab_distance_m(self):
+        xy = jnp.take_along_axis(self.xy_m, self.collab_index[..., None], axis=1)
+        return np.asarray(jnp.linalg.norm(xy, axis=-1))
+
+
+def draw_scenes(key, n_scenes: int, target_distance_m, *, setup: Setup = Setup(),
+                sort: bool = True) -> SceneBatch:
+    """Scenes with K collaborators; ``target_distance_m`` [S, K] (NaN = uniformly random
+    in range). With ``sort`` the collaborators are listed nearest first, otherwise in the
+    order of the targets."""
+    k_traffic, k_pick = jax.random.split(key)
+    xy, hd, vel = scenes.sample_traffic(k_traffic, n_scenes, highway=setup.highway)
+    tgt = np.asarray(target_distance_m, float).reshape(n_scenes, -1)
+    use = np.isfinite(tgt)
+    if tgt.shape[1]:
+        idx = scenes.pick_collaborators(k_pick, xy, jnp.asarray(np.nan_to_num(tgt), jnp.float32),
+                                        jnp.asarray(use), com_range_m=setup.scene.com_range_m,
+                                        sort=sort)
+    else:
+        idx = jnp.zeros((n_scenes, 0), jnp.int32)
+    gt, gm = scenes.ground_truth(xy, hd, setup.scene)
+    return SceneBatch(xy, hd, vel, idx, gt, gm)
+
+
+def render_ego(key, sb: SceneBatch, setup: Setup = Setup()):
+    """The ego's own rasters [S, H, W, 2] (no data age, no localisation error)."""
+    n = sb.xy_m.shape[0]
+    r = sensor.render(key, sb.xy_m, sb.heading_rad, sb.velocity_mps, jnp.zeros(n, jnp.int32),
+                      jnp.zeros(n), scene_cfg=setup.scene, cfg=setup.sensor)
+    return quantise8(r)
+
+
+def render_collaborator(key, sb: SceneBatch, slot: int, age_s, setup: Setup = Setup()):
+    """Rasters [S, H, W, 2] of collaborator ``slot`` at data age ``age_s`` (scalar or [S])."""
+    n = sb.xy_m.shape[0]
+    age = jnp.broadcast_to(jnp.asarray(age_s, jnp.float32), (n,))
+    r = sensor.render(key, sb.xy_m, sb.heading_rad, sb.velocity_mps, sb.collab_index[:, slot],
+                      age, scene_cfg=setup.scene, cfg=setup.sensor)
+    return quantise8(r)
+
+
+def detect_and_match(p_fusion, ego, collab, mask, gt_boxes, gt_mask, *, setup: Setup = Setup(),
+                     chunk: int = 256):
+    """Fuse, detect and match. ego [S, H, W, 2], collab [S, K, H, W, 2], mask [S, K].
+
+    Returns (tp [T, S, D] bool for IoU 0.3 / 0.5 / 0.7, scores [S, D], n_gt [S]).
+    """
+    tps, scs = [], []
+    for i in range(0, ego.shape[0], chunk):
+        sl = slice(i, i + chunk)
+        x = fusion.pool_inputs(ego[sl], collab[sl], mask[sl])
+        boxes, score = fusion.detect(p_fusion, x, scene_cfg=setup.scene,
+                                     score_floor=setup.fusion.score_floor)
+        tps.append(evaluate.match_frames(boxes, score, gt_boxes[sl], gt_mask[sl]))
+        scs.append(score)
+    return (np.asarray(jnp.concatenate(tps, axis=1)), np.asarray(jnp.concatenate(scs)),
+            np.asarray(gt_mask).sum(axis=1))
+
+
+def ap_summary(tp, scores, n_gt, *, n_boot: int = 100, seed: int = 0) -> dict:
+    """AP at IoU 0.3 / 0.5 / 0.7 with bootstrap standard errors (same resamples)."""
+    out = {}
+    for t, name in zip(tp, ("ap30", "ap50", "ap70"), strict=True):
+        ap, se = evaluate.ap_with_bootstrap(t, scores, n_gt, n_boot=n_boot, seed=seed)
+        out[name], out[name + "_se"] = ap, se
+    return out
