@@ -321,15 +321,14 @@ def test_interrupted_run_leaves_nothing(tmp_path, doubles, monkeypatch):
     calls = {"n": 0}
     real = pipeline.Runner.scheme_point
 
-    def interrupt(self, values):
+    def interrupt(self, values, *args):
         calls["n"] += 1
         if calls["n"] == 2:
             raise KeyboardInterrupt
-        return real(self, values)
+        return real(self, values, *args)
 
     monkeypatch.setattr(pipeline.Runner, "scheme_point", interrupt)
-    with pytest.raises(KeyboardInterrupt):
-        cli.main(["power=4,8", *TINY, "--out", str(tmp_path / "o")])
+    assert cli.main(["power=4,8", *TINY, "--out", str(tmp_path / "o")]) == 130
     assert list(tmp_path.iterdir()) == []
 
 

@@ -1,7 +1,7 @@
 """``python -m scjax.sweep``: parse, validate, dispatch. All the work is elsewhere.
 
 Exit codes: 0 done; 2 bad input (one line on stderr naming the key and the value, nothing
-written); 1 a solver failed (one line).
+written); 1 a solver failed (one line); 130 interrupted (nothing written).
 """
 
 from __future__ import annotations
@@ -68,6 +68,9 @@ def main(argv: list[str] | None = None) -> int:
     except ScjaxError as exc:
         _fail(exc)
         return 1
+    except KeyboardInterrupt:
+        print(f"{_PROG}: interrupted; nothing written", file=sys.stderr)
+        return 130
 
 
 def _fail(exc: Exception) -> None:

@@ -40,7 +40,8 @@ def bootstrap_mean_ci(samples, *, n_resamples: int, level: float, seed: int):
 
 
 def quantile_over_geometries(values, q: float) -> float:
-    """The ``q``-quantile as an order statistic: the least value at or above which lie no
-    more than a fraction ``1 - q`` of the geometries (``inverted_cdf``; exact with ``inf``)."""
+    """The ``q``-quantile as an order statistic: the least value ``w`` such that at least a
+    fraction ``q`` of the geometries need no more than ``w`` (NumPy's ``inverted_cdf``; no
+    interpolation, so ``inf`` entries are handled exactly)."""
     v = np.asarray(values, dtype=np.float64).ravel()
     return float(np.quantile(v, q, method="inverted_cdf"))
