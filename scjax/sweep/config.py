@@ -47,7 +47,7 @@ KINDS = ("schemes", "table1", "min_bandwidth", "score_distance")
 #: Keys that do not change a product's numbers (two settings differing only in them are one).
 _IRRELEVANT = {
     "schemes": {"alpha_target", "min_bandwidth_quantile"},
-    "table1": {"alpha_target", "min_bandwidth_quantile", "n_cavs", "threshold_3cav",
+    "table1": {"alpha_target", "min_bandwidth_quantile", "threshold_3cav",
                "threshold_4cav", "distance_factor"},
     "min_bandwidth": {"bandwidth", "bootstrap", "ci", "ap_table", "clamp_latency"},
     "score_distance": {"power", "bandwidth", "subchannels", "frame", "frame_interval",

@@ -253,17 +253,14 @@ class Runner:
                 for p in study.points:
                     self.table(p["ap_table"])
 
-    def chunk_size(self, values: dict) -> int:
-        """One chunk size for every scene stream of the plan (shared shapes: one compilation
-        per scene size, and the 4-CAV scenes of Table I are those of the scheme comparison)."""
-        streams = [values["chunk"]]
-        for study in self.plan.studies:
-            for p in study.points:
-                if study.kind == "table1":
-                    streams.append(p["geometries"])
-                elif study.kind in ("schemes", "min_bandwidth"):
-                    streams += [g for _, g in scene_split(p["geometries"], p["n_cavs"])]
-        return min(streams)
+    @staticmethod
+    def chunk_size(values: dict) -> int:
+        """Geometries per chunk at a setting: ``chunk``, or less when the setting's scene
+        streams (its geometries split over the scene mix) are shorter. A function of the
+        setting alone, so a product gives the same numbers in any sweep; Table I's scenes
+        use it too, so they share the scheme comparison's shapes (and compiled kernels)."""
+        return min([values["chunk"]] + [g for _, g in scene_split(values["geometries"],
+                                                                  values["n_cavs"])])
 
     def scenes(self, values: dict, n_cavs: int, n_geometries: int) -> Iterator[tuple[SceneChunk, int]]:
         """``(chunk, n_valid)`` for ``n_geometries`` scenes of ``n_cavs`` CAVs."""

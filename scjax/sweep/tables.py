@@ -23,6 +23,11 @@ def _num(x: float) -> str:
     return format_value(float(x))
 
 
+def _percent(ap: float) -> str:
+    """AP in percent, two decimals (the tables' unit; results.csv keeps fractions)."""
+    return f"{100.0 * float(ap):.2f}"
+
+
 def layout(settings: list[tuple[float, float]]) -> list[tuple[str, str, tuple[float, float]]]:
     """Columns ``(group, label, (power_mw, bandwidth_mhz))`` for the settings that were run."""
     pts = sorted(set(settings))
@@ -66,7 +71,7 @@ def _cells(sub: pd.DataFrame, metric: str, cols) -> dict[str, list[str]]:
         line = []
         for _, _, (p, b) in cols:
             hit = sub[(sub.scheme == scheme) & (sub.power_mw == p) & (sub.bandwidth_mhz == b)]
-            line.append(f"{float(hit[metric].iloc[0]):.3f}" if len(hit) else "--")
+            line.append(_percent(hit[metric].iloc[0]) if len(hit) else "--")
         rows[scheme] = line
     return rows
 
@@ -85,7 +90,7 @@ def caption(meta: dict, cols, metric: str) -> str:
     scenes = (f"{mix[0]}-CAV scenes" if len(mix) == 1
               else " and ".join(str(n) for n in mix) + "-CAV scenes in equal shares")
     return (
-        f"{_AP_NAMES[metric]} (BEV boxes, IoU threshold 0.{metric[2]}), mean over "
+        f"{_AP_NAMES[metric]} in % (BEV boxes, IoU threshold 0.{metric[2]}), mean over "
         f"{meta['geometries']} geometries per setting, {scenes} (CAV counts include the ego); "
         + "; ".join(fixed)
         + f". AP table: {meta['ap_table']} (sha256 {meta['ap_sha256'][:12]})."
@@ -150,7 +155,7 @@ def table1_markdown(frame: pd.DataFrame, varying: tuple[str, ...], meta: dict) -
         m = block_meta
         for metric in ("ap50", "ap70"):
             out.append(f"**Table I, {_AP_NAMES[metric]}**" + (f" ({title})" if title else "")
-                       + f": collaborators added by distance to the ego in {m['scene']}-CAV "
+                       + f" in %: collaborators added by distance to the ego in {m['scene']}-CAV "
                        f"scenes; ideal = no compression, no delay; non-ideal = C-AOL allocation "
                        f"over the nearest n-1 at {_num(m['power'])} mW, "
                        f"{_num(m['bandwidth'])} MHz; {m['geometries']} geometries.")
@@ -162,7 +167,7 @@ def table1_markdown(frame: pd.DataFrame, varying: tuple[str, ...], meta: dict) -
                 cells = []
                 for n in cavs:
                     hit = sub[(sub.condition == cond) & (sub.n_cavs == n)]
-                    cells.append(f"{float(hit[metric].iloc[0]):.3f}" if len(hit) else "--")
+                    cells.append(_percent(hit[metric].iloc[0]) if len(hit) else "--")
                 out.append(f"| {cond} | " + " | ".join(cells) + " |")
             out.append("")
     return "\n".join(out)
