@@ -22,7 +22,8 @@ _STYLE = {
 
 
 def reduction_percent(frame: pd.DataFrame, *, better="SmartCooper", base="C-AOL") -> pd.Series:
-    """``100 (1 - W_better / W_base)`` per power, from a min-bandwidth frame."""
+    """``100 (1 - W_better / W_base)`` per power, from a min-bandwidth frame (100 where only
+    the base is infinite, NaN where both are)."""
     a = frame[frame.scheme == better].set_index("power_mw").min_bandwidth_mhz
     b = frame[frame.scheme == base].set_index("power_mw").min_bandwidth_mhz
     common = a.index.intersection(b.index)
@@ -44,21 +45,28 @@ def min_bandwidth_figure(frame: pd.DataFrame, *, statistic: str, title_extra: st
             continue
         sub = sub.sort_values("power_mw")
         finite = np.isfinite(sub.min_bandwidth_mhz)
-        label = scheme + ("" if finite.all() else f" (infinite at {(~finite).sum()} powers)")
+        inf_at = ", ".join(format_value(float(p)) for p in sub.power_mw[~finite])
+        label = scheme + ("" if finite.all() else f" (infinite at {inf_at} mW)")
         ax.plot(sub.power_mw[finite], sub.min_bandwidth_mhz[finite], label=label,
                 **_STYLE.get(scheme, {}))
     red = reduction_percent(frame)
     sc = frame[frame.scheme == "SmartCooper"].set_index("power_mw").min_bandwidth_mhz
+    caol = frame[frame.scheme == "C-AOL"].set_index("power_mw").min_bandwidth_mhz
     for p, r in red.items():
-        if np.isfinite(r) and np.isfinite(sc.get(p, np.nan)):
-            ax.annotate(f"-{r:.0f}%" if r >= 0 else f"+{-r:.0f}%", (p, sc[p]),
-                        textcoords="offset points", xytext=(0, -14), ha="center", fontsize=8,
-                        color=_STYLE["SmartCooper"]["color"])
-    finite_red = red[np.isfinite(red)]
+        if not np.isfinite(sc.get(p, np.nan)):
+            continue
+        if np.isfinite(caol[p]):
+            text = f"-{r:.0f}%" if r >= 0 else f"+{-r:.0f}%"
+        else:
+            text = "C-AOL: inf"
+        ax.annotate(text, (p, sc[p]), textcoords="offset points", xytext=(0, 8), ha="center",
+                    fontsize=8, color=_STYLE["SmartCooper"]["color"])
+    finite_red = red[np.isfinite(red) & np.isfinite(caol.reindex(red.index))]
     head = "Minimum required bandwidth"
     if len(finite_red):
         head += f": SmartCooper needs at least {finite_red.min():.0f}% less than C-AOL"
     ax.set_title(head + (f"\n{title_extra}" if title_extra else ""), fontsize=9)
+    ax.margins(x=0.08)
     ax.set_xlabel("transmit power per CAV (mW)")
     ax.set_ylabel(f"minimum bandwidth (MHz), {statistic}")
     if np.isfinite(frame.min_bandwidth_mhz).any() and (frame.min_bandwidth_mhz > 0).any():
