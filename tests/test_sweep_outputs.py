@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -345,3 +346,11 @@ def test_failure_while_writing_leaves_previous_outputs(tmp_path, doubles, monkey
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert _no_partials(tmp_path)
     assert os.listdir(tmp_path) == ["out"]
+
+
+def test_progress_bar_only_on_a_terminal(tmp_path, doubles, capsys, monkeypatch):
+    assert cli.main(["power=4,8", *TINY, "--out", str(tmp_path / "a"), "--quiet"]) == 0
+    assert capsys.readouterr().err == ""
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    assert cli.main(["power=4,8", *TINY, "--out", str(tmp_path / "b"), "--quiet"]) == 0
+    assert "sweep point" in capsys.readouterr().err
