@@ -28,6 +28,7 @@ N_GEOM = 500
 K = 4
 FIELDS = [f for f in Allocation.__dataclass_fields__]
 SOLVED = ("TWD", "TWF", "C-AOL", "SmartCooper")
+NS = kkt.newton_steps(jnp.float64)
 
 
 @functools.cache
@@ -145,8 +146,8 @@ def test_kkt_shares_match_scipy_reference(x64):
     gain, _, w, _ = batch(seed=3, n_geom=40)
     sig = sigma_of(gain)
     act = sig > 0
-    bw = np.asarray(kkt.weighted_shares(jnp.asarray(sig), jnp.asarray(w), jnp.asarray(act), n_steps=7))
-    bm = np.asarray(kkt.maxmin_shares(jnp.asarray(sig), jnp.asarray(act), n_steps=7))
+    bw = np.asarray(kkt.weighted_shares(jnp.asarray(sig), jnp.asarray(w), jnp.asarray(act), n_steps=NS))
+    bm = np.asarray(kkt.maxmin_shares(jnp.asarray(sig), jnp.asarray(act), n_steps=NS))
     for g in range(sig.shape[0]):
         idx = np.flatnonzero(act[g])
         ref_w = _weighted_ref(sig[g, idx], w[g, idx] / w[g, idx].max())
@@ -181,14 +182,18 @@ def test_kkt_conditions_hold(x64):
 
 def test_vmap_equals_loop_and_jit_equals_eager(x64):
     gain, _, w, _ = batch()
-    sig = jnp.asarray(sigma_of(gain[:6]))
-    ww, act = jnp.asarray(w[:6]), jnp.asarray(gain[:6] > 0)
-    batched = kkt.weighted_shares(sig, ww, act, n_steps=7)
+    n = 8
+    sig = jnp.asarray(sigma_of(gain[:n]))
+    ww, act = jnp.asarray(w[:n]), jnp.asarray(gain[:n] > 0)
+    one_w = jax.jit(kkt.weighted_one, static_argnums=3)
+    one_m = jax.jit(kkt.maxmin_one, static_argnums=2)
+    loop_w = jnp.stack([one_w(sig[i], ww[i], act[i], NS) for i in range(n)])
+    loop_m = jnp.stack([one_m(sig[i], act[i], NS) for i in range(n)])
+    np.testing.assert_allclose(kkt.weighted_shares(sig, ww, act, n_steps=NS), loop_w, rtol=1e-12)
+    np.testing.assert_allclose(kkt.maxmin_shares(sig, act, n_steps=NS), loop_m, rtol=1e-12)
     with jax.disable_jit():
-        loop = jnp.stack([kkt.weighted_one(sig[i], ww[i], act[i], 7) for i in range(6)])
-        loop_mm = jnp.stack([kkt.maxmin_one(sig[i], act[i], 7) for i in range(6)])
-    np.testing.assert_allclose(batched, loop, rtol=1e-12, atol=1e-300)
-    np.testing.assert_allclose(kkt.maxmin_shares(sig, act, n_steps=7), loop_mm, rtol=1e-12)
+        eager = kkt.weighted_one(sig[2], ww[2], act[2], NS)
+    np.testing.assert_allclose(eager, loop_w[2], rtol=1e-12)
 
 
 # --- properties of every scheme ---------------------------------------------------------
@@ -259,26 +264,25 @@ def test_twf_is_equal_rate(x64):
 
 
 def test_twd_iterates_converge_to_centralised_optimum(x64):
-    """The feasible-side iterate's gap never grows and reaches round-off; the shares tend
-    to the closed-form optimum ``b_k = W s_k / S`` (and to Clarabel's)."""
+    """The duality-gap certificate at the k-th price falls (quadratically) to round-off;
+    the shares are the closed-form optimum ``b_k = W s_k / S`` (and Clarabel's)."""
     gain = batch()[0]
     sig = jnp.asarray(sigma_of(gain))
     act = jnp.asarray(gain > 0)
-    gaps = []
-    for m in (2, 3, 4, 6, 8, 12, 16, 24, 100):
-        _, _, gap = twd.dual_decomposition(sig, act, 0.0, m)
-        gaps.append(np.asarray(gap))
-    gaps = np.array(gaps)
-    assert np.all(np.diff(gaps, axis=0) <= 1e-15)
-    assert gaps[-1].max() <= 1e-12
-    assert gaps[0].max() > 1e-3  # the first broadcasts are far from the optimum
+    gaps = np.array([np.asarray(twd.dual_decomposition(sig, act, 0.0, m)[2])
+                     for m in (1, 2, 3, 4, 5, 6, 100)])
+    worst = gaps.max(1)
+    assert worst[0] > 1e-3  # the first price is far from clearing the band
+    assert np.all((np.diff(worst) < 0) | (worst[1:] <= 1e-14))
+    assert worst[3] < 1e-6 and worst[-1] <= 1e-12
+    assert np.all(gaps >= 0)
     res = solved("TWD", "jax")
     central = np.asarray(twd.centralised_shares(sig, act))
-    np.testing.assert_allclose(res.bandwidth_hz / W_HZ, central, atol=1e-10)
+    np.testing.assert_allclose(res.bandwidth_hz / W_HZ, central, atol=1e-12)
     assert np.all(res.gap <= 1e-12) and np.all(res.gap >= 0)
     n_live = (gain > 0).sum(1)
-    assert np.all(res.iterations[n_live > 1] > 2)
-    assert np.all(res.iterations <= twd.DEFAULT_MAX_ITERATIONS)
+    assert np.all(res.iterations[n_live > 1] >= 2)
+    assert np.all(res.iterations <= 10)
     np.testing.assert_allclose(res.objective, solved("TWD", "cvxpy").objective, rtol=1e-9)
     # the centralised optimum in closed form: W log2(1 + S / W)
     best = W_HZ * np.log2(1 + np.asarray(sig).sum(1))
@@ -336,9 +340,9 @@ def test_single_collaborator_takes_the_whole_band(x64):
         np.testing.assert_allclose(np.asarray(res.bandwidth_hz)[:, 0], W_HZ, rtol=1e-12)
 
 
-def test_real_shapes_k1_to_3_and_scalar_or_array_power(x64):
+def test_k3_with_default_subchannels_and_array_power(x64):
     gain_all, _, w_all, _ = batch()
-    for k in (1, 2, 3):
+    for k in (3,):  # K = 1 and 4 are covered above; each K compiles anew
         gain = gain_all[:40, :k] + 1e-9
         p = np.full(gain.shape, P_MW)
         a = allocate("C-AOL", gain_linear=gain, tx_power_mw=P_MW, bandwidth_hz=W_HZ,

@@ -14,7 +14,7 @@ nats per Hz of W, ``rho_k = beta_k ln(1 + sigma_k / beta_k)``. With ``x = sigma 
   (decreasing from 1), inverted through ``L = ln(sigma / rho)`` by :func:`psi_inverse_u`.
 
 Both inverses are Newton iterations from asymptotic starting points, accurate to ~1e-13
-relative in float64 after 3-4 steps over the whole range the solvers visit (checked
+relative in float64 after 3 steps over the whole range the solvers visit (checked
 against SciPy's brentq in the tests).
 """
 
@@ -112,7 +112,7 @@ def one_minus_exp_neg(u):
     return -jnp.expm1(-u)
 
 
-def phi_inverse_u(m, n_iter: int = 4):
+def phi_inverse_u(m, n_iter: int = 3):
     """``u = ln(1 + x)`` with ``phi(x) = m`` (m > 0): Newton on the convex ``phi_u(u) - m``."""
     a = jnp.sqrt(2.0 * m)
     u = jnp.where(m < 1.0, a * (1.0 + a / 6.0), m + 1.0 - jnp.exp(-(m + 1.0)))
@@ -121,29 +121,30 @@ def phi_inverse_u(m, n_iter: int = 4):
     return u
 
 
-def _log_expm1_over_u(u):
-    """``ln(expm1(u) / u)`` (series near 0)."""
-    ser = u * (0.5 + u * (1 / 24 - u * u * (1 / 2880 - u * u / 181440)))
+def _psi_newton_step(u, L):
+    """One Newton step on ``ln(expm1(u) / u) = L``; two transcendentals per step
+    (``ln(expm1(u)/u) = u + ln((1 - e^{-u}) / u)``), series below u = 0.05."""
+    em = jnp.expm1(-u)
     us = jnp.maximum(u, 0.05)
-    return jnp.where(u < 0.05, ser, jnp.log(jnp.expm1(us)) - jnp.log(us))
+    ems = jnp.where(u < 0.05, jnp.expm1(-0.05), em)
+    small = u < 0.05
+    f = jnp.where(small, u * (0.5 + u * (1 / 24 - u * u * (1 / 2880 - u * u / 181440))),
+                  us + jnp.log(-ems / us))
+    df = jnp.where(small, 0.5 + u * (1 / 12 - u * u / 720 * (1 - u * u / 42)),
+                   1.0 / (-ems) - 1.0 / us)
+    return u - (f - L) / df
 
 
-def _d_log_expm1_over_u(u):
-    ser = 0.5 + u * (1 / 12 - u * u / 720 * (1 - u * u / 42))
-    us = jnp.maximum(u, 0.05)
-    return jnp.where(u < 0.05, ser, 1.0 / one_minus_exp_neg(us) - 1.0 / us)
-
-
-def psi_inverse_u(log_ratio, n_iter: int = 4):
+def psi_inverse_u(log_ratio, n_iter: int = 3):
     """``u = ln(1 + x)`` with ``ln(1+x)/x = rho/sigma``, given ``L = ln(sigma/rho) > 0``.
 
     This is the SNR at which a link of spectral SNR sigma reaches the rate rho; its
-    bandwidth is then ``rho / u``.
+    bandwidth is then ``rho / u``. Newton on ``ln(expm1(u)/u) = L`` (convex in u).
     """
     L = log_ratio
     u = jnp.where(L < 1.0, 2.0 * L - L * L / 3.0, L + jnp.log(jnp.maximum(L, 1.0)) + 1.0)
     for _ in range(n_iter):
-        u = u - (_log_expm1_over_u(u) - L) / _d_log_expm1_over_u(u)
+        u = _psi_newton_step(u, L)
     return u
 
 
@@ -162,10 +163,12 @@ def u_max(dtype) -> float:
 # --- host-side input handling ----------------------------------------------------------
 
 
-def float_dtype(gain_linear):
+def float_dtype(gain_linear) -> np.dtype:
     """float64 when the caller enabled x64 and passes float64 data, else float32."""
-    dt = jnp.asarray(np.zeros((), np.asarray(gain_linear).dtype)).dtype
-    return dt if jnp.issubdtype(dt, jnp.floating) else jnp.asarray(0.0).dtype
+    dt = np.asarray(gain_linear).dtype
+    if not np.issubdtype(dt, np.floating):
+        dt = np.dtype(float)
+    return np.dtype(jax.dtypes.canonicalize_dtype(dt))
 
 
 def check_scheme(scheme):

@@ -19,8 +19,8 @@ Programs (``beta``, ``q`` variables; the rest parameters):
   of ``p``, hence jointly concave; ``a * q`` is a parameter times a variable, so DPP.
 * ``minbw_maxmin``: min ``sum beta`` s.t. ``-rel_entr(beta, beta + sigma) >= 1`` (shares in
   units of the target rate: the least bandwidth at which every link reaches it).
-* ``minbw_proportional``: min ``x`` s.t. ``c * -rel_entr(x, x + S) >= 1`` (TWD's proportional
-  split ``b_k = x s_k / S`` at its least total; ``c = min_k s_k / S``).
+* ``minbw_proportional``: min ``x`` s.t. ``-rel_entr(x, x + S) >= S / min_k s_k`` (TWD's
+  proportional split ``b_k = x s_k / S`` at its least total: the weakest link reaches 1).
 
 A status other than optimal raises :class:`~scjax.errors.SolverError` (or
 :class:`~scjax.errors.InfeasibleError`) naming the geometry index and the status.
@@ -115,10 +115,10 @@ def _build(kind: str, n: int) -> _Program:
         return _Program(problem, {"sigma": sigma}, {"beta": beta})
     if kind == "minbw_proportional":
         x = cp.Variable(nonneg=True)
-        c = cp.Parameter(nonneg=True)
+        inv_c = cp.Parameter(nonneg=True)
         total = cp.Parameter(nonneg=True)
-        problem = cp.Problem(cp.Minimize(x), [c * -cp.rel_entr(x, x + total) >= 1])
-        return _Program(problem, {"c": c, "total": total}, {"x": x})
+        problem = cp.Problem(cp.Minimize(x), [-cp.rel_entr(x, x + total) >= inv_c])
+        return _Program(problem, {"inv_c": inv_c, "total": total}, {"x": x})
     raise ValueError(kind)
 
 
@@ -215,7 +215,7 @@ def minbw_proportional(sigma_r, active):
             continue
         total = s.sum()
         res = program("minbw_proportional", 1).solve(
-            g, "minimum bandwidth (proportional)", c=s.min() / total, total=total
+            g, "minimum bandwidth (proportional)", inv_c=total / s.min(), total=total
         )
         out[g] = float(res["x"])
     return out

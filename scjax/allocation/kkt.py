@@ -50,9 +50,9 @@ from scjax.allocation._common import (
 
 def newton_steps(dtype) -> int:
     """Outer safeguarded-Newton steps: enough for round-off level in the dtype."""
-    # Measured on 20,000 random highway batches per K = 1..4: from the upper bracket end
-    # both iterations reach round-off in float64 within 5 steps; two more for margin.
-    return 7 if jnp.dtype(dtype) == jnp.float64 else 6
+    # Measured on 20,000 random highway geometries per K = 1..4: from the upper bracket
+    # end both iterations reach round-off in float64 within 5 steps; one more for margin.
+    return 6
 
 
 def masked_max(x, mask, empty=1.0):
@@ -131,10 +131,10 @@ def weighted_one(sigma, weights, active, n_steps: int):
     return _normalise(beta)
 
 
-def maxmin_demand(t, sigma, active):
+def maxmin_demand(t, log_sigma, active):
     """Shares at which each link reaches the rate ``r = e^t`` and ``d beta_k / d t``."""
     r = jnp.exp(t)
-    L = jnp.maximum(jnp.log(sigma) - t, jnp.finfo(sigma.dtype).tiny)
+    L = jnp.maximum(log_sigma - t, jnp.finfo(log_sigma.dtype).tiny)
     u = psi_inverse_u(L)
     beta = jnp.where(active, r / u, 0.0)
     dbeta = jnp.where(active, r / phi_u(u), 0.0)
@@ -150,15 +150,17 @@ def maxmin_one(sigma, active, n_steps: int):
     lo = jnp.log(masked_min(jnp.log1p(nn * sg) / nn, active))
     hi = jnp.log(masked_min(jnp.log1p(sg), active))
 
+    log_sg = jnp.log(sg)
+
     def fn(t):
-        beta, dbeta = maxmin_demand(t, sg, active)
+        beta, dbeta = maxmin_demand(t, log_sg, active)
         total = jnp.sum(beta)
         return jnp.log(total), jnp.sum(dbeta) / total
 
     # ln sum beta is convex and increasing in t: Newton from the upper end converges
     # monotonically (from the midpoint it overshoots past hi when the root sits near hi).
     t = _safeguarded_newton(fn, hi, lo, hi, n_steps, increasing=True)
-    beta, _ = maxmin_demand(t, sg, active)
+    beta, _ = maxmin_demand(t, log_sg, active)
     return _normalise(beta)
 
 

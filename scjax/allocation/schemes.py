@@ -114,7 +114,9 @@ def _assemble(beta, sigma, bandwidth_hz, power_mw, weights, active, iterations, 
 
 
 def _check_finite_result(name, arr):
-    bad = ~np.isfinite(np.asarray(arr))
+    """``arr``: values (finite expected) or a bool ``[G]`` "row is finite" flag."""
+    arr = np.asarray(arr)
+    bad = ~arr if arr.dtype == bool else ~np.isfinite(arr)
     if bad.any():
         g = int(np.argwhere(bad)[0][0])
         raise SolverError(f"{name} is not finite for geometry {g}", geometry_index=g, status="nonfinite")
@@ -171,13 +173,13 @@ def allocate(
     if not isinstance(joint_power, bool):
         raise InputError(f"joint_power must be a bool, got {joint_power!r}")
     dtype = float_dtype(gain_linear)
-    rho = float(units.noise_psd_mw_hz(noise_psd_dbm_hz, noise_figure_db))
 
     iterations = np.zeros(shape[0], np.int32)
     gap = np.zeros(shape[0])
     if joint_power:
         if solver != "cvxpy":
             raise InputError("joint_power=True is solved by solver='cvxpy' (got solver='jax')")
+        rho = float(units.noise_psd_mw_hz(noise_psd_dbm_hz, noise_figure_db))
         active = active_links(scheme, gain, weights, keep)
         budget = np.where(active, power, 0.0).sum(1)
         active &= budget[:, None] > 0
@@ -194,6 +196,16 @@ def allocate(
             beta, q = cvx.joint_shares(sigma_budget, w_use, active, cap_frac, maxmin=scheme == "TWF")
         power = q * budget[:, None]
         sigma = gain * power / (rho * w_hz[:, None])
+    elif solver == "jax":
+        active = active_links(scheme, gain * power, weights, keep)
+        check_subchannels(n_subchannels, active.sum(1), scheme)
+        scalars = np.array([frame_bits, frame_interval_s, noise_psd_dbm_hz, noise_figure_db], dtype)
+        res, finite = _jax_allocate(
+            gain.astype(dtype), power.astype(dtype), w_hz.astype(dtype), weights.astype(dtype),
+            active, scalars, scheme=scheme,
+        )
+        _check_finite_result("allocation", np.asarray(finite))
+        return res
     else:
         s_hz = np.asarray(channel.spectral_snr_hz(
             gain_linear=gain, tx_power_mw=power,
@@ -202,7 +214,7 @@ def allocate(
         sigma = s_hz / w_hz[:, None]
         active = active_links(scheme, sigma, weights, keep)
         check_subchannels(n_subchannels, active.sum(1), scheme)
-        beta, iterations, gap = _solve_fixed_power(scheme, sigma, weights, active, solver, dtype)
+        beta, iterations, gap = _solve_cvxpy(scheme, sigma, weights, active)
     _check_finite_result("bandwidth share", beta)
     return _assemble(
         jnp.asarray(beta, dtype), jnp.asarray(sigma, dtype), jnp.asarray(w_hz, dtype),
@@ -212,30 +224,49 @@ def allocate(
     )
 
 
-def _solve_fixed_power(scheme, sigma, weights, active, solver, dtype):
-    """Shares ``[G, K]``, TWD iterations ``[G]`` and gap ``[G]`` (host arrays)."""
+@functools.partial(jax.jit, static_argnames=("scheme",))
+def _jax_allocate(gain, power, bandwidth_hz, weights, active, scalars, *, scheme):
+    """The fixed-power JAX path in one compiled call: ``(Allocation, finite [G])``.
+
+    ``scalars`` = (frame_bits, frame_interval_s, noise_psd_dbm_hz, noise_figure_db).
+    """
+    dtype = gain.dtype
+    frame_bits, frame_interval_s, noise_psd_dbm_hz, noise_figure_db = scalars
+    s_hz = channel.spectral_snr_hz(gain_linear=gain, tx_power_mw=power,
+                                   noise_psd_dbm_hz=noise_psd_dbm_hz,
+                                   noise_figure_db=noise_figure_db)
+    sigma = (s_hz / bandwidth_hz[:, None]).astype(dtype)
+    G = gain.shape[0]
+    iterations, gap = jnp.zeros(G, jnp.int32), jnp.zeros(G, dtype)
+    steps = kkt.newton_steps(dtype)
+    if scheme == "No Fusion":
+        beta = jnp.zeros_like(sigma)
+    elif scheme == "TWF":
+        beta = kkt.maxmin_shares(sigma, active, n_steps=steps)
+    elif scheme == "TWD":
+        beta, iterations, gap = twd.dual_decomposition(
+            sigma, active, twd.default_tolerance(dtype), twd.DEFAULT_MAX_ITERATIONS
+        )
+    else:
+        beta = kkt.weighted_shares(sigma, weights, active, n_steps=steps)
+    res = _assemble(beta, sigma, bandwidth_hz, power, weights, active, iterations, gap,
+                    frame_bits, frame_interval_s, scheme=scheme)
+    finite = jnp.ones(G, bool)
+    for leaf in jax.tree.leaves(res):
+        finite &= jnp.all(jnp.isfinite(leaf.reshape(G, -1)), axis=1)
+    return res, finite
+
+
+def _solve_cvxpy(scheme, sigma, weights, active):
+    """Clarabel shares ``[G, K]``, iterations ``[G]`` (0) and gap ``[G]`` (0)."""
     G = sigma.shape[0]
     zeros_i, zeros_f = np.zeros(G, np.int32), np.zeros(G)
     if scheme == "No Fusion":
         return np.zeros(sigma.shape), zeros_i, zeros_f
-    if solver == "cvxpy":
-        if scheme == "TWF":
-            return cvx.maxmin_shares(sigma, active), zeros_i, zeros_f
-        w = np.ones_like(sigma) if scheme == "TWD" else weights
-        return cvx.weighted_shares(sigma, w, active), zeros_i, zeros_f
-    sg = jnp.asarray(sigma, dtype)
-    act = jnp.asarray(active)
     if scheme == "TWF":
-        beta = kkt.maxmin_shares(sg, act, n_steps=kkt.newton_steps(dtype))
-        return np.asarray(beta), zeros_i, zeros_f
-    if scheme == "TWD":
-        beta, it, gap = twd.dual_decomposition(
-            sg, act, twd.default_tolerance(dtype), twd.DEFAULT_MAX_ITERATIONS
-        )
-        _check_finite_result("TWD gap", gap)
-        return np.asarray(beta), np.asarray(it), np.asarray(gap)
-    beta = kkt.weighted_shares(sg, jnp.asarray(weights, dtype), act, n_steps=kkt.newton_steps(dtype))
-    return np.asarray(beta), zeros_i, zeros_f
+        return cvx.maxmin_shares(sigma, active), zeros_i, zeros_f
+    w = np.ones_like(sigma) if scheme == "TWD" else weights
+    return cvx.weighted_shares(sigma, w, active), zeros_i, zeros_f
 
 
 __all__ = ["SCHEMES", "Allocation", "allocate", "active_links"]

@@ -12,13 +12,22 @@ the ego only sees the total demand and moves the price until the demand fills W.
 its frames uncompressed (``alpha = 1``), so its cost is the data age ``V / C``.
 
 Price update. The dual function is convex in ``lambda`` and its derivative is
-``W - sum_k b_k(lambda)``; the ego runs the Illinois variant of regula falsi on
-``ln(sum_k b_k / W)`` in ``ln lambda``. The starting bracket comes from one round of
-local reports (each CAV's price at which it would take all of W alone, and W/n), so every
-iterate stays bracketed. The allocation returned is the demand at the bracket's feasible
-end (total demand <= W), and it moves monotonically toward the optimum, so the objective
-gap to the centralised optimum never increases. ``iterations`` counts price broadcasts
-(the two bracket ends included).
+``W - sum_k b_k(lambda)``. With each demand every CAV also reports its local sensitivity
+``d b_k / d ln lambda`` (a by-product of its own sub-problem), and the ego takes a Newton
+step on ``ln(sum_k b_k / W)`` in ``ln lambda`` (a distributed Newton method on the dual),
+falling back to bisection whenever the step leaves the bracket it keeps. The first
+bracket comes from one round of local reports (each CAV's price at which it alone would
+take all of W, and W/n). The ego stops when the total demand is within ``tol`` of W
+(relative); a last message scales every demand by ``W / total`` so the allocation is
+feasible and fills W. ``iterations`` counts price broadcasts, and ``gap`` is the
+duality-gap certificate ``(g(lambda) - f(b)) / f(b)`` at the final price, where
+``g(lambda) = sum_k [C_k(b_k(lambda)) - lambda b_k(lambda)] + lambda W`` is the dual
+function: an upper bound on the centralised optimum that the ego can evaluate from the
+CAVs' reports, so the returned allocation is within ``gap`` (relative) of the optimum.
+
+With equal weights every CAV answers a price with the same SNR, so the demands are always
+proportional to ``s_k`` and the final scaling already lands on the optimum; the price
+iteration is what makes the total demand clear the band (and the certificate vanish).
 
 Centralised optimum (the reference for the gap). With equal weights the KKT conditions give
 every link the same SNR ``x = S / W`` with ``S = sum_k s_k``: ``b_k = W s_k / S`` and a sum
@@ -32,7 +41,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from scjax.allocation._common import phi_inverse_u, phi_u, rate_nats
+from scjax.allocation._common import one_minus_exp_neg, phi_inverse_u, phi_u, rate_nats, u_max
 from scjax.allocation.kkt import masked_max
 
 
@@ -44,10 +53,15 @@ def default_tolerance(dtype) -> float:
 DEFAULT_MAX_ITERATIONS = 100
 
 
-def _demand(t, sigma, active):
-    """Each CAV's answer to the price ``lambda = e^t / ln 2``: its share of W."""
-    u = phi_inverse_u(jnp.exp(t))
-    return jnp.where(active, sigma / jnp.expm1(u), 0.0)
+def _responses(t, sigma, active):
+    """Each CAV's answer to the price ``lambda = e^t / ln 2``: its demand ``beta_k`` (share of
+    W maximising ``C_k(b) - lambda b``) and that demand's sensitivity ``d beta_k / d t``."""
+    m_cap = phi_u(jnp.asarray(u_max(sigma.dtype), sigma.dtype))
+    m = jnp.minimum(jnp.exp(t), m_cap)
+    u = phi_inverse_u(m)
+    beta = jnp.where(active, sigma / jnp.expm1(u), 0.0)
+    dbeta = jnp.where(active, -beta * m / one_minus_exp_neg(u) ** 2, 0.0)
+    return beta, dbeta
 
 
 def dual_decomposition_one(sigma, active, tol, max_iterations):
@@ -56,44 +70,43 @@ def dual_decomposition_one(sigma, active, tol, max_iterations):
     sg = jnp.where(active, sigma, 1.0)
     n = jnp.sum(active).astype(sg.dtype)
     any_active = n > 0
+    # One round of local reports: the price at which each CAV alone would take all of W,
+    # and W/n; the ego keeps the largest of each, which brackets the clearing price.
     lo = jnp.log(masked_max(phi_u(jnp.log1p(sg)), active))
     hi = jnp.log(masked_max(phi_u(jnp.log1p(n * sg)), active))
 
-    def log_demand(t):
-        beta = _demand(t, sg, active)
-        return jnp.log(jnp.where(any_active, jnp.sum(beta), 1.0)), beta
+    def broadcast(t):
+        beta, dbeta = _responses(t, sg, active)
+        total = jnp.where(any_active, jnp.sum(beta), 1.0)
+        return beta, jnp.log(total), jnp.sum(dbeta) / total
 
-    fa, _ = log_demand(lo)
-    fb, beta_b = log_demand(hi)
-    fa = jnp.maximum(fa, 0.0)  # demand >= W at lo, up to rounding
-    fb = jnp.minimum(fb, 0.0)
-    it0 = jnp.where(any_active, 2, 0).astype(jnp.int32)
+    beta0, f0, df0 = broadcast(hi)
+    it0 = jnp.where(any_active, 1, 0).astype(jnp.int32)
 
     def not_done(c):
-        a, fa, b, fb, side, it, beta_b = c
-        return (it < max_iterations) & (-fb > tol) & (fa - fb > 0)
+        t, lo, hi, beta, f, df, it = c
+        return (it < max_iterations) & (jnp.abs(f) > tol)
 
     def step(c):
-        a, fa, b, fb, side, it, beta_b = c
-        t = (a * fb - b * fa) / (fb - fa)
-        t = jnp.where((t > a) & (t < b), t, 0.5 * (a + b))
-        ft, beta_t = log_demand(t)
-        feasible = ft <= 0
-        # Illinois: halve the retained end's value when the same side moves twice.
-        fa = jnp.where(feasible & (side == -1), 0.5 * fa, fa)
-        fb = jnp.where(~feasible & (side == 1), 0.5 * fb, fb)
-        a, fa = jnp.where(feasible, a, t), jnp.where(feasible, fa, ft)
-        b, fb = jnp.where(feasible, t, b), jnp.where(feasible, ft, fb)
-        beta_b = jnp.where(feasible, beta_t, beta_b)
-        side = jnp.where(feasible, -1, 1).astype(jnp.int32)
-        return a, fa, b, fb, side, it + 1, beta_b
+        t, lo, hi, beta, f, df, it = c
+        lo = jnp.where(f > 0, t, lo)  # demand above W: the price must rise
+        hi = jnp.where(f > 0, hi, t)
+        tn = t - f / jnp.where(df != 0, df, -1.0)
+        tn = jnp.where((tn >= lo) & (tn <= hi) & jnp.isfinite(tn), tn, 0.5 * (lo + hi))
+        beta, f, df = broadcast(tn)
+        return tn, lo, hi, beta, f, df, it + 1
 
-    carry = (lo, fa, hi, fb, jnp.int32(0), it0, beta_b)
-    _, _, _, fb_end, _, it, beta = jax.lax.while_loop(not_done, step, carry)
-    del fb_end
-    best = jnp.log1p(jnp.sum(jnp.where(active, sg, 0.0)))
+    carry = (hi, lo, hi, beta0, f0, df0, it0)
+    t, _, _, demand, _, _, it = jax.lax.while_loop(not_done, step, carry)
+    # Last message: every CAV scales its demand by W / total demand (feasible, fills W).
+    total = jnp.sum(demand)
+    beta = jnp.where(total > 0, demand / jnp.where(total > 0, total, 1.0), 0.0)
     got = jnp.sum(jnp.where(active, rate_nats(beta, sg), 0.0))
-    gap = jnp.where(any_active, jnp.maximum(best - got, 0.0) / jnp.where(any_active, best, 1.0), 0.0)
+    # Certificate: the dual function at the final price bounds the optimum from above,
+    # g(mu) = sum_k [rho_k(beta_k(mu)) - mu beta_k(mu)] + mu >= f*, in nats per Hz of W.
+    mu = jnp.exp(t)
+    dual = jnp.sum(jnp.where(active, rate_nats(demand, sg) - mu * demand, 0.0)) + mu
+    gap = jnp.where(any_active, jnp.maximum(dual - got, 0.0) / jnp.where(got > 0, got, 1.0), 0.0)
     return beta, it, gap
 
 
