@@ -39,6 +39,7 @@ from scjax.sweep.stats import bootstrap_mean_ci, quantile_over_geometries
 _SCENE_KEYS = ("seed", "d_single", "d_max", "normalisation", "coverage", "coverage_samples",
                "fading", "blockage", "shadowing", "antenna_gain", "vehicles_per_lane", "collaborator_range")
 _CACHE_BYTES = 256 << 20
+_DROP_STREAM = 0xD209  # the host-side stream that picks the slots a scene size leaves empty
 _SCATTER_PER_SCENE = 1000  # sampled collaborators per scene size in the score figure
 
 
@@ -117,11 +118,12 @@ def compute_scene_chunk(values: dict, n_cavs: int, chunk_index: int, size: int) 
     the road (they may still block a line of sight, as any other vehicle).
     """
     key = scene_key(values["seed"], n_cavs, chunk_index)
-    k_geo, k_chan, k_cov, k_drop = jax.random.split(key, 4)
+    k_geo, k_chan, k_cov = jax.random.split(key, 3)
     geo = geometry.sample_highway(k_geo, size, n_cavs=SLOTS + 1, config=highway_config(values))
     dist = np.asarray(geo.cav_distance_m)
     in_range = np.asarray(geo.cav_in_range)
-    priority = np.asarray(jax.random.uniform(k_drop, in_range.shape)) + in_range
+    rng = np.random.default_rng([values["seed"], n_cavs, chunk_index, _DROP_STREAM])
+    priority = rng.random(in_range.shape) + in_range
     rank = np.argsort(np.argsort(priority, axis=1), axis=1)  # 0 = removed first
     present = in_range & (rank >= SLOTS - (n_cavs - 1))
     gain = np.asarray(channel.link_gain_linear(k_chan, geo, config=channel_config(values)))
