@@ -13,9 +13,9 @@ nats per Hz of W, ``rho_k = beta_k ln(1 + sigma_k / beta_k)``. With ``x = sigma 
 * the rate per unit SNR-bandwidth ``rho / sigma = ln(1 + x) / x = u / expm1(u)``
   (decreasing from 1), inverted through ``L = ln(sigma / rho)`` by :func:`psi_inverse_u`.
 
-Both inverses are Newton iterations from asymptotic starting points, accurate to ~1e-13
-relative in float64 after 3 steps over the whole range the solvers visit (checked
-against SciPy's brentq in the tests).
+Both inverses are two Halley steps from asymptotic starting points (the derivatives come
+free with the function), accurate to ~1e-14 relative in float64 over the whole range the
+solvers visit (checked against SciPy's brentq in the tests).
 """
 
 from __future__ import annotations
@@ -112,39 +112,48 @@ def one_minus_exp_neg(u):
     return -jnp.expm1(-u)
 
 
-def phi_inverse_u(m, n_iter: int = 3):
-    """``u = ln(1 + x)`` with ``phi(x) = m`` (m > 0): Newton on the convex ``phi_u(u) - m``."""
+def phi_inverse_u(m, n_iter: int = 2):
+    """``u = ln(1 + x)`` with ``phi(x) = m`` (m > 0): Halley's method on the convex
+    ``h(u) = u + expm1(-u) - m`` (``h' = 1 - e^{-u}``, ``h'' = e^{-u}``: one ``expm1`` a step)."""
     a = jnp.sqrt(2.0 * m)
     u = jnp.where(m < 1.0, a * (1.0 + a / 6.0), m + 1.0 - jnp.exp(-(m + 1.0)))
     for _ in range(n_iter):
-        u = u - (phi_u(u) - m) / one_minus_exp_neg(u)
+        em = jnp.expm1(-u)
+        ser = u * u * (0.5 - u * (1 / 6 - u * (1 / 24 - u * (1 / 120 - u * (1 / 720 - u / 5040)))))
+        h = jnp.where(u < 0.02, ser, u + em) - m
+        d1, d2 = -em, 1.0 + em
+        u = u - 2.0 * h * d1 / (2.0 * d1 * d1 - h * d2)
     return u
 
 
-def _psi_newton_step(u, L):
-    """One Newton step on ``ln(expm1(u) / u) = L``; two transcendentals per step
-    (``ln(expm1(u)/u) = u + ln((1 - e^{-u}) / u)``), series below u = 0.05."""
-    em = jnp.expm1(-u)
-    us = jnp.maximum(u, 0.05)
-    ems = jnp.where(u < 0.05, jnp.expm1(-0.05), em)
+def _psi_halley_step(u, L):
+    """One Halley step on ``f(u) = ln(expm1(u) / u) = L`` (convex, increasing); two
+    transcendentals a step (``f = u + ln((1 - e^{-u}) / u)``), series below u = 0.05."""
     small = u < 0.05
+    us = jnp.maximum(u, 0.05)
+    em = jnp.expm1(-us)
     f = jnp.where(small, u * (0.5 + u * (1 / 24 - u * u * (1 / 2880 - u * u / 181440))),
-                  us + jnp.log(-ems / us))
-    df = jnp.where(small, 0.5 + u * (1 / 12 - u * u / 720 * (1 - u * u / 42)),
-                   1.0 / (-ems) - 1.0 / us)
-    return u - (f - L) / df
+                  us + jnp.log(-em / us))
+    d1 = jnp.where(small, 0.5 + u * (1 / 12 - u * u / 720 * (1 - u * u / 42)),
+                   1.0 / (-em) - 1.0 / us)
+    d2 = jnp.where(small, 1 / 12 - u * u / 240, -(1.0 + em) / (em * em) + 1.0 / (us * us))
+    r = f - L
+    return u - 2.0 * r * d1 / (2.0 * d1 * d1 - r * d2)
 
 
-def psi_inverse_u(log_ratio, n_iter: int = 3):
+def psi_inverse_u(log_ratio, n_iter: int = 2):
     """``u = ln(1 + x)`` with ``ln(1+x)/x = rho/sigma``, given ``L = ln(sigma/rho) > 0``.
 
     This is the SNR at which a link of spectral SNR sigma reaches the rate rho; its
-    bandwidth is then ``rho / u``. Newton on ``ln(expm1(u)/u) = L`` (convex in u).
+    bandwidth is then ``rho / u``. Halley's method from the asymptotes
+    ``u ~ 2L - L^2/3 + L^3/27`` (small L) and ``u ~ L + ln(1 + L + ln(1 + L))`` (large L).
     """
     L = log_ratio
-    u = jnp.where(L < 1.0, 2.0 * L - L * L / 3.0, L + jnp.log(jnp.maximum(L, 1.0)) + 1.0)
+    small = 2.0 * L - L * L / 3.0 + L**3 / 27.0
+    big = L + jnp.log(L + 1.0 + jnp.log1p(L))
+    u = jnp.where(L < 0.7, small, big)
     for _ in range(n_iter):
-        u = _psi_newton_step(u, L)
+        u = _psi_halley_step(u, L)
     return u
 
 

@@ -49,7 +49,7 @@ from scjax.allocation._common import (
 
 
 def newton_steps(dtype) -> int:
-    """Outer safeguarded-Newton steps: enough for round-off level in the dtype."""
+    """Outer safeguarded-Newton steps: enough for round-off level in either dtype."""
     # Measured on 20,000 random highway geometries per K = 1..4: from the upper bracket
     # end both iterations reach round-off in float64 within 5 steps; one more for margin.
     return 6
@@ -66,7 +66,9 @@ def masked_min(x, mask, empty=1.0):
 
 
 def _safeguarded_newton(fn, t0, lo, hi, n_steps, increasing):
-    """Root of ``fn(t) -> (f, df)`` in ``[lo, hi]``: Newton, bisecting when it leaves."""
+    """Root of ``fn(t) -> (f, df)`` in ``[lo, hi]``: ``n_steps`` Newton steps, bisecting
+    whenever a step leaves the bracket. (A fixed count: under ``vmap`` a convergence test
+    would make the whole batch wait for its slowest geometry, and cost twice as much.)"""
 
     def body(_, carry):
         t, lo, hi = carry
