@@ -78,7 +78,8 @@ def test_scalar_inverses_match_brentq(dtype, tol):
     """Newton inverses of phi and of ln(1+x)/x against SciPy's brentq (float64)."""
     ms = np.logspace(-10, 1.5, 300)
     ls = np.logspace(-8, 1.5, 300)
-    ref_phi = np.array([brentq(lambda u, m=m: _phi_u_ref(u) - m, 1e-12, m + 2, xtol=1e-300, rtol=1e-15) for m in ms])
+    ref_phi = np.array([brentq(lambda u, m=m: _phi_u_ref(u) - m, 1e-12, m + 2, xtol=1e-300,
+                               rtol=1e-15) for m in ms])
     ref_psi = np.array([
         brentq(lambda u, L=L: _log_expm1_over_u_ref(u) - L,
                1e-14, 200, xtol=1e-300, rtol=1e-15) for L in ls
@@ -146,7 +147,8 @@ def test_kkt_shares_match_scipy_reference(x64):
     gain, _, w, _ = batch(seed=3, n_geom=40)
     sig = sigma_of(gain)
     act = sig > 0
-    bw = np.asarray(kkt.weighted_shares(jnp.asarray(sig), jnp.asarray(w), jnp.asarray(act), n_steps=NS))
+    bw = np.asarray(kkt.weighted_shares(jnp.asarray(sig), jnp.asarray(w), jnp.asarray(act),
+                                        n_steps=NS))
     bm = np.asarray(kkt.maxmin_shares(jnp.asarray(sig), jnp.asarray(act), n_steps=NS))
     for g in range(sig.shape[0]):
         idx = np.flatnonzero(act[g])

@@ -53,6 +53,15 @@ def test_smartcooper_needs_no_more_than_caol():
     assert np.all(sc[dropped] < ca[dropped])
 
 
+def test_smartcooper_keeping_all_equals_caol_exactly():
+    gain, w, _ = batch()
+    kw = dict(gain_linear=gain, tx_power_mw=P_MW, weights=w, on_infeasible="inf")
+    with jax.enable_x64(True):
+        a = np.asarray(min_bandwidth_hz("C-AOL", **kw))
+        b = np.asarray(min_bandwidth_hz("SmartCooper", keep=np.ones(gain.shape, bool), **kw))
+    np.testing.assert_array_equal(a, b)
+
+
 def test_equal_rate_is_the_least_total_for_every_rule():
     """TWF's least W is the least total bandwidth at which every link reaches R, a lower
     bound on every rule that fuses the same links."""

@@ -195,7 +195,9 @@ def check_gains(gain_linear) -> np.ndarray:
     if arr is None:
         raise InputError("gain_linear must be a concrete array (call allocate outside jit)")
     if arr.ndim != 2:
-        raise InputError(f"gain_linear must be 2-d [n_geometries, n_collaborators], got shape {arr.shape}")
+        raise InputError(
+            f"gain_linear must be 2-d [n_geometries, n_collaborators], got shape {arr.shape}"
+        )
     if arr.shape[0] < 1:
         raise InputError(f"gain_linear has no geometries (shape {arr.shape})")
     if arr.shape[1] < 1:
@@ -227,7 +229,9 @@ def broadcast_g(name, value, n_geometries) -> np.ndarray:
     try:
         return np.broadcast_to(arr, (n_geometries,)).astype(float)
     except ValueError as exc:
-        raise InputError(f"{name} must be a scalar or of shape ({n_geometries},), got {arr.shape}") from exc
+        raise InputError(
+            f"{name} must be a scalar or of shape ({n_geometries},), got {arr.shape}"
+        ) from exc
 
 
 def keep_mask(keep, shape) -> np.ndarray:

@@ -15,7 +15,8 @@ import numpy as np
 from scjax import units
 
 
-def sample_links(key, n_geometries: int, n_links: int, *, d_min_m: float = 5.0, d_max_m: float = 70.0):
+def sample_links(key, n_geometries: int, n_links: int, *, d_min_m: float = 5.0,
+                 d_max_m: float = 70.0):
     """``(gain_linear, distance_m, weights)``, each a float64 NumPy ``[G, K]`` array.
 
     ``weights`` are uniform in [0.05, 1] (stand-ins for normalised coverage scores).
@@ -33,6 +34,7 @@ def sample_links(key, n_geometries: int, n_links: int, *, d_min_m: float = 5.0, 
     return gain, d, weights
 
 
-def distance_keep(distance_m, weights, *, d_max_m: float = units.COM_RANGE_M, threshold: float = 0.4):
+def distance_keep(distance_m, weights, *, d_max_m: float = units.COM_RANGE_M,
+                  threshold: float = 0.4):
     """A judger-like keep mask for tests: drop when weight < threshold AND d > d_max / 2."""
     return ~((np.asarray(weights) < threshold) & (np.asarray(distance_m) > 0.5 * d_max_m))

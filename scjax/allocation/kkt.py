@@ -2,7 +2,9 @@
 
 Each kernel is written for one geometry (arrays ``[K]`` in units of the total bandwidth W,
 see :mod:`scjax.allocation._common`) and batched with ``jax.vmap``; the number of Newton
-steps is static, so a batch costs the same whatever its data.
+steps is static (:func:`newton_steps`), so a batch costs the same whatever its data.
+Float32 and float64 run the same steps; the tests hold float64 to round-off and float32
+to 1e-4 of the float64 answer.
 
 Weighted sum-rate (C-AOL, SmartCooper; TWD's centralised optimum with unit weights)::
 
@@ -15,8 +17,9 @@ bandwidth: ``beta_k(mu) = sigma_k / phi^{-1}(mu / w_k)`` and ``sum_k beta_k(mu) 
 price is found by a safeguarded Newton iteration on ``ln sum beta(e^t)`` (nearly linear in
 ``t = ln mu``), started at the upper end of the bracket
 ``[max_k w_k phi(sigma_k), max_k w_k phi(n sigma_k)]`` (at the lower end the best link
-alone would take all of W, at the upper one every link takes at most W/n); each step inverts ``phi`` per link by Newton's method (the nested
-solve of DESIGN.md, with Newton in place of the inner bisection).
+alone would take all of W, at the upper one every link takes at most W/n); each step
+inverts ``phi`` per link by two Halley steps (the nested solve of DESIGN.md, with Newton
+and Halley in place of the two bisections).
 
 Max-min rate (TWF)::
 

@@ -53,7 +53,7 @@ from scjax.allocation._common import (
 )
 from scjax.allocation.kkt import masked_max, masked_min
 from scjax.allocation.schemes import active_links
-from scjax.errors import InfeasibleError, InputError
+from scjax.errors import InfeasibleError, InputError, SolverError
 
 
 def _minbw_one(sigma_r, weights, active, *, rule: str):
@@ -173,8 +173,13 @@ def min_bandwidth_hz(
     if solver == "jax":
         out = min_bandwidth_units(
             jnp.asarray(sigma_r, dtype), jnp.asarray(weights, dtype), jnp.asarray(active), rule=rule
-        )
-        return out * jnp.asarray(rate_u, dtype)
+        ) * jnp.asarray(rate_u, dtype)
+        nan = np.isnan(np.asarray(out))
+        if nan.any():
+            g = int(np.argmax(nan))
+            raise SolverError(f"minimum bandwidth is NaN for geometry {g}", geometry_index=g,
+                              status="nonfinite")
+        return out
     infeasible = bad.any(1)
     ok = active & ~infeasible[:, None]
     if rule == "TWF":

@@ -119,7 +119,8 @@ def _check_finite_result(name, arr):
     bad = ~arr if arr.dtype == bool else ~np.isfinite(arr)
     if bad.any():
         g = int(np.argwhere(bad)[0][0])
-        raise SolverError(f"{name} is not finite for geometry {g}", geometry_index=g, status="nonfinite")
+        raise SolverError(f"{name} is not finite for geometry {g}", geometry_index=g,
+                          status="nonfinite")
 
 
 def allocate(
@@ -193,7 +194,8 @@ def allocate(
             beta = q = np.zeros(shape)
         else:
             w_use = np.ones(shape) if scheme == "TWD" else weights
-            beta, q = cvx.joint_shares(sigma_budget, w_use, active, cap_frac, maxmin=scheme == "TWF")
+            beta, q = cvx.joint_shares(sigma_budget, w_use, active, cap_frac,
+                                       maxmin=scheme == "TWF")
         power = q * budget[:, None]
         sigma = gain * power / (rho * w_hz[:, None])
     elif solver == "jax":
