@@ -14,18 +14,33 @@ on every load). Rows:
     ``alpha`` (compressed / raw bits, 1 = uncompressed) and the data age ``latency_ms``;
     the other ``n_collaborators - 1`` are clean and drawn as for the baseline.
 
-Join rule (``provenance["join_rule"] == "first_order"``): for a configuration with n fused
-collaborators of qualities (d_k, alpha_k, tau_k),
+``role == "uniform"``
+    AP with ``n_collaborators`` fused collaborators (random distances, n >= 2) all at the
+    same ``alpha`` and ``latency_ms``.
 
-    AP = B_n + sum_k [P_n(d_k, alpha_k, tau_k) - B_n],
+Join rule (``provenance["join_rule"] == "second_order"``): for a configuration with n fused
+collaborators of qualities q_k = (d_k, alpha_k, tau_k),
 
-a first-order expansion around the clean baseline B_n: each collaborator adds the change it
-makes when it alone is the probe. P_n is interpolated multilinearly between the probe
-cells (distance at the bin centres, alpha and latency at the grid points); within half a
-bin of the range ends (d below the first or above the last bin centre) the distance is
-clamped to the outer centre, and the result is clipped to [0, 1]. These are the only
-clamps. The rule's error is measured by the builder on held-out mixed-quality
-configurations (``provenance["join_mae"]``).
+    AP = B_n + sum_k delta_k + sum_{j<k} I_jk,
+    delta_k = P_n(q_k) - B_n,
+    I_jk = -sqrt(e_j e_k)  with  e_k = max(0, -eps_n(alpha_k, tau_k))  (and likewise for a
+           positive eps),
+    eps_n(a, t) = [U_n(a, t) - B_n - n (mean_d P_n(d, a, t) - B_n)] / C(n, 2).
+
+The first-order terms are each collaborator's change to the AP when it alone is degraded
+(the probe cells); the pairwise term is what the uniform cells show beyond the sum of those
+changes (harms compound when several degraded collaborators are fused: no clean one is left
+to outvote their stale or garbled evidence), shared out per pair, in a product form that
+vanishes when either collaborator of a pair is clean. The rule is exact for a single
+degraded collaborator and, up to distance averaging, for uniformly degraded ones.
+``"first_order"`` tables use the first two terms only.
+
+P_n and eps_n are interpolated multilinearly between the cells (distance at the bin
+centres, alpha and latency at the grid points); within half a bin of the distance range's
+ends the distance is clamped to the outer bin centre, and the result is clipped to [0, 1].
+These are the only clamps (besides the opt-in ``clamp_latency``). The rule's error is
+measured by the builder on held-out mixed-quality configurations
+(``provenance["join_mae"]``).
 
 Tables imported from OpenCOOD runs (:mod:`scjax.perception.opencood`) hold one run per
 uniform degradation (every fused collaborator at the same alpha and latency) and carry
@@ -74,6 +89,7 @@ class _Grid:
     latency_ms: np.ndarray  # [L]
     probe: np.ndarray  # [2, N, D, A, L] (ap50, ap70); NaN where not measured
     baseline: np.ndarray  # [2, N + 1] indexed by n (0..4)
+    eps: np.ndarray | None  # [2, N, 1, A, L] pairwise interaction per pair (second order)
 
 
 class APTable:
@@ -84,7 +100,7 @@ class APTable:
         self.provenance = provenance
         self.path = path
         self.join_rule = provenance.get("join_rule", "first_order")
-        if self.join_rule not in ("first_order", "uniform"):
+        if self.join_rule not in ("first_order", "second_order", "uniform"):
             raise TableError(f"{path}: unknown join_rule {self.join_rule!r} in provenance")
         self._grid = _build_grid(frame, path, self.join_rule)
 
@@ -176,6 +192,14 @@ class APTable:
         probe = _interp3(g.probe, np.broadcast_to(n_idx[:, None], fused.shape),
                          (g.distance_m, dist), (g.alpha, alpha), (g.latency_ms, lat))  # [2, G, K]
         delta = np.where(fused[None], probe - base[..., None], 0.0).sum(axis=-1)
+        if g.eps is not None:
+            eps = _interp3(g.eps, np.broadcast_to(n_idx[:, None], fused.shape),
+                           (np.zeros(1), np.zeros(fused.shape)), (g.alpha, alpha),
+                           (g.latency_ms, lat))  # [2, G, K]
+            eps = np.where(fused[None], eps, 0.0)
+            neg, pos = np.sqrt(np.maximum(-eps, 0.0)), np.sqrt(np.maximum(eps, 0.0))
+            pair = lambda v: (v.sum(-1) ** 2 - (v**2).sum(-1)) / 2  # noqa: E731 - sum_{j<k} v_j v_k
+            delta = delta - pair(neg) + pair(pos)
         out = np.clip(base + delta, 0.0, 1.0)
         if np.isnan(out).any():
             raise TableError(f"table {self.path}: a queried cell is missing (NaN)")
@@ -234,7 +258,7 @@ def _build_grid(frame: pd.DataFrame, path: Path, join_rule: str) -> _Grid:
         baseline[:, int(r["n_collaborators"])] = r["ap50"], r["ap70"]
     if np.isnan(baseline[:, 0]).any():
         raise TableError(f"{path}: missing the n_collaborators=0 baseline row")
-    if join_rule == "first_order":
+    if join_rule in ("first_order", "second_order"):
         if "distance_lo_m" not in frame or "distance_hi_m" not in frame:
             raise TableError(f"{path}: missing columns ['distance_lo_m', 'distance_hi_m']")
         centre = 0.5 * (probe["distance_lo_m"] + probe["distance_hi_m"])
@@ -251,9 +275,29 @@ def _build_grid(frame: pd.DataFrame, path: Path, join_rule: str) -> _Grid:
     li = np.searchsorted(l_vals, probe["latency_ms"].astype(float))
     arr[0, ni, di, ai, li] = probe["ap50"].to_numpy(float)
     arr[1, ni, di, ai, li] = probe["ap70"].to_numpy(float)
-    if join_rule == "first_order" and np.isnan(baseline[:, n_vals]).any():
+    if join_rule != "uniform" and np.isnan(baseline[:, n_vals]).any():
         raise TableError(f"{path}: missing baseline rows for n_collaborators in {list(n_vals)}")
-    return _Grid(n_vals, d_vals, a_vals, l_vals, arr, baseline)
+    eps = None
+    if join_rule == "second_order":
+        uni = frame[frame["role"] == "uniform"]
+        eps = np.zeros((2, len(n_vals), 1, len(a_vals), len(l_vals)))
+        for i, n in enumerate(n_vals):
+            if n < 2:
+                continue
+            u = uni[uni["n_collaborators"] == n]
+            grid = np.full((2, len(a_vals), len(l_vals)), np.nan)
+            ua = np.searchsorted(a_vals, u["alpha"].astype(float))
+            ul = np.searchsorted(l_vals, u["latency_ms"].astype(float))
+            ok = (ua < len(a_vals)) & (ul < len(l_vals))
+            grid[0, ua[ok], ul[ok]] = u["ap50"].to_numpy(float)[ok]
+            grid[1, ua[ok], ul[ok]] = u["ap70"].to_numpy(float)[ok]
+            if np.isnan(grid).any():
+                raise TableError(f"{path}: the second-order rule needs role='uniform' rows for "
+                                 f"n_collaborators={n} at every alpha and latency_ms")
+            b = baseline[:, n][:, None, None]
+            p_mean = np.nanmean(arr[:, i], axis=1)  # mean over distance bins
+            eps[:, i, 0] = (grid - b - n * (p_mean - b)) / (n * (n - 1) / 2)
+    return _Grid(n_vals, d_vals, a_vals, l_vals, arr, baseline, eps)
 
 
 def from_frame(frame: pd.DataFrame, provenance: dict, path: str | Path = "<memory>") -> APTable:

@@ -143,6 +143,42 @@ def measure_probe_group(key, pf, pc, n, d_lo, d_hi, alphas, plan: BuildPlan, set
     return rows
 
 
+def measure_uniform_group(key, pf, pc, n, alphas, plan: BuildPlan, setup: Setup):
+    """Cells with all n fused collaborators (random distances) at the same (alpha, latency).
+
+    They measure how harms compound when several collaborators are degraded together, the
+    second-order term of the join rule.
+    """
+    s = plan.n_cell_scenes
+    k_s, k_e, *k_c = jax.random.split(key, 2 + n)
+    sb = pipeline.draw_scenes(k_s, s, np.full((s, n), np.nan), setup=setup)
+    ego = pipeline.render_ego(k_e, sb, setup)
+    rows = []
+    for lat in plan.latency_ms:
+        recs, delivs, useds = [], [], []
+        for j in range(n):
+            r = pipeline.render_collaborator(k_c[j], sb, j, lat / 1000.0, setup)
+            rec, deliv, used = codec.rate_controlled(pc, r, alphas, cfg=setup.codec)
+            recs.append(rec), delivs.append(deliv), useds.append(used)
+        for ai, a in enumerate(alphas):
+            col = jnp.stack([r[ai] for r in recs], axis=1)
+            mask = jnp.stack([d[ai] for d in delivs], axis=1)
+            tp, sc, ng = pipeline.detect_and_match(pf, ego, col, mask, sb.gt_boxes, sb.gt_mask,
+                                                   setup=setup)
+            summ = pipeline.ap_summary(tp, sc, ng, n_boot=plan.n_boot)
+            rows.append(dict(role="uniform", n_collaborators=n, distance_lo_m=np.nan,
+                             distance_hi_m=np.nan,
+                             distance_mean_m=float(sb.collab_distance_m.mean()),
+                             alpha=float(a), alpha_used=float(np.mean([u[ai] for u in useds])),
+                             delivered=float(np.mean([d[ai] for d in delivs])),
+                             latency_ms=float(lat), n_scenes=s, n_gt=int(ng.sum()), **summ))
+    clean = [r for r in rows if r["alpha"] == 1.0 and r["latency_ms"] == 0.0][0]
+    worst = min(rows, key=lambda r: r["ap50"])
+    _log(f"uniform n={n}: clean ap50 {clean['ap50']:.3f}, lowest {worst['ap50']:.3f} at alpha "
+         f"{worst['alpha']}, {worst['latency_ms']:.0f} ms")
+    return rows
+
+
 def draw_validation_configs(rng, plan: BuildPlan, alphas, d_max):
     """Mixed-quality configurations: each collaborator its own distance, alpha and age."""
     configs = []
@@ -276,10 +312,16 @@ def _figures(out: Path, frame, rd, val, hist):
 
 
 def build(out_dir, *, quick: bool = False, seed: int = 0, plan: BuildPlan | None = None,
-          setup: Setup = Setup(), figures: bool = True, weights: str | None = None) -> dict:
+          setup: Setup = Setup(), figures: bool = True, weights: str | None = None,
+          reuse_cells: str | None = None, validation_seed: int | None = None,
+          reuse_fusion: str | None = None) -> dict:
     """Run the whole build; returns the provenance written beside the table.
 
-    ``weights``: reuse a ``weights.npz`` of an earlier build (same setup) instead of training.
+    ``weights``: reuse a ``weights.npz`` of an earlier build (same setup) instead of
+    training; ``reuse_cells``: with those weights, take the baseline and probe cells from
+    that build's ``table.csv`` and measure only the rest (recorded in the provenance);
+    ``reuse_fusion``: take only the fusion net from that ``weights.npz`` (it is trained on
+    clean rasters, independent of the codec) and train the codec.
     """
     plan = plan or (QUICK if quick else BuildPlan())
     out = Path(out_dir)
@@ -295,6 +337,12 @@ def build(out_dir, *, quick: bool = False, seed: int = 0, plan: BuildPlan | None
         setup=setup, chunk=plan.chunk)
     hold = training.make_clean_set(k_hold, min(plan.chunk, 128), setup=setup, chunk=plan.chunk)
 
+    if reuse_fusion is not None:
+        loaded = nn.load_params(reuse_fusion)
+        pf = {k[7:]: v for k, v in loaded.items() if k.startswith("fusion/")}
+        h_fusion = []
+        timings["train_fusion_s"] = 0.0
+        _log(f"reusing the fusion net of {reuse_fusion}")
     if weights is not None:
         loaded = nn.load_params(weights)
         pc = {k[6:]: v for k, v in loaded.items() if k.startswith("codec/")}
@@ -311,7 +359,7 @@ def build(out_dir, *, quick: bool = False, seed: int = 0, plan: BuildPlan | None
     for r in rd:
         _log(f"codec rung log10(lambda)={r['log10_lambda']:.2f}: alpha {r['alpha']:.4f} "
              f"PSNR {r['psnr_db']:.2f} dB")
-    if weights is None:
+    if weights is None and reuse_fusion is None:
         (pf, h_fusion), timings["train_fusion_s"] = training.timed(
             training.train_fusion, k_fusion, data, steps=plan.fusion_steps, batch=plan.batch,
             setup=setup, log=_log)
@@ -323,25 +371,39 @@ def build(out_dir, *, quick: bool = False, seed: int = 0, plan: BuildPlan | None
 
     alphas = alpha_grid(rd, plan.n_alpha_rungs)
     _log(f"alpha grid {alphas.tolist()}, latency grid {list(plan.latency_ms)} ms")
-    t0 = time.perf_counter()
-    rows = measure_baselines(k_base, pf, plan, setup)
     edges = plan.distance_edges_m
-    keys = jax.random.split(k_probe, len(plan.n_values) * (len(edges) - 1))
-    g = 0
+    n_groups = len(plan.n_values) * (len(edges) - 1)
+    t0 = time.perf_counter()
+    if reuse_cells is not None:
+        old = pd.read_csv(Path(reuse_cells))
+        rows = old[old.role.isin(["baseline", "probe"])].to_dict("records")
+        if not np.allclose(np.sort(old[old.role == "probe"].alpha.unique()), alphas, atol=1e-4):
+            raise ValueError(f"--reuse-cells {reuse_cells}: alpha grid differs from this codec's")
+        _log(f"reusing {len(rows)} baseline/probe cells of {reuse_cells}")
+    else:
+        rows = measure_baselines(k_base, pf, plan, setup)
+        keys = jax.random.split(k_probe, n_groups)
+        g = 0
+        for n in plan.n_values:
+            for d_lo, d_hi in zip(edges[:-1], edges[1:], strict=True):
+                rows += measure_probe_group(keys[g], pf, pc, n, d_lo, d_hi, alphas, plan, setup)
+                g += 1
+                clean = rows[-len(alphas) * len(plan.latency_ms):]
+                best = [r for r in clean if r["alpha"] == 1.0 and r["latency_ms"] == 0.0][0]
+                _log(f"probe n={n} d=[{d_lo:.0f},{d_hi:.0f}): clean ap50 {best['ap50']:.3f}")
+    k_uni = jax.random.fold_in(k_probe, 7919)
     for n in plan.n_values:
-        for d_lo, d_hi in zip(edges[:-1], edges[1:], strict=True):
-            rows += measure_probe_group(keys[g], pf, pc, n, d_lo, d_hi, alphas, plan, setup)
-            g += 1
-            clean = rows[-len(alphas) * len(plan.latency_ms):]
-            best = [r for r in clean if r["alpha"] == 1.0 and r["latency_ms"] == 0.0][0]
-            _log(f"probe n={n} d=[{d_lo:.0f},{d_hi:.0f}): clean ap50 {best['ap50']:.3f}")
+        if n >= 2:
+            rows += measure_uniform_group(jax.random.fold_in(k_uni, n), pf, pc, n, alphas, plan,
+                                          setup)
     timings["measure_cells_s"] = time.perf_counter() - t0
     frame = pd.DataFrame(rows)
+    n_uniform = sum(1 for n in plan.n_values if n >= 2)
     n_scenes = int(plan.n_baseline_scenes * (max(plan.n_values) + 1)
-                   + plan.n_cell_scenes * (g))
+                   + plan.n_cell_scenes * (n_groups + n_uniform))
 
     prov = dict(
-        join_rule="first_order", seed=seed, model_sha256=model_sha, n_scenes=n_scenes,
+        join_rule="second_order", seed=seed, model_sha256=model_sha, n_scenes=n_scenes,
         n_scenes_per_cell=plan.n_cell_scenes, n_scenes_per_baseline=plan.n_baseline_scenes,
         code_version=f"scjax {scjax.__version__} (git {_git_commit() or 'unknown'})",
         date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
@@ -352,18 +414,22 @@ def build(out_dir, *, quick: bool = False, seed: int = 0, plan: BuildPlan | None
         max_cell_se=dict(ap50=float(frame.ap50_se.max()), ap70=float(frame.ap70_se.max())),
         training_history=dict(codec=h_codec, fusion=h_fusion), join_mae=float("nan"),
         weights_reused=weights is not None,
+        fusion_reused_from=(nn.sha256_file(reuse_fusion) if reuse_fusion else None),
+        cells_reused_from=(ap_table.sha256_of(reuse_cells) if reuse_cells else None),
     )
     table = ap_table.from_frame(frame, prov, out / ap_table.TABLE_FILE)
 
     t0 = time.perf_counter()
-    configs = draw_validation_configs(np.random.default_rng(seed + 1), plan, alphas, edges[-1])
-    val = validate(k_val, table, pf, pc, configs, plan, setup)
+    v_seed = seed + 1 if validation_seed is None else validation_seed
+    configs = draw_validation_configs(np.random.default_rng(v_seed), plan, alphas, edges[-1])
+    val = validate(jax.random.fold_in(k_val, v_seed), table, pf, pc, configs, plan, setup)
     timings["validate_s"] = time.perf_counter() - t0
     err50 = np.abs(val.pred_ap50 - val.ap50)
     err70 = np.abs(val.pred_ap70 - val.ap70)
     prov.update(
         join_mae=float(max(err50.mean(), err70.mean())),
         join_mae_ap50=float(err50.mean()), join_mae_ap70=float(err70.mean()),
+        join_max_abs_error=float(max(err50.max(), err70.max())), validation_seed=v_seed,
         join_n_configs=len(val), join_n_scenes_per_config=plan.n_validation_scenes,
         # MAE that measurement noise alone would give, sqrt(2 / pi) * mean SE (normal errors)
         join_noise_floor=float(np.sqrt(2 / np.pi) * max(val.ap50_se.mean(), val.ap70_se.mean())),
@@ -389,9 +455,16 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--weights", default=None, help="reuse trained weights.npz")
+    ap.add_argument("--reuse-cells", default=None,
+                    help="with --weights: take baseline/probe cells from this table.csv")
+    ap.add_argument("--reuse-fusion", default=None,
+                    help="take the fusion net from this weights.npz, train the codec")
+    ap.add_argument("--validation-seed", type=int, default=None,
+                    help="seed of the held-out configurations (default: seed + 1)")
     args = ap.parse_args(argv)
     build(args.out, quick=args.quick, seed=args.seed, figures=not args.no_figures,
-          weights=args.weights)
+          weights=args.weights, reuse_cells=args.reuse_cells,
+          validation_seed=args.validation_seed, reuse_fusion=args.reuse_fusion)
     return 0
 
 

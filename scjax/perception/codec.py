@@ -30,6 +30,11 @@ import optax
 from scjax.perception import nn
 
 LATENT_CHANNELS = 8
+#: Distortion weights of the (evidence, visibility) channels in training, mean 1. The
+#: vehicles are a few per cent of the evidence pixels; with plain MSE the codec learns to
+#: send the large visibility areas and drop every vehicle, so the evidence channel, which
+#: carries the detections, is weighted 10 : 1.
+CHANNEL_WEIGHTS = jnp.array([20.0 / 11.0, 2.0 / 11.0])
 RAW_BITS_PER_VALUE = 8
 #: log10 range of the trade-off lambda the codec is trained over.
 LOG10_LAMBDA_RANGE = (-1.0, 3.5)
@@ -208,7 +213,7 @@ def train(key, rasters_fn, *, steps: int, batch: int, lr: float = 5e-3,
         y_r = y + jax.lax.stop_gradient(jnp.round(y) - y)
         x_hat = decode(p, y_r, l10)
         rate = code_length_bits(p, y_t, l10) / raw_bits(x.shape[1:3])
-        mse = jnp.mean((x_hat - x) ** 2, axis=(1, 2, 3))
+        mse = jnp.mean(CHANNEL_WEIGHTS * (x_hat - x) ** 2, axis=(1, 2, 3))
         # Each lambda's objective is divided by sqrt(1 + lambda) so that the high-rate end
         # does not dominate the shared weights' gradient (the per-lambda optimum is unchanged).
         return jnp.mean((rate + (10.0**l10) * mse) / jnp.sqrt(1.0 + 10.0**l10))
@@ -234,7 +239,7 @@ def train(key, rasters_fn, *, steps: int, batch: int, lr: float = 5e-3,
 
 def rate_distortion(p, x, *, cfg: CodecConfig = CodecConfig()):
     """R-D curve on rasters x [N, H, W, 2]: per rung, log10 lambda, mean and s.d. of alpha,
-    MSE and PSNR (dB, peak 1)."""
+    MSE (both channels, and each), PSNR (dB, peak 1, both channels)."""
     out = []
     for l10 in ladder(cfg):
         rec, bits = compress(p, x, jnp.full(x.shape[0], l10, jnp.float32))
@@ -242,5 +247,7 @@ def rate_distortion(p, x, *, cfg: CodecConfig = CodecConfig()):
         mse = float(jnp.mean((rec - x) ** 2))
         out.append(dict(log10_lambda=float(l10), alpha=float(alpha.mean()),
                         alpha_sd=float(alpha.std()), mse=mse,
+                        mse_evidence=float(jnp.mean((rec[..., 0] - x[..., 0]) ** 2)),
+                        mse_visibility=float(jnp.mean((rec[..., 1] - x[..., 1]) ** 2)),
                         psnr_db=float(10 * np.log10(1.0 / max(mse, 1e-12)))))
     return out

@@ -1,0 +1,269 @@
+"""AP lookup table: loading, checksums, errors, the join rule, and the shipped default."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from scjax import ap_table
+from scjax.errors import TableError
+from scjax.perception import opencood
+
+FIXTURE = Path(__file__).parent / "fixtures" / "opencood"
+
+D_EDGES = np.array([0.0, 20.0, 40.0, 70.0])
+ALPHAS = np.array([0.0, 0.1, 0.4, 1.0])
+LATS = np.array([0.0, 100.0, 500.0])
+
+
+def _probe_fn(n, d, a, t):
+    """A multilinear function of (d, a, t) per n: interpolation must reproduce it exactly."""
+    return 0.4 + 0.05 * n + 0.2 * a - 0.0002 * t - 0.001 * d + 0.0001 * a * d - 0.0001 * a * t
+
+
+def _base_fn(n):
+    return 0.4 + 0.06 * n
+
+
+def _synthetic_frame():
+    rows = [dict(role="baseline", n_collaborators=n, distance_lo_m=np.nan, distance_hi_m=np.nan,
+                 alpha=1.0, latency_ms=0.0, ap50=_base_fn(n), ap70=_base_fn(n) - 0.1,
+                 ap50_se=0.01, ap70_se=0.01) for n in range(5)]
+    for n in range(1, 5):
+        for lo, hi in zip(D_EDGES[:-1], D_EDGES[1:], strict=True):
+            c = 0.5 * (lo + hi)
+            for a in ALPHAS:
+                for t in LATS:
+                    v = _probe_fn(n, c, a, t)
+                    rows.append(dict(role="probe", n_collaborators=n, distance_lo_m=lo,
+                                     distance_hi_m=hi, alpha=a, latency_ms=t, ap50=v,
+                                     ap70=v - 0.1, ap50_se=0.01, ap70_se=0.01))
+    return pd.DataFrame(rows)
+
+
+PROV = dict(join_rule="first_order", join_mae=0.0, seed=0, model_sha256="x", n_scenes=1,
+            code_version="test", date="2026-01-01")
+
+
+@pytest.fixture
+def table_dir(tmp_path):
+    ap_table.write(_synthetic_frame(), PROV, tmp_path / "t")
+    return tmp_path / "t"
+
+
+def test_write_load_roundtrip(table_dir):
+    t = ap_table.load(table_dir)
+    assert t.path == table_dir / "table.csv"
+    assert t.provenance["sha256"] == ap_table.sha256_of(t.path)
+    assert {"alpha", "latency_ms", "ap50", "ap70", "ap50_se", "ap70_se"} <= set(t.frame.columns)
+    assert ap_table.load(table_dir / "table.csv").provenance == t.provenance
+
+
+def test_join_rule_matches_closed_form(table_dir):
+    """First-order rule on an exactly multilinear table: B_n + sum_k (P_n(q_k) - B_n)."""
+    t = ap_table.load(table_dir)
+    rng = np.random.default_rng(0)
+    g, k = 500, 4
+    fused = rng.uniform(size=(g, k)) < 0.6
+    centres = 0.5 * (D_EDGES[:-1] + D_EDGES[1:])
+    dist = rng.uniform(centres[0], centres[-1], (g, k))
+    alpha = rng.uniform(0, 1, (g, k))
+    lat = rng.uniform(0, 500, (g, k))
+    p50, p70 = t.predict(fused=fused, alpha=alpha, latency_ms=lat, distance_m=dist)
+    n = fused.sum(1)
+    want = _base_fn(n) + np.where(fused, _probe_fn(n[:, None], dist, alpha, lat)
+                                  - _base_fn(n)[:, None], 0.0).sum(1)
+    np.testing.assert_allclose(p50, np.clip(want, 0, 1), atol=1e-9)
+    np.testing.assert_allclose(p70, np.clip(want - 0.1, 0, 1), atol=1e-9)
+    assert p50.dtype == np.float64 and p50.shape == (g,)
+
+
+def test_no_fusion_is_ego_baseline(table_dir):
+    t = ap_table.load(table_dir)
+    f = np.zeros((3, 4), bool)
+    p50, p70 = t.predict(fused=f, alpha=np.nan * np.ones((3, 4)), latency_ms=np.ones((3, 4)),
+                         distance_m=np.full((3, 4), 500.0))
+    np.testing.assert_allclose(p50, _base_fn(0))
+    np.testing.assert_allclose(p70, _base_fn(0) - 0.1)
+
+
+def test_vectorised_equals_loop(table_dir):
+    t = ap_table.load(table_dir)
+    rng = np.random.default_rng(1)
+    fused = rng.uniform(size=(40, 3)) < 0.7
+    q = dict(alpha=rng.uniform(0, 1, (40, 3)), latency_ms=rng.uniform(0, 500, (40, 3)),
+             distance_m=rng.uniform(0, 70, (40, 3)))
+    full = t.predict(fused=fused, **q)[0]
+    loop = [t.predict(fused=fused[i:i + 1], **{k: v[i:i + 1] for k, v in q.items()})[0][0]
+            for i in range(40)]
+    np.testing.assert_allclose(full, loop)
+
+
+def test_distance_clamped_within_outer_half_bins(table_dir):
+    t = ap_table.load(table_dir)
+    f = np.ones((1, 1), bool)
+    kw = dict(fused=f, alpha=np.ones((1, 1)), latency_ms=np.zeros((1, 1)))
+    assert t.predict(distance_m=np.zeros((1, 1)), **kw)[0] == t.predict(
+        distance_m=np.full((1, 1), 10.0), **kw)[0]
+    assert t.predict(distance_m=np.full((1, 1), 70.0), **kw)[0] == t.predict(
+        distance_m=np.full((1, 1), 55.0), **kw)[0]
+
+
+@pytest.mark.parametrize("field,value", [("alpha", 1.2), ("alpha", -0.1), ("latency_ms", 600.0),
+                                         ("latency_ms", -1.0), ("distance_m", 71.0)])
+def test_out_of_range_names_field(table_dir, field, value):
+    t = ap_table.load(table_dir)
+    q = dict(alpha=np.ones((2, 2)), latency_ms=np.zeros((2, 2)), distance_m=np.full((2, 2), 30.0))
+    q[field] = q[field].copy()
+    q[field][1, 0] = value
+    with pytest.raises(TableError, match=field):
+        t.predict(fused=np.ones((2, 2), bool), **q)
+    # not fused -> ignored
+    fused = np.ones((2, 2), bool)
+    fused[1, 0] = False
+    t.predict(fused=fused, **q)
+
+
+def test_latency_clamp_is_opt_in(table_dir):
+    t = ap_table.load(table_dir)
+    q = dict(fused=np.ones((1, 1), bool), alpha=np.ones((1, 1)), distance_m=np.full((1, 1), 30.0))
+    far = t.predict(latency_ms=np.full((1, 1), 5000.0), clamp_latency=True, **q)[0]
+    never = t.predict(latency_ms=np.full((1, 1), np.inf), clamp_latency=True, **q)[0]
+    edge = t.predict(latency_ms=np.full((1, 1), 500.0), **q)[0]
+    assert far == edge == never
+    with pytest.raises(TableError, match="latency_ms"):
+        t.predict(latency_ms=np.full((1, 1), np.inf), **q)
+
+
+def test_too_many_collaborators(table_dir):
+    t = ap_table.load(table_dir)
+    with pytest.raises(TableError, match="fused"):
+        t.predict(fused=np.ones((1, 5), bool), alpha=np.ones((1, 5)),
+                  latency_ms=np.zeros((1, 5)), distance_m=np.ones((1, 5)))
+
+
+def test_checksum_mismatch(table_dir):
+    p = table_dir / "table.csv"
+    p.write_text(p.read_text().replace("0.45", "0.46", 1))
+    with pytest.raises(TableError, match="checksum mismatch") as e:
+        ap_table.load(table_dir)
+    assert "table.csv" in str(e.value)
+
+
+def test_unknown_name_and_missing_files(tmp_path):
+    with pytest.raises(TableError, match="unknown AP table 'nope'"):
+        ap_table.load("nope")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(TableError, match="does not exist"):
+        ap_table.load(tmp_path / "empty")
+
+
+def test_missing_columns_and_provenance(table_dir):
+    frame = pd.read_csv(table_dir / "table.csv").drop(columns=["ap70_se"])
+    ap_table.write(frame, PROV, table_dir)
+    with pytest.raises(TableError, match=r"missing columns \['ap70_se'\]"):
+        ap_table.load(table_dir)
+    prov = json.loads((table_dir / "provenance.json").read_text())
+    del prov["join_mae"]
+    (table_dir / "provenance.json").write_text(json.dumps(prov))
+    with pytest.raises(TableError, match="join_mae"):
+        ap_table.load(table_dir)
+
+
+# --- the shipped default table ---------------------------------------------------------------
+
+def test_default_loads_fast_and_verifies():
+    t0 = time.perf_counter()
+    t = ap_table.load("default")
+    assert time.perf_counter() - t0 < 1.0
+    prov = t.provenance
+    for key in ("sha256", "join_mae", "seed", "model_sha256", "n_scenes", "code_version", "date"):
+        assert key in prov
+    assert prov["sha256"] == ap_table.sha256_of(t.path)
+    assert not prov["quick"]
+    weights = t.path.parent / prov["weights_file"]
+    assert ap_table.sha256_of(weights) == prov["model_sha256"]
+    assert np.isfinite(prov["join_mae"])
+
+
+def test_default_trends():
+    """AP rises with clean collaborators; falls as alpha falls and as data age grows."""
+    t = ap_table.load("default")
+    f = t.frame
+    base = f[f.role == "baseline"].sort_values("n_collaborators")
+    for col in ("ap50", "ap70"):
+        assert base[col].iloc[-1] > base[col].iloc[0] + 3 * base[col + "_se"].max()
+    probe = f[f.role == "probe"]
+    lossy = probe[(probe.alpha > 0) & (probe.alpha < 1)]
+    clean = probe[(probe.alpha == 1) & (probe.latency_ms == 0)]
+    stalest = probe[(probe.alpha == 1) & (probe.latency_ms == probe.latency_ms.max())]
+    most = lossy[lossy.alpha == lossy.alpha.min()]
+    for col in ("ap50", "ap70"):
+        assert clean[col].mean() > stalest[col].mean()
+        assert clean[col].mean() > most[col].mean()
+
+
+def test_default_predict_speed_and_semantics():
+    t = ap_table.load("default")
+    rng = np.random.default_rng(0)
+    g = 10_000
+    fused = rng.uniform(size=(g, 4)) < 0.6
+    q = dict(alpha=rng.uniform(0, 1, (g, 4)),
+             latency_ms=rng.uniform(0, t.latency_range_ms[1], (g, 4)),
+             distance_m=rng.uniform(0, 70, (g, 4)))
+    t.predict(fused=fused, **q)
+    t0 = time.perf_counter()
+    p50, p70 = t.predict(fused=fused, **q)
+    assert time.perf_counter() - t0 < 0.5  # ~10 ms here; loose for a loaded 2-core machine
+    assert np.all((p50 >= 0) & (p50 <= 1) & (p70 >= 0) & (p70 <= 1))
+    assert np.all(p70 <= p50 + 0.05)
+    # No Fusion = the ego-alone baseline row
+    base0 = t.frame[(t.frame.role == "baseline") & (t.frame.n_collaborators == 0)].ap50.item()
+    nf = t.predict(fused=np.zeros((2, 4), bool), **{k: v[:2] for k, v in q.items()})[0]
+    np.testing.assert_allclose(nf, base0)
+
+
+# --- OpenCOOD importer ------------------------------------------------------------------------
+
+def test_read_eval_yaml():
+    ev = opencood.read_eval_yaml(FIXTURE / "runs" / "n2_a0.25_t200" / "eval.yaml")
+    assert ev == {"ap30": 0.581, "ap50": 0.551, "ap70": 0.309}
+
+
+def test_import_fixture_and_predict(tmp_path):
+    t = opencood.import_runs(FIXTURE / "manifest.csv", out_dir=tmp_path / "oc")
+    assert t.provenance["join_rule"] == "uniform"
+    assert t.provenance["n_scenes"] == 9 * 40
+    f = t.frame
+    assert set(f.role) == {"baseline", "probe"}
+    # a grid point returns the run's own numbers
+    p50, p70 = t.predict(fused=np.array([[True, True, False]]), alpha=np.full((1, 3), 0.25),
+                         latency_ms=np.full((1, 3), 200.0), distance_m=np.full((1, 3), 30.0))
+    assert p50[0] == pytest.approx(0.551) and p70[0] == pytest.approx(0.309)
+    nf = t.predict(fused=np.zeros((1, 3), bool), alpha=np.ones((1, 3)),
+                   latency_ms=np.zeros((1, 3)), distance_m=np.ones((1, 3)))
+    assert nf[0][0] == pytest.approx(0.581)
+    # midway in alpha interpolates linearly
+    mid = t.predict(fused=np.array([[True]]), alpha=np.array([[0.625]]),
+                    latency_ms=np.array([[0.0]]), distance_m=np.array([[10.0]]))[0][0]
+    lo = f[(f.role == "probe") & (f.n_collaborators == 1) & (f.latency_ms == 0)]
+    assert mid == pytest.approx(lo.ap50.mean())
+    with pytest.raises(TableError, match="n_collaborators=3"):
+        t.predict(fused=np.ones((1, 3), bool), alpha=np.ones((1, 3)),
+                  latency_ms=np.zeros((1, 3)), distance_m=np.ones((1, 3)))
+
+
+def test_import_errors(tmp_path):
+    shutil.copytree(FIXTURE, tmp_path / "oc")
+    y = tmp_path / "oc" / "runs" / "ego_only" / "eval.yaml"
+    y.write_text(y.read_text().replace("ap_70", "ap_71"))
+    with pytest.raises(TableError, match="ego_only/eval.yaml: missing field 'ap_70'"):
+        opencood.import_runs(tmp_path / "oc" / "manifest.csv")
+    with pytest.raises(TableError, match="does not exist"):
+        opencood.import_runs(tmp_path / "nope.csv")
