@@ -29,6 +29,7 @@ K = 4
 FIELDS = [f for f in Allocation.__dataclass_fields__]
 SOLVED = ("TWD", "TWF", "C-AOL", "SmartCooper")
 NS = kkt.newton_steps(jnp.float64)
+NS_MM = kkt.newton_steps(jnp.float64, "maxmin")
 
 
 @functools.cache
@@ -149,7 +150,7 @@ def test_kkt_shares_match_scipy_reference(x64):
     act = sig > 0
     bw = np.asarray(kkt.weighted_shares(jnp.asarray(sig), jnp.asarray(w), jnp.asarray(act),
                                         n_steps=NS))
-    bm = np.asarray(kkt.maxmin_shares(jnp.asarray(sig), jnp.asarray(act), n_steps=NS))
+    bm = np.asarray(kkt.maxmin_shares(jnp.asarray(sig), jnp.asarray(act), n_steps=NS_MM))
     for g in range(sig.shape[0]):
         idx = np.flatnonzero(act[g])
         ref_w = _weighted_ref(sig[g, idx], w[g, idx] / w[g, idx].max())
@@ -190,9 +191,9 @@ def test_vmap_equals_loop_and_jit_equals_eager(x64):
     one_w = jax.jit(kkt.weighted_one, static_argnums=3)
     one_m = jax.jit(kkt.maxmin_one, static_argnums=2)
     loop_w = jnp.stack([one_w(sig[i], ww[i], act[i], NS) for i in range(n)])
-    loop_m = jnp.stack([one_m(sig[i], act[i], NS) for i in range(n)])
+    loop_m = jnp.stack([one_m(sig[i], act[i], NS_MM) for i in range(n)])
     np.testing.assert_allclose(kkt.weighted_shares(sig, ww, act, n_steps=NS), loop_w, rtol=1e-12)
-    np.testing.assert_allclose(kkt.maxmin_shares(sig, act, n_steps=NS), loop_m, rtol=1e-12)
+    np.testing.assert_allclose(kkt.maxmin_shares(sig, act, n_steps=NS_MM), loop_m, rtol=1e-12)
     with jax.disable_jit():
         eager = kkt.weighted_one(sig[2], ww[2], act[2], NS)
     np.testing.assert_allclose(eager, loop_w[2], rtol=1e-12)

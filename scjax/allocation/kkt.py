@@ -51,11 +51,14 @@ from scjax.allocation._common import (
 )
 
 
-def newton_steps(dtype) -> int:
-    """Outer safeguarded-Newton steps: enough for round-off level in either dtype."""
-    # Measured on 20,000 random highway geometries per K = 1..4: from the upper bracket
-    # end both iterations reach round-off in float64 within 5 steps; one more for margin.
-    return 6
+def newton_steps(dtype, rule: str = "weighted") -> int:
+    """Outer safeguarded-Newton steps of ``rule`` ("weighted" or "maxmin"), enough for
+    round-off in either dtype."""
+    # Measured from the upper bracket end on 900,000 random highway geometries (K = 2..4,
+    # 4/8/12 mW, 100/200 MHz), worst share error against 12 steps: weighted 3e-5 after 4
+    # steps, 4e-10 after 5, 8e-16 after 6; max-min 8e-11 after 4, 3e-15 after 5.
+    del dtype
+    return 6 if rule == "weighted" else 5
 
 
 def masked_max(x, mask, empty=1.0):
@@ -137,7 +140,8 @@ def weighted_one(sigma, weights, active, n_steps: int):
 
 
 def maxmin_demand(t, log_sigma, active):
-    """Shares at which each link reaches the rate ``r = e^t`` and ``d beta_k / d t``."""
+    """Shares at which each link reaches the rate ``r = e^t`` and ``d beta_k / d t``
+    (``= r / phi``, the inverse of the link's marginal rate)."""
     r = jnp.exp(t)
     L = jnp.maximum(log_sigma - t, jnp.finfo(log_sigma.dtype).tiny)
     u = psi_inverse_u(L)

@@ -240,17 +240,16 @@ def _jax_allocate(gain, power, bandwidth_hz, weights, active, scalars, *, scheme
     sigma = (s_hz / bandwidth_hz[:, None]).astype(dtype)
     G = gain.shape[0]
     iterations, gap = jnp.zeros(G, jnp.int32), jnp.zeros(G, dtype)
-    steps = kkt.newton_steps(dtype)
     if scheme == "No Fusion":
         beta = jnp.zeros_like(sigma)
     elif scheme == "TWF":
-        beta = kkt.maxmin_shares(sigma, active, n_steps=steps)
+        beta = kkt.maxmin_shares(sigma, active, n_steps=kkt.newton_steps(dtype, "maxmin"))
     elif scheme == "TWD":
         beta, iterations, gap = twd.dual_decomposition(
             sigma, active, twd.default_tolerance(dtype), twd.DEFAULT_MAX_ITERATIONS
         )
     else:
-        beta = kkt.weighted_shares(sigma, weights, active, n_steps=steps)
+        beta = kkt.weighted_shares(sigma, weights, active, n_steps=kkt.newton_steps(dtype))
     res = _assemble(beta, sigma, bandwidth_hz, power, weights, active, iterations, gap,
                     frame_bits, frame_interval_s, scheme=scheme)
     finite = jnp.ones(G, bool)
