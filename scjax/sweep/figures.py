@@ -119,5 +119,5 @@ def score_distance_figure(curve: pd.DataFrame, scatter: pd.DataFrame | None, *, 
     ax.set_title(f"Coverage-union score (Eq. 5), d_single = {format_value(d_single_m)} m, "
                  f"d_max = {format_value(d_max_m)} m", fontsize=9)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, loc="center right")
+    ax.legend(fontsize=7, loc="upper right", bbox_to_anchor=(0.99, 0.76))
     return fig
