@@ -46,8 +46,9 @@ def test_smartcooper_needs_no_more_than_caol():
     sc, ca = need("SmartCooper"), need("C-AOL")
     finite = np.isfinite(ca)
     assert finite.mean() > 0.5
-    assert np.all(sc[finite] <= ca[finite] * (1 + 1e-12))
+    assert np.all(sc <= ca * (1 + 1e-12))  # every geometry (inf where C-AOL cannot reach it)
     assert np.all(np.isfinite(sc[finite]))
+    assert np.any(np.isfinite(sc) & ~finite)  # dropping a hopeless link can make it feasible
     gain, _, keep = batch()
     dropped = ((gain > 0) & ~keep).any(1) & finite
     assert np.all(sc[dropped] < ca[dropped])
