@@ -84,6 +84,58 @@ def test_join_rule_matches_closed_form(table_dir):
     assert p50.dtype == np.float64 and p50.shape == (g,)
 
 
+def _eps_fn(a, t):
+    """Pairwise interaction (negative: harms compound), bilinear in (alpha, latency)."""
+    return -0.004 - 0.01 * (1 - a) - 0.00002 * t
+
+
+def _second_order_frame():
+    f = _synthetic_frame()
+    centres = 0.5 * (D_EDGES[:-1] + D_EDGES[1:])
+    rows = []
+    for n in range(2, 5):
+        for a in ALPHAS:
+            for t in LATS:
+                p_mean = np.mean([_probe_fn(n, c, a, t) for c in centres])
+                u = _base_fn(n) + n * (p_mean - _base_fn(n)) + n * (n - 1) / 2 * _eps_fn(a, t)
+                rows.append(dict(role="uniform", n_collaborators=n, distance_lo_m=np.nan,
+                                 distance_hi_m=np.nan, alpha=a, latency_ms=t, ap50=u,
+                                 ap70=u - 0.1, ap50_se=0.01, ap70_se=0.01))
+    return pd.concat([f, pd.DataFrame(rows)], ignore_index=True)
+
+
+def test_second_order_rule_matches_closed_form(tmp_path):
+    ap_table.write(_second_order_frame(), dict(PROV, join_rule="second_order"), tmp_path / "s")
+    t = ap_table.load(tmp_path / "s")
+    rng = np.random.default_rng(4)
+    g, k = 300, 4
+    fused = rng.uniform(size=(g, k)) < 0.7
+    centres = 0.5 * (D_EDGES[:-1] + D_EDGES[1:])
+    dist = rng.uniform(centres[0], centres[-1], (g, k))
+    clean = rng.uniform(size=(g, k)) < 0.3
+    alpha = np.where(clean, 1.0, rng.uniform(0, 1, (g, k)))
+    lat = np.where(clean, 0.0, rng.uniform(0, 500, (g, k)))
+    p50, _ = t.predict(fused=fused, alpha=alpha, latency_ms=lat, distance_m=dist)
+    n = fused.sum(1)
+    first = _base_fn(n) + np.where(fused, _probe_fn(n[:, None], dist, alpha, lat)
+                                   - _base_fn(n)[:, None], 0.0).sum(1)
+    e = np.where(fused, -_eps_fn(alpha, lat), 0.0)
+    pairs = np.array([sum(np.sqrt(e[i, a] * e[i, b]) for a in range(k) for b in range(a + 1, k))
+                      for i in range(g)])
+    np.testing.assert_allclose(p50, np.clip(first - pairs, 0, 1), atol=1e-6)  # csv: 6 digits
+    # one degraded collaborator among clean ones: first order only (clean ones have e > 0
+    # here, so compare a single fused collaborator instead)
+    one = t.predict(fused=np.array([[True]]), alpha=np.array([[0.3]]),
+                    latency_ms=np.array([[200.0]]), distance_m=np.array([[30.0]]))[0]
+    assert one[0] == pytest.approx(_probe_fn(1, 30.0, 0.3, 200.0))
+
+
+def test_second_order_needs_uniform_rows(tmp_path):
+    ap_table.write(_synthetic_frame(), dict(PROV, join_rule="second_order"), tmp_path / "s")
+    with pytest.raises(TableError, match="role='uniform'"):
+        ap_table.load(tmp_path / "s")
+
+
 def test_no_fusion_is_ego_baseline(table_dir):
     t = ap_table.load(table_dir)
     f = np.zeros((3, 4), bool)

@@ -58,14 +58,6 @@ def test_modulation_changes_rate(params, rasters):
     assert not np.allclose(np.asarray(b_lo), np.asarray(b_hi))
 
 
-def test_training_lowers_the_loss(rasters):
-    def fn(k, b):
-        return rasters[np.asarray(jax.random.randint(k, (b,), 0, 8))]
-
-    _, hist = codec.train(jax.random.PRNGKey(2), fn, steps=12, batch=4, log=lambda m: None)
-    assert hist[-1][1] < hist[0][1]
-
-
 def test_raw_format_is_8_bit():
     x = jnp.linspace(0, 1, 1000)
     q = np.asarray(pipeline.quantise8(x)) * 255

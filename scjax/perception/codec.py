@@ -78,12 +78,20 @@ def encode(p, x):
 
 
 def decode(p, y_hat, log10_lam):
-    """Reconstruction [N, H, W, 2] from modulated, rounded latents and log10 lambda [N]."""
+    """Reconstruction [N, H, W, 2] from modulated, rounded latents and log10 lambda [N].
+
+    The output layer is linear (clipped to [0, 1] where a raster is delivered): a sigmoid
+    output saturates on the mostly empty evidence channel and then never learns the few
+    vehicle pixels."""
     m, _ = modulation(p, log10_lam)
     h = y_hat / m[:, None, None, :]
     h = jax.nn.relu(nn.conv(h, p["d1_w"], p["d1_b"]))
     h = jax.nn.relu(nn.conv(nn.upsample2(h), p["d2_w"], p["d2_b"]))
-    return jax.nn.sigmoid(nn.conv(h, p["d3_w"], p["d3_b"]))
+    return nn.conv(h, p["d3_w"], p["d3_b"])
+
+
+def _decode_clipped(p, y_hat, log10_lam):
+    return jnp.clip(decode(p, y_hat, log10_lam), 0.0, 1.0)
 
 
 def code_length_bits(p, y_hat, log10_lam):
@@ -104,7 +112,7 @@ def compress(p, x, log10_lam):
     """Round trip at one lambda per frame: (reconstruction [N, H, W, 2], bits [N])."""
     m, _ = modulation(p, log10_lam)
     y_hat = jnp.round(encode(p, x) * m[:, None, None, :])
-    return decode(p, y_hat, log10_lam), code_length_bits(p, y_hat, log10_lam)
+    return _decode_clipped(p, y_hat, log10_lam), code_length_bits(p, y_hat, log10_lam)
 
 
 def ladder(cfg: CodecConfig = CodecConfig()) -> np.ndarray:
@@ -135,7 +143,7 @@ def _deliver(p, x, y, bits, rungs, alpha, raw):
 
     def dec(l):
         m, _ = modulation(p, l)
-        return decode(p, jnp.round(y * m[:, None, None, :]), l)
+        return _decode_clipped(p, jnp.round(y * m[:, None, None, :]), l)
 
     rec = jax.lax.map(dec, l10)
     raw_mode = alpha[:, None] >= 1.0
@@ -153,7 +161,7 @@ def _deliver_per_frame(p, x, y, bits, rungs, alpha, raw):
     l10 = rungs[jnp.maximum(best, 0)]
     used = jnp.take_along_axis(bits, jnp.maximum(best, 0)[None], axis=0)[0]
     m, _ = modulation(p, l10)
-    rec = decode(p, jnp.round(y * m[:, None, None, :]), l10) * delivered[:, None, None, None]
+    rec = _decode_clipped(p, jnp.round(y * m[:, None, None, :]), l10) * delivered[:, None, None, None]
     raw_mode = alpha >= 1.0
     rec = jnp.where(raw_mode[:, None, None, None], x, rec)
     used = jnp.where(raw_mode, raw, jnp.where(delivered, used, 0.0))

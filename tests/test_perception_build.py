@@ -1,0 +1,82 @@
+"""The ``--quick`` table build end to end (CLI), and what it writes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from scjax import ap_table
+from scjax.perception import build_table, nn
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    out = tmp_path_factory.mktemp("quick_table")
+    assert build_table.main(["--out", str(out), "--quick"]) == 0
+    return out
+
+
+def test_outputs_and_provenance(built):
+    for name in ("table.csv", "provenance.json", "weights.npz", "validation.csv", "rd_curve.csv",
+                 "figures/rd_curve.png", "figures/table_build.png", "figures/training.png"):
+        assert (built / name).is_file(), name
+    t = ap_table.load(built)
+    prov = t.provenance
+    assert prov["quick"] is True
+    assert prov["sha256"] == ap_table.sha256_of(built / "table.csv")
+    assert prov["model_sha256"] == nn.sha256_file(built / "weights.npz")
+    assert prov["join_rule"] == "second_order"
+    assert np.isfinite(prov["join_mae"]) and prov["join_n_configs"] == build_table.QUICK.n_validation_configs
+    for name in ("codec", "fusion"):  # training ran and lowered its loss
+        hist = prov["training_history"][name]
+        assert len(hist) >= 2 and hist[-1][1] < hist[0][1]
+    params = nn.load_params(built / "weights.npz")
+    assert any(k.startswith("codec/") for k in params) and any(k.startswith("fusion/") for k in params)
+
+
+def test_table_cells(built):
+    f = ap_table.load(built).frame
+    plan = build_table.QUICK
+    base = f[f.role == "baseline"]
+    assert sorted(base.n_collaborators) == list(range(max(plan.n_values) + 1))
+    probe = f[f.role == "probe"]
+    n_alpha = probe.alpha.nunique()
+    assert len(probe) == len(plan.n_values) * (len(plan.distance_edges_m) - 1) * n_alpha * len(
+        plan.latency_ms)
+    assert {0.0, 0.99, 1.0} <= set(probe.alpha)
+    assert (probe[probe.alpha == 0].delivered == 0).all()
+    assert (probe[probe.alpha == 1].delivered == 1).all()
+    lossy = probe[(probe.alpha > 0) & (probe.alpha < 1)]
+    assert (lossy.alpha_used <= lossy.alpha + 1e-9).all()
+    for c in ("ap30", "ap50", "ap70"):
+        assert f[c].between(0, 1).all() and (f[c + "_se"] >= 0).all()
+    uni = f[f.role == "uniform"]
+    assert sorted(uni.n_collaborators.unique()) == [n for n in plan.n_values if n >= 2]
+    assert len(uni) == sum(n >= 2 for n in plan.n_values) * n_alpha * len(plan.latency_ms)
+    # a dropped probe (alpha = 0) does not depend on its age: the same scenes, nothing sent
+    drop = probe[probe.alpha == 0].groupby(["n_collaborators", "distance_lo_m"]).ap50.nunique()
+    assert (drop == 1).all()
+
+
+def test_validation_rows_reproduce(built):
+    t = ap_table.load(built)
+    val = pd.read_csv(built / "validation.csv")
+    for _, r in val.iterrows():
+        d = np.array([float(x) for x in str(r.distance_m).split()])
+        a = np.array([float(x) for x in str(r.alpha).split()])
+        lat = np.array([float(x) for x in str(r.latency_ms).split()])
+        p50, _ = t.predict(fused=np.ones((1, len(d)), bool), alpha=a[None], latency_ms=lat[None],
+                           distance_m=d[None])
+        assert p50[0] == pytest.approx(r.pred_ap50, abs=2e-3)  # csv rounds the inputs
+    prov = json.loads((built / "provenance.json").read_text())
+    assert prov["join_mae"] == pytest.approx(max(
+        np.abs(val.pred_ap50 - val.ap50).mean(), np.abs(val.pred_ap70 - val.ap70).mean()), abs=1e-4)
+
+
+def test_rd_curve_recorded(built):
+    rd = pd.read_csv(built / "rd_curve.csv")
+    assert {"log10_lambda", "alpha", "psnr_db"} <= set(rd.columns)
+    assert (rd.alpha >= 0).all() and len(rd) == 10
