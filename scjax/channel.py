@@ -151,30 +151,34 @@ def fading_power(key, shape, *, k_factor_db=None, dtype=None):
 # --- Blockage geometry ------------------------------------------------------------------
 
 
-def segment_hits_box(p0, p1, centre, heading_rad, length_m, width_m):
-    """Whether the segment p0-p1 intersects a rotated rectangle (slab clipping).
+def to_box_frame(points, centre, heading_rad):
+    """Points ``[..., 2]`` expressed in the frame of a box at ``centre`` ``[2]`` with heading."""
+    cs, sn = jnp.cos(heading_rad), jnp.sin(heading_rad)
+    d = points - centre
+    return jnp.stack([cs * d[..., 0] + sn * d[..., 1], -sn * d[..., 0] + cs * d[..., 1]], axis=-1)
 
-    ``p0, p1, centre``: ``[2]`` metres; ``heading_rad`` scalar. One segment and one box:
-    batch with ``jax.vmap``. Liang-Barsky clipping in the box's own frame.
+
+def segment_hits_box(p0, p1, centre, heading_rad, length_m, width_m):
+    """Whether the segment p0 -> p1 meets a rotated rectangle (Liang-Barsky slab clipping).
+
+    ``p0`` ``[2]`` (or broadcastable), ``p1`` ``[..., 2]``, ``centre`` ``[2]`` metres;
+    ``heading_rad`` scalar; returns bool ``[...]`` (True also when p1 lies in the box). One
+    box per call: batch boxes with ``jax.vmap``. Shared by the blockage test here and the
+    ray casting of the perception sensor model.
     """
-    c, s = jnp.cos(heading_rad), jnp.sin(heading_rad)
-    rot = jnp.array([[c, s], [-s, c]])  # world -> box frame
-    a = rot @ (p0 - centre)
-    d = rot @ (p1 - p0)
+    a = to_box_frame(p0, centre, heading_rad)
+    b = to_box_frame(p1, centre, heading_rad)
+    d = b - a
     half = jnp.array([0.5 * length_m, 0.5 * width_m])
-    # Parametric interval t in [0, 1] inside each slab |a + t d| <= half.
-    safe_d = jnp.where(jnp.abs(d) > 1e-12, d, 1.0)
-    t1 = (-half - a) / safe_d
-    t2 = (half - a) / safe_d
-    lo = jnp.where(
-        jnp.abs(d) > 1e-12, jnp.minimum(t1, t2), jnp.where(jnp.abs(a) <= half, -jnp.inf, jnp.inf)
-    )
-    hi = jnp.where(
-        jnp.abs(d) > 1e-12, jnp.maximum(t1, t2), jnp.where(jnp.abs(a) <= half, jnp.inf, -jnp.inf)
-    )
-    t_enter = jnp.maximum(jnp.max(lo), 0.0)
-    t_exit = jnp.minimum(jnp.min(hi), 1.0)
-    return t_enter <= t_exit
+    flat = jnp.abs(d) < 1e-9  # segment parallel to a slab: inside it or never
+    safe = jnp.where(flat, 1e-9, d)
+    t1 = (-half - a) / safe
+    t2 = (half - a) / safe
+    lo = jnp.where(flat, jnp.where(jnp.abs(a) <= half, -jnp.inf, jnp.inf), jnp.minimum(t1, t2))
+    hi = jnp.where(flat, jnp.where(jnp.abs(a) <= half, jnp.inf, -jnp.inf), jnp.maximum(t1, t2))
+    t_in = jnp.maximum(jnp.maximum(lo[..., 0], lo[..., 1]), 0.0)
+    t_out = jnp.minimum(jnp.minimum(hi[..., 0], hi[..., 1]), 1.0)
+    return t_in <= t_out
 
 
 def line_of_sight_blocked(geometry):

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 
 from scjax import _validate as v
+from scjax import channel
 from scjax.perception.scenes import SceneConfig, rewind
 
 _N_OCCLUDERS = 16  # nearest vehicles that may shadow a ray (a ray is <= d_single long)
@@ -60,29 +61,16 @@ class SensorConfig:
 
 def _local(p, c, yaw):
     """Points p [..., 2] in the frame of a box at c [2] with heading yaw."""
-    cs, sn = jnp.cos(yaw), jnp.sin(yaw)
-    d = p - c
-    return jnp.stack([cs * d[..., 0] + sn * d[..., 1], -sn * d[..., 0] + cs * d[..., 1]], axis=-1)
+    return channel.to_box_frame(p, c, yaw)
 
 
 def segment_hits_box(a, b, c, yaw, half_l, half_w):
-    """Does the segment a -> b cross the rotated box (centre c, heading yaw)? Slab test.
+    """Does the segment a -> b cross the rotated box (centre c, heading yaw, half sizes)?
 
-    a [2], b [..., 2], c [2]; returns bool [...] (True also when b lies inside the box).
+    a [2], b [..., 2], c [2]; returns bool [...]. The slab test of
+    :func:`scjax.channel.segment_hits_box`, which takes full sizes.
     """
-    la, lb = _local(a, c, yaw), _local(b, c, yaw)
-    d = lb - la
-    half = jnp.array([half_l, half_w])
-    safe = jnp.where(jnp.abs(d) < 1e-9, 1e-9, d)
-    t1 = (-half - la) / safe
-    t2 = (half - la) / safe
-    lo = jnp.where(jnp.abs(d) < 1e-9, jnp.where(jnp.abs(la) <= half, -jnp.inf, jnp.inf),
-                   jnp.minimum(t1, t2))
-    hi = jnp.where(jnp.abs(d) < 1e-9, jnp.where(jnp.abs(la) <= half, jnp.inf, -jnp.inf),
-                   jnp.maximum(t1, t2))
-    t_in = jnp.maximum(jnp.maximum(lo[..., 0], lo[..., 1]), 0.0)
-    t_out = jnp.minimum(jnp.minimum(hi[..., 0], hi[..., 1]), 1.0)
-    return t_in <= t_out
+    return channel.segment_hits_box(a, b, c, yaw, 2.0 * half_l, 2.0 * half_w)
 
 
 def point_in_box(p, c, yaw, half_l, half_w):
