@@ -36,7 +36,7 @@ class SceneConfig:
     window_y_m: float = 100.0
     raster_y_m: float = 24.0
     resolution_m: float = 1.0
-    d_single_m: float = 35.0
+    d_single_m: float = units.D_SINGLE_M
     com_range_m: float = units.COLLABORATOR_RANGE_M
     vehicle_length_m: float = units.VEHICLE_LENGTH_M
     vehicle_width_m: float = units.VEHICLE_WIDTH_M
