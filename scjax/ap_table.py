@@ -18,29 +18,49 @@ on every load). Rows:
     AP with ``n_collaborators`` fused collaborators (random distances, n >= 2) all at the
     same ``alpha`` and ``latency_ms``.
 
-Join rule (``provenance["join_rule"] == "second_order"``): for a configuration with n fused
-collaborators of qualities q_k = (d_k, alpha_k, tau_k),
+Join rule ``"effective_count"`` (the default table's): a fused collaborator that delivers
+nothing (alpha = 0: not even the codec's smallest rung fits) is not fused at all, so n
+counts the collaborators with alpha > 0. Every fused collaborator k of quality
+q_k = (d_k, alpha_k, tau_k) is then worth
 
-    AP = B_n + sum_k delta_k + sum_{j<k} I_jk,
-    delta_k = P_n(q_k) - B_n,
-    I_jk = -sqrt(e_j e_k)  with  e_k = max(0, -eps_n(alpha_k, tau_k))  (and likewise for a
-           positive eps),
-    eps_n(a, t) = [U_n(a, t) - B_n - n (mean_d P_n(d, a, t) - B_n)] / C(n, 2).
+    w_k = B^-1(P_n(q_k)) - (n - 1)
 
-The first-order terms are each collaborator's change to the AP when it alone is degraded
-(the probe cells); the pairwise term is what the uniform cells show beyond the sum of those
-changes (harms compound when several degraded collaborators are fused: no clean one is left
-to outvote their stale or garbled evidence), shared out per pair, in a product form that
-vanishes when either collaborator of a pair is clean. The rule is exact for a single
-degraded collaborator and, up to distance averaging, for uniformly degraded ones.
-``"first_order"`` tables use the first two terms only.
+clean random collaborators: its probe cell (it plus n - 1 clean ones) read as a point on the
+baseline curve B(count), and
+
+    AP = B(sum_k w_k) + sum_{j<k} I_jk.
+
+B(count) runs piecewise linearly through the baselines B_0..B_N (extended linearly above
+N); below 0 (collaborators that do harm, e.g. stale ones whose boxes sit where vehicles
+were) the loss saturates, B(c) = B_0 - H (1 - exp(s c / H)) with s = B_1 - B_0, the cap H
+(one per IoU) fitted by least squares to the uniform cells. The count is the physical
+reading of the cells: fused evidence has diminishing returns (B is concave in n), so a
+collaborator's change to the AP depends on what the others already bring, and a far or
+garbled collaborator adds little to a configuration whose others are far or garbled too.
+The pairwise term is what the uniform cells still show beyond the count rule, with each
+uniform cell referenced to the clean cell of its own scenes (differences within one set of
+scenes, so the sampling offset between scene sets does not enter),
+
+    I_jk = -sqrt(e_j e_k),  e_k = max(0, -eps_n(alpha_k, tau_k))  (+sqrt for positive eps),
+    eps_n(a, t) = [(U_n(a, t) - U_n(1, 0)) - (M_n(a, t) - M_n(1, 0))] / C(n, 2),
+
+M_n the count rule's prediction for n collaborators all at (a, t) (worth averaged over the
+distance bins), eps_n = 0 at alpha = 0. The rule is exact for a single degraded
+collaborator.
+
+Join rule ``"second_order"`` (earlier tables): AP = B_n + sum_k (P_n(q_k) - B_n) +
+sum_{j<k} I_jk with eps_n(a, t) = [U_n(a, t) - B_n - n (mean_d P_n(d, a, t) - B_n)] /
+C(n, 2); it compares the uniform cells with the baseline of other scenes, whose sampling
+offset enters every pair (about +0.01 per pair at n = 3 in the default table).
+``"second_order_delivered"``: the same with the delivered-only n and the uniform cells
+referenced to their own clean cell. ``"first_order"`` tables use the first two terms only.
 
 P_n and eps_n are interpolated multilinearly between the cells (distance at the bin
 centres, alpha and latency at the grid points); within half a bin of the distance range's
 ends the distance is clamped to the outer bin centre, and the result is clipped to [0, 1].
 These are the only clamps (besides the opt-in ``clamp_latency``). The rule's error is
-measured by the builder on held-out mixed-quality configurations
-(``provenance["join_mae"]``).
+measured on held-out mixed-quality configurations (``provenance["join_mae"]``;
+``benchmarks/perception_join.py`` compares the rules on a fresh set).
 
 Tables imported from OpenCOOD runs (:mod:`scjax.perception.opencood`) hold one run per
 uniform degradation (every fused collaborator at the same alpha and latency) and carry
@@ -68,6 +88,8 @@ REQUIRED_COLUMNS = ("role", "n_collaborators", "alpha", "latency_ms", "ap50", "a
 REQUIRED_PROVENANCE = ("sha256", "join_mae", "seed", "model_sha256", "n_scenes",
                        "code_version", "date", "join_rule")
 MAX_COLLABORATORS = 4
+JOIN_RULES = ("first_order", "second_order", "second_order_delivered", "effective_count",
+              "uniform")
 
 
 def default_path() -> Path:
@@ -90,6 +112,7 @@ class _Grid:
     probe: np.ndarray  # [2, N, D, A, L] (ap50, ap70); NaN where not measured
     baseline: np.ndarray  # [2, N + 1] indexed by n (0..4)
     eps: np.ndarray | None  # [2, N, 1, A, L] pairwise interaction per pair (second order)
+    harm_cap: np.ndarray | None = None  # [2] largest AP loss below the ego alone (count rule)
 
 
 class APTable:
@@ -100,7 +123,7 @@ class APTable:
         self.provenance = provenance
         self.path = path
         self.join_rule = provenance.get("join_rule", "first_order")
-        if self.join_rule not in ("first_order", "second_order", "uniform"):
+        if self.join_rule not in JOIN_RULES:
             raise TableError(f"{path}: unknown join_rule {self.join_rule!r} in provenance")
         self._grid = _build_grid(frame, path, self.join_rule)
 
@@ -164,9 +187,14 @@ class APTable:
             self._check_range("latency_ms", lat, fused, g.latency_ms[0], g.latency_ms[-1])
         d_lo, d_hi = self.distance_range_m
         self._check_range("distance_m", arrs["distance_m"], fused, d_lo, d_hi)
+        if self.join_rule in ("second_order_delivered", "effective_count"):
+            fused = fused & (arrs["alpha"] > 0.0)  # nothing fits the budget: not fused at all
         n = fused.sum(axis=1)
         if self.join_rule == "uniform":
             return self._predict_uniform(fused, n, arrs["alpha"], lat)
+        if self.join_rule == "effective_count":
+            return self._predict_effective_count(fused, n, arrs["alpha"], lat,
+                                                 arrs["distance_m"])
         return self._predict_first_order(fused, n, arrs["alpha"], lat, arrs["distance_m"])
 
     def _check_range(self, name, a, fused, lo, hi):
@@ -193,14 +221,29 @@ class APTable:
                          (g.distance_m, dist), (g.alpha, alpha), (g.latency_ms, lat))  # [2, G, K]
         delta = np.where(fused[None], probe - base[..., None], 0.0).sum(axis=-1)
         if g.eps is not None:
-            eps = _interp3(g.eps, np.broadcast_to(n_idx[:, None], fused.shape),
-                           (np.zeros(1), np.zeros(fused.shape)), (g.alpha, alpha),
-                           (g.latency_ms, lat))  # [2, G, K]
-            eps = np.where(fused[None], eps, 0.0)
-            neg, pos = np.sqrt(np.maximum(-eps, 0.0)), np.sqrt(np.maximum(eps, 0.0))
-            pair = lambda v: (v.sum(-1) ** 2 - (v**2).sum(-1)) / 2  # noqa: E731 - sum_{j<k} v_j v_k
-            delta = delta - pair(neg) + pair(pos)
+            delta = delta + _pair_term(g.eps, n_idx, fused, alpha, lat, g)
         out = np.clip(base + delta, 0.0, 1.0)
+        if np.isnan(out).any():
+            raise TableError(f"table {self.path}: a queried cell is missing (NaN)")
+        return out[0].astype(np.float64), out[1].astype(np.float64)
+
+    def _predict_effective_count(self, fused, n, alpha, lat, dist):
+        g = self._grid
+        n_idx = self._n_index(n)
+        probe = _interp3(g.probe, np.broadcast_to(n_idx[:, None], fused.shape),
+                         (g.distance_m, dist), (g.alpha, alpha), (g.latency_ms, lat))  # [2, G, K]
+        out = []
+        for m in range(2):
+            b, cap = g.baseline[m], g.harm_cap[m]
+            # each fused collaborator's worth in clean random collaborators: the probe cell
+            # (it and n - 1 clean ones) read as a point on the baseline curve B(count)
+            w = _count_of_ap(probe[m], b, cap) - (n[:, None] - 1)
+            count = np.where(fused, w, 0.0).sum(axis=-1)
+            out.append(_ap_of_count(count, b, cap))
+        out = np.stack(out)
+        if g.eps is not None:
+            out = out + _pair_term(g.eps, n_idx, fused, alpha, lat, g)
+        out = np.clip(out, 0.0, 1.0)
         if np.isnan(out).any():
             raise TableError(f"table {self.path}: a queried cell is missing (NaN)")
         return out[0].astype(np.float64), out[1].astype(np.float64)
@@ -217,6 +260,49 @@ class APTable:
         if np.isnan(out).any():
             raise TableError(f"table {self.path}: a queried cell is missing (NaN)")
         return out[0].astype(np.float64), out[1].astype(np.float64)
+
+
+def _pair_term(eps_grid, n_idx, fused, alpha, lat, g):
+    """sum_{j<k} I_jk, I_jk = -sqrt(e_j e_k) for negative eps (+sqrt for positive): [2, G]."""
+    eps = _interp3(eps_grid, np.broadcast_to(n_idx[:, None], fused.shape),
+                   (np.zeros(1), np.zeros(fused.shape)), (g.alpha, alpha),
+                   (g.latency_ms, lat))  # [2, G, K]
+    eps = np.where(fused[None], eps, 0.0)
+    neg, pos = np.sqrt(np.maximum(-eps, 0.0)), np.sqrt(np.maximum(eps, 0.0))
+    pair = lambda v: (v.sum(-1) ** 2 - (v**2).sum(-1)) / 2  # noqa: E731 - sum_{j<k} v_j v_k
+    return pair(pos) - pair(neg)
+
+
+def _ap_of_count(count, b, cap):
+    """The baseline curve B(count): piecewise linear through B_0..B_4 (extended linearly
+    above 4); below 0 (harmful collaborators) a loss that saturates at ``cap``,
+    B_0 - cap (1 - exp(s count / cap)), s = B_1 - B_0 (slope continuous at 0)."""
+    b = b[np.isfinite(b)]  # rows 0..max n of the table
+    counts = np.arange(len(b), dtype=float)
+    s = b[1] - b[0]
+    neg = b[0] - cap * (1.0 - np.exp(s * np.minimum(count, 0.0) / cap))
+    return np.where(count >= 0, _piecewise_linear(count, counts, b), neg)
+
+
+def _count_of_ap(ap, b, cap):
+    """Inverse of :func:`_ap_of_count` (losses beyond the cap read as the cap)."""
+    b = b[np.isfinite(b)]
+    counts = np.arange(len(b), dtype=float)
+    s = b[1] - b[0]
+    frac = np.clip((b[0] - ap) / cap, 0.0, 1.0 - 1e-6)
+    return np.where(ap >= b[0], _piecewise_linear(ap, b, counts), cap / s * np.log1p(-frac))
+
+
+def _uniform_model(arr_i, b, cap, n):
+    """Count-rule AP of n collaborators all at one quality (distance-averaged worth)."""
+    return _ap_of_count(n * np.nanmean(_count_of_ap(arr_i, b, cap) - (n - 1), axis=0), b, cap)
+
+
+def _piecewise_linear(x, xs, ys):
+    """Piecewise-linear y(x) through the points (xs, ys), xs increasing, extended linearly
+    beyond both ends with the end segments' slopes."""
+    i = np.clip(np.searchsorted(xs, x, side="right") - 1, 0, len(xs) - 2)
+    return ys[i] + (x - xs[i]) * (ys[i + 1] - ys[i]) / (xs[i + 1] - xs[i])
 
 
 def _axis_weights(grid, x):
@@ -258,7 +344,7 @@ def _build_grid(frame: pd.DataFrame, path: Path, join_rule: str) -> _Grid:
         baseline[:, int(r["n_collaborators"])] = r["ap50"], r["ap70"]
     if np.isnan(baseline[:, 0]).any():
         raise TableError(f"{path}: missing the n_collaborators=0 baseline row")
-    if join_rule in ("first_order", "second_order"):
+    if join_rule != "uniform":
         if "distance_lo_m" not in frame or "distance_hi_m" not in frame:
             raise TableError(f"{path}: missing columns ['distance_lo_m', 'distance_hi_m']")
         centre = 0.5 * (probe["distance_lo_m"] + probe["distance_hi_m"])
@@ -277,8 +363,19 @@ def _build_grid(frame: pd.DataFrame, path: Path, join_rule: str) -> _Grid:
     arr[1, ni, di, ai, li] = probe["ap70"].to_numpy(float)
     if join_rule != "uniform" and np.isnan(baseline[:, n_vals]).any():
         raise TableError(f"{path}: missing baseline rows for n_collaborators in {list(n_vals)}")
+    if join_rule == "effective_count":
+        n_top = int(n_vals.max())
+        if not (np.diff(baseline[:, :n_top + 1], axis=1) > 0).all():
+            raise TableError(f"{path}: the effective_count rule needs baseline rows for "
+                             f"n_collaborators=0..{n_top} with AP rising in n, got "
+                             f"{baseline[:, :n_top + 1].round(4).tolist()}")
+        baseline[:, n_top + 1:] = np.nan
+    cap = None
+    if join_rule == "effective_count":
+        cap = _fit_harm_cap(frame, arr, baseline, n_vals, a_vals, l_vals, path)
     eps = None
-    if join_rule == "second_order":
+    if join_rule in ("second_order", "second_order_delivered", "effective_count"):
+        paired = join_rule != "second_order"
         uni = frame[frame["role"] == "uniform"]
         eps = np.zeros((2, len(n_vals), 1, len(a_vals), len(l_vals)))
         for i, n in enumerate(n_vals):
@@ -294,10 +391,55 @@ def _build_grid(frame: pd.DataFrame, path: Path, join_rule: str) -> _Grid:
             if np.isnan(grid).any():
                 raise TableError(f"{path}: the second-order rule needs role='uniform' rows for "
                                  f"n_collaborators={n} at every alpha and latency_ms")
-            b = baseline[:, n][:, None, None]
             p_mean = np.nanmean(arr[:, i], axis=1)  # mean over distance bins
-            eps[:, i, 0] = (grid - b - n * (p_mean - b)) / (n * (n - 1) / 2)
-    return _Grid(n_vals, d_vals, a_vals, l_vals, arr, baseline, eps)
+            if paired:
+                # differences within each cell group's own scenes: the uniform cells and the
+                # probe cells are referenced to their own clean cell (alpha = 1, age 0), so
+                # the sampling offset between scene sets does not enter eps
+                a1, l0 = np.searchsorted(a_vals, 1.0), np.searchsorted(l_vals, 0.0)
+                if a1 >= len(a_vals) or a_vals[a1] != 1.0 or l_vals[l0] != 0.0:
+                    raise TableError(f"{path}: the {join_rule} rule needs cells at alpha=1 "
+                                     "and latency_ms=0")
+                if join_rule == "effective_count":
+                    # the count rule's own prediction for the uniform cells, distance-averaged
+                    model = np.stack([_uniform_model(arr[m, i], baseline[m], cap[m], n)
+                                      for m in range(2)])
+                else:
+                    model = baseline[:, n][:, None, None] + n * (p_mean - baseline[:, n][:, None, None])
+                u_ref = grid[:, a1, l0][:, None, None]
+                m_ref = model[:, a1, l0][:, None, None]
+                eps[:, i, 0] = ((grid - u_ref) - (model - m_ref)) / (n * (n - 1) / 2)
+                eps[:, i, 0, a_vals == 0.0] = 0.0  # a collaborator that delivers nothing is absent
+            else:
+                b = baseline[:, n][:, None, None]
+                eps[:, i, 0] = (grid - b - n * (p_mean - b)) / (n * (n - 1) / 2)
+    return _Grid(n_vals, d_vals, a_vals, l_vals, arr, baseline, eps, cap)
+
+
+def _fit_harm_cap(frame, arr, baseline, n_vals, a_vals, l_vals, path):
+    """Saturation of the loss below the ego alone, [2]: least squares over the uniform cells
+    (each referenced to its own clean cell) of the count rule's prediction for them."""
+    uni = frame[frame["role"] == "uniform"]
+    caps = np.geomspace(0.01, 1.0, 241)
+    out = np.empty(2)
+    for m, col in enumerate(("ap50", "ap70")):
+        sse = np.zeros(len(caps))
+        for i, n in enumerate(n_vals):
+            u = uni[uni["n_collaborators"] == n]
+            if n < 2 or u.empty:
+                continue
+            grid = np.full((len(a_vals), len(l_vals)), np.nan)
+            grid[np.searchsorted(a_vals, u["alpha"].astype(float)),
+                 np.searchsorted(l_vals, u["latency_ms"].astype(float))] = u[col].to_numpy(float)
+            a1, l0 = np.searchsorted(a_vals, 1.0), np.searchsorted(l_vals, 0.0)
+            rel = grid - grid[a1, l0]
+            for c, cap in enumerate(caps):
+                mod = _uniform_model(arr[m, i], baseline[m], cap, n)
+                sse[c] += np.nansum((mod - mod[a1, l0] - rel) ** 2)
+        if not sse.any():
+            raise TableError(f"{path}: the effective_count rule needs role='uniform' rows")
+        out[m] = caps[np.argmin(sse)]
+    return out
 
 
 def from_frame(frame: pd.DataFrame, provenance: dict, path: str | Path = "<memory>") -> APTable:

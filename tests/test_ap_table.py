@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import time
@@ -319,3 +320,111 @@ def test_import_errors(tmp_path):
         opencood.import_runs(tmp_path / "oc" / "manifest.csv")
     with pytest.raises(TableError, match="does not exist"):
         opencood.import_runs(tmp_path / "nope.csv")
+
+
+# --- effective-count rule ---------------------------------------------------------------------
+
+def _count_ref(ap, cap):
+    """Independent inverse of the synthetic baseline curve B(c) = 0.4 + 0.06 c (c >= 0),
+    B(c) = 0.4 - cap (1 - exp(0.06 c / cap)) below 0."""
+    if ap >= 0.4:
+        return (ap - 0.4) / 0.06
+    return cap / 0.06 * np.log(1.0 - (0.4 - ap) / cap)
+
+
+def _ap_ref(c, cap):
+    return 0.4 + 0.06 * c if c >= 0 else 0.4 - cap * (1.0 - np.exp(0.06 * c / cap))
+
+
+def _uniform_ref(n, a, t, cap):
+    centres = 0.5 * (D_EDGES[:-1] + D_EDGES[1:])
+    w = np.mean([_count_ref(_probe_fn(n, c, a, t), cap) - (n - 1) for c in centres])
+    return _ap_ref(n * w, cap)
+
+
+def _count_frame(cap, kink=0.0):
+    """Probe cells of the synthetic table plus uniform cells that follow the count rule with
+    harm cap ``cap`` (ap50), plus ``kink`` * (1 - alpha) per pair beyond it."""
+    f = _synthetic_frame()
+    rows = []
+    for n in range(2, 5):
+        for a in ALPHAS:
+            for t in LATS:
+                u = _uniform_ref(n, a, t, cap) - kink * (1 - a) * n * (n - 1) / 2
+                rows.append(dict(role="uniform", n_collaborators=n, distance_lo_m=np.nan,
+                                 distance_hi_m=np.nan, alpha=a, latency_ms=t, ap50=u,
+                                 ap70=u - 0.1, ap50_se=0.01, ap70_se=0.01))
+    return pd.concat([f, pd.DataFrame(rows)], ignore_index=True)
+
+
+def _count_table(tmp_path, frame):
+    ap_table.write(frame, dict(PROV, join_rule="effective_count"), tmp_path / "c")
+    return ap_table.load(tmp_path / "c")
+
+
+def test_effective_count_fits_the_harm_cap(tmp_path):
+    """Uniform cells made by the count rule with cap 0.25: the fit finds it, eps ~ 0."""
+    t = _count_table(tmp_path, _count_frame(0.25))
+    assert t._grid.harm_cap[0] == pytest.approx(0.25, rel=0.02)
+    assert np.abs(t._grid.eps[0]).max() < 2e-3
+
+
+def test_effective_count_matches_closed_form(tmp_path):
+    """Count part against a loop over configurations (pairwise term off)."""
+    t = _count_table(tmp_path, _count_frame(0.25))
+    t._grid = dataclasses.replace(t._grid, eps=None)
+    cap = t._grid.harm_cap[0]
+    rng = np.random.default_rng(5)
+    g, k = 200, 4
+    fused = rng.uniform(size=(g, k)) < 0.7
+    centres = 0.5 * (D_EDGES[:-1] + D_EDGES[1:])
+    dist = rng.uniform(centres[0], centres[-1], (g, k))
+    alpha = np.where(rng.uniform(size=(g, k)) < 0.2, 0.0, rng.uniform(0, 1, (g, k)))
+    lat = rng.uniform(0, 500, (g, k))
+    p50, _ = t.predict(fused=fused, alpha=alpha, latency_ms=lat, distance_m=dist)
+    want = []
+    for i in range(g):
+        live = [j for j in range(k) if fused[i, j] and alpha[i, j] > 0]
+        n = len(live)
+        c = sum(_count_ref(_probe_fn(n, dist[i, j], alpha[i, j], lat[i, j]), cap) - (n - 1)
+                for j in live)
+        want.append(_ap_ref(c, cap))
+    np.testing.assert_allclose(p50, np.clip(want, 0, 1), atol=1e-6)  # csv: 6 digits
+
+
+def test_effective_count_semantics(tmp_path):
+    t = _count_table(tmp_path, _count_frame(0.25, kink=0.003))
+    q = dict(latency_ms=np.array([[300.0, 0.0, 0.0]]), distance_m=np.array([[30.0, 10.0, 50.0]]))
+    # a collaborator that delivers nothing is the same as one not fused
+    with_zero = t.predict(fused=np.ones((1, 3), bool), alpha=np.array([[0.5, 0.0, 1.0]]), **q)
+    without = t.predict(fused=np.array([[True, False, True]]), alpha=np.array([[0.5, 1.0, 1.0]]),
+                        **q)
+    np.testing.assert_allclose(with_zero, without, atol=1e-12)
+    # one collaborator, helpful or harmful: its probe cell exactly
+    for a, lat in ((0.7, 0.0), (0.1, 500.0)):
+        one = t.predict(fused=np.array([[True]]), alpha=np.array([[a]]),
+                        latency_ms=np.array([[lat]]), distance_m=np.array([[30.0]]))[0]
+        assert one[0] == pytest.approx(_probe_fn(1, 30.0, a, lat), abs=1e-6)
+    assert _probe_fn(1, 30.0, 0.1, 500.0) < _base_fn(0)  # the harmful branch was exercised
+    # n collaborators at the bin centres, all at one quality: the uniform cells, each
+    # relative to the clean uniform cell (the pairwise term carries the kink); AP@0.7, whose
+    # synthetic clean cell stays below 1 (no clip)
+    u = t.frame[t.frame.role == "uniform"]
+    centres = 0.5 * (D_EDGES[:-1] + D_EDGES[1:])
+    n = len(centres)
+    ref = u[(u.n_collaborators == n) & (u.alpha == 1.0) & (u.latency_ms == 0.0)].ap70.item()
+    assert ref < 1
+    clean = t.predict(fused=np.ones((1, n), bool), alpha=np.ones((1, n)),
+                      latency_ms=np.zeros((1, n)), distance_m=centres[None])[1][0]
+    for _, r in u[(u.n_collaborators == n) & (u.alpha > 0)].iterrows():
+        p = t.predict(fused=np.ones((1, n), bool), alpha=np.full((1, n), r.alpha),
+                      latency_ms=np.full((1, n), r.latency_ms), distance_m=centres[None])[1][0]
+        assert p - clean == pytest.approx(r.ap70 - ref, abs=1e-5)
+
+
+def test_effective_count_needs_rising_baselines(tmp_path):
+    f = _count_frame(0.25)
+    f.loc[(f.role == "baseline") & (f.n_collaborators == 3), "ap50"] = 0.9
+    ap_table.write(f, dict(PROV, join_rule="effective_count"), tmp_path / "c")
+    with pytest.raises(TableError, match="rising in n"):
+        ap_table.load(tmp_path / "c")

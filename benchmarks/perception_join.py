@@ -1,0 +1,138 @@
+"""Benchmark: accuracy of the AP table's join rules on held-out mixed-quality configurations.
+
+    python benchmarks/perception_join.py [--seed 2026] [--configs 200] [--scenes 128]
+        [--cache FILE.csv]
+
+Measures a fresh set of mixed-quality configurations (each collaborator its own distance,
+alpha and data age) directly with the shipped perception model (``weights.npz`` of the
+default table), through the table builder's own validation code path
+(:func:`scjax.perception.build_table.validate`) with a new seed, then prints the mean
+absolute error of every join rule against those measurements and against the builder's
+own ``validation.csv``, overall and by the number of degraded collaborators. ``--cache``
+keeps the fresh measurement (re-running with it only re-scores the rules).
+
+The cells are not rebuilt and the model is not retrained; only the rule changes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pandas as pd
+
+from scjax import ap_table
+
+# (label, join rule, keep the rule's pairwise term from the uniform cells)
+RULES = (("second_order", "second_order", True),
+         ("second_order_delivered", "second_order_delivered", True),
+         ("effective_count_first", "effective_count", False),
+         ("effective_count", "effective_count", True))
+
+
+def measure_fresh(seed: int, n_configs: int, n_scenes: int) -> pd.DataFrame:
+    """Directly measured AP of fresh configurations (builder's validation path, new seed)."""
+    from scjax.perception import build_table, nn, pipeline
+
+    root = ap_table.default_path()
+    table = ap_table.load("default")
+    prov = table.provenance
+    setup = pipeline.Setup()
+    if setup.as_dict() != prov["setup"]:
+        raise SystemExit("the default Setup differs from the table's recorded setup")
+    if nn.sha256_file(root / prov["weights_file"]) != prov["model_sha256"]:
+        raise SystemExit("weights.npz does not match provenance model_sha256")
+    params = nn.load_params(root / prov["weights_file"])
+    pc = {k[6:]: v for k, v in params.items() if k.startswith("codec/")}
+    pf = {k[7:]: v for k, v in params.items() if k.startswith("fusion/")}
+    plan = build_table.BuildPlan(**{**{k: tuple(v) if isinstance(v, list) else v
+                                       for k, v in prov["plan"].items()},
+                                    "n_validation_configs": n_configs,
+                                    "n_validation_scenes": n_scenes})
+    alphas = np.asarray(prov["alpha_grid"])
+    if seed == prov.get("validation_seed"):
+        raise SystemExit(f"--seed {seed} is the builder's validation seed; pick a fresh one")
+    configs = build_table.draw_validation_configs(np.random.default_rng(seed), plan, alphas,
+                                                  plan.distance_edges_m[-1])
+    k_val = jax.random.split(jax.random.PRNGKey(prov["seed"]), 7)[6]
+    return build_table.validate(jax.random.fold_in(k_val, seed), table, pf, pc, configs, plan,
+                                setup)
+
+
+def _parse(col):
+    return [np.array([float(x) for x in str(s).split()]) for s in col]
+
+
+def predict_frame(table, val: pd.DataFrame):
+    """Re-predict a validation frame's configurations with ``table`` (-> ap50, ap70 [C])."""
+    k = ap_table.MAX_COLLABORATORS
+    c = len(val)
+    fused = np.zeros((c, k), bool)
+    arr = {name: np.zeros((c, k)) for name in ("distance_m", "alpha", "latency_ms")}
+    arr["alpha"][:] = 1.0
+    for name in arr:
+        for i, v in enumerate(_parse(val[name])):
+            arr[name][i, :len(v)] = v
+            fused[i, :len(v)] = True
+    return table.predict(fused=fused, **arr)
+
+
+def n_degraded(val: pd.DataFrame):
+    a, t = _parse(val["alpha"]), _parse(val["latency_ms"])
+    return np.array([int(((ai < 1) | (ti > 0)).sum()) for ai, ti in zip(a, t, strict=True)])
+
+
+def score(val: pd.DataFrame, name: str) -> dict:
+    base = ap_table.load("default")
+    out = {}
+    nd = n_degraded(val)
+    for label, rule, pair in RULES:
+        t = ap_table.from_frame(base.frame, dict(base.provenance, join_rule=rule), base.path)
+        if not pair:
+            t._grid = dataclasses.replace(t._grid, eps=None)
+        p50, p70 = predict_frame(t, val)
+        e50, e70 = np.abs(p50 - val.ap50.to_numpy()), np.abs(p70 - val.ap70.to_numpy())
+        b50, b70 = (p50 - val.ap50.to_numpy()).mean(), (p70 - val.ap70.to_numpy()).mean()
+        by = " ".join(f"{d}:{e50[nd == d].mean():.3f}/{e70[nd == d].mean():.3f}"
+                      for d in np.unique(nd))
+        print(f"{name:>5} {label:>22}: MAE ap50 {e50.mean():.4f} ap70 {e70.mean():.4f} "
+              f"(bias {b50:+.4f} / {b70:+.4f}, max {max(e50.max(), e70.max()):.3f}) "
+              f"n={len(val)}; by #degraded {by}")
+        out[label] = dict(mae_ap50=float(e50.mean()), mae_ap70=float(e70.mean()),
+                         max_abs_error=float(max(e50.max(), e70.max())), n_configs=len(val))
+    floor = np.sqrt(2 / np.pi) * max(val.ap50_se.mean(), val.ap70_se.mean())
+    print(f"{name:>6} noise floor ~{floor:.4f}")
+    out["noise_floor"] = float(floor)
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seed", type=int, default=2026, help="fresh validation seed")
+    ap.add_argument("--configs", type=int, default=200)
+    ap.add_argument("--scenes", type=int, default=128, help="scenes per configuration")
+    ap.add_argument("--cache", default=None, help="CSV of the fresh measurement (reused)")
+    ap.add_argument("--json", default=None, help="write the scores here")
+    args = ap.parse_args(argv)
+    if args.cache and Path(args.cache).is_file():
+        fresh = pd.read_csv(args.cache)
+    else:
+        t0 = time.perf_counter()
+        fresh = measure_fresh(args.seed, args.configs, args.scenes)
+        print(f"measured {len(fresh)} fresh configurations x {args.scenes} scenes "
+              f"in {time.perf_counter() - t0:.0f} s (seed {args.seed})")
+        if args.cache:
+            fresh.to_csv(args.cache, index=False, float_format="%.5g")
+    old = pd.read_csv(ap_table.default_path() / "validation.csv")
+    res = dict(builder=score(old, "old"), fresh=score(fresh, "fresh"), fresh_seed=args.seed)
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
