@@ -28,13 +28,22 @@ def test_outputs_and_provenance(built):
     assert prov["quick"] is True
     assert prov["sha256"] == ap_table.sha256_of(built / "table.csv")
     assert prov["model_sha256"] == nn.sha256_file(built / "weights.npz")
-    assert prov["join_rule"] == "second_order"
+    assert prov["join_rule"] == build_table.choose_join_rule(t.frame)
     assert np.isfinite(prov["join_mae"]) and prov["join_n_configs"] == build_table.QUICK.n_validation_configs
     for name in ("codec", "fusion"):  # training ran and lowered its loss
         hist = prov["training_history"][name]
         assert len(hist) >= 2 and hist[-1][1] < hist[0][1]
     params = nn.load_params(built / "weights.npz")
     assert any(k.startswith("codec/") for k in params) and any(k.startswith("fusion/") for k in params)
+
+
+def test_join_rule_choice_follows_the_baselines():
+    def frame(ap50):
+        return pd.DataFrame(dict(role="baseline", n_collaborators=range(len(ap50)), ap50=ap50,
+                                 ap70=[a - 0.05 for a in ap50]))
+
+    assert build_table.choose_join_rule(frame([0.5, 0.57, 0.65])) == "effective_count"
+    assert build_table.choose_join_rule(frame([0.5, 0.57, 0.56])) == "second_order"
 
 
 def test_table_cells(built):

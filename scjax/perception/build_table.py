@@ -67,6 +67,16 @@ QUICK = BuildPlan(n_train_scenes=64, codec_steps=25, fusion_steps=40, batch=16,
                   n_boot=30, chunk=32)
 
 
+def choose_join_rule(frame: pd.DataFrame) -> str:
+    """The join rule a new table records: ``effective_count`` (the better-validated rule,
+    see :mod:`scjax.ap_table`) when the clean baselines rise with every added collaborator,
+    as that rule reads a collaborator as a point on the baseline curve; else (a noisy small
+    table) ``second_order``, which needs no monotone baseline."""
+    base = frame[frame["role"] == "baseline"].sort_values("n_collaborators")
+    rising = all((np.diff(base[col].to_numpy(float)) > 0).all() for col in ("ap50", "ap70"))
+    return "effective_count" if rising and len(base) >= 2 else "second_order"
+
+
 def _log(msg):
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
@@ -403,7 +413,7 @@ def build(out_dir, *, quick: bool = False, seed: int = 0, plan: BuildPlan | None
                    + plan.n_cell_scenes * (n_groups + n_uniform))
 
     prov = dict(
-        join_rule="second_order", seed=seed, model_sha256=model_sha, n_scenes=n_scenes,
+        join_rule=choose_join_rule(frame), seed=seed, model_sha256=model_sha, n_scenes=n_scenes,
         n_scenes_per_cell=plan.n_cell_scenes, n_scenes_per_baseline=plan.n_baseline_scenes,
         code_version=f"scjax {scjax.__version__} (git {_git_commit() or 'unknown'})",
         date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
