@@ -258,3 +258,23 @@ def check_subchannels(n_subchannels, n_transmitting: np.ndarray, scheme: str) ->
             "sub-channel, so pass n_subchannels >= that count"
         )
     return n
+
+
+def link_inputs(scheme, solver, gain_linear, tx_power_mw, weights, keep, frame_bits,
+                frame_interval_s):
+    """The boundary checks :func:`allocate` and :func:`min_bandwidth_hz` share.
+
+    Returns ``(gain, power, weights, keep, dtype)``: gains ``[G, K]``, powers, weights and
+    the judger mask broadcast to ``[G, K]`` (the mask all True except for SmartCooper), and
+    the float dtype of the outputs.
+    """
+    check_scheme(scheme)
+    check_solver(solver)
+    gain = check_gains(gain_linear)
+    shape = gain.shape
+    power = broadcast_gk("tx_power_mw", tx_power_mw, shape)
+    weights = broadcast_gk("weights", weights, shape, default=1.0)
+    keep = keep_mask(keep, shape) if scheme == "SmartCooper" else np.ones(shape, bool)
+    v.check_positive("frame_bits", frame_bits)
+    v.check_positive("frame_interval_s", frame_interval_s)
+    return gain, power, weights, keep, float_dtype(gain_linear)

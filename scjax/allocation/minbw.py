@@ -40,12 +40,7 @@ from scjax import _validate as v
 from scjax import channel, units
 from scjax.allocation import cvx
 from scjax.allocation._common import (
-    broadcast_gk,
-    check_gains,
-    check_scheme,
-    check_solver,
-    float_dtype,
-    keep_mask,
+    link_inputs,
     phi_inverse_u,
     phi_u,
     psi_inverse_u,
@@ -136,20 +131,14 @@ def min_bandwidth_hz(
     :class:`~scjax.errors.InfeasibleError` naming the first geometry and collaborator that
     cannot reach the target at any bandwidth; ``"inf"`` returns ``inf`` for them instead.
     """
-    check_scheme(scheme)
-    check_solver(solver)
+    gain, power, weights, keep, dtype = link_inputs(
+        scheme, solver, gain_linear, tx_power_mw, weights, keep, frame_bits, frame_interval_s
+    )
+    shape = gain.shape
     if on_infeasible not in ("raise", "inf"):
         raise InputError(f"on_infeasible must be 'raise' or 'inf', got {on_infeasible!r}")
-    gain = check_gains(gain_linear)
-    shape = gain.shape
-    power = broadcast_gk("tx_power_mw", tx_power_mw, shape)
-    weights = broadcast_gk("weights", weights, shape, default=1.0)
-    keep = keep_mask(keep, shape) if scheme == "SmartCooper" else np.ones(shape, bool)
     v.check_unit_interval("alpha_target", alpha_target)
     v.check_positive("alpha_target", alpha_target)
-    v.check_positive("frame_bits", frame_bits)
-    v.check_positive("frame_interval_s", frame_interval_s)
-    dtype = float_dtype(gain_linear)
     s_hz = np.asarray(channel.spectral_snr_hz(
         gain_linear=gain, tx_power_mw=power,
         noise_psd_dbm_hz=noise_psd_dbm_hz, noise_figure_db=noise_figure_db,

@@ -50,12 +50,8 @@ from scjax.allocation._common import (
     _jain,
     broadcast_g,
     broadcast_gk,
-    check_gains,
-    check_scheme,
-    check_solver,
     check_subchannels,
-    float_dtype,
-    keep_mask,
+    link_inputs,
     rate_nats,
 )
 from scjax.errors import InputError, SolverError
@@ -159,21 +155,15 @@ def allocate(
     Returns:
         :class:`Allocation`; float64 when x64 is enabled and the gains are float64.
     """
-    check_scheme(scheme)
-    check_solver(solver)
-    gain = check_gains(gain_linear)
+    gain, power, weights, keep, dtype = link_inputs(
+        scheme, solver, gain_linear, tx_power_mw, weights, keep, frame_bits, frame_interval_s
+    )
     shape = gain.shape
-    power = broadcast_gk("tx_power_mw", tx_power_mw, shape)
     w_hz = broadcast_g("bandwidth_hz", bandwidth_hz, shape[0])
-    weights = broadcast_gk("weights", weights, shape, default=1.0)
-    keep = keep_mask(keep, shape) if scheme == "SmartCooper" else np.ones(shape, bool)
-    v.check_positive("frame_bits", frame_bits)
-    v.check_positive("frame_interval_s", frame_interval_s)
     v.check_finite("noise_psd_dbm_hz", noise_psd_dbm_hz)
     v.check_finite("noise_figure_db", noise_figure_db)
     if not isinstance(joint_power, bool):
         raise InputError(f"joint_power must be a bool, got {joint_power!r}")
-    dtype = float_dtype(gain_linear)
 
     iterations = np.zeros(shape[0], np.int32)
     gap = np.zeros(shape[0])
