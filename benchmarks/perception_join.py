@@ -32,7 +32,8 @@ from scjax import ap_table
 RULES = (("second_order", "second_order", True),
          ("second_order_delivered", "second_order_delivered", True),
          ("effective_count_first", "effective_count", False),
-         ("effective_count", "effective_count", True))
+         ("effective_count", "effective_count", True),
+         ("mitigated_count", "mitigated_count", False))
 
 
 def measure_fresh(seed: int, n_configs: int, n_scenes: int) -> pd.DataFrame:

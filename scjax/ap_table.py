@@ -18,7 +18,36 @@ on every load). Rows:
     AP with ``n_collaborators`` fused collaborators (random distances, n >= 2) all at the
     same ``alpha`` and ``latency_ms``.
 
-Join rule ``"effective_count"`` (the default table's): a fused collaborator that delivers
+Join rule ``"mitigated_count"`` (the default table's): a fused collaborator that delivers
+nothing (alpha = 0: not even the codec's smallest rung fits) is not fused at all, so n
+counts the collaborators with alpha > 0. A fused collaborator k of quality
+q_k = (d_k, alpha_k, tau_k) is worth, read from the probe cells of row m (it plus m - 1
+clean random collaborators),
+
+    w_k(m) = B^-1(P_m(q_k)) - (m - 1)
+
+clean random collaborators (its probe cell read as a point on the baseline curve B(count),
+see ``"effective_count"`` below), linear in m between the measured rows. The row is the one
+whose m - 1 clean random others bring what this configuration's others bring,
+
+    m_k = clip(1 + sum_{j != k} max(0, w_j(n)), 1, N),   AP = B(sum_k w_k(m_k)).
+
+Reading: the fusion net pools the collaborators' evidence (their maximum and their mean
+where they see), so a stale or garbled collaborator's false evidence is diluted by the
+correct evidence the others bring near it, and a helpful one adds less where the others
+already see. A probe cell of row n holds its probe with n - 1 clean random others, i.e.
+about n - 1 collaborators' worth of correct evidence (a clean random collaborator is worth
+1 on average); a configuration whose others are far (worth ~0) or stale (worth < 0, counted
+as bringing nothing) gives its collaborators less of that help than the cell measured, so
+they are read from a lower row, down to the probe alone (m = 1). For n clean random
+collaborators m_k ~ n, and the rule is exact for a single collaborator. There is no
+pairwise term; the uniform cells fix only the harm cap H of B below 0 (least squares of the
+rule's mean-field prediction for them, each referenced to its own clean cell).
+
+Join rule ``"effective_count"`` (earlier tables): the same count with every collaborator
+read at the configuration's own row, m_k = n, plus a pairwise term.
+
+In detail, ``"effective_count"``: a fused collaborator that delivers
 nothing (alpha = 0: not even the codec's smallest rung fits) is not fused at all, so n
 counts the collaborators with alpha > 0. Every fused collaborator k of quality
 q_k = (d_k, alpha_k, tau_k) is then worth
@@ -89,7 +118,8 @@ REQUIRED_PROVENANCE = ("sha256", "join_mae", "seed", "model_sha256", "n_scenes",
                        "code_version", "date", "join_rule")
 MAX_COLLABORATORS = 4
 JOIN_RULES = ("first_order", "second_order", "second_order_delivered", "effective_count",
-              "uniform")
+              "mitigated_count", "uniform")
+COUNT_RULES = ("effective_count", "mitigated_count")  # read cells on the baseline curve
 
 
 def default_path() -> Path:
@@ -187,13 +217,16 @@ class APTable:
             self._check_range("latency_ms", lat, fused, g.latency_ms[0], g.latency_ms[-1])
         d_lo, d_hi = self.distance_range_m
         self._check_range("distance_m", arrs["distance_m"], fused, d_lo, d_hi)
-        if self.join_rule in ("second_order_delivered", "effective_count"):
+        if self.join_rule in ("second_order_delivered", *COUNT_RULES):
             fused = fused & (arrs["alpha"] > 0.0)  # nothing fits the budget: not fused at all
         n = fused.sum(axis=1)
         if self.join_rule == "uniform":
             return self._predict_uniform(fused, n, arrs["alpha"], lat)
         if self.join_rule == "effective_count":
             return self._predict_effective_count(fused, n, arrs["alpha"], lat,
+                                                 arrs["distance_m"])
+        if self.join_rule == "mitigated_count":
+            return self._predict_mitigated_count(fused, n, arrs["alpha"], lat,
                                                  arrs["distance_m"])
         return self._predict_first_order(fused, n, arrs["alpha"], lat, arrs["distance_m"])
 
@@ -248,6 +281,30 @@ class APTable:
             raise TableError(f"table {self.path}: a queried cell is missing (NaN)")
         return out[0].astype(np.float64), out[1].astype(np.float64)
 
+    def _predict_mitigated_count(self, fused, n, alpha, lat, dist):
+        g = self._grid
+        n_idx = np.broadcast_to(self._n_index(n)[:, None], fused.shape)  # row n - 1
+        n_top = len(g.n_values)  # rows 1..N (checked on load)
+        probe = np.stack([_interp3(g.probe, np.full(fused.shape, r), (g.distance_m, dist),
+                                   (g.alpha, alpha), (g.latency_ms, lat))
+                          for r in range(n_top)])  # [N, 2, G, K], every row
+        out = []
+        for m in range(2):
+            b, cap = g.baseline[m], g.harm_cap[m]
+            rows = np.arange(n_top)[:, None, None]
+            worth = _count_of_ap(probe[:, m], b, cap) - rows  # [N, G, K]: w_k(row)
+            at = lambda idx, w=worth: np.take_along_axis(w, idx[None], 0)[0]  # noqa: E731
+            help_ = np.where(fused, np.maximum(at(n_idx), 0.0), 0.0)
+            row = np.clip(1.0 + help_.sum(axis=-1, keepdims=True) - help_, 1.0, n_top)
+            lo = np.minimum(np.floor(row).astype(int), n_top - 1)  # rows lo, lo + 1 (1-based)
+            frac = row - lo
+            w = (1.0 - frac) * at(lo - 1) + frac * at(lo)
+            out.append(_ap_of_count(np.where(fused, w, 0.0).sum(axis=-1), b, cap))
+        out = np.clip(np.stack(out), 0.0, 1.0)
+        if np.isnan(out).any():
+            raise TableError(f"table {self.path}: a queried cell is missing (NaN)")
+        return out[0].astype(np.float64), out[1].astype(np.float64)
+
     def _predict_uniform(self, fused, n, alpha, lat):
         g = self._grid
         cnt = np.maximum(n, 1)
@@ -294,8 +351,32 @@ def _count_of_ap(ap, b, cap):
 
 
 def _uniform_model(arr_i, b, cap, n):
-    """Count-rule AP of n collaborators all at one quality (distance-averaged worth)."""
-    return _ap_of_count(n * np.nanmean(_count_of_ap(arr_i, b, cap) - (n - 1), axis=0), b, cap)
+    """Count-rule AP of n collaborators all at one quality (distance-averaged worth).
+
+    arr_i ``[D, A, L]`` (one row of probe cells), cap a scalar or ``[C]`` -> ``[..., A, L]``.
+    """
+    c = np.asarray(cap, float)[..., None, None, None]
+    return _ap_of_count(n * np.nanmean(_count_of_ap(arr_i, b, c) - (n - 1), axis=-3), b,
+                        c[..., 0])
+
+
+def _uniform_model_mitigated(arr_m, b, cap, n):
+    """Mitigated-count AP of n collaborators all at one quality, mean field over distance:
+    each one read at row 1 + (n - 1) * mean_d max(0, w(n)).
+
+    arr_m ``[N, D, A, L]`` (rows 1..N), cap a scalar or ``[C]`` -> ``[..., A, L]``.
+    """
+    c = np.asarray(cap, float)[..., None, None, None, None]
+    n_top = arr_m.shape[0]
+    rows = np.arange(1, n_top + 1)[:, None, None, None]
+    w = np.nanmean(_count_of_ap(arr_m, b, c) - (rows - 1), axis=-3)  # [..., N, A, L]
+    help_ = np.nanmean(np.maximum(_count_of_ap(arr_m[n - 1], b, c[..., 0]) - (n - 1), 0.0),
+                       axis=-3)  # [..., A, L]
+    row = np.clip(1.0 + (n - 1) * help_, 1.0, n_top)
+    lo = np.minimum(np.floor(row).astype(int), n_top - 1)
+    frac = row - lo
+    at = lambda idx: np.take_along_axis(w, idx[..., None, :, :], axis=-3)[..., 0, :, :]  # noqa: E731
+    return _ap_of_count(n * ((1.0 - frac) * at(lo - 1) + frac * at(lo)), b, c[..., 0, 0])
 
 
 def _piecewise_linear(x, xs, ys):
@@ -363,16 +444,24 @@ def _build_grid(frame: pd.DataFrame, path: Path, join_rule: str) -> _Grid:
     arr[1, ni, di, ai, li] = probe["ap70"].to_numpy(float)
     if join_rule != "uniform" and np.isnan(baseline[:, n_vals]).any():
         raise TableError(f"{path}: missing baseline rows for n_collaborators in {list(n_vals)}")
-    if join_rule == "effective_count":
+    if join_rule in COUNT_RULES:
         n_top = int(n_vals.max())
+        if join_rule == "mitigated_count" and not np.array_equal(n_vals, np.arange(1, n_top + 1)):
+            raise TableError(f"{path}: the mitigated_count rule needs probe rows for "
+                             f"n_collaborators=1..{n_top}, got {n_vals.tolist()}")
         if not (np.diff(baseline[:, :n_top + 1], axis=1) > 0).all():
-            raise TableError(f"{path}: the effective_count rule needs baseline rows for "
+            raise TableError(f"{path}: the {join_rule} rule needs baseline rows for "
                              f"n_collaborators=0..{n_top} with AP rising in n, got "
                              f"{baseline[:, :n_top + 1].round(4).tolist()}")
         baseline[:, n_top + 1:] = np.nan
     cap = None
     if join_rule == "effective_count":
-        cap = _fit_harm_cap(frame, arr, baseline, n_vals, a_vals, l_vals, path)
+        cap = _fit_harm_cap(frame, arr, baseline, n_vals, a_vals, l_vals, path,
+                            lambda arr_m, i, b, c, n: _uniform_model(arr_m[i], b, c, n))
+    if join_rule == "mitigated_count":
+        cap = _fit_harm_cap(frame, arr, baseline, n_vals, a_vals, l_vals, path,
+                            lambda arr_m, i, b, c, n: _uniform_model_mitigated(arr_m, b, c, n))
+        return _Grid(n_vals, d_vals, a_vals, l_vals, arr, baseline, None, cap)
     eps = None
     if join_rule in ("second_order", "second_order_delivered", "effective_count"):
         paired = join_rule != "second_order"
@@ -416,9 +505,10 @@ def _build_grid(frame: pd.DataFrame, path: Path, join_rule: str) -> _Grid:
     return _Grid(n_vals, d_vals, a_vals, l_vals, arr, baseline, eps, cap)
 
 
-def _fit_harm_cap(frame, arr, baseline, n_vals, a_vals, l_vals, path):
+def _fit_harm_cap(frame, arr, baseline, n_vals, a_vals, l_vals, path, model):
     """Saturation of the loss below the ego alone, [2]: least squares over the uniform cells
-    (each referenced to its own clean cell) of the count rule's prediction for them."""
+    (each referenced to its own clean cell) of the count rule's prediction for them,
+    ``model(arr_m [N, D, A, L], row index, baseline, caps [C], n) -> [C, A, L]``."""
     uni = frame[frame["role"] == "uniform"]
     caps = np.geomspace(0.01, 1.0, 241)
     out = np.empty(2)
@@ -433,11 +523,10 @@ def _fit_harm_cap(frame, arr, baseline, n_vals, a_vals, l_vals, path):
                  np.searchsorted(l_vals, u["latency_ms"].astype(float))] = u[col].to_numpy(float)
             a1, l0 = np.searchsorted(a_vals, 1.0), np.searchsorted(l_vals, 0.0)
             rel = grid - grid[a1, l0]
-            for c, cap in enumerate(caps):
-                mod = _uniform_model(arr[m, i], baseline[m], cap, n)
-                sse[c] += np.nansum((mod - mod[a1, l0] - rel) ** 2)
+            mod = model(arr[m], i, baseline[m], caps, n)  # [C, A, L], every cap at once
+            sse += np.nansum((mod - mod[:, a1, l0][:, None, None] - rel) ** 2, axis=(1, 2))
         if not sse.any():
-            raise TableError(f"{path}: the effective_count rule needs role='uniform' rows")
+            raise TableError(f"{path}: the count rules need role='uniform' rows")
         out[m] = caps[np.argmin(sse)]
     return out
 

@@ -428,3 +428,100 @@ def test_effective_count_needs_rising_baselines(tmp_path):
     ap_table.write(f, dict(PROV, join_rule="effective_count"), tmp_path / "c")
     with pytest.raises(TableError, match="rising in n"):
         ap_table.load(tmp_path / "c")
+
+
+# --- mitigated_count: each collaborator read at the row its others' help matches ---------
+
+def _worth_ref(n_row, d, a, t, cap):
+    """Worth of one collaborator read on (fractional) probe row n_row, by hand."""
+    lo = min(int(np.floor(n_row)), 3)
+    f = n_row - lo
+    w = lambda r: _count_ref(_probe_fn(r, d, a, t), cap) - (r - 1)  # noqa: E731
+    return (1 - f) * w(lo) + f * w(lo + 1)
+
+
+def _mitigated_uniform_ref(n, a, t, cap):
+    centres = 0.5 * (D_EDGES[:-1] + D_EDGES[1:])
+    help_ = np.mean([max(0.0, _count_ref(_probe_fn(n, c, a, t), cap) - (n - 1)) for c in centres])
+    row = min(max(1.0 + (n - 1) * help_, 1.0), 4.0)
+    return _ap_ref(n * np.mean([_worth_ref(row, c, a, t, cap) for c in centres]), cap)
+
+
+def _mitigated_table(tmp_path, cap=0.25):
+    f = _synthetic_frame()
+    rows = [dict(role="uniform", n_collaborators=n, distance_lo_m=np.nan, distance_hi_m=np.nan,
+                 alpha=a, latency_ms=t, ap50=_mitigated_uniform_ref(n, a, t, cap),
+                 ap70=_mitigated_uniform_ref(n, a, t, cap) - 0.1, ap50_se=0.01, ap70_se=0.01)
+            for n in range(2, 5) for a in ALPHAS for t in LATS]
+    ap_table.write(pd.concat([f, pd.DataFrame(rows)], ignore_index=True),
+                   dict(PROV, join_rule="mitigated_count"), tmp_path / "m")
+    return ap_table.load(tmp_path / "m")
+
+
+def test_mitigated_count_fits_the_harm_cap(tmp_path):
+    """Uniform cells made by the rule's mean field with cap 0.25: the fit finds it."""
+    t = _mitigated_table(tmp_path)
+    assert t._grid.harm_cap[0] == pytest.approx(0.25, rel=0.02)
+    assert t._grid.eps is None
+
+
+def test_mitigated_count_matches_closed_form(tmp_path):
+    """Against a loop over configurations and collaborators."""
+    t = _mitigated_table(tmp_path)
+    cap = t._grid.harm_cap[0]
+    rng = np.random.default_rng(11)
+    g, k = 300, 4
+    fused = rng.uniform(size=(g, k)) < 0.75
+    centres = 0.5 * (D_EDGES[:-1] + D_EDGES[1:])
+    dist = rng.uniform(centres[0], centres[-1], (g, k))
+    alpha = np.where(rng.uniform(size=(g, k)) < 0.15, 0.0, rng.uniform(0, 1, (g, k)))
+    lat = rng.uniform(0, 500, (g, k))
+    p50, _ = t.predict(fused=fused, alpha=alpha, latency_ms=lat, distance_m=dist)
+    want = []
+    for i in range(g):
+        live = [j for j in range(k) if fused[i, j] and alpha[i, j] > 0]
+        n = len(live)
+        q = {j: (dist[i, j], alpha[i, j], lat[i, j]) for j in live}
+        help_ = {j: max(0.0, _worth_ref(n, *q[j], cap)) for j in live}
+        c = sum(_worth_ref(min(max(1 + sum(help_[o] for o in live if o != j), 1), 4), *q[j], cap)
+                for j in live)
+        want.append(_ap_ref(c, cap))
+    np.testing.assert_allclose(p50, np.clip(want, 0, 1), atol=1e-6)  # csv: 6 digits
+    # the rows the others' help selects are not the configurations' own: reading every
+    # collaborator at row n (the effective-count sum) gives other answers
+    own_row = []
+    for i in range(g):
+        live = [j for j in range(k) if fused[i, j] and alpha[i, j] > 0]
+        own_row.append(_ap_ref(sum(_worth_ref(len(live), dist[i, j], alpha[i, j], lat[i, j],
+                                              cap) for j in live), cap))
+    assert np.abs(np.clip(own_row, 0, 1) - p50).max() > 0.01
+
+
+def test_mitigated_count_semantics(tmp_path):
+    t = _mitigated_table(tmp_path)
+    q = dict(latency_ms=np.array([[300.0, 0.0, 0.0]]), distance_m=np.array([[30.0, 10.0, 50.0]]))
+    with_zero = t.predict(fused=np.ones((1, 3), bool), alpha=np.array([[0.5, 0.0, 1.0]]), **q)
+    without = t.predict(fused=np.array([[True, False, True]]), alpha=np.array([[0.5, 1.0, 1.0]]),
+                        **q)
+    np.testing.assert_allclose(with_zero, without, atol=1e-12)
+    for a, lat in ((0.7, 0.0), (0.1, 500.0)):  # one collaborator: its probe cell exactly
+        one = t.predict(fused=np.array([[True]]), alpha=np.array([[a]]),
+                        latency_ms=np.array([[lat]]), distance_m=np.array([[30.0]]))[0]
+        assert one[0] == pytest.approx(_probe_fn(1, 30.0, a, lat), abs=1e-6)
+    # the order of the collaborators does not matter
+    rng = np.random.default_rng(3)
+    alpha, lat, dist = rng.uniform(0.05, 1, (50, 4)), rng.uniform(0, 500, (50, 4)), \
+        rng.uniform(10, 55, (50, 4))
+    perm = rng.permutation(4)
+    a = t.predict(fused=np.ones((50, 4), bool), alpha=alpha, latency_ms=lat, distance_m=dist)
+    b = t.predict(fused=np.ones((50, 4), bool), alpha=alpha[:, perm], latency_ms=lat[:, perm],
+                  distance_m=dist[:, perm])
+    np.testing.assert_allclose(a, b, atol=1e-12)
+
+
+def test_mitigated_count_needs_rows_one_to_n(tmp_path):
+    f = _synthetic_frame()
+    f = f[~((f.role == "probe") & (f.n_collaborators == 2))]
+    ap_table.write(f, dict(PROV, join_rule="mitigated_count"), tmp_path / "m")
+    with pytest.raises(TableError, match="n_collaborators=1..4"):
+        ap_table.load(tmp_path / "m")

@@ -42,8 +42,11 @@ def test_join_rule_choice_follows_the_baselines():
         return pd.DataFrame(dict(role="baseline", n_collaborators=range(len(ap50)), ap50=ap50,
                                  ap70=[a - 0.05 for a in ap50]))
 
-    assert build_table.choose_join_rule(frame([0.5, 0.57, 0.65])) == "effective_count"
+    assert build_table.choose_join_rule(frame([0.5, 0.57, 0.65])) == "mitigated_count"
     assert build_table.choose_join_rule(frame([0.5, 0.57, 0.56])) == "second_order"
+    gap = pd.concat([frame([0.5, 0.57, 0.65]),  # probe rows for n = 2 only: no row 1
+                     pd.DataFrame(dict(role="probe", n_collaborators=[2], ap50=[0.6], ap70=[0.55]))])
+    assert build_table.choose_join_rule(gap) == "effective_count"
 
 
 def test_table_cells(built):

@@ -48,14 +48,14 @@ class BuildPlan:
     codec_steps: int = 1500
     fusion_steps: int = 1200
     batch: int = 32
-    n_cell_scenes: int = 320
+    n_cell_scenes: int = 480
     n_baseline_scenes: int = 640
     n_values: tuple = (1, 2, 3, 4)
     distance_edges_m: tuple = (0.0, 21.0, 42.0, 63.0, 84.0, 105.0)  # the sampler pool: d_max + d_single
     n_alpha_rungs: int = 4  # lossy budgets between 0 (dropped) and 1 (raw)
     latency_ms: tuple = (0.0, 100.0, 200.0, 400.0, 1000.0)
     n_validation_configs: int = 200
-    n_validation_scenes: int = 128
+    n_validation_scenes: int = 256
     n_boot: int = 100
     chunk: int = 320
 
@@ -68,13 +68,20 @@ QUICK = BuildPlan(n_train_scenes=64, codec_steps=25, fusion_steps=40, batch=16,
 
 
 def choose_join_rule(frame: pd.DataFrame) -> str:
-    """The join rule a new table records: ``effective_count`` (the better-validated rule,
-    see :mod:`scjax.ap_table`) when the clean baselines rise with every added collaborator,
-    as that rule reads a collaborator as a point on the baseline curve; else (a noisy small
-    table) ``second_order``, which needs no monotone baseline."""
+    """The join rule a new table records: ``mitigated_count`` (the best-validated rule, see
+    :mod:`scjax.ap_table`) when the clean baselines rise with every added collaborator, as
+    the count rules read a collaborator as a point on the baseline curve, and the probe
+    cells cover n = 1..N; ``effective_count`` when they rise but rows are missing; else (a
+    noisy small table) ``second_order``, which needs no monotone baseline."""
     base = frame[frame["role"] == "baseline"].sort_values("n_collaborators")
     rising = all((np.diff(base[col].to_numpy(float)) > 0).all() for col in ("ap50", "ap70"))
-    return "effective_count" if rising and len(base) >= 2 else "second_order"
+    if not rising or len(base) < 2:
+        return "second_order"
+    probe_n = np.unique(frame.loc[frame["role"] == "probe", "n_collaborators"].astype(int))
+    if not len(probe_n):
+        probe_n = base["n_collaborators"].astype(int).to_numpy()[1:]
+    return ("mitigated_count" if np.array_equal(probe_n, np.arange(1, len(probe_n) + 1))
+            else "effective_count")
 
 
 def _log(msg):
