@@ -1,17 +1,20 @@
 """Benchmark: accuracy of the AP table's join rules on held-out mixed-quality configurations.
 
-    python benchmarks/perception_join.py [--seed 2026] [--configs 200] [--scenes 128]
-        [--cache FILE.csv]
+    python benchmarks/perception_join.py [--table DIR] [--seed 2027] [--configs 200]
+        [--scenes 256] [--cache FILE.csv] [--record]
 
 Measures a fresh set of mixed-quality configurations (each collaborator its own distance,
-alpha and data age) directly with the shipped perception model (``weights.npz`` of the
-default table), through the table builder's own validation code path
+alpha and data age) directly with a table's perception model (``weights.npz`` of the table,
+default: the shipped one), through the table builder's own validation code path
 (:func:`scjax.perception.build_table.validate`) with a new seed, then prints the mean
 absolute error of every join rule against those measurements and against the builder's
 own ``validation.csv``, overall and by the number of degraded collaborators. ``--cache``
 keeps the fresh measurement (re-running with it only re-scores the rules).
 
-The cells are not rebuilt and the model is not retrained; only the rule changes.
+``--record`` writes the fresh set into the table directory as ``validation_fresh.csv`` and
+makes it the table's reported join error (``join_mae`` and friends in ``provenance.json``;
+the builder's own figures move to ``join_mae_builder_set``). ``table.csv`` and its
+checksum are untouched. The cells are not rebuilt and the model is not retrained.
 """
 
 from __future__ import annotations
@@ -36,12 +39,11 @@ RULES = (("second_order", "second_order", True),
          ("mitigated_count", "mitigated_count", False))
 
 
-def measure_fresh(seed: int, n_configs: int, n_scenes: int) -> pd.DataFrame:
+def measure_fresh(root: Path, seed: int, n_configs: int, n_scenes: int) -> pd.DataFrame:
     """Directly measured AP of fresh configurations (builder's validation path, new seed)."""
     from scjax.perception import build_table, nn, pipeline
 
-    root = ap_table.default_path()
-    table = ap_table.load("default")
+    table = ap_table.load(root)
     prov = table.provenance
     setup = pipeline.Setup()
     if setup.as_dict() != prov["setup"]:
@@ -88,12 +90,16 @@ def n_degraded(val: pd.DataFrame):
     return np.array([int(((ai < 1) | (ti > 0)).sum()) for ai, ti in zip(a, t, strict=True)])
 
 
-def score(val: pd.DataFrame, name: str) -> dict:
-    base = ap_table.load("default")
+def score(val: pd.DataFrame, name: str, root: Path) -> dict:
+    base = ap_table.load(root)
     out = {}
     nd = n_degraded(val)
     for label, rule, pair in RULES:
-        t = ap_table.from_frame(base.frame, dict(base.provenance, join_rule=rule), base.path)
+        try:
+            t = ap_table.from_frame(base.frame, dict(base.provenance, join_rule=rule), base.path)
+        except ap_table.TableError as exc:  # e.g. an imported table without probe rows
+            print(f"{name:>5} {label:>22}: not applicable ({exc})")
+            continue
         if not pair:
             t._grid = dataclasses.replace(t._grid, eps=None)
         p50, p70 = predict_frame(t, val)
@@ -112,27 +118,65 @@ def score(val: pd.DataFrame, name: str) -> dict:
     return out
 
 
+def record(root: Path, fresh: pd.DataFrame, seed: int, n_scenes: int, scores: dict) -> None:
+    """Make ``fresh`` the table's reported join error (see the module docstring)."""
+    table = ap_table.load(root)
+    prov = dict(table.provenance)
+    p50, p70 = predict_frame(table, fresh)
+    fresh = fresh.assign(pred_ap50=p50, pred_ap70=p70)
+    e50, e70 = np.abs(p50 - fresh.ap50.to_numpy()), np.abs(p70 - fresh.ap70.to_numpy())
+    if "join_mae_builder_set" not in prov:
+        prov["join_mae_builder_set"] = dict(
+            file="validation.csv", ap50=prov.get("join_mae_ap50"), ap70=prov.get("join_mae_ap70"),
+            max_abs_error=prov.get("join_max_abs_error"), noise_floor=prov.get("join_noise_floor"),
+            n_configs=prov.get("join_n_configs"), seed=prov.get("validation_seed"))
+    prov.update(
+        join_mae=float(max(e50.mean(), e70.mean())), join_mae_ap50=float(e50.mean()),
+        join_mae_ap70=float(e70.mean()), join_max_abs_error=float(max(e50.max(), e70.max())),
+        join_noise_floor=float(np.sqrt(2 / np.pi) * max(fresh.ap50_se.mean(),
+                                                        fresh.ap70_se.mean())),
+        join_n_configs=len(fresh),
+        join_n_scenes_per_config=n_scenes,
+        join_validation_file="validation_fresh.csv", join_validation_seed=seed,
+        join_validation_note=(f"join_mae* are the {table.join_rule} rule on validation_fresh.csv "
+                              "(benchmarks/perception_join.py --record), configurations never "
+                              "seen while the rule was designed"),
+        join_mae_other_rules={k: v for k, v in scores.items() if k != "noise_floor"})
+    fresh.to_csv(root / "validation_fresh.csv", index=False, float_format="%.5g")
+    (root / ap_table.PROVENANCE_FILE).write_text(json.dumps(prov, indent=2, sort_keys=True) + "\n")
+    ap_table.load(root)  # the checksum still holds
+    print(f"recorded {len(fresh)} fresh configurations in {root}: join_mae "
+          f"{prov['join_mae']:.4f} (ap50 {e50.mean():.4f}, ap70 {e70.mean():.4f})")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seed", type=int, default=2026, help="fresh validation seed")
+    ap.add_argument("--table", default=str(ap_table.default_path()), help="table directory")
+    ap.add_argument("--seed", type=int, default=2027, help="fresh validation seed")
     ap.add_argument("--configs", type=int, default=200)
-    ap.add_argument("--scenes", type=int, default=128, help="scenes per configuration")
+    ap.add_argument("--scenes", type=int, default=256, help="scenes per configuration")
     ap.add_argument("--cache", default=None, help="CSV of the fresh measurement (reused)")
     ap.add_argument("--json", default=None, help="write the scores here")
+    ap.add_argument("--record", action="store_true",
+                    help="make the fresh set the table's reported join error")
     args = ap.parse_args(argv)
+    root = Path(args.table)
     if args.cache and Path(args.cache).is_file():
         fresh = pd.read_csv(args.cache)
     else:
         t0 = time.perf_counter()
-        fresh = measure_fresh(args.seed, args.configs, args.scenes)
+        fresh = measure_fresh(root, args.seed, args.configs, args.scenes)
         print(f"measured {len(fresh)} fresh configurations x {args.scenes} scenes "
               f"in {time.perf_counter() - t0:.0f} s (seed {args.seed})")
         if args.cache:
             fresh.to_csv(args.cache, index=False, float_format="%.5g")
-    old = pd.read_csv(ap_table.default_path() / "validation.csv")
-    res = dict(builder=score(old, "old"), fresh=score(fresh, "fresh"), fresh_seed=args.seed)
+    old = pd.read_csv(root / "validation.csv")
+    res = dict(builder=score(old, "old", root), fresh=score(fresh, "fresh", root),
+               fresh_seed=args.seed)
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
+    if args.record:
+        record(root, fresh, args.seed, args.scenes, res["fresh"])
 
 
 if __name__ == "__main__":
