@@ -44,13 +44,8 @@ collaborators m_k ~ n, and the rule is exact for a single collaborator. There is
 pairwise term; the uniform cells fix only the harm cap H of B below 0 (least squares of the
 rule's mean-field prediction for them, each referenced to its own clean cell).
 
-Join rule ``"effective_count"`` (earlier tables): the same count with every collaborator
-read at the configuration's own row, m_k = n, plus a pairwise term.
-
-In detail, ``"effective_count"``: a fused collaborator that delivers
-nothing (alpha = 0: not even the codec's smallest rung fits) is not fused at all, so n
-counts the collaborators with alpha > 0. Every fused collaborator k of quality
-q_k = (d_k, alpha_k, tau_k) is then worth
+Join rule ``"effective_count"`` (the previous default table's): the same n, and every
+fused collaborator k read at the configuration's own row (m_k = n), worth
 
     w_k = B^-1(P_n(q_k)) - (n - 1)
 
