@@ -344,6 +344,7 @@ def build(out_dir, *, quick: bool = False, seed: int = 0, plan: BuildPlan | None
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
+    commit = _git_commit()  # the code that runs: the commit checked out at the start
     timings = {}
     key = jax.random.PRNGKey(seed)
     k_data, k_hold, k_codec, k_fusion, k_base, k_probe, k_val = jax.random.split(key, 7)
@@ -422,7 +423,7 @@ def build(out_dir, *, quick: bool = False, seed: int = 0, plan: BuildPlan | None
     prov = dict(
         join_rule=choose_join_rule(frame), seed=seed, model_sha256=model_sha, n_scenes=n_scenes,
         n_scenes_per_cell=plan.n_cell_scenes, n_scenes_per_baseline=plan.n_baseline_scenes,
-        code_version=f"scjax {scjax.__version__} (git {_git_commit() or 'unknown'})",
+        code_version=f"scjax {scjax.__version__} (git {commit or 'unknown'})",
         date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         quick=bool(quick), plan=dataclasses.asdict(plan), setup=setup.as_dict(),
         alpha_grid=alphas.tolist(), latency_grid_ms=list(plan.latency_ms),
