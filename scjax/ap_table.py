@@ -280,14 +280,13 @@ class APTable:
         g = self._grid
         n_idx = np.broadcast_to(self._n_index(n)[:, None], fused.shape)  # row n - 1
         n_top = len(g.n_values)  # rows 1..N (checked on load)
-        probe = np.stack([_interp3(g.probe, np.full(fused.shape, r), (g.distance_m, dist),
-                                   (g.alpha, alpha), (g.latency_ms, lat))
-                          for r in range(n_top)])  # [N, 2, G, K], every row
+        probe = _interp3(g.probe, None, (g.distance_m, dist), (g.alpha, alpha),
+                         (g.latency_ms, lat))  # [2, N, G, K], every row
         out = []
         for m in range(2):
             b, cap = g.baseline[m], g.harm_cap[m]
             rows = np.arange(n_top)[:, None, None]
-            worth = _count_of_ap(probe[:, m], b, cap) - rows  # [N, G, K]: w_k(row)
+            worth = _count_of_ap(probe[m], b, cap) - rows  # [N, G, K]: w_k(row)
             at = lambda idx, w=worth: np.take_along_axis(w, idx[None], 0)[0]  # noqa: E731
             help_ = np.where(fused, np.maximum(at(n_idx), 0.0), 0.0)
             row = np.clip(1.0 + help_.sum(axis=-1, keepdims=True) - help_, 1.0, n_top)
@@ -392,7 +391,8 @@ def _axis_weights(grid, x):
 
 
 def _interp3(arr, n_idx, *axes):
-    """Multilinear interpolation of arr [2, N, D, A, L] at n_idx and three (grid, x) axes."""
+    """Multilinear interpolation of arr [2, N, D, A, L] at n_idx and three (grid, x) axes;
+    ``n_idx=None``: at every row n, ``[2, N, ...]`` (the weights computed once)."""
     (gd, xd), (ga, xa), (gl, xl) = axes
     idx, wts = zip(*(_axis_weights(g, x) for g, x in ((gd, xd), (ga, xa), (gl, xl))),
                    strict=True)
@@ -403,7 +403,8 @@ def _interp3(arr, n_idx, *axes):
         w = np.ones(xd.shape)
         for wt, b in zip(wts, bits, strict=True):
             w = w * (wt if b else 1.0 - wt)
-        out = out + w * arr[:, n_idx, ii[0], ii[1], ii[2]]
+        out = out + w * (arr[:, :, ii[0], ii[1], ii[2]] if n_idx is None
+                         else arr[:, n_idx, ii[0], ii[1], ii[2]])
     return out
 
 
