@@ -18,6 +18,7 @@ SmartCooper - C-AOL difference. Nothing is fitted; the table itself is not chang
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
 
 import numpy as np
@@ -28,7 +29,7 @@ from scjax.sweep import config, pipeline
 
 
 def point_values(overrides) -> dict:
-    plan = config.resolve("point", list(overrides), out="/tmp/scjax-sensitivity-unused")
+    plan = config.resolve("point", list(overrides), out=tempfile.gettempdir())  # writes nothing
     (study,) = [s for s in plan.studies if s.kind == "schemes"]
     if len(study.points) != 1:
         raise SystemExit("give one setting (no lists in the overrides)")
@@ -40,14 +41,7 @@ def allocations(values: dict):
     runner = pipeline.Runner(config.Plan(name="point", source="", source_sha256="",
                                          description="", overrides=(), settings=values,
                                          studies=(), out=None))
-    out = []
-    for n_cavs, n_geom in pipeline.scene_split(values["geometries"], values["n_cavs"]):
-        for scene, n in runner.scenes(values, n_cavs, n_geom):
-            keep = pipeline.keep_mask(values, scene) if n_cavs > 1 else None
-            res = {s: (pipeline._nothing_fused(scene) if n_cavs == 1
-                       else pipeline.allocate(values, s, scene, keep)) for s in pipeline.SCHEMES}
-            out.append((scene, n, res))
-    return out
+    return list(runner.allocations(values))
 
 
 def scheme_means(table, allocs, clamp_latency: bool) -> dict:

@@ -305,26 +305,30 @@ class Runner:
         return out
 
     # -- products --------------------------------------------------------------------
+    def allocations(self, values: dict, schemes: tuple[str, ...] = SCHEMES
+                    ) -> Iterator[tuple[SceneChunk, int, dict[str, dict]]]:
+        """``(chunk, n_valid, {scheme: allocation})`` over the setting's scene mix (the
+        judger's mask for SmartCooper; nothing fused in 1-CAV scenes)."""
+        for n_cavs, n_geom in scene_split(values["geometries"], values["n_cavs"]):
+            for scene, n in self.scenes(values, n_cavs, n_geom):
+                keep = keep_mask(values, scene) if n_cavs > 1 else None
+                yield scene, n, {s: (_nothing_fused(scene) if n_cavs == 1
+                                     else allocate(values, s, scene, keep)) for s in schemes}
+
     def scheme_point(self, values: dict, schemes: tuple[str, ...] = SCHEMES) -> list[dict]:
         """The schemes at one setting: one row each (AP, interval, link statistics)."""
         table = self.table(values["ap_table"])
         ap50 = {s: [] for s in schemes}
         ap70 = {s: [] for s in schemes}
         stats = {s: _LinkStats() for s in schemes}
-        for n_cavs, n_geom in scene_split(values["geometries"], values["n_cavs"]):
-            for scene, n in self.scenes(values, n_cavs, n_geom):
-                keep = keep_mask(values, scene) if n_cavs > 1 else None
-                for scheme in schemes:
-                    if n_cavs == 1:
-                        res = _nothing_fused(scene)
-                    else:
-                        res = allocate(values, scheme, scene, keep)
-                    a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["latency_s"],
-                                       clamp_latency=values["clamp_latency"])
-                    ap50[scheme].append(a50[:n])
-                    ap70[scheme].append(a70[:n])
-                    stats[scheme].add(res, scene.present, n)
-                self.tick(1)
+        for scene, n, allocs in self.allocations(values, schemes):
+            for scheme, res in allocs.items():
+                a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["latency_s"],
+                                   clamp_latency=values["clamp_latency"])
+                ap50[scheme].append(a50[:n])
+                ap70[scheme].append(a70[:n])
+                stats[scheme].add(res, scene.present, n)
+            self.tick(1)
         a50 = np.stack([np.concatenate(ap50[s]) for s in schemes], axis=1)
         a70 = np.stack([np.concatenate(ap70[s]) for s in schemes], axis=1)
         low, high = bootstrap_mean_ci(a50, n_resamples=values["bootstrap"], level=values["ci"],
