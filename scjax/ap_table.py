@@ -225,6 +225,13 @@ class APTable:
                                                  arrs["distance_m"])
         return self._predict_first_order(fused, n, arrs["alpha"], lat, arrs["distance_m"])
 
+    def _finish(self, out):
+        """``[2, G]`` (AP@0.5, AP@0.7) clipped to [0, 1] -> two float64 arrays ``[G]``."""
+        if np.isnan(out).any():
+            raise TableError(f"table {self.path}: a queried cell is missing (NaN)")
+        out = np.clip(out, 0.0, 1.0)
+        return out[0].astype(np.float64), out[1].astype(np.float64)
+
     def _check_range(self, name, a, fused, lo, hi):
         bad = fused & ((a < lo - 1e-9) | (a > hi + 1e-9))
         if bad.any():
@@ -250,10 +257,7 @@ class APTable:
         delta = np.where(fused[None], probe - base[..., None], 0.0).sum(axis=-1)
         if g.eps is not None:
             delta = delta + _pair_term(g.eps, n_idx, fused, alpha, lat, g)
-        out = np.clip(base + delta, 0.0, 1.0)
-        if np.isnan(out).any():
-            raise TableError(f"table {self.path}: a queried cell is missing (NaN)")
-        return out[0].astype(np.float64), out[1].astype(np.float64)
+        return self._finish(base + delta)
 
     def _predict_effective_count(self, fused, n, alpha, lat, dist):
         g = self._grid
@@ -271,10 +275,7 @@ class APTable:
         out = np.stack(out)
         if g.eps is not None:
             out = out + _pair_term(g.eps, n_idx, fused, alpha, lat, g)
-        out = np.clip(out, 0.0, 1.0)
-        if np.isnan(out).any():
-            raise TableError(f"table {self.path}: a queried cell is missing (NaN)")
-        return out[0].astype(np.float64), out[1].astype(np.float64)
+        return self._finish(out)
 
     def _predict_mitigated_count(self, fused, n, alpha, lat, dist):
         g = self._grid
@@ -287,17 +288,11 @@ class APTable:
             b, cap = g.baseline[m], g.harm_cap[m]
             rows = np.arange(n_top)[:, None, None]
             worth = _count_of_ap(probe[m], b, cap) - rows  # [N, G, K]: w_k(row)
-            at = lambda idx, w=worth: np.take_along_axis(w, idx[None], 0)[0]  # noqa: E731
-            help_ = np.where(fused, np.maximum(at(n_idx), 0.0), 0.0)
-            row = np.clip(1.0 + help_.sum(axis=-1, keepdims=True) - help_, 1.0, n_top)
-            lo = np.minimum(np.floor(row).astype(int), n_top - 1)  # rows lo, lo + 1 (1-based)
-            frac = row - lo
-            w = (1.0 - frac) * at(lo - 1) + frac * at(lo)
+            help_ = np.where(fused, np.maximum(_at_row(worth, n_idx + 1.0, axis=0), 0.0), 0.0)
+            row = 1.0 + help_.sum(axis=-1, keepdims=True) - help_
+            w = _at_row(worth, row, axis=0)
             out.append(_ap_of_count(np.where(fused, w, 0.0).sum(axis=-1), b, cap))
-        out = np.clip(np.stack(out), 0.0, 1.0)
-        if np.isnan(out).any():
-            raise TableError(f"table {self.path}: a queried cell is missing (NaN)")
-        return out[0].astype(np.float64), out[1].astype(np.float64)
+        return self._finish(np.stack(out))
 
     def _predict_uniform(self, fused, n, alpha, lat):
         g = self._grid
@@ -307,10 +302,7 @@ class APTable:
         n_idx = self._n_index(n)
         vals = _interp3(g.probe, n_idx, (g.distance_m, np.zeros_like(a)), (g.alpha, a),
                         (g.latency_ms, t))
-        out = np.where(n[None] > 0, vals, g.baseline[:, np.zeros_like(n)])
-        if np.isnan(out).any():
-            raise TableError(f"table {self.path}: a queried cell is missing (NaN)")
-        return out[0].astype(np.float64), out[1].astype(np.float64)
+        return self._finish(np.where(n[None] > 0, vals, g.baseline[:, np.zeros_like(n)]))
 
 
 def _pair_term(eps_grid, n_idx, fused, alpha, lat, g):
@@ -361,16 +353,25 @@ def _uniform_model_mitigated(arr_m, b, cap, n):
     arr_m ``[N, D, A, L]`` (rows 1..N), cap a scalar or ``[C]`` -> ``[..., A, L]``.
     """
     c = np.asarray(cap, float)[..., None, None, None, None]
-    n_top = arr_m.shape[0]
-    rows = np.arange(1, n_top + 1)[:, None, None, None]
+    rows = np.arange(1, arr_m.shape[0] + 1)[:, None, None, None]
     w = np.nanmean(_count_of_ap(arr_m, b, c) - (rows - 1), axis=-3)  # [..., N, A, L]
     help_ = np.nanmean(np.maximum(_count_of_ap(arr_m[n - 1], b, c[..., 0]) - (n - 1), 0.0),
                        axis=-3)  # [..., A, L]
-    row = np.clip(1.0 + (n - 1) * help_, 1.0, n_top)
-    lo = np.minimum(np.floor(row).astype(int), n_top - 1)
+    return _ap_of_count(n * _at_row(w, 1.0 + (n - 1) * help_, axis=-3), b, c[..., 0, 0])
+
+
+def _at_row(w, row, *, axis):
+    """w (a quantity per probe row 1..N along ``axis``) at the fractional rows ``row``
+    (clipped to [1, N]), linear between neighbouring rows; ``row`` has w's shape without
+    ``axis``."""
+    n_top = w.shape[axis]
+    row = np.clip(row, 1.0, n_top)
+    lo = np.minimum(np.floor(row).astype(int), max(n_top - 1, 1))  # rows lo, lo + 1 (1-based)
     frac = row - lo
-    at = lambda idx: np.take_along_axis(w, idx[..., None, :, :], axis=-3)[..., 0, :, :]  # noqa: E731
-    return _ap_of_count(n * ((1.0 - frac) * at(lo - 1) + frac * at(lo)), b, c[..., 0, 0])
+    hi = np.minimum(lo, n_top - 1)
+    take = lambda i: np.squeeze(  # noqa: E731
+        np.take_along_axis(w, np.expand_dims(i, axis), axis), axis)
+    return (1.0 - frac) * take(lo - 1) + frac * take(hi)
 
 
 def _piecewise_linear(x, xs, ys):
