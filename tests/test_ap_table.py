@@ -357,6 +357,17 @@ def _count_frame(cap, kink=0.0):
     return pd.concat([f, pd.DataFrame(rows)], ignore_index=True)
 
 
+def _mixed_queries(seed, g, k, *, p_fused, p_dropped):
+    """Random mixed-quality queries on the synthetic table: fused, distance (between the
+    outer bin centres), alpha (0 with probability p_dropped), latency; each [g, k]."""
+    rng = np.random.default_rng(seed)
+    fused = rng.uniform(size=(g, k)) < p_fused
+    centres = 0.5 * (D_EDGES[:-1] + D_EDGES[1:])
+    dist = rng.uniform(centres[0], centres[-1], (g, k))
+    alpha = np.where(rng.uniform(size=(g, k)) < p_dropped, 0.0, rng.uniform(0, 1, (g, k)))
+    return fused, dist, alpha, rng.uniform(0, 500, (g, k))
+
+
 def _count_table(tmp_path, frame):
     ap_table.write(frame, dict(PROV, join_rule="effective_count"), tmp_path / "c")
     return ap_table.load(tmp_path / "c")
@@ -374,13 +385,8 @@ def test_effective_count_matches_closed_form(tmp_path):
     t = _count_table(tmp_path, _count_frame(0.25))
     t._grid = dataclasses.replace(t._grid, eps=None)
     cap = t._grid.harm_cap[0]
-    rng = np.random.default_rng(5)
     g, k = 200, 4
-    fused = rng.uniform(size=(g, k)) < 0.7
-    centres = 0.5 * (D_EDGES[:-1] + D_EDGES[1:])
-    dist = rng.uniform(centres[0], centres[-1], (g, k))
-    alpha = np.where(rng.uniform(size=(g, k)) < 0.2, 0.0, rng.uniform(0, 1, (g, k)))
-    lat = rng.uniform(0, 500, (g, k))
+    fused, dist, alpha, lat = _mixed_queries(5, g, k, p_fused=0.7, p_dropped=0.2)
     p50, _ = t.predict(fused=fused, alpha=alpha, latency_ms=lat, distance_m=dist)
     want = []
     for i in range(g):
@@ -469,13 +475,8 @@ def test_mitigated_count_matches_closed_form(tmp_path):
     """Against a loop over configurations and collaborators."""
     t = _mitigated_table(tmp_path)
     cap = t._grid.harm_cap[0]
-    rng = np.random.default_rng(11)
     g, k = 300, 4
-    fused = rng.uniform(size=(g, k)) < 0.75
-    centres = 0.5 * (D_EDGES[:-1] + D_EDGES[1:])
-    dist = rng.uniform(centres[0], centres[-1], (g, k))
-    alpha = np.where(rng.uniform(size=(g, k)) < 0.15, 0.0, rng.uniform(0, 1, (g, k)))
-    lat = rng.uniform(0, 500, (g, k))
+    fused, dist, alpha, lat = _mixed_queries(11, g, k, p_fused=0.75, p_dropped=0.15)
     p50, _ = t.predict(fused=fused, alpha=alpha, latency_ms=lat, distance_m=dist)
     want = []
     for i in range(g):
