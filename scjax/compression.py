@@ -5,6 +5,10 @@ interval T as the latency budget: a CAV must deliver one frame per interval, so 
 ``SC * T`` bits of a ``V``-bit frame, ``alpha* = min(1, SC * T / V)`` (the paper's
 ``0 <= alpha* <= 1``). Uncompressed sending (TWD) instead takes ``V / SC`` seconds, which is
 its data age.
+
+Eq. 2 is written once, in :func:`alpha_star` (a pure kernel, traceable, no checks): the
+allocation stage calls it inside its compiled program, and :func:`compression_ratio` is
+the checked entry point for callers outside ``jit``.
 """
 
 from __future__ import annotations
@@ -13,6 +17,9 @@ import jax.numpy as jnp
 
 from scjax import _validate as v
 from scjax import units
+
+__all__ = ["alpha_star", "compression_ratio", "data_age_s", "frame_bits", "frames_late",
+           "transmit_time_s"]
 
 
 def frame_bits(
@@ -39,10 +46,12 @@ def compression_ratio(
     v.check_nonnegative("capacity_bps", capacity_bps)
     v.check_positive("frame_bits", frame_bits)
     v.check_positive("frame_interval_s", frame_interval_s)
-    return _alpha(jnp.asarray(capacity_bps), frame_bits, frame_interval_s)
+    return alpha_star(jnp.asarray(capacity_bps), frame_bits, frame_interval_s)
 
 
-def _alpha(capacity_bps, frame_bits, frame_interval_s):
+def alpha_star(capacity_bps, frame_bits, frame_interval_s):
+    """Eq. 2 kernel, ``min(1, C T / V)`` clipped to [0, 1], elementwise; no input checks
+    (traceable: arguments may be tracers; the caller checks them at its boundary)."""
     return jnp.clip(capacity_bps * frame_interval_s / frame_bits, 0.0, 1.0)
 
 

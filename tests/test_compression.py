@@ -48,8 +48,8 @@ def test_transmit_time_and_age():
 
 def test_jit_and_vmap():
     c = jnp.linspace(0, 1e9, 12).reshape(3, 4)
-    eager = compression._alpha(c, units.FRAME_BITS, units.FRAME_INTERVAL_S)
-    jitted = jax.jit(compression._alpha, static_argnums=(1, 2))(
+    eager = compression.alpha_star(c, units.FRAME_BITS, units.FRAME_INTERVAL_S)
+    jitted = jax.jit(compression.alpha_star, static_argnums=(1, 2))(
         c, units.FRAME_BITS, units.FRAME_INTERVAL_S
     )
     np.testing.assert_array_equal(eager, jitted)

@@ -6,11 +6,15 @@ compression ratio (Eq. 2) and data age under No Fusion, TWD, TWF, C-AOL or Smart
 full-quality data. Two solvers reach the same optimum: batched JAX KKT solvers
 (``solver="jax"``, :mod:`~scjax.allocation.kkt`, :mod:`~scjax.allocation.twd`) and the
 cvxpy/Clarabel reference programs (``solver="cvxpy"``, :mod:`~scjax.allocation.cvx`).
-The readings of each scheme are in :mod:`~scjax.allocation.schemes`.
+:data:`SCHEMES` maps each scheme's name to its one :class:`Scheme` description (whether it
+fuses, uses the judger, compresses, and its allocation and minimum-bandwidth rules), which
+every stage reads instead of testing names; the readings are in
+:mod:`~scjax.allocation.schemes`.
 """
 
-from scjax.allocation._common import SCHEMES, SOLVERS, Allocation, jain_index
+from scjax.allocation._common import SOLVERS, Allocation, jain_index
 from scjax.allocation.minbw import min_bandwidth_hz
-from scjax.allocation.schemes import allocate
+from scjax.allocation.schemes import SCHEMES, Scheme, allocate
 
-__all__ = ["SCHEMES", "SOLVERS", "Allocation", "allocate", "jain_index", "min_bandwidth_hz"]
+__all__ = ["SCHEMES", "SOLVERS", "Allocation", "Scheme", "allocate", "jain_index",
+           "min_bandwidth_hz"]

@@ -30,8 +30,6 @@ import numpy as np
 from scjax import _validate as v
 from scjax.errors import InputError
 
-#: The five schemes of the paper's Table II, in its order.
-SCHEMES = ("No Fusion", "TWD", "TWF", "C-AOL", "SmartCooper")
 SOLVERS = ("jax", "cvxpy")
 
 LN2 = math.log(2.0)
@@ -157,6 +155,18 @@ def psi_inverse_u(log_ratio, n_iter: int = 2):
     return u
 
 
+def capacity_from_shares(beta, sigma, bandwidth_hz):
+    """Eq. 1 over allocated shares in the solvers' units: ``C_k = W rho_k / ln 2``, bit/s.
+
+    ``beta, sigma``: ``[G, K]`` shares and spectral SNRs in units of W; ``bandwidth_hz``:
+    ``[G]`` W. The same quantity as :func:`scjax.channel.capacity_bps` over the share
+    ``b_k = beta_k W`` (equal to rounding; tests/test_allocation.py checks it), evaluated
+    from the quantities the solvers return so that the allocation is reported exactly as
+    solved. Every capacity the allocation stage reports comes from here.
+    """
+    return bandwidth_hz[:, None] * rate_nats(beta, sigma) / LN2
+
+
 def rate_nats(beta, sigma):
     """``beta ln(1 + sigma/beta)`` (0 at beta = 0), the rate per Hz of W in nats."""
     safe = jnp.where(beta > 0, beta, 1.0)
@@ -172,17 +182,20 @@ def u_max(dtype) -> float:
 # --- host-side input handling ----------------------------------------------------------
 
 
+def cvx_programs():
+    """:mod:`scjax.allocation.cvx`, imported on first use: cvxpy takes about a second to
+    import, and neither the JAX solvers nor ``--help`` need it."""
+    from scjax.allocation import cvx
+
+    return cvx
+
+
 def float_dtype(gain_linear) -> np.dtype:
     """float64 when the caller enabled x64 and passes float64 data, else float32."""
     dt = np.asarray(gain_linear).dtype
     if not np.issubdtype(dt, np.floating):
         dt = np.dtype(float)
     return np.dtype(jax.dtypes.canonicalize_dtype(dt))
-
-
-def check_scheme(scheme):
-    if scheme not in SCHEMES:
-        raise InputError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
 
 
 def check_solver(solver):
@@ -264,17 +277,17 @@ def link_inputs(scheme, solver, gain_linear, tx_power_mw, weights, keep, frame_b
                 frame_interval_s):
     """The boundary checks :func:`allocate` and :func:`min_bandwidth_hz` share.
 
+    ``scheme``: the :class:`~scjax.allocation.schemes.Scheme` (already looked up).
     Returns ``(gain, power, weights, keep, dtype)``: gains ``[G, K]``, powers, weights and
-    the judger mask broadcast to ``[G, K]`` (the mask all True except for SmartCooper), and
-    the float dtype of the outputs.
+    the judger mask broadcast to ``[G, K]`` (the mask all True unless the scheme uses the
+    judger), and the float dtype of the outputs.
     """
-    check_scheme(scheme)
     check_solver(solver)
     gain = check_gains(gain_linear)
     shape = gain.shape
     power = broadcast_gk("tx_power_mw", tx_power_mw, shape)
     weights = broadcast_gk("weights", weights, shape, default=1.0)
-    keep = keep_mask(keep, shape) if scheme == "SmartCooper" else np.ones(shape, bool)
+    keep = keep_mask(keep, shape) if scheme.uses_judger else np.ones(shape, bool)
     v.check_positive("frame_bits", frame_bits)
     v.check_positive("frame_interval_s", frame_interval_s)
     return gain, power, weights, keep, float_dtype(gain_linear)

@@ -6,14 +6,15 @@ i.e. a capacity of at least ``R = alpha_target V / T``. TWD does not compress; i
 criterion is its data arriving within one frame interval (``V / C <= T``, so ``R = V / T``
 whatever ``alpha_target``). No Fusion sends nothing and needs 0 Hz.
 
+The rule is the scheme's :attr:`~scjax.allocation.schemes.Scheme.min_bandwidth_rule`.
 Every scheme's per-link capacities grow with W, so the least W is where the last link
 reaches R. With ``U = R ln 2`` and ``u_k`` the log-SNR at which link k of spectral SNR
 ``s_k`` reaches R (``s_k ln(1+x)/x = U``, :func:`~scjax.allocation._common.psi_inverse_u`):
 
-* TWF (equal rates): every link exactly at R, ``W = sum_k U / u_k``.
-* TWD (``b_k = W s_k / S``, a common SNR ``x = S / W``): the weakest link binds,
-  ``W = S / min_k expm1(u_k)``.
-* C-AOL, SmartCooper (weighted sum rate, common price ``mu = w_k phi(x_k)``): W grows as
+* ``max_min`` (TWF, equal rates): every link exactly at R, ``W = sum_k U / u_k``.
+* ``proportional`` (TWD's sum rate, ``b_k = W s_k / S``, a common SNR ``x = S / W``): the
+  weakest link binds, ``W = S / min_k expm1(u_k)``.
+* ``weighted_sum_rate`` (C-AOL, SmartCooper; common price ``mu = w_k phi(x_k)``): W grows as
   mu falls, so the binding link is the one with the smallest ``w_k phi(expm1(u_k))``;
   at that price ``W = sum_j s_j / phi^{-1}(mu / w_j)``. SmartCooper sums over fewer links
   at a price no lower than C-AOL's, so its least W never exceeds C-AOL's.
@@ -38,8 +39,8 @@ import numpy as np
 
 from scjax import _validate as v
 from scjax import channel, units
-from scjax.allocation import cvx
 from scjax.allocation._common import (
+    cvx_programs,
     link_inputs,
     phi_inverse_u,
     phi_u,
@@ -47,20 +48,23 @@ from scjax.allocation._common import (
     rate_nats,
 )
 from scjax.allocation.kkt import masked_max, masked_min
-from scjax.allocation.schemes import active_links
+from scjax.allocation.schemes import active_links, scheme_of
 from scjax.errors import InfeasibleError, InputError, SolverError
 
 
 def _minbw_one(sigma_r, weights, active, *, rule: str):
-    """One geometry, ``sigma_r = s / U``: least W in units of U (inf when infeasible)."""
+    """One geometry, ``sigma_r = s / U``: least W in units of U (inf when infeasible).
+
+    ``rule``: a :attr:`~scjax.allocation.schemes.Scheme.min_bandwidth_rule` other than
+    ``none`` (``max_min``, ``proportional`` or ``weighted_sum_rate``)."""
     dtype = sigma_r.dtype
     feasible = jnp.all(~active | (sigma_r > 1.0))
     ok = active & (sigma_r > 1.0)
     sr = jnp.where(ok, sigma_r, 2.0)
     u = psi_inverse_u(jnp.log(sr))
-    if rule == "TWF":
+    if rule == "max_min":
         total = jnp.sum(jnp.where(ok, 1.0 / u, 0.0))
-    elif rule == "TWD":
+    elif rule == "proportional":
         x_min = masked_min(jnp.expm1(u), ok)
         total = jnp.sum(jnp.where(ok, sr, 0.0)) / x_min
     else:
@@ -81,6 +85,7 @@ def min_bandwidth_units(sigma_r, weights, active, *, rule: str):
 
 def _bisect_weighted_cvxpy(s_hz, weights, active, rate_u, lower_hz):
     """Least W of the weighted rule by bisection over Clarabel allocations, ``[G]`` Hz."""
+    cvx = cvx_programs()
     out = np.zeros(s_hz.shape[0])
     for g in range(s_hz.shape[0]):
         if not active[g].any():
@@ -131,8 +136,9 @@ def min_bandwidth_hz(
     :class:`~scjax.errors.InfeasibleError` naming the first geometry and collaborator that
     cannot reach the target at any bandwidth; ``"inf"`` returns ``inf`` for them instead.
     """
+    spec = scheme_of(scheme)
     gain, power, weights, keep, dtype = link_inputs(
-        scheme, solver, gain_linear, tx_power_mw, weights, keep, frame_bits, frame_interval_s
+        spec, solver, gain_linear, tx_power_mw, weights, keep, frame_bits, frame_interval_s
     )
     shape = gain.shape
     if on_infeasible not in ("raise", "inf"):
@@ -143,22 +149,23 @@ def min_bandwidth_hz(
         gain_linear=gain, tx_power_mw=power,
         noise_psd_dbm_hz=noise_psd_dbm_hz, noise_figure_db=noise_figure_db,
     ), float)
-    target = 1.0 if scheme == "TWD" else float(alpha_target)
+    # A scheme that does not compress needs its whole frame within one interval.
+    target = float(alpha_target) if spec.compresses else 1.0
     rate_u = target * float(frame_bits) / float(frame_interval_s) * math.log(2.0)  # U, Hz nats
-    active = active_links(scheme, s_hz, weights, keep)
+    active = active_links(spec, s_hz, weights, keep)
     sigma_r = s_hz / rate_u
     bad = active & (sigma_r <= 1.0)
     if bad.any() and on_infeasible == "raise":
         g, k = (int(i) for i in np.argwhere(bad)[0])
         raise InfeasibleError(
-            f"{scheme}: collaborator {k} of geometry {g} reaches at most "
+            f"{spec.name}: collaborator {k} of geometry {g} reaches at most "
             f"{s_hz[g, k] / math.log(2.0):.4g} bit/s at any bandwidth, below the target "
             f"{rate_u / math.log(2.0):.4g} bit/s (alpha_target={target})",
             geometry_index=g, status="infeasible_target",
         )
-    if scheme == "No Fusion":
+    rule = spec.min_bandwidth_rule
+    if rule == "none":
         return jnp.zeros(shape[0], dtype)
-    rule = "weighted" if scheme in ("C-AOL", "SmartCooper") else scheme
     if solver == "jax":
         out = min_bandwidth_units(
             jnp.asarray(sigma_r, dtype), jnp.asarray(weights, dtype), jnp.asarray(active), rule=rule
@@ -169,11 +176,12 @@ def min_bandwidth_hz(
             raise SolverError(f"minimum bandwidth is NaN for geometry {g}", geometry_index=g,
                               status="nonfinite")
         return out
+    cvx = cvx_programs()
     infeasible = bad.any(1)
     ok = active & ~infeasible[:, None]
-    if rule == "TWF":
+    if rule == "max_min":
         out = cvx.minbw_maxmin(sigma_r, ok) * rate_u
-    elif rule == "TWD":
+    elif rule == "proportional":
         out = cvx.minbw_proportional(sigma_r, ok) * rate_u
     else:
         lower = cvx.minbw_maxmin(sigma_r, ok) * rate_u

@@ -34,75 +34,154 @@ budget the rate is increasing in each CAV's own power and the answer would be tr
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+from collections.abc import Mapping
+from types import MappingProxyType
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from scjax import _validate as v
-from scjax import channel, units
-from scjax.allocation import cvx, kkt, twd
+from scjax import channel, compression, units
+from scjax.allocation import kkt, twd
 from scjax.allocation._common import (
-    LN2,
-    SCHEMES,
     Allocation,
     _jain,
     broadcast_g,
     broadcast_gk,
+    capacity_from_shares,
     check_subchannels,
+    cvx_programs,
     link_inputs,
-    rate_nats,
 )
 from scjax.errors import InputError, SolverError
 
-_COMPRESSING = ("TWF", "C-AOL", "SmartCooper")
+#: Allocation rules (``Scheme.allocation_rule``): how the band W is split.
+ALLOCATION_RULES = ("none", "max_min", "sum_rate_dual", "weighted_sum_rate")
+#: Minimum-bandwidth rules (``Scheme.min_bandwidth_rule``), see :mod:`scjax.allocation.minbw`.
+MIN_BANDWIDTH_RULES = ("none", "max_min", "proportional", "weighted_sum_rate")
 
 
-def active_links(scheme, sigma, weights, keep):
-    """``[G, K]`` bool: the collaborators the scheme lets transmit."""
-    if scheme == "No Fusion":
+@dataclasses.dataclass(frozen=True)
+class Scheme:
+    """One scheme, described once: every stage (allocation, minimum bandwidth, the sweep)
+    reads these fields instead of testing the scheme's name.
+
+    Attributes:
+        name: the scheme's name as in the paper's Table II.
+        fuses: the ego fuses collaborators' data at all (False: No Fusion).
+        uses_judger: only the collaborators the judger keeps may transmit (SmartCooper).
+        compresses: each link compresses to Eq. 2's ``alpha* = min(1, C T / V)`` and its
+            data age is ``alpha V / C``; False: frames go uncompressed (``alpha = 1``,
+            age ``V / C``, TWD) or not at all (No Fusion).
+        allocation_rule: how the band is split over the transmitting links, one of
+            :data:`ALLOCATION_RULES`: ``max_min`` (equal rates, Jain's index 1),
+            ``sum_rate_dual`` (sum rate by distributed dual decomposition),
+            ``weighted_sum_rate`` (importance-weighted sum rate), ``none``.
+        min_bandwidth_rule: the least-bandwidth computation under that allocation, one of
+            :data:`MIN_BANDWIDTH_RULES` (``proportional``: the sum-rate optimum's split
+            ``b_k = W s_k / S``).
+    """
+
+    name: str
+    fuses: bool
+    uses_judger: bool
+    compresses: bool
+    allocation_rule: str
+    min_bandwidth_rule: str
+
+    def __post_init__(self):
+        if self.allocation_rule not in ALLOCATION_RULES:
+            raise ValueError(f"{self.name}: allocation_rule {self.allocation_rule!r}")
+        if self.min_bandwidth_rule not in MIN_BANDWIDTH_RULES:
+            raise ValueError(f"{self.name}: min_bandwidth_rule {self.min_bandwidth_rule!r}")
+        if self.fuses != (self.allocation_rule != "none"):
+            raise ValueError(f"{self.name}: a scheme fuses exactly when it allocates")
+
+    @property
+    def weighted(self) -> bool:
+        """The allocation reads the caller's importance weights (a zero weight: no share)."""
+        return self.allocation_rule == "weighted_sum_rate"
+
+
+#: The five schemes of the paper's Table II, in its order (iteration gives the names).
+SCHEMES: Mapping[str, Scheme] = MappingProxyType({
+    s.name: s
+    for s in (
+        Scheme("No Fusion", fuses=False, uses_judger=False, compresses=False,
+               allocation_rule="none", min_bandwidth_rule="none"),
+        Scheme("TWD", fuses=True, uses_judger=False, compresses=False,
+               allocation_rule="sum_rate_dual", min_bandwidth_rule="proportional"),
+        Scheme("TWF", fuses=True, uses_judger=False, compresses=True,
+               allocation_rule="max_min", min_bandwidth_rule="max_min"),
+        Scheme("C-AOL", fuses=True, uses_judger=False, compresses=True,
+               allocation_rule="weighted_sum_rate", min_bandwidth_rule="weighted_sum_rate"),
+        Scheme("SmartCooper", fuses=True, uses_judger=True, compresses=True,
+               allocation_rule="weighted_sum_rate", min_bandwidth_rule="weighted_sum_rate"),
+    )
+})
+
+
+def scheme_of(scheme) -> Scheme:
+    """The :class:`Scheme` named ``scheme`` (or ``scheme`` itself): the one lookup by name."""
+    if isinstance(scheme, Scheme):
+        return scheme
+    try:
+        return SCHEMES[scheme]
+    except (KeyError, TypeError):
+        raise InputError(f"scheme must be one of {tuple(SCHEMES)}, got {scheme!r}") from None
+
+
+def active_links(scheme: Scheme, sigma, weights, keep):
+    """``[G, K]`` bool: the collaborators ``scheme`` lets transmit."""
+    if not scheme.fuses:
         return np.zeros(sigma.shape, bool)
     active = sigma > 0
-    if scheme in ("C-AOL", "SmartCooper"):
+    if scheme.weighted:
         active &= weights > 0
-    if scheme == "SmartCooper":
+    if scheme.uses_judger:
         active &= keep
     return active
 
 
-@functools.partial(jax.jit, static_argnames=("scheme",))
+def _objective(rule: str, capacity, fused, weights):
+    """``[G]`` the allocation rule's own objective at the returned capacities, bit/s."""
+    c_fused = jnp.where(fused, capacity, 0.0)
+    if rule == "max_min":
+        return jnp.where(fused.any(-1), jnp.min(jnp.where(fused, capacity, jnp.inf), -1), 0.0)
+    if rule == "sum_rate_dual":
+        return jnp.sum(c_fused, -1)
+    if rule == "weighted_sum_rate":
+        return jnp.sum(weights * c_fused, -1)
+    return jnp.zeros(capacity.shape[0], capacity.dtype)
+
+
+@functools.partial(jax.jit, static_argnames=("rule", "compresses"))
 def _assemble(beta, sigma, bandwidth_hz, power_mw, weights, active, iterations, gap,
-              frame_bits, frame_interval_s, *, scheme):
+              frame_bits, frame_interval_s, *, rule, compresses):
     """Per-collaborator outputs from the shares ``beta`` (fractions of W)."""
-    w_hz = bandwidth_hz[:, None]
-    capacity = w_hz * rate_nats(beta, sigma) / LN2
+    share_hz = beta * bandwidth_hz[:, None]
+    capacity = capacity_from_shares(beta, sigma, bandwidth_hz)
     fused = active & (beta > 0) & (capacity > 0)
     safe_c = jnp.where(fused, capacity, 1.0)
-    if scheme == "TWD":
+    if compresses:
+        alpha = jnp.where(fused, compression.alpha_star(capacity, frame_bits, frame_interval_s),
+                          0.0)
+        latency = jnp.where(fused, alpha * frame_bits / safe_c, 0.0)
+    else:
         alpha = jnp.where(fused, 1.0, 0.0).astype(beta.dtype)
         latency = jnp.where(fused, frame_bits / safe_c, 0.0)
-    else:
-        # Eq. 2 with the frame interval as the latency budget: alpha* = min(1, C T / V).
-        alpha = jnp.where(fused, jnp.clip(capacity * frame_interval_s / frame_bits, 0.0, 1.0), 0.0)
-        latency = jnp.where(fused, alpha * frame_bits / safe_c, 0.0)
     c_fused = jnp.where(fused, capacity, 0.0)
-    if scheme == "TWF":
-        objective = jnp.where(fused.any(-1), jnp.min(jnp.where(fused, capacity, jnp.inf), -1), 0.0)
-    elif scheme == "TWD":
-        objective = jnp.sum(c_fused, -1)
-    elif scheme == "No Fusion":
-        objective = jnp.zeros(beta.shape[0], beta.dtype)
-    else:
-        objective = jnp.sum(weights * c_fused, -1)
     return Allocation(
-        bandwidth_hz=jnp.where(fused, beta * w_hz, 0.0),
+        bandwidth_hz=jnp.where(fused, share_hz, 0.0),
         tx_power_mw=jnp.where(fused, power_mw, 0.0),
         capacity_bps=c_fused,
         alpha=alpha,
         latency_s=latency,
         fused=fused,
-        objective=objective.astype(beta.dtype),
+        objective=_objective(rule, capacity, fused, weights).astype(beta.dtype),
         jain_index=_jain(c_fused, fused),
         iterations=iterations.astype(jnp.int32),
         gap=gap.astype(beta.dtype),
@@ -139,7 +218,8 @@ def allocate(
     """Bandwidth (and optionally power) allocation of ``scheme`` over a batch of geometries.
 
     Args:
-        scheme: one of :data:`SCHEMES` (see the module docstring for each reading).
+        scheme: a name in :data:`SCHEMES` (or its :class:`Scheme`; see the module
+            docstring for each reading).
         gain_linear: ``[G, K]`` linear channel power gains of the K collaborators (>= 0).
         tx_power_mw: scalar or ``[G, K]`` transmit power, mW (>= 0).
         bandwidth_hz: total bandwidth W > 0, Hz (scalar, or ``[G]``).
@@ -155,8 +235,9 @@ def allocate(
     Returns:
         :class:`Allocation`; float64 when x64 is enabled and the gains are float64.
     """
+    spec = scheme_of(scheme)
     gain, power, weights, keep, dtype = link_inputs(
-        scheme, solver, gain_linear, tx_power_mw, weights, keep, frame_bits, frame_interval_s
+        spec, solver, gain_linear, tx_power_mw, weights, keep, frame_bits, frame_interval_s
     )
     shape = gain.shape
     w_hz = broadcast_g("bandwidth_hz", bandwidth_hz, shape[0])
@@ -164,6 +245,7 @@ def allocate(
     v.check_finite("noise_figure_db", noise_figure_db)
     if not isinstance(joint_power, bool):
         raise InputError(f"joint_power must be a bool, got {joint_power!r}")
+    rule = spec.allocation_rule
 
     iterations = np.zeros(shape[0], np.int32)
     gap = np.zeros(shape[0])
@@ -171,30 +253,30 @@ def allocate(
         if solver != "cvxpy":
             raise InputError("joint_power=True is solved by solver='cvxpy' (got solver='jax')")
         rho = float(units.noise_psd_mw_hz(noise_psd_dbm_hz, noise_figure_db))
-        active = active_links(scheme, gain, weights, keep)
+        active = active_links(spec, gain, weights, keep)
         budget = np.where(active, power, 0.0).sum(1)
         active &= budget[:, None] > 0
         cap = (np.full(shape, np.inf) if power_cap_mw is None
                else broadcast_gk("power_cap_mw", power_cap_mw, shape))
         active &= cap > 0
-        check_subchannels(n_subchannels, active.sum(1), scheme)
+        check_subchannels(n_subchannels, active.sum(1), spec.name)
         sigma_budget = gain * np.maximum(budget, 1e-300)[:, None] / (rho * w_hz[:, None])
         cap_frac = np.minimum(cap / np.maximum(budget, 1e-300)[:, None], 1.0)
-        if scheme == "No Fusion":
+        if rule == "none":
             beta = q = np.zeros(shape)
         else:
-            w_use = np.ones(shape) if scheme == "TWD" else weights
-            beta, q = cvx.joint_shares(sigma_budget, w_use, active, cap_frac,
-                                       maxmin=scheme == "TWF")
+            w_use = weights if spec.weighted else np.ones(shape)
+            beta, q = cvx_programs().joint_shares(sigma_budget, w_use, active, cap_frac,
+                                       maxmin=rule == "max_min")
         power = q * budget[:, None]
         sigma = gain * power / (rho * w_hz[:, None])
     elif solver == "jax":
-        active = active_links(scheme, gain * power, weights, keep)
-        check_subchannels(n_subchannels, active.sum(1), scheme)
+        active = active_links(spec, gain * power, weights, keep)
+        check_subchannels(n_subchannels, active.sum(1), spec.name)
         scalars = np.array([frame_bits, frame_interval_s, noise_psd_dbm_hz, noise_figure_db], dtype)
         res, finite = _jax_allocate(
             gain.astype(dtype), power.astype(dtype), w_hz.astype(dtype), weights.astype(dtype),
-            active, scalars, scheme=scheme,
+            active, scalars, rule=rule, compresses=spec.compresses,
         )
         _check_finite_result("allocation", np.asarray(finite))
         return res
@@ -204,23 +286,26 @@ def allocate(
             noise_psd_dbm_hz=noise_psd_dbm_hz, noise_figure_db=noise_figure_db,
         ), float)
         sigma = s_hz / w_hz[:, None]
-        active = active_links(scheme, sigma, weights, keep)
-        check_subchannels(n_subchannels, active.sum(1), scheme)
-        beta, iterations, gap = _solve_cvxpy(scheme, sigma, weights, active)
+        active = active_links(spec, sigma, weights, keep)
+        check_subchannels(n_subchannels, active.sum(1), spec.name)
+        beta, iterations, gap = _solve_cvxpy(rule, sigma, weights, active)
     _check_finite_result("bandwidth share", beta)
     return _assemble(
         jnp.asarray(beta, dtype), jnp.asarray(sigma, dtype), jnp.asarray(w_hz, dtype),
         jnp.asarray(power, dtype), jnp.asarray(weights, dtype), jnp.asarray(active),
         jnp.asarray(iterations), jnp.asarray(gap, dtype),
-        jnp.asarray(frame_bits, dtype), jnp.asarray(frame_interval_s, dtype), scheme=scheme,
+        jnp.asarray(frame_bits, dtype), jnp.asarray(frame_interval_s, dtype),
+        rule=rule, compresses=spec.compresses,
     )
 
 
-@functools.partial(jax.jit, static_argnames=("scheme",))
-def _jax_allocate(gain, power, bandwidth_hz, weights, active, scalars, *, scheme):
+@functools.partial(jax.jit, static_argnames=("rule", "compresses"))
+def _jax_allocate(gain, power, bandwidth_hz, weights, active, scalars, *, rule, compresses):
     """The fixed-power JAX path in one compiled call: ``(Allocation, finite [G])``.
 
-    ``scalars`` = (frame_bits, frame_interval_s, noise_psd_dbm_hz, noise_figure_db).
+    ``scalars`` = (frame_bits, frame_interval_s, noise_psd_dbm_hz, noise_figure_db). The
+    program depends on the scheme only through its rule and whether it compresses, so
+    C-AOL and SmartCooper (whose judger acts through ``active``) share one.
     """
     dtype = gain.dtype
     frame_bits, frame_interval_s, noise_psd_dbm_hz, noise_figure_db = scalars
@@ -230,34 +315,37 @@ def _jax_allocate(gain, power, bandwidth_hz, weights, active, scalars, *, scheme
     sigma = (s_hz / bandwidth_hz[:, None]).astype(dtype)
     G = gain.shape[0]
     iterations, gap = jnp.zeros(G, jnp.int32), jnp.zeros(G, dtype)
-    if scheme == "No Fusion":
+    if rule == "none":
         beta = jnp.zeros_like(sigma)
-    elif scheme == "TWF":
+    elif rule == "max_min":
         beta = kkt.maxmin_shares(sigma, active, n_steps=kkt.newton_steps(dtype, "maxmin"))
-    elif scheme == "TWD":
+    elif rule == "sum_rate_dual":
         beta, iterations, gap = twd.dual_decomposition(
             sigma, active, twd.default_tolerance(dtype), twd.DEFAULT_MAX_ITERATIONS
         )
     else:
         beta = kkt.weighted_shares(sigma, weights, active, n_steps=kkt.newton_steps(dtype))
     res = _assemble(beta, sigma, bandwidth_hz, power, weights, active, iterations, gap,
-                    frame_bits, frame_interval_s, scheme=scheme)
+                    frame_bits, frame_interval_s, rule=rule, compresses=compresses)
     finite = jnp.ones(G, bool)
     for leaf in jax.tree.leaves(res):
         finite &= jnp.all(jnp.isfinite(leaf.reshape(G, -1)), axis=1)
     return res, finite
 
 
-def _solve_cvxpy(scheme, sigma, weights, active):
-    """Clarabel shares ``[G, K]``, iterations ``[G]`` (0) and gap ``[G]`` (0)."""
+def _solve_cvxpy(rule, sigma, weights, active):
+    """Clarabel shares ``[G, K]``, iterations ``[G]`` (0) and gap ``[G]`` (0) of ``rule``
+    (the sum rate solved centrally: the reference TWD's gap is measured against)."""
     G = sigma.shape[0]
     zeros_i, zeros_f = np.zeros(G, np.int32), np.zeros(G)
-    if scheme == "No Fusion":
+    cvx = cvx_programs()
+    if rule == "none":
         return np.zeros(sigma.shape), zeros_i, zeros_f
-    if scheme == "TWF":
+    if rule == "max_min":
         return cvx.maxmin_shares(sigma, active), zeros_i, zeros_f
-    w = np.ones_like(sigma) if scheme == "TWD" else weights
+    w = weights if rule == "weighted_sum_rate" else np.ones_like(sigma)
     return cvx.weighted_shares(sigma, w, active), zeros_i, zeros_f
 
 
-__all__ = ["SCHEMES", "Allocation", "allocate", "active_links"]
+__all__ = ["ALLOCATION_RULES", "MIN_BANDWIDTH_RULES", "SCHEMES", "Allocation", "Scheme",
+           "active_links", "allocate", "scheme_of"]

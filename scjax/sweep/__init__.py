@@ -5,8 +5,8 @@
 :class:`Runner`, and written atomically beside its resolved configuration.
 """
 
+from scjax.allocation import SCHEMES
 from scjax.sweep.config import (
-    SCHEMES,
     Plan,
     Study,
     find_sweep,
@@ -14,13 +14,14 @@ from scjax.sweep.config import (
     parse_overrides,
     resolve,
 )
-from scjax.sweep.keys import KEYS, Key
+from scjax.sweep.keys import KEYS, Key, Settings
 
 __all__ = [
     "KEYS",
     "SCHEMES",
     "Key",
     "Plan",
+    "Settings",
     "Study",
     "find_sweep",
     "known_sweeps",

@@ -38,29 +38,29 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from scjax.allocation import SCHEMES
 from scjax.errors import InputError
-from scjax.sweep.keys import KEYS, check_point, defaults, format_value
+from scjax.geometry import MAX_CAVS
+from scjax.sweep.keys import KEYS, check_point, defaults, format_value, keys_of
 
-SCHEMES = ("No Fusion", "TWD", "TWF", "C-AOL", "SmartCooper")
 KINDS = ("schemes", "table1", "min_bandwidth", "score_distance")
 
-#: Keys that do not change a product's numbers (two settings differing only in them are one).
-_IRRELEVANT = {
-    "schemes": {"alpha_target", "min_bandwidth_quantile"},
-    "table1": {"alpha_target", "min_bandwidth_quantile", "threshold_3cav",
-               "threshold_4cav", "distance_factor"},
-    "min_bandwidth": {"bandwidth", "bootstrap", "ci", "ap_table", "clamp_latency"},
-    "score_distance": {"power", "bandwidth", "subchannels", "frame", "frame_interval",
-                       "noise_psd", "noise_figure", "fading", "blockage", "shadowing",
-                       "antenna_gain", "joint_power", "solver", "alpha_target",
-                       "min_bandwidth_quantile", "bootstrap", "ci", "ap_table", "coverage",
-                       "chunk", "clamp_latency"},
+#: The stages (:data:`scjax.sweep.keys.STAGES`) each product runs. A key changes a
+#: product's numbers exactly when it declares one of them (``Key.stages``); two settings
+#: that differ only in other keys are one.
+PRODUCT_STAGES = {
+    "schemes": ("sampling", "scene", "channel", "judger", "allocation", "ap_table", "bootstrap"),
+    "table1": ("sampling", "scene", "channel", "allocation", "ap_table"),
+    "min_bandwidth": ("sampling", "scene", "channel", "judger", "min_bandwidth"),
+    # The curve, and the sampled collaborators of the first setting (positions, scores and
+    # the judger's verdict; their link gains are not drawn).
+    "score_distance": ("score_curve", "sampling", "scene", "judger"),
 }
 #: Product options that are not keys, with their defaults.
 _OPTIONS = {
     "schemes": {},
-    "table1": {"cavs": (1, 2, 3, 4)},
-    "min_bandwidth": {"schemes": SCHEMES[1:]},
+    "table1": {"cavs": (1, 2, 3, 4)},  # the paper's Table I
+    "min_bandwidth": {"schemes": tuple(name for name, s in SCHEMES.items() if s.fuses)},
     "score_distance": {"max_distance": None, "n_distances": 121},
 }
 #: Columns every row of a product carries whatever varies (the other varying keys are added).
@@ -228,9 +228,10 @@ def _parse_values(where: str, name: str, value, *, allow_list: bool) -> tuple:
 def _parse_option(where: str, kind: str, name: str, value):
     if kind == "table1" and name == "cavs":
         if not isinstance(value, list) or not value or not all(
-            isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 5 for v in value
+            isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_CAVS for v in value
         ):
-            raise InputError(f"{where}: cavs={value!r}: must be a list of CAV counts in [1, 5]")
+            raise InputError(f"{where}: cavs={value!r}: must be a list of CAV counts in "
+                             f"[1, {MAX_CAVS}]")
         return tuple(sorted(set(value)))
     if kind == "min_bandwidth" and name == "schemes":
         if not isinstance(value, list) or not value or any(v not in SCHEMES for v in value):
@@ -284,8 +285,13 @@ def load_sweep(path: Path) -> dict:
 # --- Resolution -----------------------------------------------------------------------
 
 
+def relevant_keys(kind: str) -> tuple[str, ...]:
+    """The keys that change the numbers of product ``kind`` (declared on the keys)."""
+    return keys_of(PRODUCT_STAGES[kind])
+
+
 def _points(kind: str, grids: list[dict], base: dict, cli: dict[str, tuple]) -> list[dict]:
-    relevant = [k for k in KEYS if k not in _IRRELEVANT[kind]]
+    relevant = relevant_keys(kind)
     points, seen = [], set()
     for grid in grids:
         axes = {k: v for k, v in grid.items() if k not in cli}
@@ -320,9 +326,8 @@ def resolve(sweep: str | None, overrides: list[str] | tuple[str, ...], out: str 
         pts = _points(kind, grids, base, cli)
         fixed = _FIXED_COLUMNS[kind]
         varying = tuple(
-            k for k in KEYS
-            if k not in fixed and k not in _IRRELEVANT[kind]
-            and len({format_value(p[k]) for p in pts}) > 1
+            k for k in relevant_keys(kind)
+            if k not in fixed and len({format_value(p[k]) for p in pts}) > 1
         )
         if kind == "table1":
             for p in pts:

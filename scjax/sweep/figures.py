@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
+from scjax.allocation import SCHEMES
 from scjax.sweep.keys import format_value
 
 _STYLE = {
@@ -41,7 +42,7 @@ def min_bandwidth_figure(frame: pd.DataFrame, *, statistic: str, title_extra: st
     fig = Figure(figsize=(6.4, 4.4), layout="constrained")
     ax = fig.add_subplot()
     for scheme, sub in frame.groupby("scheme", sort=False):
-        if scheme == "No Fusion":
+        if not SCHEMES[scheme].fuses:  # needs no bandwidth: nothing to draw
             continue
         sub = sub.sort_values("power_mw")
         finite = np.isfinite(sub.min_bandwidth_mhz)

@@ -1,4 +1,5 @@
-"""The sweep's keys: name, unit, default, parser and meaning of every setting.
+"""The sweep's keys: name, unit, default, parser and meaning of every setting, and the
+typed settings object the stages receive.
 
 A key's value arrives either as command-line text (``power=8``) or as a TOML value from a
 sweep file (``power = 8``); :meth:`Key.parse` turns both into one canonical Python value
@@ -6,14 +7,27 @@ and raises :class:`~scjax.errors.InputError` with a one-line message that names 
 and the value. Defaults follow SmartCooper Sec. V-C (200 MHz, 8 mW, at most 3
 sub-channels, 3- and 4-CAV scenes, thresholds 0.4 / 0.3 at 0.5 d_max) and the constants
 with sources in :mod:`scjax.units`.
+
+Each key also declares, once:
+
+* ``field``: its name in :class:`Settings`, with its SI unit (``bandwidth`` ->
+  ``bandwidth_hz``, ``frame_interval`` -> ``frame_interval_s``; the power stays in mW as
+  ``tx_power_mw``). A stage receives the value under that name, converted once
+  (``to_si``), and passes it on under the same name (``allocate(tx_power_mw=...)``).
+* ``stages``: every stage that reads it (:data:`STAGES`). A stage is handed
+  :meth:`Settings.view` of its own stages, which holds only the keys declared for them
+  (reading any other is an ``AttributeError``); the scene cache is keyed by that view, and
+  which keys change a product's numbers follows from the stages the product runs.
+* ``column``: its column name in result tables (the unit of the value as typed).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from scjax import channel, coverage, geometry, judger, units
@@ -38,6 +52,10 @@ class Key:
         parse_one: text or TOML value -> canonical value (raises ``ValueError`` with a
             reason, which :meth:`parse` turns into an ``InputError`` naming the key).
         column: the key's column name in result tables (units in the name).
+        field: the key's attribute in :class:`Settings`, in SI units (the name the stages
+            and kernels receive it under).
+        stages: the stages that read it (keys of :data:`STAGES`).
+        to_si: factor from the unit as typed to the field's unit (``MHz -> Hz``: 1e6).
     """
 
     name: str
@@ -46,6 +64,19 @@ class Key:
     help: str
     parse_one: Callable[[Any], Any]
     column: str
+    field: str
+    stages: frozenset[str]
+    to_si: float = 1.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "stages", frozenset(self.stages))
+        unknown = self.stages - set(STAGES)
+        if not self.stages or unknown:
+            raise ValueError(f"key {self.name}: stages {sorted(self.stages)} (known: {list(STAGES)})")
+
+    def si_value(self, value: Any) -> Any:
+        """The canonical value (unit as typed) in the field's SI unit."""
+        return value if self.to_si == 1.0 else value * self.to_si
 
     def parse(self, value: Any) -> Any:
         text = value if isinstance(value, str) else _toml_text(value)
@@ -203,78 +234,166 @@ def _ap_table(value) -> str:
 
 # --- The keys -------------------------------------------------------------------------
 
+#: The stages a key can feed; a key declares every stage that reads it (``Key.stages``),
+#: and a product of the sweep is a union of stages (``config.PRODUCT_STAGES``).
+STAGES = {
+    "sampling": "how many scenes of which sizes, streamed in which chunks",
+    "scene": "the cached scene chunk: positions, coverage scores, normalised scores",
+    "channel": "the cached scene chunk's link gains",
+    "judger": "the judger's keep mask",
+    "allocation": "the schemes' allocation: shares, capacity, alpha, data age",
+    "ap_table": "the AP table join",
+    "bootstrap": "the confidence intervals of the mean AP",
+    "min_bandwidth": "the minimum bandwidth per geometry and its statistic",
+    "score_curve": "the closed-form score curve of the score figure",
+}
+#: The stages the cached scene chunk is computed from (its cache key is their fields).
+SCENE_STAGES = ("scene", "channel")
+
+_RADIO = frozenset({"allocation", "min_bandwidth"})
+
 KEYS: dict[str, Key] = {
     k.name: k
     for k in (
-        Key("power", units.TX_POWER_MW, "mW", "transmit power of every CAV", _positive, "power_mw"),
+        Key("power", units.TX_POWER_MW, "mW", "transmit power of every CAV", _positive, "power_mw",
+            field="tx_power_mw", stages=_RADIO),
         Key("bandwidth", units.BANDWIDTH_HZ / 1e6, "MHz", "total bandwidth W shared by the links",
-            _positive, "bandwidth_mhz"),
+            _positive, "bandwidth_mhz", field="bandwidth_hz", to_si=1e6, stages={"allocation"}),
         Key("geometries", 10_000, "", "highway geometries per setting (split equally over the scene mix)",
-            _integer(1, 100_000_000), "geometries"),
+            _integer(1, 100_000_000), "geometries", field="n_geometries", stages={"sampling"}),
         Key("seed", 0, "", "seed of every random draw (geometries, channel, Monte Carlo, bootstrap)",
-            _integer(0, 2**31 - 1), "seed"),
+            _integer(0, 2**31 - 1), "seed", field="seed", stages={"scene", "bootstrap"}),
         Key("n_cavs", (3, 4), "", "scene mix: CAVs per scene counting the ego, joined by + "
-            "(3+4 = half 3-CAV, half 4-CAV scenes)", _scene_mix, "n_cavs"),
+            "(3+4 = half 3-CAV, half 4-CAV scenes)", _scene_mix, "n_cavs", field="n_cavs",
+            stages={"sampling"}),
         Key("subchannels", units.N_SUBCHANNELS, "", "OFDM sub-channels N (upper bound, Eq. 1)",
-            _integer(1, 64), "subchannels"),
+            _integer(1, 64), "subchannels", field="n_subchannels", stages={"allocation"}),
         Key("threshold_3cav", judger.THRESHOLD_3CAV, "", "judger score threshold in 3-CAV scenes", _unit_interval,
-            "threshold_3cav"),
+            "threshold_3cav", field="threshold_3cav", stages={"judger"}),
         Key("threshold_4cav", judger.THRESHOLD_4CAV, "", "judger score threshold in 4-CAV scenes", _unit_interval,
-            "threshold_4cav"),
+            "threshold_4cav", field="threshold_4cav", stages={"judger"}),
         Key("distance_factor", judger.DISTANCE_FACTOR, "", "judger drops only beyond distance_factor * d_max",
-            _unit_interval, "distance_factor"),
-        Key("d_single", units.D_SINGLE_M, "m", "sensing radius of one CAV", _positive, "d_single_m"),
+            _unit_interval, "distance_factor", field="distance_factor", stages={"judger"}),
+        Key("d_single", units.D_SINGLE_M, "m", "sensing radius of one CAV", _positive, "d_single_m",
+            field="d_single_m", stages={"scene", "score_curve"}),
         Key("d_max", units.D_MAX_M, "m", "maximum collaborative sensing coverage (MCSC) radius",
-            _positive, "d_max_m"),
+            _positive, "d_max_m", field="d_max_m", stages={"scene", "judger", "score_curve"}),
         Key("normalisation", "disk", "", "score normalisation of the judger: disk, peak or peer",
-            _choice("disk", "peak", "peer"), "normalisation"),
+            _choice("disk", "peak", "peer"), "normalisation", field="normalisation",
+            stages={"scene", "score_curve"}),
         Key("coverage", "mc", "", "coverage scores: mc (Monte Carlo) or exact (closed form)",
-            _choice("mc", "exact"), "coverage"),
+            _choice("mc", "exact"), "coverage", field="coverage", stages={"scene"}),
         Key("coverage_samples", _MC_SAMPLES, "", "Monte Carlo points per collaborator",
-            _integer(32, 1 << 20), "coverage_samples"),
+            _integer(32, 1 << 20), "coverage_samples", field="coverage_samples", stages={"scene"}),
         Key("ap_table", "default", "", "AP lookup table: default (shipped) or a path",
-            _ap_table, "ap_table"),
+            _ap_table, "ap_table", field="ap_table", stages={"ap_table"}),
         Key("clamp_latency", True, "", "data ages beyond the AP table's largest count as that "
-            "one (false: such a setting fails)", _boolean, "clamp_latency"),
+            "one (false: such a setting fails)", _boolean, "clamp_latency", field="clamp_latency",
+            stages={"ap_table"}),
         Key("frame", units.FRAME_BITS / 1e6, "Mbit", "raw camera frame volume V of one CAV",
-            _positive, "frame_mbit"),
+            _positive, "frame_mbit", field="frame_bits", to_si=1e6, stages=_RADIO),
         Key("frame_interval", units.FRAME_INTERVAL_S * 1e3, "ms",
-            "frame interval T, the latency budget of Eq. 2", _positive, "frame_interval_ms"),
+            "frame interval T, the latency budget of Eq. 2", _positive, "frame_interval_ms",
+            field="frame_interval_s", to_si=1e-3, stages=_RADIO),
         Key("noise_psd", units.THERMAL_NOISE_DBM_HZ, "dBm/Hz", "thermal noise PSD", _finite,
-            "noise_psd_dbm_hz"),
+            "noise_psd_dbm_hz", field="noise_psd_dbm_hz", stages=_RADIO),
         Key("noise_figure", units.NOISE_FIGURE_DB, "dB", "receiver noise figure", _finite,
-            "noise_figure_db"),
+            "noise_figure_db", field="noise_figure_db", stages=_RADIO),
         Key("fading", _CHANNEL.fading, "", "fast fading: auto (Rician LOS, Rayleigh NLOSv), rayleigh, "
-            "rician or none", _choice("auto", "rayleigh", "rician", "none"), "fading"),
+            "rician or none", _choice("auto", "rayleigh", "rician", "none"), "fading",
+            field="fading", stages={"channel"}),
         Key("blockage", _CHANNEL.blockage, "", "NLOSv blockage: geometric, probabilistic or los",
-            _choice("geometric", "probabilistic", "los"), "blockage"),
+            _choice("geometric", "probabilistic", "los"), "blockage", field="blockage",
+            stages={"channel"}),
         Key("shadowing", _CHANNEL.shadowing_sigma_db, "dB", "log-normal shadowing std",
-            _nonnegative, "shadowing_db"),
+            _nonnegative, "shadowing_db", field="shadowing_sigma_db", stages={"channel"}),
         Key("antenna_gain", _CHANNEL.antenna_gain_dbi, "dBi", "gain of each antenna", _finite,
-            "antenna_gain_dbi"),
+            "antenna_gain_dbi", field="antenna_gain_dbi", stages={"channel"}),
         Key("vehicles_per_lane", _HIGHWAY.vehicles_per_lane, "",
             f"vehicles per lane on the {_HIGHWAY.road_length_m:g} m highway section",
-            _integer(1, 60), "vehicles_per_lane"),
+            _integer(1, 60), "vehicles_per_lane", field="vehicles_per_lane", stages={"scene"}),
         Key("collaborator_range", _HIGHWAY.com_range_m, "m", "collaborators are drawn among the "
             "vehicles within this distance of the ego (default d_max + d_single)", _positive,
-            "collaborator_range_m"),
+            "collaborator_range_m", field="collaborator_range_m", stages={"scene"}),
         Key("joint_power", False, "", "allocate power jointly with bandwidth (true/false)",
-            _boolean, "joint_power"),
+            _boolean, "joint_power", field="joint_power", stages={"allocation"}),
         Key("solver", "jax", "", "allocation solver: jax (batched) or cvxpy (reference)",
-            _choice("jax", "cvxpy"), "solver"),
+            _choice("jax", "cvxpy"), "solver", field="solver", stages=_RADIO),
         Key("alpha_target", 1.0, "", "compression ratio a link must reach for the minimum "
-            "bandwidth (1 = full-quality data)", _open_closed_unit, "alpha_target"),
+            "bandwidth (1 = full-quality data)", _open_closed_unit, "alpha_target",
+            field="alpha_target", stages={"min_bandwidth"}),
         Key("min_bandwidth_quantile", 0.5, "", "statistic of the minimum bandwidth over "
             "geometries: this quantile (0.5 = enough for half of the geometries; inf where a "
             "larger share cannot reach the target at any bandwidth)", _open_closed_unit,
-            "min_bandwidth_quantile"),
+            "min_bandwidth_quantile", field="min_bandwidth_quantile", stages={"min_bandwidth"}),
         Key("bootstrap", 1000, "", "bootstrap resamples for the confidence intervals",
-            _integer(10, 100_000), "bootstrap"),
-        Key("ci", 0.95, "", "confidence level of the bootstrap intervals", _open_unit, "ci"),
+            _integer(10, 100_000), "bootstrap", field="bootstrap_resamples", stages={"bootstrap"}),
+        Key("ci", 0.95, "", "confidence level of the bootstrap intervals", _open_unit, "ci",
+            field="ci_level", stages={"bootstrap"}),
         Key("chunk", 16_384, "", "geometries per streamed chunk (bounds memory; fixed shapes)",
-            _integer(1, 1 << 22), "chunk"),
+            _integer(1, 1 << 22), "chunk", field="chunk_size", stages={"sampling"}),
     )
 }
+
+
+def _field_type(key: Key):
+    return tuple[int, ...] if isinstance(key.default, tuple) else type(key.default)
+
+
+class _SettingsMethods:
+    """Methods of :class:`Settings` (a dataclass built from :data:`KEYS`)."""
+
+    __slots__ = ()
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, Any]) -> Settings:
+        """Settings from canonical key values (``{"power": 8.0, "bandwidth": 200.0, ...}``,
+        a point of a resolved plan): each converted once to its field's SI unit."""
+        missing = [name for name in KEYS if name not in values]
+        if missing:
+            raise InputError(f"settings: no value for key {missing[0]!r}")
+        return cls(**{k.field: k.si_value(values[k.name]) for k in KEYS.values()})
+
+    def view(self, *stages: str):
+        """The fields of the keys declared for ``stages`` only, as a frozen, hashable
+        dataclass (a stage handed it cannot read an undeclared key)."""
+        cls = _view_class(tuple(sorted(stages)))
+        return cls(**{f.name: getattr(self, f.name) for f in dataclasses.fields(cls)})
+
+
+#: The typed, frozen settings of one sweep point: one field per key (``Key.field``, SI
+#: units), built by :meth:`Settings.from_values` from a point of a resolved plan.
+Settings = dataclasses.make_dataclass(
+    "Settings", [(k.field, _field_type(k)) for k in KEYS.values()], bases=(_SettingsMethods,),
+    frozen=True,
+)
+Settings.__module__ = __name__
+Settings.__doc__ = "One sweep point in SI units. Fields (from the key as typed):\n\n" + "\n".join(
+    f"    {k.field}: ``{k.name}``" + (f" x {k.to_si:g}" if k.to_si != 1.0 else "")
+    + f", {k.help}" for k in KEYS.values())
+assert len({k.field for k in KEYS.values()}) == len(KEYS), "two keys share a field"
+
+
+@functools.cache
+def _view_class(stages: tuple[str, ...]):
+    unknown = set(stages) - set(STAGES)
+    if unknown:
+        raise ValueError(f"unknown stage {sorted(unknown)[0]!r} (stages: {list(STAGES)})")
+    fields = [(k.field, _field_type(k)) for k in KEYS.values() if k.stages & set(stages)]
+    cls = dataclasses.make_dataclass(f"Settings[{'+'.join(stages)}]", fields, frozen=True)
+    cls.__module__ = __name__
+    return cls
+
+
+def as_settings(point: Settings | Mapping[str, Any]) -> Settings:
+    """``point`` as :class:`Settings` (a mapping of key values is converted once)."""
+    return point if isinstance(point, Settings) else Settings.from_values(point)
+
+
+def keys_of(stages) -> tuple[str, ...]:
+    """Names of the keys some stage in ``stages`` reads, in registry order."""
+    stages = set(stages)
+    return tuple(name for name, k in KEYS.items() if k.stages & stages)
 
 
 def defaults() -> dict[str, Any]:

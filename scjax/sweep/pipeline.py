@@ -1,12 +1,18 @@
 """The sweep pipeline: compose the stages for every setting of a resolved plan.
 
-Per setting (DESIGN.md data flow)::
+Per setting (docs/design.md data flow)::
 
     sample geometries (3- and 4-CAV scenes)  -> link gains [G, K]
     -> coverage scores (Monte Carlo or exact) -> normalised scores -> judger keep mask
-    -> allocation per scheme (weights = normalised scores for C-AOL / SmartCooper)
+    -> allocation per scheme (weights = normalised scores for the weighted schemes)
     -> alpha, latency, fused -> AP table -> AP per geometry
     -> mean AP, 95% paired bootstrap interval over geometries, link statistics
+
+Settings. Each point of the plan (canonical key values, as recorded in config.json) is
+converted once into :class:`~scjax.sweep.keys.Settings` (SI units); a stage reads only
+:meth:`~scjax.sweep.keys.Settings.view` of the stages declared on the keys, and passes each
+value on under its field's name (``tx_power_mw`` from the command line to the kernel).
+A scheme's behaviour comes from its description, :data:`scjax.allocation.SCHEMES`.
 
 Geometries stream in chunks of a fixed size (the last one is drawn full size and cut), so
 every chunk has the same shapes and nothing recompiles; only per-geometry AP (one float
@@ -16,15 +22,20 @@ million-geometry setting.
 Random numbers: every draw of a scene (positions, channel, Monte Carlo points) comes from
 ``fold_in(fold_in(PRNGKey(seed), n_cavs), chunk_index)`` and nothing else, so all
 settings and all schemes of a sweep see the *same* scenes (common random numbers): a
-difference between two cells is the setting's, not the sample's. Scene stages that do not
-depend on power, bandwidth or the judger are cached across settings.
+difference between two cells is the setting's, not the sample's. Scene chunks are cached
+across settings, keyed by the settings of the scene stages
+(:data:`~scjax.sweep.keys.SCENE_STAGES`): the only keys the chunk can read.
+
+Collaborators. :class:`Runner` takes the allocation stage (an object with ``allocate`` and
+``min_bandwidth_hz``, default :mod:`scjax.allocation`) and the AP-table loader (default
+:func:`scjax.ap_table.load`) as arguments, so a test can hand it stand-ins.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
 import jax
@@ -32,15 +43,16 @@ import numpy as np
 import pandas as pd
 
 from scjax import allocation, ap_table, channel, coverage, geometry, judger
-from scjax.sweep.config import SCHEMES, Plan, Study
-from scjax.sweep.keys import KEYS, format_value
+from scjax.allocation import SCHEMES
+from scjax.sweep.config import PRODUCT_STAGES, Plan, Study
+from scjax.sweep.keys import KEYS, SCENE_STAGES, Settings, as_settings, format_value
 from scjax.sweep.stats import bootstrap_mean_ci, quantile_over_geometries
 
-_SCENE_KEYS = ("seed", "d_single", "d_max", "normalisation", "coverage", "coverage_samples",
-               "fading", "blockage", "shadowing", "antenna_gain", "vehicles_per_lane", "collaborator_range")
 _CACHE_BYTES = 256 << 20
 _DROP_STREAM = 0xD209  # the host-side stream that picks the slots a scene size leaves empty
 _SCATTER_PER_SCENE = 1000  # sampled collaborators per scene size in the score figure
+
+Point = Settings | Mapping[str, Any]  # a point of the plan, or its settings
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,15 +104,17 @@ def scene_split(n_geometries: int, mix: tuple[int, ...]) -> list[tuple[int, int]
     return [(n, q + (i < r)) for i, n in enumerate(mix) if q + (i < r) > 0]
 
 
-def highway_config(values: dict) -> geometry.HighwayConfig:
-    return geometry.HighwayConfig(vehicles_per_lane=values["vehicles_per_lane"],
-                                  com_range_m=values["collaborator_range"])
+def highway_config(s) -> geometry.HighwayConfig:
+    """The highway of the scene stage's settings ``s``."""
+    return geometry.HighwayConfig(vehicles_per_lane=s.vehicles_per_lane,
+                                  com_range_m=s.collaborator_range_m)
 
 
-def channel_config(values: dict) -> channel.ChannelConfig:
-    return channel.ChannelConfig(fading=values["fading"], blockage=values["blockage"],
-                                 shadowing_sigma_db=values["shadowing"],
-                                 antenna_gain_dbi=values["antenna_gain"])
+def channel_config(s) -> channel.ChannelConfig:
+    """The channel model of the channel stage's settings ``s``."""
+    return channel.ChannelConfig(fading=s.fading, blockage=s.blockage,
+                                 shadowing_sigma_db=s.shadowing_sigma_db,
+                                 antenna_gain_dbi=s.antenna_gain_dbi)
 
 
 def scene_key(seed: int, n_cavs: int, chunk_index: int):
@@ -108,82 +122,50 @@ def scene_key(seed: int, n_cavs: int, chunk_index: int):
     return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), n_cavs), chunk_index)
 
 
-def compute_scene_chunk(values: dict, n_cavs: int, chunk_index: int, size: int) -> SceneChunk:
+def compute_scene_chunk(s, n_cavs: int, chunk_index: int, size: int) -> SceneChunk:
     """Geometries, link gains and coverage scores of one chunk (no setting-dependent stage).
 
-    Scenes are drawn with :data:`SLOTS` collaborators and ``SLOTS - (n_cavs - 1)`` of them
-    are then removed at random (those beyond the collaborator range first). The sampler
-    draws its collaborators uniformly among the vehicles in range, so the ones left are
-    distributed exactly as a direct draw of ``n_cavs - 1``; the removed vehicles stay on
-    the road (they may still block a line of sight, as any other vehicle).
+    ``s``: ``Settings.view(*SCENE_STAGES)`` (or the full settings). Scenes are drawn with
+    :data:`SLOTS` collaborators and ``SLOTS - (n_cavs - 1)`` of them are then removed at
+    random (those beyond the collaborator range first). The sampler draws its
+    collaborators uniformly among the vehicles in range, so the ones left are distributed
+    exactly as a direct draw of ``n_cavs - 1``; the removed vehicles stay on the road
+    (they may still block a line of sight, as any other vehicle).
     """
-    key = scene_key(values["seed"], n_cavs, chunk_index)
+    key = scene_key(s.seed, n_cavs, chunk_index)
     k_geo, k_chan, k_cov = jax.random.split(key, 3)
-    geo = geometry.sample_highway(k_geo, size, n_cavs=SLOTS + 1, config=highway_config(values))
+    geo = geometry.sample_highway(k_geo, size, n_cavs=SLOTS + 1, config=highway_config(s))
     dist = np.asarray(geo.cav_distance_m)
     in_range = np.asarray(geo.cav_in_range)
-    rng = np.random.default_rng([values["seed"], n_cavs, chunk_index, _DROP_STREAM])
+    rng = np.random.default_rng([s.seed, n_cavs, chunk_index, _DROP_STREAM])
     priority = rng.random(in_range.shape) + in_range
     rank = np.argsort(np.argsort(priority, axis=1), axis=1)  # 0 = removed first
     present = in_range & (rank >= SLOTS - (n_cavs - 1))
-    gain = np.asarray(channel.link_gain_linear(k_chan, geo, config=channel_config(values)))
-    radii = dict(d_single_m=values["d_single"], d_max_m=values["d_max"])
-    if values["coverage"] == "exact":
+    gain = np.asarray(channel.link_gain_linear(k_chan, geo, config=channel_config(s)))
+    radii = dict(d_single_m=s.d_single_m, d_max_m=s.d_max_m)
+    if s.coverage == "exact":
         score = coverage.exact_scores_m2(dist, **radii)
     else:
         score, _ = coverage.coverage_scores(k_cov, geo.ego_xy_m, geo.cav_xy_m,
-                                            n_samples=values["coverage_samples"], **radii)
+                                            n_samples=s.coverage_samples, **radii)
     score = np.where(present, np.asarray(score), 0.0).astype(dist.dtype)
-    norm = np.asarray(judger.normalised_score(score, normalisation=values["normalisation"], **radii))
+    norm = np.asarray(judger.normalised_score(score, normalisation=s.normalisation, **radii))
     return SceneChunk(n_cavs, dist, present, gain, score, np.where(present, norm, 0.0))
 
 
-def keep_mask(values: dict, scene: SceneChunk) -> np.ndarray:
-    """The judger's keep mask, ``[c, K]`` bool, for this setting's thresholds."""
+def keep_mask(s, scene: SceneChunk) -> np.ndarray:
+    """The judger's keep mask, ``[c, K]`` bool, for the judger stage's settings ``s``
+    (``Settings.view("judger")`` or the full settings)."""
     return np.asarray(judger.judge(
         score_norm=scene.score_norm, distance_m=scene.distance_m, n_cavs=scene.n_cavs,
-        d_max_m=values["d_max"], threshold_3cav=values["threshold_3cav"],
-        threshold_4cav=values["threshold_4cav"], distance_factor=values["distance_factor"],
+        d_max_m=s.d_max_m, threshold_3cav=s.threshold_3cav,
+        threshold_4cav=s.threshold_4cav, distance_factor=s.distance_factor,
     ))
-
-
-def _radio(values: dict) -> dict:
-    return dict(
-        tx_power_mw=values["power"],
-        frame_bits=values["frame"] * 1e6,
-        frame_interval_s=values["frame_interval"] * 1e-3,
-        noise_psd_dbm_hz=values["noise_psd"],
-        noise_figure_db=values["noise_figure"],
-        solver=values["solver"],
-    )
 
 
 def _links(scene: SceneChunk) -> np.ndarray:
     """Gains with the absent slots silenced (gain 0: no scheme lets them transmit)."""
     return np.where(scene.present, scene.gain_linear, 0.0).astype(scene.gain_linear.dtype)
-
-
-def allocate(values: dict, scheme: str, scene: SceneChunk, keep: np.ndarray | None):
-    """One scheme's allocation over a chunk (weights = normalised scores for C-AOL and
-    SmartCooper, the judger's mask for SmartCooper)."""
-    weighted = scheme in ("C-AOL", "SmartCooper")
-    res = allocation.allocate(
-        scheme,
-        gain_linear=_links(scene),
-        bandwidth_hz=values["bandwidth"] * 1e6,
-        weights=scene.score_norm if weighted else None,
-        keep=keep if scheme == "SmartCooper" else None,
-        n_subchannels=values["subchannels"],
-        joint_power=values["joint_power"],
-        **_radio(values),
-    )
-    fused = np.asarray(res.fused) & scene.present
-    return dict(
-        fused=fused,
-        alpha=np.asarray(res.alpha),
-        latency_s=np.asarray(res.latency_s),
-        bandwidth_hz=np.asarray(res.bandwidth_hz),
-    )
 
 
 def predict(table, scene: SceneChunk, fused, alpha, latency_s, *, clamp_latency: bool
@@ -233,11 +215,26 @@ class Results:
 
 
 class Runner:
-    """Runs a :class:`~scjax.sweep.config.Plan`; ``tick(n)`` reports finished chunks."""
+    """Runs a :class:`~scjax.sweep.config.Plan`; ``tick(n)`` reports finished chunks.
 
-    def __init__(self, plan: Plan, tick: Callable[[int], None] | None = None):
+    Args:
+        plan: the resolved sweep.
+        tick: called with the number of chunks finished (progress).
+        allocator: the allocation stage, an object with :func:`~scjax.allocation.allocate`
+            and :func:`~scjax.allocation.min_bandwidth_hz` (default: :mod:`scjax.allocation`).
+        load_table: AP table by name (default: :func:`scjax.ap_table.load`).
+
+    The point-level methods (:meth:`scheme_point`, :meth:`min_bandwidth_point`,
+    :meth:`table1_point`, :meth:`allocations`, :meth:`scenes`) take a point of the plan
+    (key values) or its :class:`~scjax.sweep.keys.Settings`.
+    """
+
+    def __init__(self, plan: Plan, tick: Callable[[int], None] | None = None, *,
+                 allocator=None, load_table: Callable[[str], Any] | None = None):
         self.plan = plan
         self.tick = tick or (lambda n: None)
+        self.allocator = allocation if allocator is None else allocator
+        self.load_table = ap_table.load if load_table is None else load_table
         self._cache: dict[tuple, SceneChunk] = {}
         self._cache_bytes = 0
         self.tables: dict[str, Any] = {}
@@ -245,48 +242,81 @@ class Runner:
     # -- shared pieces ---------------------------------------------------------------
     def table(self, name: str):
         if name not in self.tables:
-            self.tables[name] = ap_table.load(name)
+            self.tables[name] = self.load_table(name)
         return self.tables[name]
 
     def load_tables(self) -> None:
         """Load every AP table the plan names (fails before any computation)."""
         for study in self.plan.studies:
-            if study.kind in ("schemes", "table1"):
+            if "ap_table" in PRODUCT_STAGES[study.kind]:
                 for p in study.points:
-                    self.table(p["ap_table"])
+                    self.table(as_settings(p).ap_table)
 
     @staticmethod
-    def chunk_size(values: dict) -> int:
+    def chunk_size(point: Point) -> int:
         """Geometries per chunk at a setting: ``chunk``, or less when the setting's scene
         streams (its geometries split over the scene mix) are shorter. A function of the
         setting alone, so a product gives the same numbers in any sweep; Table I's scenes
         use it too, so they share the scheme comparison's shapes (and compiled kernels)."""
-        return min([values["chunk"]] + [g for _, g in scene_split(values["geometries"],
-                                                                  values["n_cavs"])])
+        s = as_settings(point).view("sampling")
+        return min([s.chunk_size] + [g for _, g in scene_split(s.n_geometries, s.n_cavs)])
 
-    def scenes(self, values: dict, n_cavs: int, n_geometries: int) -> Iterator[tuple[SceneChunk, int]]:
+    def scenes(self, point: Point, n_cavs: int, n_geometries: int
+               ) -> Iterator[tuple[SceneChunk, int]]:
         """``(chunk, n_valid)`` for ``n_geometries`` scenes of ``n_cavs`` CAVs."""
-        size = self.chunk_size(values)
+        s = as_settings(point)
+        size = self.chunk_size(s)
+        scene_settings = s.view(*SCENE_STAGES)
         for i in range(math.ceil(n_geometries / size)):
-            sig = (n_cavs, i, size) + tuple(values[k] for k in _SCENE_KEYS)
+            sig = (n_cavs, i, size, scene_settings)
             chunk = self._cache.get(sig)
             if chunk is None:
-                chunk = compute_scene_chunk(values, n_cavs, i, size)
+                chunk = compute_scene_chunk(scene_settings, n_cavs, i, size)
                 if self._cache_bytes + chunk.nbytes <= _CACHE_BYTES:
                     self._cache[sig] = chunk
                     self._cache_bytes += chunk.nbytes
             yield chunk, min(size, n_geometries - i * size)
 
+    def allocate(self, point: Point, scheme: str, scene: SceneChunk, keep: np.ndarray | None
+                 ) -> dict[str, np.ndarray]:
+        """One scheme's allocation over a chunk (weights = normalised scores for a weighted
+        scheme, the judger's mask for one that uses the judger)."""
+        s = as_settings(point).view("allocation")
+        spec = SCHEMES[scheme]
+        res = self.allocator.allocate(
+            scheme,
+            gain_linear=_links(scene),
+            weights=scene.score_norm if spec.weighted else None,
+            keep=keep if spec.uses_judger else None,
+            tx_power_mw=s.tx_power_mw,
+            bandwidth_hz=s.bandwidth_hz,
+            n_subchannels=s.n_subchannels,
+            frame_bits=s.frame_bits,
+            frame_interval_s=s.frame_interval_s,
+            noise_psd_dbm_hz=s.noise_psd_dbm_hz,
+            noise_figure_db=s.noise_figure_db,
+            joint_power=s.joint_power,
+            solver=s.solver,
+        )
+        fused = np.asarray(res.fused) & scene.present
+        return dict(
+            fused=fused,
+            alpha=np.asarray(res.alpha),
+            latency_s=np.asarray(res.latency_s),
+            bandwidth_hz=np.asarray(res.bandwidth_hz),
+        )
+
     def total_chunks(self) -> int:
         total = 0
         for study in self.plan.studies:
             for p in study.points:
-                size = self.chunk_size(p)
+                s = as_settings(p)
+                size = self.chunk_size(s)
                 if study.kind == "table1":
-                    total += math.ceil(p["geometries"] / size)
+                    total += math.ceil(s.n_geometries / size)
                 elif study.kind in ("schemes", "min_bandwidth"):
                     total += sum(math.ceil(g / size)
-                                 for _, g in scene_split(p["geometries"], p["n_cavs"]))
+                                 for _, g in scene_split(s.n_geometries, s.n_cavs))
         return total
 
     def run(self) -> Results:
@@ -305,34 +335,40 @@ class Runner:
         return out
 
     # -- products --------------------------------------------------------------------
-    def allocations(self, values: dict, schemes: tuple[str, ...] = SCHEMES
+    def allocations(self, point: Point, schemes=SCHEMES
                     ) -> Iterator[tuple[SceneChunk, int, dict[str, dict]]]:
         """``(chunk, n_valid, {scheme: allocation})`` over the setting's scene mix (the
-        judger's mask for SmartCooper; nothing fused in 1-CAV scenes)."""
-        for n_cavs, n_geom in scene_split(values["geometries"], values["n_cavs"]):
-            for scene, n in self.scenes(values, n_cavs, n_geom):
-                keep = keep_mask(values, scene) if n_cavs > 1 else None
-                yield scene, n, {s: (_nothing_fused(scene) if n_cavs == 1
-                                     else allocate(values, s, scene, keep)) for s in schemes}
+        judger's mask for a scheme that uses it; nothing fused in 1-CAV scenes).
+        ``schemes``: scheme names (default: all of :data:`scjax.allocation.SCHEMES`)."""
+        s = as_settings(point)
+        judge = s.view("judger")
+        for n_cavs, n_geom in scene_split(s.n_geometries, s.n_cavs):
+            for scene, n in self.scenes(s, n_cavs, n_geom):
+                keep = keep_mask(judge, scene) if n_cavs > 1 else None
+                yield scene, n, {name: (_nothing_fused(scene) if n_cavs == 1
+                                        else self.allocate(s, name, scene, keep))
+                                 for name in schemes}
 
-    def scheme_point(self, values: dict, schemes: tuple[str, ...] = SCHEMES) -> list[dict]:
+    def scheme_point(self, point: Point, schemes=SCHEMES) -> list[dict]:
         """The schemes at one setting: one row each (AP, interval, link statistics)."""
-        table = self.table(values["ap_table"])
-        ap50 = {s: [] for s in schemes}
-        ap70 = {s: [] for s in schemes}
-        stats = {s: _LinkStats() for s in schemes}
-        for scene, n, allocs in self.allocations(values, schemes):
+        s = as_settings(point)
+        table = self.table(s.ap_table)
+        ap50 = {name: [] for name in schemes}
+        ap70 = {name: [] for name in schemes}
+        stats = {name: _LinkStats() for name in schemes}
+        for scene, n, allocs in self.allocations(s, schemes):
             for scheme, res in allocs.items():
                 a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["latency_s"],
-                                   clamp_latency=values["clamp_latency"])
+                                   clamp_latency=s.clamp_latency)
                 ap50[scheme].append(a50[:n])
                 ap70[scheme].append(a70[:n])
                 stats[scheme].add(res, scene.present, n)
             self.tick(1)
-        a50 = np.stack([np.concatenate(ap50[s]) for s in schemes], axis=1)
-        a70 = np.stack([np.concatenate(ap70[s]) for s in schemes], axis=1)
-        low, high = bootstrap_mean_ci(a50, n_resamples=values["bootstrap"], level=values["ci"],
-                                      seed=values["seed"])
+        a50 = np.stack([np.concatenate(ap50[name]) for name in schemes], axis=1)
+        a70 = np.stack([np.concatenate(ap70[name]) for name in schemes], axis=1)
+        boot = s.view("bootstrap")
+        low, high = bootstrap_mean_ci(a50, n_resamples=boot.bootstrap_resamples,
+                                      level=boot.ci_level, seed=boot.seed)
         rows = []
         for j, scheme in enumerate(schemes):
             rows.append(dict(scheme=scheme, ap50=float(a50[:, j].mean()),
@@ -351,13 +387,14 @@ class Runner:
                 "bandwidth_used_mhz"]
         return frame[cols]
 
-    def table1_point(self, values: dict, cavs: tuple[int, ...]) -> list[dict]:
+    def table1_point(self, point: Point, cavs: tuple[int, ...]) -> list[dict]:
         """Table I at one setting: the nearest n-1 collaborators of max(cavs)-CAV scenes."""
-        table = self.table(values["ap_table"])
+        s = as_settings(point)
+        table = self.table(s.ap_table)
         scene_n = max(cavs)
         sums = {(n, c): np.zeros(2) for n in cavs for c in ("ideal", "non-ideal")}
         count = 0
-        for scene, n in self.scenes(values, scene_n, values["geometries"]):
+        for scene, n in self.scenes(s, scene_n, s.n_geometries):
             for m in cavs:
                 sub = scene.nearest(m - 1)
                 for cond in ("ideal", "non-ideal"):
@@ -367,9 +404,9 @@ class Runner:
                         shape = sub.distance_m.shape
                         res = dict(fused=sub.present, alpha=np.ones(shape), latency_s=np.zeros(shape))
                     else:
-                        res = allocate(values, "C-AOL", sub, None)
+                        res = self.allocate(s, "C-AOL", sub, None)
                     a50, a70 = predict(table, sub, res["fused"], res["alpha"], res["latency_s"],
-                                       clamp_latency=values["clamp_latency"])
+                                       clamp_latency=s.clamp_latency)
                     sums[(m, cond)] += (a50[:n].sum(), a70[:n].sum())
             count += n
             self.tick(1)
@@ -388,33 +425,42 @@ class Runner:
         cols = [*(KEYS[k].column for k in study.varying), "n_cavs", "condition", "ap50", "ap70"]
         return frame[cols].reset_index(drop=True)
 
-    def min_bandwidth_point(self, values: dict, schemes: tuple[str, ...]) -> list[dict]:
+    def min_bandwidth_point(self, point: Point, schemes) -> list[dict]:
         """Each scheme's least total bandwidth giving every fused link alpha >= alpha_target,
         per geometry, summarised by the ``min_bandwidth_quantile`` over geometries."""
-        need = {s: [] for s in schemes}
-        for n_cavs, n_geom in scene_split(values["geometries"], values["n_cavs"]):
-            for scene, n in self.scenes(values, n_cavs, n_geom):
-                keep = keep_mask(values, scene) if n_cavs > 1 else None
+        s = as_settings(point)
+        judge, mb = s.view("judger"), s.view("min_bandwidth")
+        need = {name: [] for name in schemes}
+        for n_cavs, n_geom in scene_split(s.n_geometries, s.n_cavs):
+            for scene, n in self.scenes(s, n_cavs, n_geom):
+                keep = keep_mask(judge, scene) if n_cavs > 1 else None
                 for scheme in schemes:
-                    if n_cavs == 1 or scheme == "No Fusion":
+                    spec = SCHEMES[scheme]
+                    if n_cavs == 1 or not spec.fuses:
                         need[scheme].append(np.zeros(n))
                         continue
-                    w = allocation.min_bandwidth_hz(
+                    w = self.allocator.min_bandwidth_hz(
                         scheme,
                         gain_linear=_links(scene),
-                        weights=scene.score_norm if scheme in ("C-AOL", "SmartCooper") else None,
-                        keep=keep if scheme == "SmartCooper" else None,
-                        alpha_target=values["alpha_target"],
+                        weights=scene.score_norm if spec.weighted else None,
+                        keep=keep if spec.uses_judger else None,
+                        alpha_target=mb.alpha_target,
                         on_infeasible="inf",
-                        **_radio(values),
+                        tx_power_mw=mb.tx_power_mw,
+                        frame_bits=mb.frame_bits,
+                        frame_interval_s=mb.frame_interval_s,
+                        noise_psd_dbm_hz=mb.noise_psd_dbm_hz,
+                        noise_figure_db=mb.noise_figure_db,
+                        solver=mb.solver,
                     )
                     need[scheme].append(np.asarray(w, np.float64)[:n])
                 self.tick(1)
-        q = values["min_bandwidth_quantile"]
         rows = []
-        for s in schemes:
-            w = np.concatenate(need[s])
-            rows.append(dict(scheme=s, min_bandwidth_mhz=quantile_over_geometries(w, q) / 1e6,
+        for name in schemes:
+            w = np.concatenate(need[name])
+            rows.append(dict(scheme=name,
+                             min_bandwidth_mhz=quantile_over_geometries(
+                                 w, mb.min_bandwidth_quantile) / 1e6,
                              infeasible_fraction=float(np.mean(~np.isfinite(w)))))
         return rows
 
@@ -437,15 +483,16 @@ class Runner:
             for k in study.varying:
                 c.insert(0, KEYS[k].column, _column_value(k, values[k]))
             curves.append(c)
-        first = study.points[0]
+        first = as_settings(study.points[0])
+        judge = first.view("judger")
         scatter = []
-        for n_cavs, n_geom in scene_split(first["geometries"], first["n_cavs"]):
+        for n_cavs, n_geom in scene_split(first.n_geometries, first.n_cavs):
             if n_cavs == 1:
                 continue
             scene, n = next(self.scenes(first, n_cavs, n_geom))
             n = min(n, _SCATTER_PER_SCENE)
             here = scene.present[:n]
-            keep = keep_mask(first, scene)[:n]
+            keep = keep_mask(judge, scene)[:n]
             scatter.append(pd.DataFrame(dict(
                 distance_m=scene.distance_m[:n][here], score_norm=scene.score_norm[:n][here],
                 n_cavs=n_cavs, kept=keep[here])))
@@ -453,15 +500,15 @@ class Runner:
         return pd.concat(curves, ignore_index=True), scat
 
 
-def score_curve(values: dict, max_distance: float | None, n_distances: int) -> pd.DataFrame:
+def score_curve(point: Point, max_distance: float | None, n_distances: int) -> pd.DataFrame:
     """Closed-form Eq. 5 score vs collaborator distance, in m^2 and normalised."""
-    d_single, d_max = values["d_single"], values["d_max"]
-    hi = max_distance if max_distance is not None else 1.1 * (d_single + d_max)
+    s = as_settings(point).view("score_curve")
+    hi = max_distance if max_distance is not None else 1.1 * (s.d_single_m + s.d_max_m)
     dist = np.linspace(0.0, hi, n_distances)
-    radii = dict(d_single_m=d_single, d_max_m=d_max)
+    radii = dict(d_single_m=s.d_single_m, d_max_m=s.d_max_m)
     exact = np.asarray(coverage.exact_scores_m2(dist, **radii))
     # "peer" normalises by the best collaborator of a scene, which a curve does not have.
-    norm_kind = "disk" if values["normalisation"] == "peer" else values["normalisation"]
+    norm_kind = "disk" if s.normalisation == "peer" else s.normalisation
     norm = np.asarray(judger.normalised_score(exact, normalisation=norm_kind, **radii))
     return pd.DataFrame(dict(distance_m=dist, score_m2=exact, score_norm=norm))
 

@@ -1,6 +1,7 @@
 """Table II (markdown and LaTeX) and Table I (markdown) from the result frames.
 
-Table II's layout (SmartCooper, Table II): rows No Fusion, TWD, TWF, C-AOL, SmartCooper;
+Table II's layout (SmartCooper, Table II): one row per scheme of
+:data:`scjax.allocation.SCHEMES`, in its order (No Fusion, TWD, TWF, C-AOL, SmartCooper);
 a "Power (mW)" half at a fixed bandwidth and a "Bandwidth (MHz)" half at a fixed power.
 The layout is read off the settings that were run: a power axis at one bandwidth gives
 the power half, a bandwidth axis at one power the bandwidth half, the union of both (a
@@ -13,7 +14,7 @@ import itertools
 
 import pandas as pd
 
-from scjax.sweep.config import SCHEMES
+from scjax.allocation import SCHEMES
 from scjax.sweep.keys import KEYS, format_value
 
 _AP_NAMES = {"ap50": "AP@0.5", "ap70": "AP@0.7"}
