@@ -8,6 +8,7 @@ have gain 0, which no scheme lets transmit).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -17,7 +18,8 @@ import pytest
 from scipy.optimize import brentq
 
 from scjax import channel, compression, units
-from scjax.allocation import SCHEMES, Allocation, allocate, cvx, jain_index, kkt, twd
+from scjax.allocation import SCHEMES, Allocation, Scheme, allocate, cvx, jain_index, kkt, twd
+from scjax.allocation import schemes as schemes_module
 from scjax.allocation._common import phi_inverse_u, psi_inverse_u
 from scjax.allocation._synthetic import distance_keep, sample_links
 from scjax.errors import InputError, SolverError
@@ -27,7 +29,7 @@ P_MW = 8.0
 N_GEOM = 500
 K = 4
 FIELDS = [f for f in Allocation.__dataclass_fields__]
-SOLVED = ("TWD", "TWF", "C-AOL", "SmartCooper")
+SOLVED = tuple(name for name, s in SCHEMES.items() if s.fuses)
 NS = kkt.newton_steps(jnp.float64)
 NS_MM = kkt.newton_steps(jnp.float64, "maxmin")
 
@@ -199,6 +201,72 @@ def test_vmap_equals_loop_and_jit_equals_eager(x64):
     np.testing.assert_allclose(eager, loop_w[2], rtol=1e-12)
 
 
+# --- the scheme descriptions ------------------------------------------------------------
+
+
+def test_one_description_per_scheme_in_table_order():
+    assert list(SCHEMES) == ["No Fusion", "TWD", "TWF", "C-AOL", "SmartCooper"]
+    assert all(isinstance(s, Scheme) and s.name == n for n, s in SCHEMES.items())
+    assert SCHEMES["SmartCooper"].uses_judger is True
+    assert SCHEMES["C-AOL"].uses_judger is False
+    assert SCHEMES["TWD"].compresses is False
+    assert SCHEMES["No Fusion"].fuses is False
+    assert [n for n, s in SCHEMES.items() if s.weighted] == ["C-AOL", "SmartCooper"]
+    assert [n for n, s in SCHEMES.items() if s.uses_judger] == ["SmartCooper"]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        SCHEMES["TWD"].compresses = True
+    with pytest.raises(TypeError):
+        SCHEMES["TWD"] = SCHEMES["TWF"]  # the mapping is read-only too
+    with pytest.raises(ValueError, match="allocation_rule"):
+        Scheme("X", fuses=True, uses_judger=False, compresses=True, allocation_rule="fair",
+               min_bandwidth_rule="max_min")
+
+
+@pytest.mark.parametrize("scheme", SOLVED)
+def test_the_description_decides_who_transmits(scheme):
+    """The judger's mask acts exactly when ``uses_judger``; zero weights exactly when
+    ``weighted``; nothing else about the name matters."""
+    spec = SCHEMES[scheme]
+    gain, _, w, keep = batch()
+    kw = dict(gain_linear=gain, tx_power_mw=P_MW, bandwidth_hz=W_HZ, n_subchannels=K)
+    with jax.enable_x64(True):
+        base = allocate(scheme, weights=w, **kw)
+        judged = allocate(scheme, weights=w, keep=keep, **kw)
+        zero_w = np.where(np.arange(K) == 0, 0.0, w)
+        unweighted = allocate(scheme, weights=zero_w, **kw)
+    live = gain > 0
+    if spec.uses_judger:
+        np.testing.assert_array_equal(np.asarray(judged.fused), live & keep)
+    else:
+        np.testing.assert_array_equal(np.asarray(judged.fused), np.asarray(base.fused))
+    np.testing.assert_array_equal(np.asarray(base.fused), live)
+    first = np.asarray(unweighted.fused)[:, 0]
+    assert (not first[live[:, 0]].any()) if spec.weighted else first[live[:, 0]].all()
+
+
+def test_a_new_description_needs_no_new_code(x64):
+    """A judged max-min scheme (no such scheme in the paper) runs from its description alone
+    and equals TWF over the links the judger keeps."""
+    judged_twf = dataclasses.replace(SCHEMES["TWF"], name="TWF+judger", uses_judger=True)
+    gain, _, w, keep = batch()
+    kw = dict(tx_power_mw=P_MW, bandwidth_hz=W_HZ, n_subchannels=K)
+    a = allocate(judged_twf, gain_linear=gain, keep=keep, **kw)
+    b = allocate("TWF", gain_linear=np.where(keep, gain, 0.0), **kw)
+    for f in FIELDS:
+        np.testing.assert_array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f)), f)
+
+
+def test_caol_and_smartcooper_share_one_compiled_program():
+    gain = batch()[0][:7, :3]  # a shape no other test compiles
+    kw = dict(gain_linear=gain, tx_power_mw=P_MW, bandwidth_hz=W_HZ, n_subchannels=3)
+    before = schemes_module._jax_allocate._cache_size()
+    allocate("C-AOL", **kw)
+    after_caol = schemes_module._jax_allocate._cache_size()
+    allocate("SmartCooper", keep=np.ones(gain.shape, bool), **kw)
+    assert after_caol == before + 1
+    assert schemes_module._jax_allocate._cache_size() == after_caol
+
+
 # --- properties of every scheme ---------------------------------------------------------
 
 
@@ -228,7 +296,7 @@ def test_capacity_alpha_latency_match_core_kernels(scheme):
         alpha = np.asarray(compression.compression_ratio(res.capacity_bps))
         t_send = np.asarray(compression.transmit_time_s(np.where(res.fused, res.capacity_bps, 1.0)))
     np.testing.assert_allclose(res.capacity_bps, cap, rtol=1e-12)
-    if scheme == "TWD":
+    if not SCHEMES[scheme].compresses:
         np.testing.assert_array_equal(res.alpha, res.fused.astype(float))
         np.testing.assert_allclose(res.latency_s, np.where(res.fused, t_send, 0.0), rtol=1e-12)
     else:
@@ -367,9 +435,9 @@ def test_float32_without_x64():
         assert np.all(res.bandwidth_hz.sum(1) <= W_HZ * (1 + 1e-6))
         np.testing.assert_allclose(res.objective, ref.objective, rtol=1e-4)
         np.testing.assert_allclose(res.bandwidth_hz / W_HZ, ref.bandwidth_hz / W_HZ, atol=1e-4)
-        if scheme == "TWF":
+        if SCHEMES[scheme].allocation_rule == "max_min":
             assert np.all(res.jain_index >= 0.999)
-        if scheme == "TWD":
+        if SCHEMES[scheme].allocation_rule == "sum_rate_dual":
             assert np.all(res.gap <= 1e-5)
 
 

@@ -20,7 +20,7 @@ from scjax.errors import InfeasibleError, InputError
 P_MW = 8.0
 K = 4
 N_GEOM = 500
-SOLVED = ("TWD", "TWF", "C-AOL", "SmartCooper")
+SOLVED = tuple(name for name, s in SCHEMES.items() if s.fuses)
 
 
 @functools.cache
@@ -86,7 +86,7 @@ def test_min_bandwidth_is_the_least(scheme):
         at = allocate(scheme, bandwidth_hz=w_min[ok], **kw)
         below = allocate(scheme, bandwidth_hz=w_min[ok] * (1 - 1e-6), **kw)
     fused = np.asarray(at.fused)
-    if scheme == "TWD":
+    if not SCHEMES[scheme].compresses:  # TWD: the whole frame within one interval
         lat = np.where(fused, np.asarray(at.latency_s), 0.0)
         assert np.all(lat.max(1) <= units.FRAME_INTERVAL_S * (1 + 1e-9))
         lat_b = np.where(fused, np.asarray(below.latency_s), 0.0)

@@ -6,6 +6,7 @@ before any work, with exit code 2, one line naming the key and the value, nothin
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -58,6 +59,64 @@ def test_help_lists_every_key_with_unit_and_default(capsys):
         assert key.describe_default() in line
         if key.unit:
             assert key.unit in line
+
+
+# --- typed settings ---------------------------------------------------------------------
+
+#: The SI field suffix and factor of each unit a key is typed in (units.py's conventions).
+SI = {"mW": ("_mw", 1.0), "MHz": ("_hz", 1e6), "m": ("_m", 1.0), "Mbit": ("_bits", 1e6),
+      "ms": ("_s", 1e-3), "dBm/Hz": ("_dbm_hz", 1.0), "dB": ("_db", 1.0), "dBi": ("_dbi", 1.0)}
+
+
+def test_every_key_names_its_field_with_its_si_unit():
+    fields = [k.field for k in keys.KEYS.values()]
+    assert len(set(fields)) == len(fields)
+    assert [f.name for f in dataclasses.fields(keys.Settings)] == fields
+    for key in keys.KEYS.values():
+        if key.unit:
+            suffix, factor = SI[key.unit]
+            assert key.field.endswith(suffix) and key.to_si == factor, key.name
+        else:
+            assert key.to_si == 1.0, key.name
+
+
+def test_settings_are_frozen_typed_and_converted_once():
+    s = keys.Settings.from_values(keys.defaults() | {"bandwidth": 150.0, "frame_interval": 50.0,
+                                                     "frame": 10.0, "power": 4.0})
+    assert s.bandwidth_hz == 150e6 and s.frame_bits == 10e6 and s.tx_power_mw == 4.0
+    assert s.frame_interval_s == pytest.approx(0.05, rel=1e-15)
+    assert s.n_cavs == (3, 4) and s.n_geometries == 10_000 and s.clamp_latency is True
+    for f in dataclasses.fields(s):
+        kind = tuple if f.type == tuple[int, ...] else f.type
+        assert isinstance(getattr(s, f.name), kind), f.name
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.tx_power_mw = 8.0
+    assert keys.as_settings(s) is s
+    with pytest.raises(InputError, match="no value for key 'power'"):
+        keys.Settings.from_values({})
+
+
+def test_a_stage_sees_only_its_declared_keys():
+    s = keys.Settings.from_values(keys.defaults())
+    judge = s.view("judger")
+    assert {f.name for f in dataclasses.fields(judge)} == {
+        "threshold_3cav", "threshold_4cav", "distance_factor", "d_max_m"}
+    with pytest.raises(AttributeError):
+        judge.tx_power_mw  # noqa: B018
+    assert hash(s.view(*keys.SCENE_STAGES)) == hash(
+        dataclasses.replace(s, tx_power_mw=1.0).view(*keys.SCENE_STAGES))
+    with pytest.raises(ValueError, match="stage"):
+        s.view("nonsense")
+
+
+def test_which_keys_change_a_product_follows_from_the_stages():
+    assert set(keys.KEYS) - set(config.relevant_keys("schemes")) == {
+        "alpha_target", "min_bandwidth_quantile"}
+    assert set(config.relevant_keys("min_bandwidth")) >= {"power", "alpha_target", "solver"}
+    assert not {"bandwidth", "subchannels", "ap_table", "bootstrap"} & set(
+        config.relevant_keys("min_bandwidth"))
+    assert not {"threshold_3cav", "bootstrap", "ci"} & set(config.relevant_keys("table1"))
+    assert "power" not in config.relevant_keys("score_distance")
 
 
 # --- override grammar -------------------------------------------------------------------
@@ -131,6 +190,11 @@ def test_a_command_line_key_replaces_it_everywhere(tmp_path):
 def test_irrelevant_keys_do_not_duplicate_settings(tmp_path):
     plan = config.resolve("min_bandwidth", ["bandwidth=100,200"], str(tmp_path / "o"))
     assert len(plan.study("min_bandwidth").points) == 8  # the power axis only
+    plan = config.resolve("table1", ["threshold_3cav=0.2,0.4"], str(tmp_path / "o"))
+    assert len(plan.study("table1").points) == 1  # Table I runs no judger
+    plan = config.resolve("default", ["subchannels=4,5"], str(tmp_path / "o"))
+    assert len(plan.study("min_bandwidth").points) == 6  # nor does the minimum bandwidth split
+    assert len(plan.study("schemes").points) == 10
 
 
 def test_varying_keys_become_columns(tmp_path):

@@ -1,16 +1,20 @@
 """The real pipeline end to end (core kernels, allocation, the shipped AP table) on a tiny
-default sweep: every product written, the schemes' invariants hold, reruns are identical."""
+default sweep: every product written, the schemes' invariants hold, reruns are identical;
+each stage reads only the keys declared for it, and each key reaches the kernels under its
+settings field's name."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from scjax import ap_table
-from scjax.sweep import cli, outputs
+from scjax import allocation, ap_table
+from scjax.allocation import SCHEMES
+from scjax.sweep import cli, config, keys, outputs, pipeline
 
 TINY = ["geometries=60", "coverage_samples=64", "bootstrap=50"]
 
@@ -40,7 +44,7 @@ def test_results_hold_the_schemes_invariants(default_run):
     assert nf.ap50.iloc[0] == pytest.approx(float(base50[0]), abs=1e-6)
     twd = res[res.scheme == "TWD"]
     assert np.allclose(twd.mean_alpha, 1.0)
-    comp = res[res.scheme.isin(["TWF", "C-AOL", "SmartCooper"])]
+    comp = res[res.scheme.isin([n for n, s in SCHEMES.items() if s.compresses])]
     assert (comp.mean_alpha <= 1 + 1e-9).all()
     assert (comp.mean_latency_ms <= 100 + 1e-6).all()  # alpha V / C <= T for the compressing schemes
     for setting, rows in res.groupby(["power_mw", "bandwidth_mhz"]):
@@ -92,3 +96,111 @@ def test_exact_coverage_is_recorded(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "| SmartCooper |" in printed and str(out) in printed.splitlines()[-1]
     assert json.loads((out / "config.json").read_text())["settings"]["coverage"] == "exact"
+
+
+# --- settings: declared stages, names kept from the command line to the kernels -----------
+
+
+class Poison:
+    """A settings value no stage may use: any use fails, naming the field."""
+
+    def __init__(self, name):
+        self.name = name
+
+    def _fail(self, *args, **kwargs):
+        raise AssertionError(f"read {self.name!r}, which is not declared for this stage")
+
+    __eq__ = __ne__ = __lt__ = __le__ = __gt__ = __ge__ = __hash__ = __bool__ = _fail
+    __float__ = __int__ = __index__ = __str__ = __format__ = __len__ = __iter__ = _fail
+    __add__ = __radd__ = __sub__ = __rsub__ = __mul__ = __rmul__ = _fail
+    __truediv__ = __rtruediv__ = __neg__ = __getitem__ = __array__ = _fail
+
+
+def _poisoned(settings, stages):
+    declared = {f.name for f in dataclasses.fields(settings.view(*stages))}
+    return dataclasses.replace(settings, **{f.name: Poison(f.name) for f in dataclasses.fields(settings)
+                                            if f.name not in declared})
+
+
+@pytest.mark.parametrize("coverage", ["mc", "exact"])
+def test_the_scene_stage_reads_only_the_keys_declared_for_it(coverage):
+    """Fails when compute_scene_chunk reads a key that is not declared as a scene key (the
+    scene cache is keyed by the declared ones, so such a key would silently reuse stale
+    chunks)."""
+    s = keys.as_settings(keys.defaults() | {"coverage": coverage, "coverage_samples": 32})
+    got = pipeline.compute_scene_chunk(_poisoned(s, keys.SCENE_STAGES), 3, 0, 8)
+    ref = pipeline.compute_scene_chunk(s, 3, 0, 8)
+    for f in ("distance_m", "present", "gain_linear", "score_m2", "score_norm"):
+        np.testing.assert_array_equal(getattr(got, f), getattr(ref, f), f)
+
+
+def test_the_judger_and_score_curve_read_only_their_keys():
+    s = keys.as_settings(keys.defaults() | {"coverage_samples": 32})
+    scene = pipeline.compute_scene_chunk(s, 4, 0, 8)
+    np.testing.assert_array_equal(pipeline.keep_mask(_poisoned(s, ["judger"]), scene),
+                                  pipeline.keep_mask(s, scene))
+    pd.testing.assert_frame_equal(pipeline.score_curve(_poisoned(s, ["score_curve"]), None, 11),
+                                  pipeline.score_curve(s, None, 11))
+
+
+class Recorder:
+    """The allocation stage and AP table, recording what they are called with."""
+
+    def __init__(self):
+        self.calls = []
+        self.tables = {}
+
+    def allocate(self, scheme, **kwargs):
+        self.calls.append(("allocate", kwargs))
+        return allocation.allocate(scheme, **kwargs)
+
+    def min_bandwidth_hz(self, scheme, **kwargs):
+        self.calls.append(("min_bandwidth_hz", kwargs))
+        return allocation.min_bandwidth_hz(scheme, **kwargs)
+
+    def load_table(self, name):
+        table = ap_table.load(name)
+        recorder = self
+
+        class Table:
+            def predict(self, **kwargs):
+                recorder.calls.append(("predict", kwargs))
+                return table.predict(**kwargs)
+
+        return Table()
+
+
+def test_each_key_reaches_the_kernels_under_its_field_name(tmp_path):
+    """power=5 arrives as tx_power_mw=5.0 (mW), bandwidth=120 as bandwidth_hz=1.2e8, ...:
+    every key of the allocation and minimum-bandwidth stages is passed under its Settings
+    field's name with its Settings value, and clamp_latency reaches the AP table."""
+    plan = config.resolve(None, ["power=5", "bandwidth=120", "frame_interval=80", "frame=40",
+                                 "noise_figure=7", "clamp_latency=true", *TINY],
+                          str(tmp_path / "o"))
+    rec = Recorder()
+    runner = pipeline.Runner(plan, allocator=rec, load_table=rec.load_table)
+    point = plan.study("schemes").points[0]
+    runner.scheme_point(point)
+    runner.min_bandwidth_point(point, ("TWF",))
+    s = keys.as_settings(point)
+    for stage, kernel in (("allocation", "allocate"), ("min_bandwidth", "min_bandwidth_hz"),
+                          ("ap_table", "predict")):
+        fields = [f.name for f in dataclasses.fields(s.view(stage))]
+        kwargs = next(kw for name, kw in rec.calls if name == kernel)
+        passed = [f for f in fields if f in kwargs]
+        assert {f: kwargs[f] for f in passed} == {f: getattr(s, f) for f in passed}, stage
+        # Not passed: the statistic over geometries and the table's name (the loader's).
+        assert set(fields) - set(passed) <= {"min_bandwidth_quantile", "ap_table"}, stage
+    first = next(kw for name, kw in rec.calls if name == "allocate")
+    assert first["tx_power_mw"] == 5.0 and first["bandwidth_hz"] == 120e6
+    assert first["frame_bits"] == 40e6 and first["frame_interval_s"] == pytest.approx(0.08)
+
+
+def test_scene_chunks_are_shared_by_settings_that_differ_outside_the_scene_stages(tmp_path):
+    plan = config.resolve(None, TINY, str(tmp_path / "o"))
+    runner = pipeline.Runner(plan, allocator=Recorder())
+    point = plan.study("schemes").points[0]
+    a, _ = next(runner.scenes(point, 3, 10))
+    b, _ = next(runner.scenes(dict(point, power=2.0, threshold_3cav=0.1), 3, 10))
+    c, _ = next(runner.scenes(dict(point, shadowing=4.0), 3, 10))
+    assert a is b and c is not a
