@@ -1,5 +1,11 @@
 """The allocation rules of the five schemes and the one entry point, :func:`allocate`.
 
+Each scheme is described once, by a frozen :class:`Scheme` in :data:`SCHEMES` (looked up
+by name at the boundary, :func:`scheme_of`): whether it fuses at all, whether the judger
+acts, whether it compresses (Eq. 2), and its allocation and minimum-bandwidth rules. The
+code below reads those fields, never the name; the compiled JAX program depends only on
+``(allocation_rule, compresses)``.
+
 Readings (DESIGN.md, "Open readings"; the paper's Sec. III-A and V-B):
 
 * Sub-channels. Each collaborator that transmits occupies one OFDM sub-channel of the

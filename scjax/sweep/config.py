@@ -89,7 +89,9 @@ class Study:
 
     Attributes:
         kind: ``schemes`` | ``table1`` | ``min_bandwidth`` | ``score_distance``.
-        points: the distinct settings, each a full ``{key: value}`` dict.
+        points: the distinct settings, each a full ``{key: value}`` dict in the keys' units
+            as typed (what config.json records; ``keys.Settings.from_values`` gives the
+            typed settings in SI units that the stages read).
         options: the product's own options (``cavs``, ``schemes``, ...).
         varying: keys (besides the product's fixed columns) whose value differs between
             points; they become columns of the product's tables.
