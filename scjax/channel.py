@@ -18,6 +18,7 @@ from typing import Literal
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from scjax import _validate as v
 from scjax import units
@@ -76,11 +77,15 @@ def path_loss_db(distance_m, *, fc_ghz: float = units.CARRIER_GHZ):
     """
     v.check_positive("distance_m", distance_m)
     v.check_positive("fc_ghz", fc_ghz)
+    if units._is_host(distance_m):
+        dtype = units._host_float(distance_m)
+        log10 = functools.partial(units._host_exact, np.log10, dtype=dtype)
+        return _path_loss_db(np.asarray(distance_m, dtype), dtype.type(fc_ghz), log10=log10)
     return _path_loss_db(jnp.asarray(distance_m), fc_ghz)
 
 
-def _path_loss_db(distance_m, fc_ghz):
-    return 32.4 + 20.0 * jnp.log10(distance_m) + 20.0 * jnp.log10(fc_ghz)
+def _path_loss_db(distance_m, fc_ghz, *, log10=jnp.log10):
+    return 32.4 + 20.0 * log10(distance_m) + 20.0 * log10(fc_ghz)
 
 
 def los_probability(distance_m):
@@ -90,17 +95,23 @@ def los_probability(distance_m):
     to the value at 475 m. ``distance_m`` any shape, metres.
     """
     v.check_nonnegative("distance_m", distance_m)
+    if units._is_host(distance_m):
+        return _los_probability(np.asarray(distance_m, units._host_float(distance_m)), xp=np)
     return _los_probability(jnp.asarray(distance_m))
 
 
-def _los_probability(distance_m):
-    d = jnp.minimum(distance_m, 475.0)
-    return jnp.clip(2.1013e-6 * d**2 - 0.002 * d + 1.0193, 0.0, 1.0)
+def _los_probability(distance_m, *, xp=jnp):
+    d = xp.minimum(distance_m, 475.0)
+    return xp.clip(2.1013e-6 * d**2 - 0.002 * d + 1.0193, 0.0, 1.0)
 
 
 def nlosv_loss_mean_db(distance_m, *, blocker_above_antennas: bool = False):
     """Mean of the NLOSv additional blockage loss A, dB (TR 37.885 Table 6.2.1-2)."""
     base = 9.0 if blocker_above_antennas else 5.0
+    if units._is_host(distance_m):
+        dtype = units._host_float(distance_m)
+        log_d = units._host_exact(np.log10, np.asarray(distance_m, dtype), dtype)
+        return base + np.maximum(0.0, 15.0 * log_d - 41.0)
     return base + jnp.maximum(0.0, 15.0 * jnp.log10(jnp.asarray(distance_m)) - 41.0)
 
 
@@ -237,7 +248,7 @@ def link_gain_from_distance(
     v.check_positive("distance_m", distance_m)
     if config.blockage == "geometric" and blocked is None:
         raise InputError("blocked must be given when config.blockage is 'geometric', got None")
-    return _link_gain(key, jnp.asarray(distance_m), blocked, config)
+    return _link_gain(key, distance_m, blocked, config)  # arrays go to the kernel as they are
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
@@ -277,16 +288,32 @@ def spectral_snr_hz(
     noise_psd_dbm_hz: float = units.THERMAL_NOISE_DBM_HZ,
     noise_figure_db: float = units.NOISE_FIGURE_DB,
 ):
-    """``s = H P_T / rho_n`` in Hz: the SNR times the bandwidth, so C(b) = b log2(1 + s/b)."""
+    """``s = H P_T / rho_n`` in Hz: the SNR times the bandwidth, so C(b) = b log2(1 + s/b).
+
+    NumPy/Python input is computed in NumPy (no XLA program), JAX input in ``jax.numpy``;
+    the same IEEE operations, bit for bit.
+    """
     v.check_nonnegative("gain_linear", gain_linear)
     v.check_nonnegative("tx_power_mw", tx_power_mw)
     v.check_finite("noise_psd_dbm_hz", noise_psd_dbm_hz)
     v.check_finite("noise_figure_db", noise_figure_db)
     rho = units.noise_psd_mw_hz(noise_psd_dbm_hz, noise_figure_db)
+    if units._is_host(gain_linear, tx_power_mw, rho):
+        gain = np.asarray(gain_linear, units._host_float(gain_linear))
+        power = np.asarray(tx_power_mw, units._host_float(tx_power_mw))
+        # Times the reciprocal rounded in rho's dtype: XLA's rewrite of a division by a
+        # broadcast scalar, so the host path gives the JAX path's bits.
+        return gain * power * (rho.dtype.type(1.0) / rho)
     return jnp.asarray(gain_linear) * jnp.asarray(tx_power_mw) / rho
 
 
 def _capacity(snr_hz, bandwidth_hz):
+    if units._is_host(snr_hz, bandwidth_hz):
+        dtype = units._host_float(snr_hz, bandwidth_hz)
+        snr, b = np.asarray(snr_hz, dtype), np.asarray(bandwidth_hz, dtype)
+        safe_b = np.where(b > 0, b, dtype.type(1.0))
+        nats = units._host_exact(np.log1p, snr / safe_b, dtype)
+        return np.where(b > 0, safe_b * nats / dtype.type(np.log(2.0)), dtype.type(0.0))
     b = jnp.asarray(bandwidth_hz)
     safe_b = jnp.where(b > 0, b, 1.0)
     return jnp.where(b > 0, safe_b * jnp.log1p(snr_hz / safe_b) / jnp.log(2.0), 0.0)
@@ -334,7 +361,8 @@ def subchannel_capacity_bps(
     return capacity_bps(
         gain_linear=gain_linear,
         tx_power_mw=tx_power_mw,
-        bandwidth_hz=jnp.asarray(bandwidth_hz) / n,
+        bandwidth_hz=(np.asarray(bandwidth_hz, units._host_float(bandwidth_hz))
+                      if units._is_host(bandwidth_hz) else jnp.asarray(bandwidth_hz)) / n,
         noise_psd_dbm_hz=noise_psd_dbm_hz,
         noise_figure_db=noise_figure_db,
     )

@@ -42,49 +42,67 @@ def lens_area_m2(r1_m, r2_m, distance_m):
     """Area of the intersection of two disks with radii r1, r2 at centre distance d, m^2.
 
     Closed form (e.g. Weisstein, "Circle-Circle Intersection", MathWorld); broadcasts.
+    NumPy/Python input is computed in NumPy (no XLA program), JAX input in ``jax.numpy``;
+    both return the default float dtype (float32 unless ``jax_enable_x64``).
     """
-    r1, r2, d = jnp.broadcast_arrays(
-        *(jnp.asarray(x, dtype=jnp.result_type(float)) for x in (r1_m, r2_m, distance_m))
-    )
+    if units._is_host(r1_m, r2_m, distance_m):
+        return _lens(np, r1_m, r2_m, distance_m)
+    return _lens(jnp, r1_m, r2_m, distance_m)
+
+
+def _lens(xp, r1_m, r2_m, distance_m):
+    """:func:`lens_area_m2` with the array namespace ``xp`` (``numpy`` or ``jax.numpy``)."""
+    dtype = jnp.result_type(float)
+    r1, r2, d = xp.broadcast_arrays(*(xp.asarray(x, dtype=dtype) for x in (r1_m, r2_m, distance_m)))
+    one = dtype.type(1.0) if xp is np else 1.0
     disjoint = d >= r1 + r2
-    nested = d <= jnp.abs(r1 - r2)
+    nested = d <= xp.abs(r1 - r2)
     partial = ~(disjoint | nested)
-    ds = jnp.where(partial, d, 1.0)
-    r1s = jnp.where(partial, r1, 1.0)
-    r2s = jnp.where(partial, r2, 1.0)
-    a1 = jnp.arccos(jnp.clip((ds**2 + r1s**2 - r2s**2) / (2 * ds * r1s), -1.0, 1.0))
-    a2 = jnp.arccos(jnp.clip((ds**2 + r2s**2 - r1s**2) / (2 * ds * r2s), -1.0, 1.0))
+    ds = xp.where(partial, d, one)
+    r1s = xp.where(partial, r1, one)
+    r2s = xp.where(partial, r2, one)
+    # The host evaluates arccos in float64 and rounds once (XLA's float32 arccos is within
+    # 1 ulp of that); every other step is the same IEEE operation in both namespaces.
+    acos = (lambda x: units._host_exact(np.arccos, x, dtype)) if xp is np else jnp.arccos
+    a1 = acos(xp.clip((ds**2 + r1s**2 - r2s**2) / (2 * ds * r1s), -1.0, 1.0))
+    a2 = acos(xp.clip((ds**2 + r2s**2 - r1s**2) / (2 * ds * r2s), -1.0, 1.0))
     k = (-ds + r1s + r2s) * (ds + r1s - r2s) * (ds - r1s + r2s) * (ds + r1s + r2s)
-    area = r1s**2 * a1 + r2s**2 * a2 - 0.5 * jnp.sqrt(jnp.maximum(k, 0.0))
-    small = jnp.minimum(r1, r2)
-    return jnp.where(disjoint, 0.0, jnp.where(nested, jnp.pi * small**2, area))
+    area = r1s**2 * a1 + r2s**2 * a2 - 0.5 * xp.sqrt(xp.maximum(k, 0.0))
+    small = xp.minimum(r1, r2)
+    zero = dtype.type(0.0) if xp is np else 0.0
+    return xp.where(disjoint, zero, xp.where(nested, xp.pi * small**2, area))
 
 
 def exact_scores_m2(distance_m, *, d_single_m: float = D_SINGLE_M, d_max_m: float = D_MAX_M):
     """Closed-form Eq. 5 score, m^2, for collaborators at ``distance_m`` (any shape) from the ego.
 
     ``lens(d_single, d_max, D) - lens(d_single, d_single, D)``: 0 at D = 0, a single
-    interior maximum, 0 for D >= d_max + d_single (the four cases of Fig. 2).
+    interior maximum, 0 for D >= d_max + d_single (the four cases of Fig. 2). NumPy/Python
+    input is computed in NumPy (no XLA program), JAX input in ``jax.numpy``.
     """
     v.check_nonnegative("distance_m", distance_m)
     _check_radii(d_single_m, d_max_m)
-    return _exact(jnp.asarray(distance_m), d_single_m, d_max_m)
+    xp = np if units._is_host(distance_m) else jnp
+    return _exact(xp, xp.asarray(distance_m), d_single_m, d_max_m)
 
 
-def _exact(distance_m, d_single_m, d_max_m):
-    score = lens_area_m2(d_single_m, d_max_m, distance_m) - lens_area_m2(
-        d_single_m, d_single_m, distance_m
+def _exact(xp, distance_m, d_single_m, d_max_m):
+    score = _lens(xp, d_single_m, d_max_m, distance_m) - _lens(
+        xp, d_single_m, d_single_m, distance_m
     )
-    return jnp.maximum(score, 0.0)
+    return xp.maximum(score, 0.0)
 
 
 def peak_score_m2(*, d_single_m: float = D_SINGLE_M, d_max_m: float = D_MAX_M, n_grid: int = 2049):
-    """``(max_D score, argmax D)`` of the exact score: three nested grid refinements."""
+    """``(max_D score, argmax D)`` of the exact score: three nested grid refinements.
+
+    Computed on the host (NumPy) in the default float dtype; compiles nothing.
+    """
     _check_radii(d_single_m, d_max_m)
     lo, hi = 0.0, float(d_single_m + d_max_m)
     for _ in range(3):
         grid = np.linspace(lo, hi, n_grid)
-        vals = np.asarray(_exact(jnp.asarray(grid), d_single_m, d_max_m))
+        vals = _exact(np, grid, d_single_m, d_max_m)
         i = int(np.argmax(vals))
         lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, n_grid - 1)]
     return float(vals[i]), float(grid[i])
@@ -135,10 +153,10 @@ def coverage_scores(
     n_samples = v.check_int_range("n_samples", n_samples, 2, 1 << 24)
     n_replicates = v.check_int_range("n_replicates", n_replicates, 2, 4096)
     n_per = -(-n_samples // n_replicates)
-    return _scores(
+    return _scores(  # arrays go to the jitted kernel as they are (no staging program)
         key,
-        jnp.asarray(ego_xy),
-        jnp.asarray(cav_xy),
+        ego_xy,
+        cav_xy,
         float(d_single_m),
         float(d_max_m),
         n_per,
@@ -204,9 +222,7 @@ def coverage_scores_iid(
     v.check_shape("cav_xy", cav_xy, 3, trailing=(2,))
     _check_radii(d_single_m, d_max_m)
     n_samples = v.check_int_range("n_samples", n_samples, 2, 1 << 24)
-    return _scores_iid(
-        key, jnp.asarray(ego_xy), jnp.asarray(cav_xy), float(d_single_m), float(d_max_m), n_samples
-    )
+    return _scores_iid(key, ego_xy, cav_xy, float(d_single_m), float(d_max_m), n_samples)
 
 
 @functools.partial(jax.jit, static_argnums=(3, 4, 5))

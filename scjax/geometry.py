@@ -26,10 +26,13 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from scjax import _validate as v
 from scjax import units
 from scjax.errors import InputError
+
+__all__ = ["MAX_CAVS", "Geometry", "HighwayConfig", "lane_centres_m", "sample_highway"]
 
 MAX_CAVS = 5  # counting the ego; OpenCOOD's shipped configurations fuse at most 5 CAVs
 
@@ -40,9 +43,9 @@ class HighwayConfig:
 
     n_lanes_per_direction: int = units.N_LANES_PER_DIRECTION
     lane_width_m: float = units.LANE_WIDTH_M
-    road_length_m: float = 400.0
-    vehicles_per_lane: int = 12
-    min_gap_m: float = 2.0
+    road_length_m: float = units.ROAD_LENGTH_M
+    vehicles_per_lane: int = units.VEHICLES_PER_LANE
+    min_gap_m: float = units.MIN_GAP_M
     speed_max_kmh: float = units.SPEED_MAX_KMH
     com_range_m: float = units.COLLABORATOR_RANGE_M
     vehicle_length_m: float = units.VEHICLE_LENGTH_M
@@ -86,6 +89,11 @@ class Geometry:
             nearest to the ego first.
         cav_in_range: ``[G, K]`` bool, collaborator within the communication range.
         vehicle_length_m, vehicle_width_m: box size (static).
+
+    The derived quantities (``ego_xy_m``, ``cav_xy_m``, ``cav_distance_m``, ...) and
+    :meth:`prefix` are host post-processing: on a concrete geometry (the sampler's output)
+    they are computed in NumPy and return NumPy arrays, compiling no XLA program; on a
+    traced one (inside ``jit``/``vmap``) in ``jax.numpy``. Both give the same bits.
     """
 
     vehicle_xy_m: jax.Array
@@ -109,14 +117,21 @@ class Geometry:
         return self.cav_index.shape[1]
 
     @property
+    def _xp(self):
+        """``jax.numpy`` when traced, else ``numpy`` (host post-processing)."""
+        fields = (self.vehicle_xy_m, self.vehicle_heading_rad, self.vehicle_speed_mps,
+                  self.cav_index, self.cav_in_range)
+        return jnp if any(isinstance(x, jax.core.Tracer) for x in fields) else np
+
+    @property
     def ego_xy_m(self):
         """``[G, 2]`` metres."""
-        return self.vehicle_xy_m[:, 0, :]
+        return self._xp.asarray(self.vehicle_xy_m)[:, 0, :]
 
     def _take(self, arr):
-        return jnp.take_along_axis(
-            arr, self.cav_index.reshape(self.cav_index.shape + (1,) * (arr.ndim - 2)), axis=1
-        )
+        xp = self._xp
+        arr, idx = xp.asarray(arr), xp.asarray(self.cav_index)
+        return xp.take_along_axis(arr, idx.reshape(idx.shape + (1,) * (arr.ndim - 2)), axis=1)
 
     @property
     def cav_xy_m(self):
@@ -126,7 +141,7 @@ class Geometry:
     @property
     def cav_distance_m(self):
         """``[G, K]`` Euclidean distance to the ego, metres."""
-        return jnp.linalg.norm(self.cav_xy_m - self.ego_xy_m[:, None, :], axis=-1)
+        return self._xp.linalg.norm(self.cav_xy_m - self.ego_xy_m[:, None, :], axis=-1)
 
     @property
     def cav_speed_mps(self):
@@ -140,10 +155,11 @@ class Geometry:
 
     def prefix(self, n_collaborators: int) -> Geometry:
         """The same scenes keeping only the ``n_collaborators`` nearest collaborators."""
+        xp = self._xp
         return dataclasses.replace(
             self,
-            cav_index=self.cav_index[:, :n_collaborators],
-            cav_in_range=self.cav_in_range[:, :n_collaborators],
+            cav_index=xp.asarray(self.cav_index)[:, :n_collaborators],
+            cav_in_range=xp.asarray(self.cav_in_range)[:, :n_collaborators],
         )
 
 

@@ -15,15 +15,26 @@ radii (the Fig. 2(b) maximum); ``"peer"`` by the best collaborator of the same s
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import jax.numpy as jnp
 import numpy as np
 
 from scjax import _validate as v
+from scjax import units
 from scjax.coverage import D_MAX_M, D_SINGLE_M, peak_score_m2
 from scjax.errors import InputError
 from scjax.geometry import MAX_CAVS
+
+__all__ = [
+    "DISTANCE_FACTOR",
+    "THRESHOLD_3CAV",
+    "THRESHOLD_4CAV",
+    "judge",
+    "normalised_score",
+    "scene_threshold",
+]
 
 Normalisation = Literal["disk", "peak", "peer"]
 THRESHOLD_3CAV = 0.4
@@ -38,22 +49,34 @@ def normalised_score(
     d_max_m: float = D_MAX_M,
     normalisation: Normalisation = "disk",
 ):
-    """Eq. 5 score scaled to [0, 1]. ``score_m2``: ``[..., K]`` m^2 (K last for ``"peer"``)."""
+    """Eq. 5 score scaled to [0, 1]. ``score_m2``: ``[..., K]`` m^2 (K last for ``"peer"``).
+
+    NumPy/Python input is computed in NumPy (no XLA program), JAX input in ``jax.numpy``;
+    the results are the same IEEE operations, bit for bit.
+    """
     v.check_nonnegative("score_m2", score_m2)
     v.check_positive("d_single_m", d_single_m)
     v.check_positive("d_max_m", d_max_m)
     v.check_less("d_single_m", d_single_m, "d_max_m", d_max_m)
-    s = jnp.asarray(score_m2)
+    if units._is_host(score_m2):
+        xp = np
+        s = np.asarray(score_m2, units._host_float(score_m2))  # the dtype jnp would compute in
+    else:
+        xp = jnp
+        s = jnp.asarray(score_m2)
+    # s * (1 / scale), the reciprocal rounded in s's dtype: what XLA makes of a division by
+    # a broadcast scale, written out so both namespaces round identically.
+    one = s.dtype.type(1.0)
     if normalisation == "disk":
-        scale = jnp.pi * d_single_m**2
+        inv = one / s.dtype.type(math.pi * d_single_m**2)
     elif normalisation == "peak":
-        scale = peak_score_m2(d_single_m=d_single_m, d_max_m=d_max_m)[0]
+        inv = one / s.dtype.type(peak_score_m2(d_single_m=d_single_m, d_max_m=d_max_m)[0])
     elif normalisation == "peer":
-        best = jnp.max(s, axis=-1, keepdims=True)
-        scale = jnp.where(best > 0, best, 1.0)
+        best = xp.max(s, axis=-1, keepdims=True)
+        inv = one / xp.where(best > 0, best, one)
     else:
         raise InputError(f"normalisation must be disk/peak/peer, got {normalisation!r}")
-    return jnp.clip(s / scale, 0.0, 1.0)
+    return xp.clip(s * inv, 0.0, 1.0)
 
 
 def scene_threshold(
@@ -76,6 +99,8 @@ def judge(
 ):
     """Keep mask of the judger, ``[G, K]`` bool (True = fused).
 
+    NumPy/Python input is computed in NumPy (no XLA program), JAX input in ``jax.numpy``.
+
     Args:
         score_norm: ``[G, K]`` normalised scores in [0, 1].
         distance_m: ``[G, K]`` collaborator-to-ego distances, metres (>= 0).
@@ -95,5 +120,15 @@ def judge(
             f"score_norm shape {np.shape(score_norm)} != distance_m shape {np.shape(distance_m)}"
         )
     thr = scene_threshold(n_cavs, threshold_3cav=threshold_3cav, threshold_4cav=threshold_4cav)
-    drop = (jnp.asarray(score_norm) < thr) & (jnp.asarray(distance_m) > distance_factor * d_max_m)
+    if units._is_host(score_norm, distance_m):
+        # Each array in the dtype jnp would give it, compared with the bound cast to it.
+        score = np.asarray(score_norm, units._host_float(score_norm))
+        dist = np.asarray(distance_m, units._host_float(distance_m))
+        drop = (score < score.dtype.type(thr)) & (
+            dist > dist.dtype.type(distance_factor * d_max_m)
+        )
+    else:
+        drop = (jnp.asarray(score_norm) < thr) & (
+            jnp.asarray(distance_m) > distance_factor * d_max_m
+        )
     return ~drop

@@ -1,5 +1,7 @@
 """Channel: TR 37.885 terms against closed forms, SciPy distributions and shapely."""
 
+import contextlib
+import logging
 import math
 
 import jax
@@ -15,6 +17,7 @@ from scjax import channel, geometry, units
 from scjax.errors import InputError
 
 NF_DB = 9.0
+EPS32 = float(np.finfo(np.float32).eps)
 
 
 def _ref_path_loss_db(d_m, fc_ghz=5.9):
@@ -267,3 +270,86 @@ def test_channel_config_validation():
         channel.ChannelConfig(fading="nakagami")
     with pytest.raises(InputError, match="shadowing_sigma_db"):
         channel.ChannelConfig(shadowing_sigma_db=-1.0)
+
+
+# --- Host (NumPy) path: the JAX path's results, no XLA program --------------------------
+
+
+@contextlib.contextmanager
+def _compiles():
+    """The XLA programs compiled inside the block, read from JAX's compile log."""
+    seen = []
+
+    class _Collect(logging.Handler):
+        def emit(self, record):
+            if record.getMessage().startswith("Compiling"):
+                seen.append(record.getMessage())
+
+    log, handler = logging.getLogger("jax"), _Collect()
+    level = log.level
+    log.setLevel(logging.WARNING)
+    log.addHandler(handler)
+    try:
+        with jax.log_compiles(True):
+            yield seen
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(level)
+
+
+def _gains(shape, seed):
+    rng = np.random.default_rng(seed)
+    return (10 ** rng.uniform(-12, -6, shape)).astype(np.float32)
+
+
+def test_host_snr_and_noise_equal_jax_bitwise():
+    gain, power = _gains((499, 4), 0), np.float32(8.0)
+    host = channel.spectral_snr_hz(gain_linear=gain, tx_power_mw=power)
+    dev = channel.spectral_snr_hz(gain_linear=jnp.asarray(gain), tx_power_mw=jnp.asarray(power))
+    assert isinstance(host, np.ndarray) and host.dtype == np.asarray(dev).dtype
+    np.testing.assert_array_equal(host, np.asarray(dev))
+    for args in [(-174.0, 9.0), (-174.0, 7.0), (-170.5, 5.0)]:
+        host_rho = units.noise_psd_mw_hz(*args)
+        dev_rho = units.noise_psd_mw_hz(*(jnp.asarray(a) for a in args))
+        assert np.asarray(host_rho).dtype == np.asarray(dev_rho).dtype
+        # 10^x: the host's power is float64 rounded once, XLA's float32 within 1 ulp of it.
+        assert abs(np.asarray(host_rho).view(np.int32) - np.asarray(dev_rho).view(np.int32)) <= 1
+
+
+def test_host_deterministic_terms_equal_jax_within_1ulp_of_each_step():
+    d = np.geomspace(1.0, 2000.0, 997).astype(np.float32)
+    gain = _gains((997,), 1)
+    for fn, tol in [
+        (channel.path_loss_db, 4 * EPS32 * 200.0),
+        (channel.los_probability, 4 * EPS32),
+        (channel.nlosv_loss_mean_db, 4 * EPS32 * 100.0),
+    ]:
+        host, dev = fn(d), np.asarray(fn(jnp.asarray(d)))
+        assert isinstance(host, np.ndarray) and host.dtype == dev.dtype, fn.__name__
+        np.testing.assert_allclose(host, dev, rtol=0, atol=tol, err_msg=fn.__name__)
+    kw = dict(gain_linear=gain, tx_power_mw=8.0, bandwidth_hz=200e6, n_subchannels=3)
+    host = channel.subchannel_capacity_bps(**kw)
+    dev = channel.subchannel_capacity_bps(**{**kw, "gain_linear": jnp.asarray(gain)})
+    np.testing.assert_allclose(host, np.asarray(dev), rtol=4 * EPS32)
+    db = np.linspace(-40.0, 40.0, 997).astype(np.float32)
+    np.testing.assert_allclose(units.db_to_linear(db), units.db_to_linear(jnp.asarray(db)),
+                               rtol=2 * EPS32)
+    np.testing.assert_allclose(units.linear_to_db(gain), units.linear_to_db(jnp.asarray(gain)),
+                               rtol=0, atol=4 * EPS32 * 120)
+
+
+def test_host_path_compiles_nothing():
+    d, gain = np.linspace(5.0, 300.0, 53), _gains((53, 3), 2)  # shapes of their own
+    with _compiles() as seen:
+        channel.path_loss_db(d)
+        channel.los_probability(d)
+        channel.nlosv_loss_mean_db(d)
+        units.noise_psd_mw_hz(-173.0, 8.0)
+        s = channel.spectral_snr_hz(gain_linear=gain, tx_power_mw=6.0)
+        c = channel.subchannel_capacity_bps(gain_linear=gain, tx_power_mw=6.0,
+                                            bandwidth_hz=150e6, n_subchannels=3)
+    assert seen == []
+    assert s.shape == c.shape == (53, 3)
+    with _compiles() as seen:  # the counter does see the JAX path compile
+        channel.path_loss_db(jnp.asarray(d))
+    assert len(seen) > 0

@@ -1,6 +1,8 @@
 """Eq. 5 coverage-union score: closed form vs shapely and quadrature; Monte Carlo vs exact."""
 
+import contextlib
 import functools
+import logging
 import math
 
 import jax
@@ -14,6 +16,8 @@ from scipy import integrate
 
 from scjax import coverage, geometry
 from scjax.errors import InputError
+
+EPS32 = float(np.finfo(np.float32).eps)
 
 R_S, R_M = 35.0, 70.0
 DISK = math.pi * R_S**2
@@ -192,3 +196,79 @@ def test_bad_positions_and_distances():
         coverage.coverage_scores(jax.random.key(0), jnp.zeros((1, 2)), jnp.zeros((1, 2)))
     with pytest.raises(InputError, match="distance_m"):
         coverage.exact_scores_m2(-3.0)
+
+
+# --- Host (NumPy) path: same results as the JAX path, no XLA program -------------------
+
+
+@contextlib.contextmanager
+def _compiles():
+    """The XLA programs compiled inside the block, read from JAX's compile log."""
+    seen = []
+
+    class _Collect(logging.Handler):
+        def emit(self, record):
+            if record.getMessage().startswith("Compiling"):
+                seen.append(record.getMessage())
+
+    log, handler = logging.getLogger("jax"), _Collect()
+    level = log.level
+    log.setLevel(logging.WARNING)
+    log.addHandler(handler)
+    try:
+        with jax.log_compiles(True):
+            yield seen
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(level)
+
+
+def test_host_path_compiles_nothing():
+    # Shapes no other test uses, so a JAX evaluation would have to compile here.
+    d = np.linspace(0.0, 120.0, 131)
+    with _compiles() as seen:
+        score = coverage.exact_scores_m2(d)
+        lens = coverage.lens_area_m2(30.0, 60.0, d)
+        peak = coverage.peak_score_m2(d_single_m=33.0, d_max_m=71.0, n_grid=1031)
+    assert seen == []
+    assert isinstance(score, np.ndarray) and isinstance(lens, np.ndarray)
+    assert score.dtype == lens.dtype == jnp.result_type(float)
+    assert peak[0] > 0
+    with _compiles() as seen:  # the counter does see the JAX path compile
+        coverage.exact_scores_m2(jnp.asarray(d[:-2]))
+    assert len(seen) > 0
+
+
+@pytest.mark.parametrize("r_s, r_m", [(R_S, R_M), (20.0, 90.0), (50.0, 55.0)])
+def test_host_path_equals_jax_path(r_s, r_m):
+    """NumPy and XLA evaluate the same float32 expression; only arccos differs (the host's is
+    float64 rounded once, XLA's float32 within 1 ulp of it), and the lens difference can
+    amplify that to a few ulp of the largest area: tolerance 8 eps pi r_m^2."""
+    d = np.concatenate([np.linspace(0.0, 1.2 * (r_s + r_m), 997), [r_m - r_s, r_s + r_m]])
+    host = coverage.exact_scores_m2(d, d_single_m=r_s, d_max_m=r_m)
+    dev = np.asarray(coverage.exact_scores_m2(jnp.asarray(d), d_single_m=r_s, d_max_m=r_m))
+    assert host.dtype == dev.dtype
+    np.testing.assert_allclose(host, dev, rtol=0, atol=8 * EPS32 * math.pi * r_m**2)
+    lens_host = coverage.lens_area_m2(r_s, r_m, d)
+    lens_dev = np.asarray(coverage.lens_area_m2(r_s, r_m, jnp.asarray(d)))
+    np.testing.assert_allclose(lens_host, lens_dev, rtol=0, atol=8 * EPS32 * math.pi * r_m**2)
+    # Exact where no arccos is taken: disjoint (0) and nested (pi r^2) disks.
+    flat = (d >= r_s + r_m) | (d <= r_m - r_s)
+    np.testing.assert_array_equal(lens_host[flat], lens_dev[flat])
+
+
+def test_host_path_equals_jax_path_float64(x64):
+    d = np.linspace(0.0, 120.0, 501)
+    host = coverage.exact_scores_m2(d)
+    dev = np.asarray(coverage.exact_scores_m2(jnp.asarray(d)))
+    assert host.dtype == dev.dtype == np.float64
+    np.testing.assert_allclose(host, dev, rtol=0, atol=8 * np.finfo(float).eps * math.pi * R_M**2)
+
+
+def test_peak_score_matches_jax_grid_search():
+    """The host peak is the JAX path's grid maximum to float32 rounding."""
+    value, where = coverage.peak_score_m2()
+    grid = np.linspace(0.0, R_S + R_M, 4097)
+    dev = np.asarray(coverage.exact_scores_m2(jnp.asarray(grid)))
+    assert value == pytest.approx(float(dev.max()), abs=8 * EPS32 * math.pi * R_M**2)
+    assert abs(where - grid[int(np.argmax(dev))]) <= 2 * (R_S + R_M) / 4096

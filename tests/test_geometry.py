@@ -1,5 +1,8 @@
 """Highway sampler: layout invariants, reproducibility, collaborator choice, uniformity."""
 
+import contextlib
+import logging
+
 import jax
 import numpy as np
 import pytest
@@ -124,3 +127,53 @@ def test_bad_n_geometries_and_config():
         geometry.HighwayConfig(vehicles_per_lane=100, road_length_m=100.0)
     with pytest.raises(InputError, match="lane_width_m"):
         geometry.HighwayConfig(lane_width_m=-3.5)
+
+
+# --- Post-processing on the host: the traced path's bits, no XLA program ---------------
+
+_DERIVED = ("ego_xy_m", "cav_xy_m", "cav_distance_m", "cav_speed_mps", "cav_heading_rad")
+
+
+@contextlib.contextmanager
+def _compiles():
+    """The XLA programs compiled inside the block, read from JAX's compile log."""
+    seen = []
+
+    class _Collect(logging.Handler):
+        def emit(self, record):
+            if record.getMessage().startswith("Compiling"):
+                seen.append(record.getMessage())
+
+    log, handler = logging.getLogger("jax"), _Collect()
+    level = log.level
+    log.setLevel(logging.WARNING)
+    log.addHandler(handler)
+    try:
+        with jax.log_compiles(True):
+            yield seen
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(level)
+
+
+def test_post_processing_host_equals_traced_bitwise(geo):
+    traced = jax.jit(lambda g: {name: getattr(g, name) for name in _DERIVED})(geo)
+    for name in _DERIVED:
+        host = getattr(geo, name)
+        assert isinstance(host, np.ndarray), name
+        np.testing.assert_array_equal(host, np.asarray(traced[name]), err_msg=name)
+    in_jit = jax.jit(lambda g: g.prefix(2).cav_distance_m)(geo)
+    np.testing.assert_array_equal(geo.prefix(2).cav_distance_m, np.asarray(in_jit))
+
+
+def test_post_processing_compiles_nothing():
+    geo = geometry.sample_highway(jax.random.key(8), 37, n_cavs=4)  # a shape of its own
+    with _compiles() as seen:
+        values = [getattr(geo, name) for name in _DERIVED]
+        two = geo.prefix(2)
+        d2 = two.cav_distance_m
+    assert seen == []
+    assert values[2].shape == (37, 3) and d2.shape == (37, 2)
+    with _compiles() as seen:  # the counter does see a JAX evaluation compile
+        jax.numpy.linalg.norm(geo.vehicle_xy_m[:, :3], axis=-1)
+    assert len(seen) > 0

@@ -1,7 +1,10 @@
 """Judger: normalisations and the Sec. V-C drop rule."""
 
+import contextlib
+import logging
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -113,3 +116,73 @@ def test_bad_scores_and_radii():
         judger.normalised_score(jnp.array([1.0]), d_single_m=70.0, d_max_m=70.0)
     with pytest.raises(InputError, match="normalisation"):
         judger.normalised_score(jnp.array([1.0]), normalisation="best")
+
+
+# --- Host (NumPy) path: the JAX path's bits, no XLA program ---------------------------
+
+
+@contextlib.contextmanager
+def _compiles():
+    """The XLA programs compiled inside the block, read from JAX's compile log."""
+    seen = []
+
+    class _Collect(logging.Handler):
+        def emit(self, record):
+            if record.getMessage().startswith("Compiling"):
+                seen.append(record.getMessage())
+
+    log, handler = logging.getLogger("jax"), _Collect()
+    level = log.level
+    log.setLevel(logging.WARNING)
+    log.addHandler(handler)
+    try:
+        with jax.log_compiles(True):
+            yield seen
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(level)
+
+
+def _scene(shape, seed):
+    rng = np.random.default_rng(seed)
+    dist = rng.uniform(0.0, 110.0, shape).astype(np.float32)
+    score = np.asarray(coverage.exact_scores_m2(dist))
+    return score * (rng.random(shape) < 0.9), dist  # some empty slots (score 0)
+
+
+@pytest.mark.parametrize("normalisation", ["disk", "peak", "peer"])
+def test_host_path_equals_jax_path_bitwise(normalisation):
+    score, dist = _scene((997, 4), 1)
+    host = judger.normalised_score(score, normalisation=normalisation)
+    dev = np.asarray(judger.normalised_score(jnp.asarray(score), normalisation=normalisation))
+    assert isinstance(host, np.ndarray) and host.dtype == dev.dtype
+    np.testing.assert_array_equal(host, dev)
+    for n_cavs in (3, 4):
+        keep_host = judger.judge(score_norm=host, distance_m=dist, n_cavs=n_cavs)
+        keep_dev = judger.judge(score_norm=jnp.asarray(host), distance_m=jnp.asarray(dist),
+                                n_cavs=n_cavs)
+        np.testing.assert_array_equal(keep_host, np.asarray(keep_dev))
+        assert 0 < keep_host.sum() < keep_host.size  # the rule does act on these scenes
+
+
+def test_host_path_float64_input_rounds_like_jax():
+    # float64 NumPy input without x64: both paths compute in float32.
+    score, dist = _scene((61, 3), 2)
+    score64 = score.astype(np.float64) * (1 + 1e-9)
+    host = judger.normalised_score(score64)
+    dev = np.asarray(judger.normalised_score(jnp.asarray(score64)))
+    assert host.dtype == dev.dtype == np.float32
+    np.testing.assert_array_equal(host, dev)
+
+
+def test_host_path_compiles_nothing():
+    score, dist = _scene((43, 3), 3)  # shapes no other test uses
+    with _compiles() as seen:
+        for normalisation in ("disk", "peak", "peer"):
+            norm = judger.normalised_score(score, normalisation=normalisation)
+        keep = judger.judge(score_norm=norm, distance_m=dist, n_cavs=4)
+    assert seen == []
+    assert keep.dtype == bool and keep.shape == (43, 3)
+    with _compiles() as seen:  # the counter does see the JAX path compile
+        judger.judge(score_norm=jnp.asarray(norm), distance_m=jnp.asarray(dist), n_cavs=4)
+    assert len(seen) > 0
