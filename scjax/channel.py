@@ -6,8 +6,16 @@ The capacity of a link over a bandwidth share ``b`` is ``b log2(1 + s / b)`` wit
 functions so a caller can switch each off; :func:`link_gain_linear` composes them for a
 batch of geometries.
 
-References: 3GPP TR 37.885 V15.3.0, Sec. 6.2 (highway scenario); the same model as ns-3
-``ThreeGppV2vHighwayPropagationLossModel`` and WiLabV2Xsim.
+Conventions, as 3GPP TR 37.885 V15.3.0 Sec. 6.2 (highway) specifies them and ns-3 applies
+them (``src/propagation/model/three-gpp-v2v-propagation-loss-model.cc``,
+``src/buildings/model/three-gpp-v2v-channel-condition-model.cc``,
+``src/spectrum/model/three-gpp-channel-model.cc``):
+
+- the NLOSv case follows the antenna and blocker heights (:func:`nlosv_case`): scjax's
+  1.5 m antennas under the scene's 1.6 m vehicles give 9 dB, sigma 4.5 dB;
+- the blockage loss is log-normal with the standard's mean and sigma in dB (never <= 0);
+- P_LOS keeps falling beyond 475 m, ``max(0, 0.54 - 0.001 (d - 475))``;
+- the Rician K-factor of LOS links is drawn per link, normal in dB, mean 9 dB, sigma 3.5 dB.
 """
 
 from __future__ import annotations
@@ -24,8 +32,35 @@ from scjax import _validate as v
 from scjax import units
 from scjax.errors import InputError
 
+__all__ = [
+    "BlockageKind",
+    "ChannelConfig",
+    "FadingKind",
+    "NlosvCase",
+    "capacity_bps",
+    "fading_power",
+    "line_of_sight_blocked",
+    "link_gain_from_distance",
+    "link_gain_linear",
+    "los_probability",
+    "nlosv_case",
+    "nlosv_loss_db",
+    "nlosv_loss_mean_db",
+    "nlosv_loss_sigma_db",
+    "path_loss_db",
+    "rician_k_factor_db",
+    "segment_hits_box",
+    "shadowing_db",
+    "spectral_snr_hz",
+    "subchannel_capacity_bps",
+    "to_box_frame",
+]
+
 FadingKind = Literal["auto", "rayleigh", "rician", "none"]
 BlockageKind = Literal["geometric", "probabilistic", "los"]
+NlosvCase = Literal["above", "below", "otherwise"]
+#: Antenna heights: one height for both antennas, or ``(tx_m, rx_m)``.
+Heights = float | tuple[float, float]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,33 +72,59 @@ class ChannelConfig:
         shadowing_sigma_db: log-normal shadowing std, dB (3 dB for highway LOS and NLOSv).
         fading: ``"auto"`` (Rician K for LOS links, Rayleigh for NLOSv), ``"rayleigh"``,
             ``"rician"`` or ``"none"``.
-        rician_k_db: Rician K-factor, dB (9 dB, the highway LOS cluster model).
+        rician_k_db: mean Rician K-factor, dB (9 dB, TR 37.885 highway LOS).
+        k_factor_sigma_db: standard deviation of K around ``rician_k_db``, dB (3.5 dB, TR
+            37.885 highway LOS; ns-3 "V2V-Highway" ``m_sigK``): K is drawn once per link,
+            normal in dB, like the fading it shapes; 0 fixes K.
         antenna_gain_dbi: gain of each of the two antennas, dBi (3 dBi in TR 37.885's
             evaluation assumptions; 0 reproduces a gain-free link budget).
         blockage: ``"geometric"`` (NLOSv when another vehicle's box cuts the line of sight),
             ``"probabilistic"`` (NLOSv with probability 1 - P_LOS(d)) or ``"los"`` (never).
-        blocker_above_antennas: NLOSv case of TR 37.885 Table 6.2.1-2. Passenger cars block
-            each other with antennas at roof height, the "otherwise" case (5 dB, sigma 4 dB);
-            True selects the "both antennas below the blocker" case (9 dB, sigma 4.5 dB).
+        antenna_height_m: height of the antennas above the road, m, both (a float) or
+            ``(tx, rx)`` (1.5 m, TR 37.885 passenger cars).
+        vehicle_height_m: height of the blockers, the scene's vehicles, m (1.6 m, TR 37.885
+            vehicle types 1 and 2). With the antennas it picks the NLOSv case
+            (:func:`nlosv_case`); the defaults give "below": 9 dB, sigma 4.5 dB.
     """
 
     fc_ghz: float = units.CARRIER_GHZ
     shadowing_sigma_db: float = units.SHADOWING_SIGMA_DB
     fading: FadingKind = "auto"
     rician_k_db: float = units.RICIAN_K_DB
+    k_factor_sigma_db: float = units.RICIAN_K_SIGMA_DB
     antenna_gain_dbi: float = units.ANTENNA_GAIN_DBI
     blockage: BlockageKind = "geometric"
-    blocker_above_antennas: bool = False
+    antenna_height_m: Heights = units.ANTENNA_HEIGHT_M
+    vehicle_height_m: float = units.VEHICLE_HEIGHT_M
 
     def __post_init__(self):
         v.check_positive("fc_ghz", self.fc_ghz)
         v.check_nonnegative("shadowing_sigma_db", self.shadowing_sigma_db)
         v.check_finite("rician_k_db", self.rician_k_db)
+        v.check_nonnegative("k_factor_sigma_db", self.k_factor_sigma_db)
         v.check_finite("antenna_gain_dbi", self.antenna_gain_dbi)
+        _check_heights(self.antenna_height_m, self.vehicle_height_m)
         if self.fading not in ("auto", "rayleigh", "rician", "none"):
             raise InputError(f"fading must be auto/rayleigh/rician/none, got {self.fading!r}")
         if self.blockage not in ("geometric", "probabilistic", "los"):
             raise InputError(f"blockage must be geometric/probabilistic/los, got {self.blockage!r}")
+
+    @property
+    def nlosv_case(self) -> NlosvCase:
+        """The NLOSv case of TR 37.885 Table 6.2.1-1 these heights select."""
+        return nlosv_case(antenna_height_m=self.antenna_height_m,
+                          vehicle_height_m=self.vehicle_height_m)
+
+
+def _check_heights(antenna_height_m, vehicle_height_m):
+    pair = antenna_height_m if isinstance(antenna_height_m, tuple) else (antenna_height_m,)
+    if len(pair) not in (1, 2):
+        raise InputError(f"antenna_height_m must be a height or (tx, rx), got {antenna_height_m!r}")
+    for h in pair:
+        v.check_finite("antenna_height_m", h)
+        v.check_positive("antenna_height_m", h)
+    v.check_finite("vehicle_height_m", vehicle_height_m)
+    v.check_positive("vehicle_height_m", vehicle_height_m)
 
 
 # --- Deterministic terms ----------------------------------------------------------------
@@ -89,10 +150,12 @@ def _path_loss_db(distance_m, fc_ghz, *, log10=jnp.log10):
 
 
 def los_probability(distance_m):
-    """Highway LOS probability ``min(1, 2.1013e-6 d^2 - 0.002 d + 1.0193)`` (d <= 475 m).
+    """Highway LOS probability, TR 37.885 Table 6.2-1 (as ns-3's
+    ``ThreeGppV2vHighwayChannelConditionModel::ComputePlos``).
 
-    TR 37.885 Table 6.2.1-2 (highway); beyond 475 m it is ``max(0.54, ...)`` clipped here
-    to the value at 475 m. ``distance_m`` any shape, metres.
+    ``min(1, 2.1013e-6 d^2 - 0.002 d + 1.0193)`` for d <= 475 m and
+    ``max(0, 0.54 - 0.001 (d - 475))`` beyond (0 from 1015 m on). ``distance_m`` any shape,
+    metres (the 2D distance).
     """
     v.check_nonnegative("distance_m", distance_m)
     if units._is_host(distance_m):
@@ -101,37 +164,108 @@ def los_probability(distance_m):
 
 
 def _los_probability(distance_m, *, xp=jnp):
-    d = xp.minimum(distance_m, 475.0)
-    return xp.clip(2.1013e-6 * d**2 - 0.002 * d + 1.0193, 0.0, 1.0)
+    d = distance_m
+    near = xp.minimum(1.0, 2.1013e-6 * d**2 - 0.002 * d + 1.0193)
+    far = xp.maximum(0.0, 0.54 - 0.001 * (d - 475.0))
+    return xp.clip(xp.where(d <= 475.0, near, far), 0.0, 1.0)
 
 
-def nlosv_loss_mean_db(distance_m, *, blocker_above_antennas: bool = False):
-    """Mean of the NLOSv additional blockage loss A, dB (TR 37.885 Table 6.2.1-2)."""
-    base = 9.0 if blocker_above_antennas else 5.0
+def nlosv_case(
+    *, antenna_height_m: Heights = units.ANTENNA_HEIGHT_M,
+    vehicle_height_m: float = units.VEHICLE_HEIGHT_M,
+) -> NlosvCase:
+    """Which NLOSv blockage case of TR 37.885 Table 6.2.1-1 applies.
+
+    ``"above"``: the lower antenna is above the blocker (``min(h_tx, h_rx) > h_blocker``,
+    no extra loss); ``"below"``: the higher antenna is below it (``max(...) < h_blocker``,
+    9 dB, sigma 4.5 dB); ``"otherwise"`` (5 dB, sigma 4 dB), which includes exactly one
+    antenna above the blocker and antennas level with it (strict inequalities, as in the
+    standard and ns-3's ``GetAdditionalNlosvLoss``). ``antenna_height_m``: both antennas'
+    height or ``(tx, rx)``, m; ``vehicle_height_m``: the blocker's height, m.
+    """
+    _check_heights(antenna_height_m, vehicle_height_m)
+    pair = antenna_height_m if isinstance(antenna_height_m, tuple) else (antenna_height_m,) * 2
+    if min(pair) > vehicle_height_m:
+        return "above"
+    if max(pair) < vehicle_height_m:
+        return "below"
+    return "otherwise"
+
+
+# TR 37.885 Table 6.2.1-1, NLOSv additional loss: (base mean, sigma) in dB per case.
+_NLOSV_TABLE = {"above": (0.0, 0.0), "below": (9.0, 4.5), "otherwise": (5.0, 4.0)}
+
+
+def nlosv_loss_mean_db(
+    distance_m, *, antenna_height_m: Heights = units.ANTENNA_HEIGHT_M,
+    vehicle_height_m: float = units.VEHICLE_HEIGHT_M,
+):
+    """Mean of the NLOSv additional blockage loss A, dB (TR 37.885 Table 6.2.1-1).
+
+    ``base + max(0, 15 log10 d - 41)`` with base 9 dB ("below") or 5 dB ("otherwise");
+    0 when both antennas are above the blocker (:func:`nlosv_case`). ``distance_m`` any
+    shape, metres.
+    """
+    case = nlosv_case(antenna_height_m=antenna_height_m, vehicle_height_m=vehicle_height_m)
+    base = _NLOSV_TABLE[case][0]
     if units._is_host(distance_m):
         dtype = units._host_float(distance_m)
         log_d = units._host_exact(np.log10, np.asarray(distance_m, dtype), dtype)
-        return base + np.maximum(0.0, 15.0 * log_d - 41.0)
-    return base + jnp.maximum(0.0, 15.0 * jnp.log10(jnp.asarray(distance_m)) - 41.0)
+        mean = base + np.maximum(0.0, 15.0 * log_d - 41.0)
+        return mean if case != "above" else np.zeros_like(mean)
+    mean = base + jnp.maximum(0.0, 15.0 * jnp.log10(jnp.asarray(distance_m)) - 41.0)
+    return mean if case != "above" else jnp.zeros_like(mean)
 
 
-def nlosv_loss_sigma_db(*, blocker_above_antennas: bool = False) -> float:
-    """Std of the NLOSv additional blockage loss A, dB (TR 37.885 Table 6.2.1-2)."""
-    return 4.5 if blocker_above_antennas else 4.0
+def nlosv_loss_sigma_db(
+    *, antenna_height_m: Heights = units.ANTENNA_HEIGHT_M,
+    vehicle_height_m: float = units.VEHICLE_HEIGHT_M,
+) -> float:
+    """Standard deviation of the NLOSv additional blockage loss A, dB (TR 37.885 Table
+    6.2.1-1): 4.5 dB ("below"), 4 dB ("otherwise"), 0 ("above")."""
+    case = nlosv_case(antenna_height_m=antenna_height_m, vehicle_height_m=vehicle_height_m)
+    return _NLOSV_TABLE[case][1]
 
 
 # --- Random terms -----------------------------------------------------------------------
 
 
-def nlosv_loss_db(key, distance_m, *, blocker_above_antennas: bool = False):
-    """One draw of the log-normal NLOSv blockage loss A, dB, same shape as ``distance_m``.
+def nlosv_loss_db(
+    key, distance_m, *, antenna_height_m: Heights = units.ANTENNA_HEIGHT_M,
+    vehicle_height_m: float = units.VEHICLE_HEIGHT_M,
+):
+    """One draw of the NLOSv blockage loss A, dB, same shape as ``distance_m``.
 
-    A ~ N(mean(d), sigma^2) in dB, truncated at 0 dB (a blocker never adds gain).
+    A is log-normal with the standard's mean ``mu`` and standard deviation ``sigma`` in dB
+    (:func:`nlosv_loss_mean_db`, :func:`nlosv_loss_sigma_db`), as ns-3's
+    ``ThreeGppV2vUrbanPropagationLossModel::GetAdditionalNlosvLoss`` draws it:
+    ``A = exp(m + s Z)``, ``Z ~ N(0, 1)``, ``m = ln(mu^2 / sqrt(sigma^2 + mu^2))``,
+    ``s = sqrt(ln(1 + sigma^2 / mu^2))``, so ``E[A] = mu``, ``sd[A] = sigma`` and A > 0.
+    Exactly 0 when both antennas are above the blocker.
     """
     d = jnp.asarray(distance_m)
-    mean = nlosv_loss_mean_db(d, blocker_above_antennas=blocker_above_antennas)
-    sigma = nlosv_loss_sigma_db(blocker_above_antennas=blocker_above_antennas)
-    return jnp.maximum(0.0, mean + sigma * jax.random.normal(key, d.shape, d.dtype))
+    kw = dict(antenna_height_m=antenna_height_m, vehicle_height_m=vehicle_height_m)
+    return _lognormal_db(key, nlosv_loss_mean_db(d, **kw), nlosv_loss_sigma_db(**kw))
+
+
+def _lognormal_db(key, mean_db, sigma_db: float):
+    """Log-normal draws with mean ``mean_db`` (array, > 0 or all 0) and sd ``sigma_db``."""
+    if sigma_db == 0.0:
+        return mean_db
+    ratio = sigma_db**2 / mean_db**2
+    m = jnp.log(mean_db) - 0.5 * jnp.log1p(ratio)  # = ln(mu^2 / sqrt(sigma^2 + mu^2))
+    s = jnp.sqrt(jnp.log1p(ratio))
+    return jnp.exp(m + s * jax.random.normal(key, mean_db.shape, mean_db.dtype))
+
+
+def rician_k_factor_db(
+    key, shape, *, mean_db: float = units.RICIAN_K_DB,
+    sigma_db: float = units.RICIAN_K_SIGMA_DB, dtype=None,
+):
+    """Per-link Rician K-factors, dB: ``N(mean_db, sigma_db^2)`` of the given shape (TR
+    37.885 highway LOS, mu_K = 9 dB, sigma_K = 3.5 dB; ns-3 "V2V-Highway" LOS)."""
+    dtype = dtype or jnp.result_type(float)
+    return mean_db + sigma_db * jax.random.normal(key, shape, dtype)
 
 
 def shadowing_db(key, shape, *, sigma_db: float = units.SHADOWING_SIGMA_DB, dtype=None):
@@ -227,8 +361,11 @@ def link_gain_linear(key, geometry, *, config: ChannelConfig = ChannelConfig()):
     """Linear power gain H of every ego <- collaborator link, ``[G, K]``.
 
     H = G_ant^2 * 10^(-(PL_LOS + A_NLOSv * blocked + X_shadow) / 10) * |h|^2, with
-    blockage decided by ``config.blockage`` (TR 37.885 Sec. 6.2.1) and ``|h|^2`` by
-    ``config.fading``. ``key`` a PRNG key; ``geometry`` a :class:`scjax.geometry.Geometry`.
+    blockage decided by ``config.blockage`` (TR 37.885 Sec. 6.2.1), A_NLOSv log-normal in
+    the case the heights select (:func:`nlosv_loss_db`), and ``|h|^2`` by ``config.fading``
+    (Rician with a per-link K from :func:`rician_k_factor_db` on LOS links). One draw of
+    every random term per link. ``key`` a PRNG key; ``geometry`` a
+    :class:`scjax.geometry.Geometry`.
     """
     if config.blockage == "geometric":
         blocked = line_of_sight_blocked(geometry)
@@ -254,26 +391,30 @@ def link_gain_from_distance(
 @functools.partial(jax.jit, static_argnames=("config",))
 def _link_gain(key, distance_m, blocked, config: ChannelConfig):
     k_block, k_nlos, k_shadow, k_fade = jax.random.split(key, 4)
-    d = jnp.maximum(distance_m, 1.0)  # the model is not meant for sub-metre links
+    k_kfactor = jax.random.fold_in(k_fade, 1)  # K's own stream: the others keep theirs
+    d = jnp.maximum(distance_m, units.MIN_LINK_DISTANCE_M)
     if config.blockage == "probabilistic":
         blocked = jax.random.uniform(k_block, d.shape, d.dtype) >= _los_probability(d)
     elif config.blockage == "los":
         blocked = jnp.zeros(d.shape, bool)
     loss_db = _path_loss_db(d, config.fc_ghz)
-    loss_db = loss_db + jnp.where(
-        blocked, nlosv_loss_db(k_nlos, d, blocker_above_antennas=config.blocker_above_antennas), 0.0
-    )
+    heights = dict(antenna_height_m=config.antenna_height_m,
+                   vehicle_height_m=config.vehicle_height_m)
+    loss_db = loss_db + jnp.where(blocked, nlosv_loss_db(k_nlos, d, **heights), 0.0)
     loss_db = loss_db + shadowing_db(
         k_shadow, d.shape, sigma_db=config.shadowing_sigma_db, dtype=d.dtype
     )
+    if config.fading in ("rician", "auto"):
+        k_db = rician_k_factor_db(k_kfactor, d.shape, mean_db=config.rician_k_db,
+                           sigma_db=config.k_factor_sigma_db, dtype=d.dtype)
     if config.fading == "none":
         fade = jnp.ones_like(d)
     elif config.fading == "rayleigh":
         fade = fading_power(k_fade, d.shape, dtype=d.dtype)
     elif config.fading == "rician":
-        fade = fading_power(k_fade, d.shape, k_factor_db=config.rician_k_db, dtype=d.dtype)
+        fade = fading_power(k_fade, d.shape, k_factor_db=k_db, dtype=d.dtype)
     else:  # auto: Rician on LOS links, Rayleigh on NLOSv links
-        k_db = jnp.where(blocked, -jnp.inf, config.rician_k_db)
+        k_db = jnp.where(blocked, -jnp.inf, k_db)
         fade = fading_power(k_fade, d.shape, k_factor_db=k_db, dtype=d.dtype)
     return units.db_to_linear(2.0 * config.antenna_gain_dbi - loss_db) * fade
 

@@ -1,6 +1,8 @@
 """Channel: TR 37.885 terms against closed forms, SciPy distributions and shapely."""
 
 import contextlib
+import dataclasses
+import functools
 import logging
 import math
 
@@ -107,24 +109,198 @@ def test_capacity_jit_equals_eager_and_vmap_equals_loop():
     np.testing.assert_allclose(vm, loop, rtol=1e-6)
 
 
+def _ref_los_probability(d):
+    # TR 37.885 Table 6.2-1, highway, written out independently.
+    if d <= 475.0:
+        return min(1.0, 2.1013e-6 * d**2 - 0.002 * d + 1.0193)
+    return max(0.0, 0.54 - 0.001 * (d - 475.0))
+
+
 def test_los_probability_closed_form():
-    d = np.array([0.0, 50.0, 100.0, 300.0, 475.0])
-    ref = np.minimum(1.0, 2.1013e-6 * d**2 - 0.002 * d + 1.0193)
-    np.testing.assert_allclose(channel.los_probability(d), ref, rtol=1e-6)
+    d = np.array([0.0, 50.0, 100.0, 300.0, 475.0, 475.5, 600.0, 1000.0, 1015.0, 2000.0])
+    ref = np.array([_ref_los_probability(x) for x in d])
+    np.testing.assert_allclose(channel.los_probability(d), ref, rtol=1e-6, atol=1e-7)
     assert float(channel.los_probability(0.0)) == 1.0
+    # Beyond 475 m the standard's line keeps falling (no clamp at the 475 m value).
+    assert float(channel.los_probability(800.0)) == pytest.approx(0.54 - 0.325, abs=1e-6)
+    assert float(channel.los_probability(1500.0)) == 0.0
 
 
-def test_nlosv_loss_parameters():
-    assert float(channel.nlosv_loss_mean_db(100.0)) == pytest.approx(5.0)
-    assert float(channel.nlosv_loss_mean_db(1000.0)) == pytest.approx(5.0 + 15 * 3 - 41)
-    assert float(channel.nlosv_loss_mean_db(100.0, blocker_above_antennas=True)) == pytest.approx(
-        9.0
-    )
-    draws = channel.nlosv_loss_db(jax.random.key(0), jnp.full((200_000,), 100.0))
-    # E[max(0, X)], X ~ N(mu, sigma^2): mu Phi(mu/sigma) + sigma phi(mu/sigma).
-    mu, sigma = 5.0, 4.0
-    ref = mu * stats.norm.cdf(mu / sigma) + sigma * stats.norm.pdf(mu / sigma)
-    assert float(draws.mean()) == pytest.approx(ref, abs=0.03)
+# ns-3 snapshot the reference values below come from: nsnam/ns-3-dev-git at commit
+# 140646449a337d54deb474da299a9c0e2eb5a576.
+NS3_COMMIT = "140646449a337d54deb474da299a9c0e2eb5a576"
+
+
+@pytest.mark.parametrize("d_m, rx_power_dbm", [(10.0, -66.3794), (100.0, -86.3794),
+                                                (1000.0, -106.3794)])
+def test_path_loss_matches_ns3_highway_test_vectors(d_m, rx_power_dbm):
+    """ns-3's own test vectors for ``ThreeGppV2vHighwayPropagationLossModel``:
+    ``src/propagation/test/three-gpp-propagation-loss-model-test-suite.cc``
+    (``ThreeGppV2vHighwayPropagationLossModelTestCase``, nsnam/ns-3-dev-git at commit
+    140646449a337d54deb474da299a9c0e2eb5a576): nodes at 1.6 m, 5 GHz, 0 dBm transmitted,
+    shadowing off, always-LOS channel condition (the LOS/NLOSv path loss without the
+    vehicle blockage term). ns-3 checks to 5e-2 dB; the vectors carry 4 decimals, so this
+    checks to their rounding plus float32. Its NLOS vectors (-80.0605 dB at 10 m ...) use
+    the building-blocked NLOS law, a state the highway model here does not have."""
+    assert float(channel.path_loss_db(d_m, fc_ghz=5.0)) == pytest.approx(-rx_power_dbm,
+                                                                          abs=1e-4)
+
+
+def test_shadowing_and_decorrelation_match_ns3_highway():
+    """ns-3 ``ThreeGppShadowingTestCase`` vector for ``ThreeGppV2vHighwayPropagationLossModel``
+    (same test file and commit as above): shadowing std 3 dB in LOS (and NLOSv:
+    ``GetShadowingStd`` of the urban class the highway inherits); its
+    ``GetShadowingCorrelationDistance``: 10 m LOS, 13 m NLOSv."""
+    assert channel.ChannelConfig().shadowing_sigma_db == 3.0
+    assert units.SHADOWING_DECORRELATION_LOS_M == 10.0
+    assert units.SHADOWING_DECORRELATION_NLOSV_M == 13.0
+
+
+@pytest.mark.parametrize("d_m", [10.0, 100.0, 1000.0])
+def test_los_probability_matches_ns3_channel_condition_test_vectors(d_m):
+    """ns-3's ``ThreeGppV2vHighwayLosNlosvChCondModelTestCase``
+    (``src/buildings/test/three-gpp-v2v-channel-condition-model-test.cc``, same commit):
+    nodes 10, 100 and 1000 m apart at 1.6 m; expected P_LOS written there as
+    ``min(1, 0.0000021013 d^2 - 0.002 d + 1.0193)`` up to 475 m and
+    ``max(0, 0.54 - 0.001 (d - 475))`` at 1000 m."""
+    expected = (min(1.0, 0.0000021013 * d_m * d_m - 0.002 * d_m + 1.0193) if d_m <= 475
+                else max(0.0, 0.54 - 0.001 * (d_m - 475)))
+    assert float(channel.los_probability(d_m)) == pytest.approx(expected, abs=1e-6)
+
+
+@pytest.mark.parametrize(
+    "antenna, blocker, case",
+    [
+        (1.5, 1.6, "below"),  # scjax's defaults: both antennas under the cars' roofs
+        (2.0, 1.6, "above"),
+        ((1.5, 2.0), 1.6, "otherwise"),  # exactly one antenna above: ns-3's "otherwise"
+        ((2.0, 1.5), 1.6, "otherwise"),
+        (1.6, 1.6, "otherwise"),  # level with the blocker: neither strict inequality holds
+        ((1.6, 1.7), 1.6, "otherwise"),
+        ((1.5, 1.6), 1.6, "otherwise"),
+        (1.5, 3.0, "below"),  # a truck (ns-3's type-3 vehicle, 3 m) blocks cars
+        (3.5, 3.0, "above"),
+    ],
+)
+def test_nlosv_case_rule(antenna, blocker, case):
+    """TR 37.885 Table 6.2.1-1 note / ns-3 ``GetAdditionalNlosvLoss``: min(h) > blocker ->
+    no loss; max(h) < blocker -> 9 dB, sigma 4.5; otherwise 5 dB, sigma 4."""
+    kw = dict(antenna_height_m=antenna, vehicle_height_m=blocker)
+    assert channel.nlosv_case(**kw) == case
+    base, sigma = {"above": (0.0, 0.0), "below": (9.0, 4.5), "otherwise": (5.0, 4.0)}[case]
+    assert channel.nlosv_loss_sigma_db(**kw) == sigma
+    for d in (50.0, 543.0, 1000.0, 3000.0):
+        ref = 0.0 if case == "above" else base + max(0.0, 15 * math.log10(d) - 41)
+        assert float(channel.nlosv_loss_mean_db(d, **kw)) == pytest.approx(ref, abs=1e-5)
+        assert float(channel.nlosv_loss_mean_db(jnp.asarray(d), **kw)) == pytest.approx(
+            ref, abs=1e-5)
+    if case == "above":
+        draws = channel.nlosv_loss_db(jax.random.key(0), jnp.full((100,), 80.0), **kw)
+        assert np.all(np.asarray(draws) == 0.0)
+
+
+def test_default_case_follows_units_heights():
+    assert units.ANTENNA_HEIGHT_M < units.VEHICLE_HEIGHT_M
+    assert channel.ChannelConfig().nlosv_case == "below"
+    assert float(channel.nlosv_loss_mean_db(100.0)) == pytest.approx(9.0)
+    assert channel.nlosv_loss_sigma_db() == 4.5
+
+
+def _lognormal_params(mu, sigma):
+    # ns-3's parametrisation: ln A ~ N(m, s^2) with mean mu and sd sigma of A itself.
+    s2 = math.log(1 + sigma**2 / mu**2)
+    return math.log(mu**2 / math.sqrt(sigma**2 + mu**2)), math.sqrt(s2)
+
+
+@pytest.mark.parametrize("d_m, antenna, mu, sigma", [
+    (100.0, 1.5, 9.0, 4.5),  # "below", flat part of the mean
+    (1000.0, 1.5, 9.0 + 15 * 3 - 41, 4.5),  # "below", distance term 4 dB
+    (100.0, (1.5, 2.0), 5.0, 4.0),  # "otherwise"
+])
+def test_blockage_loss_is_lognormal_with_the_standards_moments(d_m, antenna, mu, sigma):
+    """Monte Carlo: mean and sd of A within 4 standard errors of TR 37.885's mu and sigma
+    (SE of the mean sigma / sqrt(n); of the sd sqrt(mu_4 - sigma^4) / (2 sigma sqrt(n)) with
+    the log-normal's fourth central moment), A > 0 always, and the law is SciPy's
+    ``lognorm(s, scale=e^m)`` with ns-3's (m, s) (KS test)."""
+    n = 400_000
+    a = np.asarray(channel.nlosv_loss_db(jax.random.key(11), jnp.full((n,), d_m),
+                                         antenna_height_m=antenna), float)
+    assert a.min() > 0.0
+    m, s = _lognormal_params(mu, sigma)
+    ref = stats.lognorm(s=s, scale=math.exp(m))
+    assert ref.mean() == pytest.approx(mu) and ref.std() == pytest.approx(sigma)
+    se_mean = sigma / math.sqrt(n)
+    w = math.exp(s**2)
+    mu4 = sigma**4 * (w**4 + 2 * w**3 + 3 * w**2 - 3)  # kurtosis (excess + 3) times sigma^4
+    se_sd = math.sqrt(mu4 - sigma**4) / (2 * sigma * math.sqrt(n))
+    assert abs(a.mean() - mu) < 4 * se_mean
+    assert abs(a.std() - sigma) < 4 * se_sd
+    assert stats.kstest(a[:50_000], ref.cdf).pvalue > 1e-3
+    # The former draw, a normal truncated at 0, sits at exactly 0 dB in a few % of draws.
+    assert np.mean(a < 0.05) < 1e-3
+
+
+def test_blockage_loss_monotone_in_distance_and_jit_equals_eager():
+    d = jnp.geomspace(1.0, 5000.0, 257)
+    for antenna in (1.5, (1.5, 2.0)):
+        mean = np.asarray(channel.nlosv_loss_mean_db(d, antenna_height_m=antenna))
+        assert np.all(np.diff(mean) >= 0)
+        jitted = jax.jit(functools.partial(channel.nlosv_loss_db, antenna_height_m=antenna))
+        np.testing.assert_allclose(jitted(jax.random.key(4), d),
+                                   channel.nlosv_loss_db(jax.random.key(4), d,
+                                                         antenna_height_m=antenna), rtol=1e-6)
+    p = np.asarray(channel.los_probability(jnp.linspace(0.0, 2000.0, 4001)))
+    assert np.all(np.diff(p) <= 0) and p[0] == 1.0 and p[-1] == 0.0
+    np.testing.assert_allclose(jax.jit(channel._los_probability)(d), channel.los_probability(d),
+                               rtol=1e-6, atol=1e-6)
+
+
+@given(st.floats(1.0, 3000.0), st.floats(1.0, 3000.0))
+@settings(max_examples=50, deadline=None)
+def test_path_loss_and_mean_blockage_monotone(d1, d2):
+    lo, hi = sorted((d1, d2))
+    assert float(channel.path_loss_db(lo)) <= float(channel.path_loss_db(hi))
+    assert float(channel.nlosv_loss_mean_db(lo)) <= float(channel.nlosv_loss_mean_db(hi))
+    assert float(channel.los_probability(lo)) >= float(channel.los_probability(hi))
+
+
+def test_k_factor_spread_per_link():
+    """K in dB is normal around 9 dB with sigma 3.5 dB (TR 37.885 highway LOS; ns-3
+    ``ThreeGppChannelModel`` "V2V-Highway" LOS ``m_uK = 9``, ``m_sigK = 3.5``), one per
+    link: mean and sd within 4 standard errors (sigma / sqrt(n), sigma / sqrt(2 n))."""
+    n = 200_000
+    k = np.asarray(channel.rician_k_factor_db(jax.random.key(5), (n,)), float)
+    assert abs(k.mean() - 9.0) < 4 * 3.5 / math.sqrt(n)
+    assert abs(k.std() - 3.5) < 4 * 3.5 / math.sqrt(2 * n)
+    assert channel.ChannelConfig().k_factor_sigma_db == 3.5
+
+
+def test_link_fading_mixes_rician_over_the_k_spread():
+    """The LOS fade |h|^2 of :func:`link_gain_from_distance` is Rician with a per-link K ~
+    N(9, 3.5^2) dB: two-sample KS against an independent NumPy/SciPy draw of that mixture,
+    and distinguishable from the fixed-K law (sigma_K = 0)."""
+    n = 40_000
+    cfg = channel.ChannelConfig(fading="rician", blockage="los", shadowing_sigma_db=0.0,
+                                antenna_gain_dbi=0.0)
+    d = jnp.full((n,), 50.0)
+    pl = 10 ** (-_ref_path_loss_db(50.0) / 10)
+    fade = np.asarray(channel.link_gain_from_distance(jax.random.key(6), d, config=cfg), float) / pl
+    rng = np.random.default_rng(7)
+    k = 10 ** (rng.normal(9.0, 3.5, n) / 10)
+    scale = np.sqrt(1 / (2 * (k + 1)))
+    amp = stats.rice.rvs(b=np.sqrt(k / (k + 1)) / scale, scale=scale, random_state=rng)
+    assert stats.ks_2samp(fade, amp**2).pvalue > 1e-3
+    assert fade.mean() == pytest.approx(1.0, abs=4 * fade.std() / math.sqrt(n))
+    k9 = 10 ** 0.9
+    scale9 = math.sqrt(1 / (2 * (k9 + 1)))
+    fixed_law = stats.rice(b=math.sqrt(k9 / (k9 + 1)) / scale9, scale=scale9)
+    assert stats.kstest(np.sqrt(fade), fixed_law.cdf).pvalue < 1e-6  # K does spread
+    fixed = dataclasses.replace(cfg, k_factor_sigma_db=0.0)
+    fade0 = np.asarray(channel.link_gain_from_distance(jax.random.key(6), d, config=fixed)) / pl
+    assert stats.kstest(np.sqrt(fade0), fixed_law.cdf).pvalue > 1e-3
+    np.testing.assert_allclose(  # sigma_K = 0 is the fixed-K fading, same stream
+        fade0, np.asarray(channel.fading_power(
+            jax.random.split(jax.random.key(6), 4)[3], (n,), k_factor_db=9.0)), rtol=2e-5)
 
 
 def test_shadowing_std():
@@ -225,7 +401,11 @@ def test_link_gain_on_geometry_shape_and_blockage_effect():
     pl = np.asarray(channel.path_loss_db(geo.cav_distance_m))
     extra = -10 * np.log10(np.asarray(gain)) - pl + 2 * units.ANTENNA_GAIN_DBI
     assert np.all(np.abs(extra[~blocked]) < 1e-3)
-    assert extra[blocked].mean() == pytest.approx(5.0, abs=0.5)  # NLOSv mean 5 dB (truncated at 0)
+    # NLOSv: log-normal, mean 9 dB, sd 4.5 dB for links < 543 m (1.5 m antennas, 1.6 m cars).
+    n = int(blocked.sum())
+    assert n > 100
+    assert abs(extra[blocked].mean() - 9.0) < 4 * 4.5 / math.sqrt(n)
+    assert extra[blocked].min() > 0
 
 
 @pytest.mark.parametrize(
@@ -270,6 +450,16 @@ def test_channel_config_validation():
         channel.ChannelConfig(fading="nakagami")
     with pytest.raises(InputError, match="shadowing_sigma_db"):
         channel.ChannelConfig(shadowing_sigma_db=-1.0)
+    with pytest.raises(InputError, match="k_factor_sigma_db"):
+        channel.ChannelConfig(k_factor_sigma_db=-0.5)
+    with pytest.raises(InputError, match="antenna_height_m"):
+        channel.ChannelConfig(antenna_height_m=-1.5)
+    with pytest.raises(InputError, match="antenna_height_m"):
+        channel.ChannelConfig(antenna_height_m=(1.5, 1.5, 1.5))
+    with pytest.raises(InputError, match="vehicle_height_m"):
+        channel.ChannelConfig(vehicle_height_m=float("nan"))
+    with pytest.raises(InputError, match="vehicle_height_m"):
+        channel.nlosv_loss_mean_db(100.0, vehicle_height_m=0.0)
 
 
 # --- Host (NumPy) path: the JAX path's results, no XLA program --------------------------
