@@ -309,6 +309,15 @@ KEYS: dict[str, Key] = {
             _nonnegative, "shadowing_db", field="shadowing_sigma_db", stages={"channel"}),
         Key("antenna_gain", _CHANNEL.antenna_gain_dbi, "dBi", "gain of each antenna", _finite,
             "antenna_gain_dbi", field="antenna_gain_dbi", stages={"channel"}),
+        Key("antenna_height", _CHANNEL.antenna_height_m, "m", "antenna height of every CAV; "
+            "with vehicle_height it picks TR 37.885's NLOSv case", _positive, "antenna_height_m",
+            field="antenna_height_m", stages={"channel"}),
+        Key("vehicle_height", _CHANNEL.vehicle_height_m, "m", "height of the blocking vehicles "
+            "(the scene's cars)", _positive, "vehicle_height_m", field="vehicle_height_m",
+            stages={"channel"}),
+        Key("k_factor_sigma", _CHANNEL.k_factor_sigma_db, "dB", "spread of the Rician K-factor "
+            "around its 9 dB mean (LOS links)", _nonnegative, "k_factor_sigma_db",
+            field="k_factor_sigma_db", stages={"channel"}),
         Key("vehicles_per_lane", _HIGHWAY.vehicles_per_lane, "",
             f"vehicles per lane on the {_HIGHWAY.road_length_m:g} m highway section",
             _integer(1, 60), "vehicles_per_lane", field="vehicles_per_lane", stages={"scene"}),

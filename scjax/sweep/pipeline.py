@@ -114,7 +114,10 @@ def channel_config(s) -> channel.ChannelConfig:
     """The channel model of the channel stage's settings ``s``."""
     return channel.ChannelConfig(fading=s.fading, blockage=s.blockage,
                                  shadowing_sigma_db=s.shadowing_sigma_db,
-                                 antenna_gain_dbi=s.antenna_gain_dbi)
+                                 antenna_gain_dbi=s.antenna_gain_dbi,
+                                 antenna_height_m=s.antenna_height_m,
+                                 vehicle_height_m=s.vehicle_height_m,
+                                 k_factor_sigma_db=s.k_factor_sigma_db)
 
 
 def scene_key(seed: int, n_cavs: int, chunk_index: int):
