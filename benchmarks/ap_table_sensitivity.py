@@ -6,7 +6,7 @@ At one sweep setting (the defaults: 8 mW, 200 MHz, 10,000 geometries; overrides 
 ``python -m scjax.sweep``) the allocations are computed once, then joined with
 
 * the default table under each count join rule (``mitigated_count``, the table's;
-  ``effective_count``, the earlier one), and
+  ``effective_count``, the earlier one, from ``benchmarks/_superseded_rules.py``), and
 * ``--draws`` copies of the default table whose every cell is moved by an independent
   normal draw of its own bootstrap standard error (AP@0.5 and AP@0.7 alike), under the
   table's rule (cell groups share scenes, so independent draws are an approximation),
@@ -23,8 +23,10 @@ import time
 
 import numpy as np
 import pandas as pd
+from _superseded_rules import EffectiveCount
 
 from scjax import ap_table
+from scjax.ap_table.rules import MitigatedCount
 from scjax.sweep import config, pipeline
 
 
@@ -58,9 +60,14 @@ def scheme_means(table, allocs, clamp_latency: bool) -> dict:
 
 
 def perturbed(base, rng) -> ap_table.APTable:
+    """The table with every cell of its declared convention moved by a normal draw of its
+    standard error (its copy under the convention's own name, if any, moved alike)."""
     f = base.frame.copy()
+    declared = base.provenance.get("ap_convention")
     for col in ("ap50", "ap70"):
         f[col] = np.clip(f[col] + rng.normal(size=len(f)) * f[col + "_se"], 0.0, 1.0)
+        if f"{col}_{declared}" in f:
+            f[f"{col}_{declared}"] = f[col]
     return ap_table.from_frame(f, base.provenance, base.path)
 
 
@@ -80,10 +87,10 @@ def main(argv=None):
     base = ap_table.load("default")
     clamp = values["clamp_latency"]
     rows = []
-    for rule in ("mitigated_count", "effective_count"):
-        t = ap_table.from_frame(base.frame, dict(base.provenance, join_rule=rule), base.path)
+    for rule in (MitigatedCount, EffectiveCount):
+        t = ap_table.from_frame(base.frame, base.provenance, base.path, join_rule=rule)
         m = scheme_means(t, allocs, clamp)
-        rows += [dict(what=rule, scheme=s, ap50=v[0], ap70=v[1]) for s, v in m.items()]
+        rows += [dict(what=rule.name, scheme=s, ap50=v[0], ap70=v[1]) for s, v in m.items()]
     rng = np.random.default_rng(args.seed)
     t0 = time.perf_counter()
     for d in range(args.draws):

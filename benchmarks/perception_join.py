@@ -20,7 +20,6 @@ checksum are untouched. The cells are not rebuilt and the model is not retrained
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import time
 from pathlib import Path
@@ -28,15 +27,17 @@ from pathlib import Path
 import jax
 import numpy as np
 import pandas as pd
+from _superseded_rules import RULES as SUPERSEDED
 
 from scjax import ap_table
+from scjax.ap_table.rules import MitigatedCount
 
-# (label, join rule, keep the rule's pairwise term from the uniform cells)
-RULES = (("second_order", "second_order", True),
-         ("second_order_delivered", "second_order_delivered", True),
-         ("effective_count_first", "effective_count", False),
-         ("effective_count", "effective_count", True),
-         ("mitigated_count", "mitigated_count", False))
+# (label, join rule class): the superseded rules beside the library's
+RULES = (("second_order", SUPERSEDED["second_order"]),
+         ("second_order_delivered", SUPERSEDED["second_order_delivered"]),
+         ("effective_count_first", SUPERSEDED["effective_count_first"]),
+         ("effective_count", SUPERSEDED["effective_count"]),
+         ("mitigated_count", MitigatedCount))
 
 
 def measure_fresh(root: Path, seed: int, n_configs: int, n_scenes: int) -> pd.DataFrame:
@@ -94,14 +95,12 @@ def score(val: pd.DataFrame, name: str, root: Path) -> dict:
     base = ap_table.load(root)
     out = {}
     nd = n_degraded(val)
-    for label, rule, pair in RULES:
+    for label, rule in RULES:
         try:
-            t = ap_table.from_frame(base.frame, dict(base.provenance, join_rule=rule), base.path)
+            t = ap_table.from_frame(base.frame, base.provenance, base.path, join_rule=rule)
         except ap_table.TableError as exc:  # e.g. an imported table without probe rows
             print(f"{name:>5} {label:>22}: not applicable ({exc})")
             continue
-        if not pair:
-            t._grid = dataclasses.replace(t._grid, eps=None)
         p50, p70 = predict_frame(t, val)
         e50, e70 = np.abs(p50 - val.ap50.to_numpy()), np.abs(p70 - val.ap70.to_numpy())
         b50, b70 = (p50 - val.ap50.to_numpy()).mean(), (p70 - val.ap70.to_numpy()).mean()

@@ -1,0 +1,122 @@
+"""AP table files: where a named table lives, reading a table directory with its checksum
+verified, and writing one.
+
+A table is a directory holding ``table.csv`` (one row per measured cell) and
+``provenance.json`` (what produced it; ``sha256`` is the checksum of ``table.csv``,
+checked on every read). Named tables ship with the package as
+``scjax/data/ap_table_<name>/`` (``"default"``; ``"pose_noise"``, built with OpenCOOD's
+standard localisation noise).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from importlib import resources
+from pathlib import Path
+
+import pandas as pd
+
+from scjax.errors import TableError
+
+__all__ = ["NAMED_TABLES", "PROVENANCE_FILE", "REQUIRED_PROVENANCE", "TABLE_FILE",
+           "default_path", "named_path", "read", "sha256_of", "write"]
+
+TABLE_FILE = "table.csv"
+PROVENANCE_FILE = "provenance.json"
+REQUIRED_PROVENANCE = ("sha256", "join_mae", "seed", "model_sha256", "n_scenes",
+                       "code_version", "date", "join_rule")
+NAMED_TABLES = ("default", "pose_noise")
+_SHOWN = 80  # characters of a user-given name shown in a message
+
+
+def named_path(name: str) -> Path:
+    """Directory of the table shipped as ``name`` (one of :data:`NAMED_TABLES`); it may not
+    be installed."""
+    return Path(str(resources.files("scjax") / "data" / f"ap_table_{name}"))
+
+
+def default_path() -> Path:
+    """Directory of the table shipped with the package."""
+    return named_path("default")
+
+
+def sha256_of(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _short(x) -> str:
+    s = str(x)
+    return s if len(s) <= _SHOWN else s[:_SHOWN] + "..."
+
+
+def table_dir(name_or_path: str | Path) -> Path:
+    """The directory a table name or path names: a named table, a table directory, or a
+    ``table.csv`` (its directory).
+
+    Raises:
+        TableError: neither (one line; a named table not installed says so).
+    """
+    s = str(name_or_path)
+    if s in NAMED_TABLES:
+        root = named_path(s)
+        if not root.is_dir():
+            raise TableError(f"AP table {s!r} is not installed ({root} does not exist)")
+        return root
+    p = Path(name_or_path)
+    try:
+        if p.suffix == ".csv":
+            return p.parent
+        if p.is_dir():
+            return p
+    except OSError as exc:  # e.g. a name too long for the file system
+        raise TableError(f"AP table {_short(s)!r}: {exc.strerror or exc}") from None
+    raise TableError(f"unknown AP table {_short(s)!r}: not one of {', '.join(NAMED_TABLES)}, "
+                     "a table directory or a table.csv")
+
+
+def read(name_or_path: str | Path = "default") -> tuple[pd.DataFrame, dict, Path]:
+    """``(frame, provenance, path of table.csv)`` of a table, its checksum verified.
+
+    Raises:
+        TableError: unknown name / missing file, unreadable or invalid provenance, missing
+            provenance fields, checksum mismatch (the message names the file and field).
+    """
+    root = table_dir(name_or_path)
+    table_path, prov_path = root / TABLE_FILE, root / PROVENANCE_FILE
+    for f in (table_path, prov_path):
+        if not f.is_file():
+            raise TableError(f"AP table file {f} does not exist")
+    try:
+        prov = json.loads(prov_path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise TableError(f"{prov_path}: not valid JSON ({exc})") from None
+    if not isinstance(prov, dict):
+        raise TableError(f"{prov_path}: not a JSON object")
+    missing = [k for k in REQUIRED_PROVENANCE if k not in prov]
+    if missing:
+        raise TableError(f"{prov_path}: missing provenance fields {missing}")
+    digest = sha256_of(table_path)
+    if digest != prov["sha256"]:
+        raise TableError(f"{table_path}: checksum mismatch (sha256 {digest}, provenance "
+                         f"says {_short(prov['sha256'])})")
+    try:
+        frame = pd.read_csv(table_path)
+    except (UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+        raise TableError(f"{table_path}: not a readable CSV table "
+                         f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})"
+                         ) from None
+    return frame, prov, table_path
+
+
+def write(frame: pd.DataFrame, provenance: dict, out_dir: str | Path) -> Path:
+    """Write ``table.csv`` (6 significant digits) and ``provenance.json`` (with the table's
+    sha256) to ``out_dir``; returns the path of ``table.csv``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    table_path = out / TABLE_FILE
+    frame.to_csv(table_path, index=False, float_format="%.6g")
+    prov = dict(provenance, sha256=sha256_of(table_path))
+    (out / PROVENANCE_FILE).write_text(json.dumps(prov, indent=2, sort_keys=True) + "\n")
+    return table_path
