@@ -16,7 +16,8 @@ total. Only the public API is used, so the same script times another checkout
 from __future__ import annotations
 
 import argparse
-import sys
+import contextlib
+import io
 import tempfile
 import time
 
@@ -61,7 +62,7 @@ def time_sweep() -> tuple[int, float, float]:
 
     ap_table.APTable.predict = timed
     try:
-        with tempfile.TemporaryDirectory() as out:
+        with tempfile.TemporaryDirectory() as out, contextlib.redirect_stdout(io.StringIO()):
             t0 = time.perf_counter()
             rc = cli.main(["--out", f"{out}/sweep"])
             total = time.perf_counter() - t0
@@ -89,8 +90,7 @@ def main(argv=None):
               f"({best / g * 1e6:.2f} us per geometry)")
     if args.sweep:
         calls, spent, total = time_sweep()
-        print(f"default sweep: {calls} predict calls, {spent:.2f} s of {total:.1f} s",
-              file=sys.stdout)
+        print(f"default sweep: {calls} predict calls, {spent:.2f} s of {total:.1f} s")
 
 
 if __name__ == "__main__":

@@ -23,12 +23,14 @@ convention; :mod:`.conventions` says how other conventions are carried, and that
 naming none is read as ``global``. The cells become arrays in :mod:`.grid`, where a
 defective cell is named in one line. The join rule (:mod:`.rules`, by provenance
 ``join_rule``) turns the cells into the AP of a configuration whose collaborators each
-have their own distance, budget and age: ``mitigated_count`` for built tables,
-``uniform`` for OpenCOOD imports. Between cells, values are interpolated multilinearly
-(distance at the bin centres, clamped to the outer centres; alpha and latency at the grid
-points) and the AP is clipped to [0, 1]; ages beyond the table clamp only with
-``clamp_latency``. The rule's error on held-out mixed configurations is
-``provenance["join_mae"]`` (``benchmarks/perception_join.py``).
+have their own distance, budget and age: ``mitigated_count`` for built tables (the
+shipped default), ``second_order`` for small noisy built ones whose baselines do not rise
+(``--quick``), ``uniform`` for OpenCOOD imports. Between cells, values are interpolated
+multilinearly (distance at the bin centres, clamped to the outer centres; alpha and
+latency at the grid points) and the AP is clipped to [0, 1]; ages beyond the table clamp
+only with ``clamp_latency``. The rule's error on held-out mixed configurations is
+``provenance["join_mae"]`` (``benchmarks/perception_join.py``). ``APTable.alpha_used``
+gives the fraction of the raw frame bits the codec sends at a budget.
 """
 
 from __future__ import annotations

@@ -31,9 +31,9 @@ def piecewise_linear(x: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarra
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class BaselineCurve:
-    """B(count) for one IoU: ``baseline`` ``[M + 1]`` the clean baselines by n (its finite
-    entries, at least two, rising, are used), ``cap`` the harm cap H (a scalar, or an array that broadcasts
-    against the queries, e.g. ``[C, 1, 1]`` for many caps at once)."""
+    """B(count) for one IoU: ``baseline`` ``[M + 1]`` the clean baselines by n (its
+    finite entries, at least two, rising, are used), ``cap`` the harm cap H (a scalar, or
+    an array that broadcasts against the queries, e.g. ``[C, 1, 1]`` for many caps)."""
 
     baseline: np.ndarray
     cap: np.ndarray | float

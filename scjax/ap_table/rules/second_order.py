@@ -89,7 +89,8 @@ class SecondOrder:
             if n >= 2:
                 b = baseline[:, n][:, None, None]
                 p_mean = np.nanmean(cells.probe[:, i], axis=1)  # mean over distance bins
-                eps[:, i, 0] = (cls.uniform_row(cells, i) - b - n * (p_mean - b)) / (n * (n - 1) / 2)
+                u = cls.uniform_row(cells, i)
+                eps[:, i, 0] = (u - b - n * (p_mean - b)) / (n * (n - 1) / 2)
         return Interpolator.of(eps, (np.zeros(1), cells.alpha, cells.latency_ms))
 
     def fused_of(self, query: Query) -> np.ndarray:
