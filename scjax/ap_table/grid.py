@@ -193,7 +193,6 @@ def build_cells(frame: pd.DataFrame, columns: tuple[str, str], source, *,
         i = int(np.flatnonzero(unknown.to_numpy())[0])
         raise TableError(f"{source}: unknown role {str(f['role'].iloc[i])[:40]!r} in data row "
                          f"{i + 1} (known: {', '.join(ROLES)})")
-    f = f[f["role"].isin(ROLES)]
     _check_values(f, columns, source, binned_distance)
     probe = f[f["role"] == "probe"]
     if probe.empty:
