@@ -2,11 +2,14 @@
 
 Reproduces and extends SmartCooper (channel-aware compression, coverage-union judger)
 with vectorised kernels over thousands of highway geometries. The core kernels are
-imported here; ``scjax.allocation`` (cvxpy), ``scjax.ap_table``, ``scjax.perception``
-(training stack) and ``scjax.sweep`` are imported on demand.
+imported here; ``scjax.allocation``, ``scjax.ap_table``, ``scjax.perception`` (training
+stack) and ``scjax.sweep`` are imported on demand (cvxpy only when the cvxpy solver is
+asked for, matplotlib only when a figure is drawn). ``scjax.enable_cache()`` keeps the
+compiled XLA programs on disk across runs (:mod:`scjax._cache`).
 """
 
 from scjax import channel, compression, coverage, geometry, judger, units
+from scjax._cache import enable_cache
 from scjax.errors import InfeasibleError, InputError, ScjaxError, SolverError, TableError
 
 __version__ = "0.1.0"
@@ -21,6 +24,7 @@ __all__ = [
     "channel",
     "compression",
     "coverage",
+    "enable_cache",
     "geometry",
     "judger",
     "units",

@@ -38,7 +38,6 @@ import numpy as np
 
 from scjax import _validate as v
 from scjax import channel, units
-from scjax.allocation import cvx
 from scjax.allocation._common import (
     link_inputs,
     phi_inverse_u,
@@ -81,6 +80,8 @@ def min_bandwidth_units(sigma_r, weights, active, *, rule: str):
 
 def _bisect_weighted_cvxpy(s_hz, weights, active, rate_u, lower_hz):
     """Least W of the weighted rule by bisection over Clarabel allocations, ``[G]`` Hz."""
+    from scjax.allocation import cvx  # imports cvxpy: only when asked for
+
     out = np.zeros(s_hz.shape[0])
     for g in range(s_hz.shape[0]):
         if not active[g].any():
@@ -169,6 +170,8 @@ def min_bandwidth_hz(
             raise SolverError(f"minimum bandwidth is NaN for geometry {g}", geometry_index=g,
                               status="nonfinite")
         return out
+    from scjax.allocation import cvx  # imports cvxpy: only when asked for
+
     infeasible = bad.any(1)
     ok = active & ~infeasible[:, None]
     if rule == "TWF":

@@ -42,7 +42,7 @@ import numpy as np
 
 from scjax import _validate as v
 from scjax import channel, units
-from scjax.allocation import cvx, kkt, twd
+from scjax.allocation import kkt, twd
 from scjax.allocation._common import (
     LN2,
     SCHEMES,
@@ -183,6 +183,8 @@ def allocate(
         if scheme == "No Fusion":
             beta = q = np.zeros(shape)
         else:
+            from scjax.allocation import cvx  # imports cvxpy: only when asked for
+
             w_use = np.ones(shape) if scheme == "TWD" else weights
             beta, q = cvx.joint_shares(sigma_budget, w_use, active, cap_frac,
                                        maxmin=scheme == "TWF")
@@ -250,6 +252,8 @@ def _jax_allocate(gain, power, bandwidth_hz, weights, active, scalars, *, scheme
 
 def _solve_cvxpy(scheme, sigma, weights, active):
     """Clarabel shares ``[G, K]``, iterations ``[G]`` (0) and gap ``[G]`` (0)."""
+    from scjax.allocation import cvx  # imports cvxpy: only when asked for
+
     G = sigma.shape[0]
     zeros_i, zeros_f = np.zeros(G, np.int32), np.zeros(G)
     if scheme == "No Fusion":

@@ -6,11 +6,15 @@ they render the same headless, in a notebook, or in a test.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import pandas as pd
-from matplotlib.figure import Figure
 
 from scjax.sweep.keys import format_value
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 _STYLE = {
     "SmartCooper": dict(color="tab:red", marker="o"),
@@ -38,6 +42,8 @@ def min_bandwidth_figure(frame: pd.DataFrame, *, statistic: str, title_extra: st
     the title. Infinite requirements (a link that cannot reach the target at any
     bandwidth) are left out of the lines and listed in the legend label.
     """
+    from matplotlib.figure import Figure  # imported when a figure is drawn
+
     fig = Figure(figsize=(6.4, 4.4), layout="constrained")
     ax = fig.add_subplot()
     for scheme, sub in frame.groupby("scheme", sort=False):
@@ -87,6 +93,8 @@ def score_distance_figure(curve: pd.DataFrame, scatter: pd.DataFrame | None, *, 
     collaborator in the shaded region (score below the scene's threshold and farther than
     ``distance_factor * d_max``).
     """
+    from matplotlib.figure import Figure  # imported when a figure is drawn
+
     fig = Figure(figsize=(6.4, 4.4), layout="constrained")
     ax = fig.add_subplot()
     x_far = distance_factor * d_max_m

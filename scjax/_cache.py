@@ -1,0 +1,90 @@
+"""Persistent compilation cache: compile each XLA program once per machine, not per run.
+
+A cold default sweep spends most of its time compiling; JAX can keep the compiled
+executables on disk and load them in later processes. ``enable_cache()`` points JAX's
+persistent cache at the user's cache directory and lowers JAX's thresholds so that every
+program is kept (by default JAX keeps only programs that took >= 1 s to compile, a handful
+of the sweep's). Loading an executable from the cache gives the same program, so results
+are byte-identical with and without it.
+
+Where the cache lives, first match wins: the ``path`` argument; the ``SCJAX_CACHE_DIR``
+environment variable; ``$XDG_CACHE_HOME/scjax/jax``; ``~/.cache/scjax/jax`` (the XDG base
+directory specification's default). JAX's cache is trusted code: don't point it at a
+directory that others can write to.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+__all__ = ["cache_dir", "enable_cache"]
+
+#: Environment variable that overrides the cache directory.
+ENV_VAR = "SCJAX_CACHE_DIR"
+
+_enabled: Path | None = None
+_failed: set[Path] = set()  # directories already warned about (one warning each)
+
+
+def cache_dir(path: str | os.PathLike | None = None) -> Path:
+    """The directory :func:`enable_cache` uses (``path``, else ``$SCJAX_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/scjax/jax``, else ``~/.cache/scjax/jax``); nothing is created."""
+    if path is not None and str(path) != "":
+        return Path(path).expanduser()
+    env = os.environ.get(ENV_VAR, "")
+    if env:
+        return Path(env).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME", "")
+    # The XDG specification ignores a relative XDG_CACHE_HOME.
+    base = Path(xdg) if xdg and os.path.isabs(xdg) else Path.home() / ".cache"
+    return base / "scjax" / "jax"
+
+
+def enable_cache(path: str | os.PathLike | None = None) -> Path | None:
+    """Turn on JAX's persistent compilation cache for this process, every program cached.
+
+    Call it before the first computation (later calls work too: programs compiled before
+    it are just not on disk). Calling it again with the same directory does nothing (nor
+    warns again); with another directory it moves the cache there.
+
+    Args:
+        path: cache directory; None = :func:`cache_dir`'s default
+            (``SCJAX_CACHE_DIR``, then the XDG user cache directory).
+
+    Returns:
+        The cache directory, or None when it cannot be created or written: then one
+        warning line goes to stderr and the run continues without the cache.
+    """
+    global _enabled
+    target = cache_dir(path)
+    if _enabled is not None and target == _enabled:
+        return _enabled
+    if target in _failed:
+        return None
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        if not os.access(target, os.W_OK | os.X_OK):
+            raise PermissionError(f"not writable: {target}")
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        print(f"scjax: warning: compilation cache off ({target}: {reason})", file=sys.stderr)
+        _failed.add(target)
+        return None
+
+    import jax
+    from jax._src import compilation_cache as _cc  # reset_cache has no public alias
+
+    opened = getattr(_cc, "_cache_initialized", False)
+    if opened and jax.config.jax_compilation_cache_dir != str(target):
+        _cc.reset_cache()  # JAX opens its cache once per process; re-point it
+    jax.config.update("jax_enable_compilation_cache", True)
+    jax.config.update("jax_compilation_cache_dir", str(target))
+    # Every program: JAX's defaults keep only those that took >= 1 s to compile.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    # -1: no minimum entry size and no filesystem-dependent override of it (0 would let
+    # JAX substitute its own minimum).
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    _enabled = target
+    return target

@@ -1,0 +1,152 @@
+"""Start-up: the persistent compilation cache (``scjax.enable_cache``) and lazy imports.
+
+Each check runs in a fresh interpreter (``subprocess``): the cache is per process and is
+opened once, and ``sys.modules`` must not see what this test process already imported.
+The cache's hits are read from JAX's own monitoring events
+(``/jax/compilation_cache/cache_hits``, recorded in ``jax/_src/compiler.py``).
+"""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from scjax import _cache
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# A small jitted computation; prints the cache hits it saw and its result's bytes.
+_PROGRAM = r"""
+import json, sys
+import jax, jax.numpy as jnp
+import numpy as np
+hits = []
+jax.monitoring.register_event_listener(
+    lambda name, **kw: hits.append(name) if name == "/jax/compilation_cache/cache_hits" else None)
+import scjax
+if sys.argv[1] == "on":
+    first = scjax.enable_cache()
+    again = scjax.enable_cache()          # idempotent: same directory, nothing redone
+    assert first == again, (first, again)
+jax.config.update("jax_enable_x64", True)
+
+@jax.jit
+def f(x):
+    return jnp.sin(x) * jnp.exp(-x) + jnp.cumsum(x) / 7.0
+
+x = jnp.linspace(0.0, 3.0, 101)
+out = np.asarray(f(x))
+print(json.dumps({"hits": len(hits), "bytes": out.tobytes().hex(),
+                  "dir": str(first) if sys.argv[1] == "on" else None}))
+"""
+
+
+def _run(mode, env_extra, tmp_path):
+    env = {k: v for k, v in os.environ.items() if k not in (_cache.ENV_VAR, "XDG_CACHE_HOME")}
+    env["HOME"] = str(tmp_path / "home")  # never the user's real cache
+    env["PYTHONPATH"] = str(ROOT)
+    env["JAX_PLATFORMS"] = "cpu"
+    env.update(env_extra)
+    proc = subprocess.run([sys.executable, "-c", _PROGRAM, mode], env=env, cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1]), proc.stderr
+
+
+def test_second_fresh_process_loads_from_cache_and_results_are_identical(tmp_path):
+    cache = tmp_path / "cache"
+    env = {_cache.ENV_VAR: str(cache)}
+    cold, _ = _run("on", env, tmp_path)
+    assert cold["hits"] == 0
+    assert cold["dir"] == str(cache)
+    files = sorted(p.name for p in cache.iterdir())
+    assert files, "nothing was written to the cache"
+    warm, _ = _run("on", env, tmp_path)
+    assert warm["hits"] >= 1
+    assert sorted(p.name for p in cache.iterdir()) == files  # nothing new compiled
+    plain, _ = _run("off", env, tmp_path)
+    assert plain["hits"] == 0
+    assert cold["bytes"] == warm["bytes"] == plain["bytes"]
+
+
+def test_xdg_cache_home_is_the_default_location(tmp_path):
+    xdg = tmp_path / "xdg"
+    out, _ = _run("on", {"XDG_CACHE_HOME": str(xdg)}, tmp_path)
+    assert out["dir"] == str(xdg / "scjax" / "jax")
+    assert any((xdg / "scjax" / "jax").iterdir())
+
+
+def test_unusable_directory_warns_once_and_runs_on(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    out, err = _run("on", {_cache.ENV_VAR: str(blocker / "cache")}, tmp_path)
+    assert out["dir"] == "None"
+    lines = [ln for ln in err.splitlines() if "compilation cache off" in ln]
+    assert len(lines) == 1 and str(blocker / "cache") in lines[0]
+    plain, _ = _run("off", {}, tmp_path)
+    assert out["bytes"] == plain["bytes"]
+
+
+def test_cache_dir_precedence(tmp_path, monkeypatch):
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.delenv(_cache.ENV_VAR, raising=False)
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
+    assert _cache.cache_dir() == tmp_path / ".cache" / "scjax" / "jax"
+    monkeypatch.setenv("XDG_CACHE_HOME", "relative/ignored")  # XDG: relative is invalid
+    assert _cache.cache_dir() == tmp_path / ".cache" / "scjax" / "jax"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "x"))
+    assert _cache.cache_dir() == tmp_path / "x" / "scjax" / "jax"
+    monkeypatch.setenv(_cache.ENV_VAR, str(tmp_path / "env"))
+    assert _cache.cache_dir() == tmp_path / "env"
+    assert _cache.cache_dir(tmp_path / "arg") == tmp_path / "arg"
+
+
+# --- lazy imports ---------------------------------------------------------------------
+
+_IMPORTS = r"""
+import json, sys
+import numpy as np
+from scjax.sweep import cli
+try:
+    cli.main(["--help"])
+except SystemExit:
+    pass
+seen = {"help": [m for m in ("cvxpy", "matplotlib") if m in sys.modules]}
+import scjax.allocation, scjax.sweep.pipeline, scjax.sweep.outputs, scjax.sweep.figures
+import scjax.sweep.tables
+from scjax.allocation import allocate, min_bandwidth_hz
+gain = np.array([[1e-9, 3e-10], [2e-9, 5e-10]])
+for scheme in ("TWF", "C-AOL"):
+    allocate(scheme, gain_linear=gain, tx_power_mw=8.0, bandwidth_hz=2e8)
+min_bandwidth_hz("TWF", gain_linear=gain, tx_power_mw=8.0, alpha_target=0.1)
+seen["jax_solver"] = [m for m in ("cvxpy", "matplotlib") if m in sys.modules]
+seen["after_figure_module"] = [m for m in ("matplotlib",) if m in sys.modules]
+allocate("TWF", gain_linear=gain, tx_power_mw=8.0, bandwidth_hz=2e8, solver="cvxpy")
+seen["cvxpy_solver"] = [m for m in ("cvxpy",) if m in sys.modules]
+print(json.dumps(seen))
+"""
+
+
+def test_cvxpy_and_matplotlib_are_imported_only_when_used():
+    env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-c", _IMPORTS], env=env, cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    seen = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert seen == {"help": [], "jax_solver": [], "after_figure_module": [],
+                    "cvxpy_solver": ["cvxpy"]}
+
+
+@pytest.mark.parametrize("module", ["cvxpy", "matplotlib"])
+def test_help_imports_neither_cvxpy_nor_matplotlib(module):
+    env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-X", "importtime", "-m", "scjax.sweep", "--help"],
+                          env=env, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    imported = [ln.rsplit("|", 1)[-1].strip() for ln in proc.stderr.splitlines()
+                if ln.startswith("import time:")]
+    assert "scjax.sweep.cli" in imported  # the trace is read at all
+    assert not [m for m in imported if m.split(".")[0] == module]
