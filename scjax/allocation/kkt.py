@@ -1,7 +1,10 @@
 """Batched JAX solvers of the bandwidth allocations from their KKT conditions.
 
 Each kernel is written for one geometry (arrays ``[K]`` in units of the total bandwidth W,
-see :mod:`scjax.allocation._common`) and batched with ``jax.vmap``; the number of Newton
+see :mod:`scjax.allocation._common`) with every reduction over the leading (link) axis, so
+the same function runs on ``[K, G]`` arrays: the batched entry points transpose ``[G, K]``
+to ``[K, G]`` so that the geometries are the contiguous axis (XLA:CPU vectorises along it;
+with K = 3 as the minor axis ``expm1`` costs ~4x more, measured). The number of Newton
 steps is static (:func:`newton_steps`), so a batch costs the same whatever its data.
 Float32 and float64 run the same steps; the tests hold float64 to round-off and float32
 to 1e-4 of the float64 answer.
@@ -13,13 +16,7 @@ Weighted sum-rate (C-AOL, SmartCooper; TWD's centralised optimum with unit weigh
 The objective is strictly concave and its marginal is infinite at ``beta_k = 0``, so every
 active link (``w_k > 0``, ``sigma_k > 0``) gets a share and the KKT conditions are
 ``w_k phi(x_k) = mu`` with ``x_k = sigma_k / beta_k`` and one price ``mu`` for the
-bandwidth: ``beta_k(mu) = sigma_k / phi^{-1}(mu / w_k)`` and ``sum_k beta_k(mu) = 1``. The
-price is found by a safeguarded Newton iteration on ``ln sum beta(e^t)`` (nearly linear in
-``t = ln mu``), started at the upper end of the bracket
-``[max_k w_k phi(sigma_k), max_k w_k phi(n sigma_k)]`` (at the lower end the best link
-alone would take all of W, at the upper one every link takes at most W/n); each step
-inverts ``phi`` per link by two Halley steps (the nested solve of DESIGN.md, with Newton
-and Halley in place of the two bisections).
+bandwidth: ``beta_k(mu) = sigma_k / phi^{-1}(mu / w_k)`` and ``sum_k beta_k(mu) = 1``.
 
 Max-min rate (TWF)::
 
@@ -27,9 +24,23 @@ Max-min rate (TWF)::
 
 At the optimum all rates are equal (a link above the minimum could hand bandwidth to the
 others), so ``r`` solves ``sum_k beta_k(r) = 1`` with ``beta_k(r)`` the share at which link
-k reaches ``r``; safeguarded Newton on ``ln sum beta(e^t)`` in ``t = ln r`` within
-``[min_k ln(1 + n sigma_k)/n, min_k ln(1 + sigma_k)]``, started at the upper end (the
-function is convex there, so Newton descends monotonically).
+k reaches ``r``: ``psi(u_k) = ln(sigma_k / r)`` with ``psi(u) = ln(expm1(u) / u)``.
+
+Both are solved the same way, by Newton's method on the whole KKT system at once (the
+nested solve of DESIGN.md, outer price or rate and inner per-link inverse, with both
+levels linearised together): unknowns ``t`` (``ln mu`` or ``ln r``) and ``u_k = ln(1 +
+x_k)``, equations ``phi(u_k) = e^t / w_k`` (weighted) or ``psi(u_k) = ln sigma_k - t``
+(max-min), per link, and ``ln sum_k sigma_k / expm1(u_k) = 0``. The Jacobian is an arrow
+(each link's equation involves only its ``u_k`` and ``t``), so a step eliminates the
+``u_k`` and solves one scalar equation for ``dt``: one ``expm1`` per link a step (and a
+``log`` for max-min), against the five or so of a nested solve. The start is the upper end
+of the bracket of ``t`` (weighted ``[max_k w_k phi(sigma_k), max_k w_k phi(n sigma_k)]``:
+at the lower end the best link alone takes all of W, at the upper one every link takes
+at most W/n; max-min ``[min_k ln(1 + n sigma_k)/n, min_k ln(1 + sigma_k)]``), with the
+``u_k`` from one Halley step of the per-link inverse there. Safeguards: ``t`` stays in its
+bracket, a ``u_k`` at most halves in one step and stays below a cap (weighted:
+:func:`u_max`, beyond which a share is below every tolerance; max-min: where ``expm1``
+would overflow).
 
 Both return shares rescaled to sum exactly to 1 (the constraint is active at the
 optimum), so ``sum_k b_k <= W`` holds to rounding.
@@ -41,9 +52,9 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from scjax.allocation._common import (
-    one_minus_exp_neg,
     phi_inverse_u,
     phi_u,
     psi_inverse_u,
@@ -52,134 +63,152 @@ from scjax.allocation._common import (
 
 
 def newton_steps(dtype, rule: str = "weighted") -> int:
-    """Outer safeguarded-Newton steps of ``rule`` ("weighted" or "maxmin"), enough for
-    round-off in either dtype."""
-    # Measured from the upper bracket end on 900,000 random highway geometries (K = 2..4,
-    # 4/8/12 mW, 100/200 MHz), worst share error against 12 steps: weighted 3e-5 after 4
-    # steps, 4e-10 after 5, 8e-16 after 6; max-min 8e-11 after 4, 3e-15 after 5.
+    """Newton steps of ``rule`` ("weighted" or "maxmin"), enough for round-off in either
+    dtype."""
+    # Measured from the upper bracket end against the nested solver run to 12 steps, on
+    # 500,000 random highway geometries (K = 2..4, 4/8/12 mW, 100/200 MHz): weighted 3e-8
+    # after 5 steps, 3e-14 after 6; max-min 7e-10 after 4, 4e-12 after 5 (the max-min
+    # shares of links far below the others are conditioned no better). On 200,000
+    # geometries with sigma over 1e-6..1e7 and weights over 0.05..1, weighted needs 7
+    # (2e-11 after 6, 2e-14 after 7); max-min 7e-10 after 5, as after 7.
     del dtype
-    return 6 if rule == "weighted" else 5
+    return 7 if rule == "weighted" else 5
 
 
-def masked_max(x, mask, empty=1.0):
-    """Max of ``x`` over ``mask`` (``empty`` when the mask is all False)."""
-    return jnp.where(jnp.any(mask), jnp.max(jnp.where(mask, x, -jnp.inf)), empty)
+def _sum(x):
+    return jnp.sum(x, axis=0)
 
 
-def masked_min(x, mask, empty=1.0):
-    """Min of ``x`` over ``mask`` (``empty`` when the mask is all False)."""
-    return jnp.where(jnp.any(mask), jnp.min(jnp.where(mask, x, jnp.inf)), empty)
+def masked_max(x, mask, empty=1.0, axis=None):
+    """Max of ``x`` over ``mask`` (``empty`` when the mask is all False) along ``axis``."""
+    return jnp.where(jnp.any(mask, axis), jnp.max(jnp.where(mask, x, -jnp.inf), axis), empty)
 
 
-def _safeguarded_newton(fn, t0, lo, hi, n_steps, increasing):
-    """Root of ``fn(t) -> (f, df)`` in ``[lo, hi]``: ``n_steps`` Newton steps, bisecting
-    whenever a step leaves the bracket. (A fixed count: under ``vmap`` a convergence test
-    would make the whole batch wait for its slowest geometry, and cost twice as much.)"""
+def masked_min(x, mask, empty=1.0, axis=None):
+    """Min of ``x`` over ``mask`` (``empty`` when the mask is all False) along ``axis``."""
+    return jnp.where(jnp.any(mask, axis), jnp.min(jnp.where(mask, x, jnp.inf), axis), empty)
+
+
+def _phi_and_slope(u):
+    """``phi(u) = u - x / (1 + x)``, ``phi'(u) = x / (1 + x)`` and ``x = expm1(u)``
+    (series for phi near 0); ``e^{-u} = 1 / (1 + x)`` is never formed as ``1 + expm1(-u)``,
+    which cancels for large u."""
+    x = jnp.expm1(u)
+    slope = x / (1.0 + x)
+    ser = u * u * (0.5 - u * (1 / 6 - u * (1 / 24 - u * (1 / 120 - u * (1 / 720 - u / 5040)))))
+    return jnp.where(u < 0.02, ser, u - slope), slope, x
+
+
+def _psi_and_slope(u):
+    """``psi(u) = ln(expm1(u) / u)``, ``psi'(u) = (1 + x) / x - 1 / u`` and ``x = expm1(u)``
+    (series below u = 0.05, where both cancel)."""
+    x = jnp.expm1(u)
+    small = u < 0.05
+    us = jnp.where(small, 1.0, u)
+    xs = jnp.where(small, 1.0, x)
+    f = jnp.where(small, u * (0.5 + u * (1 / 24 - u * u * (1 / 2880 - u * u / 181440))),
+                  jnp.log(xs / us))
+    d1 = jnp.where(small, 0.5 + u * (1 / 12 - u * u / 720 * (1 - u * u / 42)),
+                   (1.0 + xs) / xs - 1.0 / us)
+    return f, d1, x
+
+
+def _arrow_newton(residual, t0, u0, lo, hi, active, n_steps, u_cap):
+    """``n_steps`` Newton steps on ``residual(t, u) -> (r_k, dr_k/du_k, dr_k/dt, beta_k,
+    dbeta_k/du_k)`` (per-link equations ``r_k = 0``) and ``ln sum_k beta_k = 0``.
+
+    The per-link equations are eliminated: ``du_k = -(r_k + c_k dt) / d_k`` with
+    ``d_k = dr_k/du_k`` and ``c_k = dr_k/dt``, which leaves one scalar equation for ``dt``.
+    (A fixed count: under batching a convergence test would make the whole batch wait
+    for its slowest geometry.)
+    """
 
     def body(_, carry):
-        t, lo, hi = carry
-        f, df = fn(t)
-        above = f > 0 if increasing else f < 0
-        lo = jnp.where(above, lo, t)
-        hi = jnp.where(above, t, hi)
-        safe_df = jnp.where(df != 0, df, 1.0)
-        tn = t - f / safe_df
-        ok = (df != 0) & (tn >= lo) & (tn <= hi) & jnp.isfinite(tn)
-        return jnp.where(ok, tn, 0.5 * (lo + hi)), lo, hi
+        t, u = carry
+        r, d, c, beta, dbeta = residual(t, u)
+        total = _sum(beta)
+        g = jnp.log(total)
+        a = jnp.where(active, dbeta / (total * d), 0.0)  # d ln(sum beta) / d r_k
+        dt = (_sum(a * r) - g) / _sum(-a * c)
+        tn = jnp.clip(t + dt, lo, hi)
+        un = u - (r + c * (tn - t)) / d
+        un = jnp.where(active, jnp.clip(un, 0.5 * u, u_cap), 1.0)
+        return tn, un
 
-    t, _, _ = jax.lax.fori_loop(0, n_steps, body, (t0, lo, hi))
-    return t
-
-
-def weighted_demand(t, sigma, w_norm, active):
-    """Shares ``beta_k(mu)`` at the price ``mu = e^t`` and ``d beta_k / d t``."""
-    dtype = sigma.dtype
-    m_cap = phi_u(jnp.asarray(u_max(dtype), dtype))
-    m = jnp.minimum(jnp.exp(t) / w_norm, m_cap)
-    u = phi_inverse_u(m)
-    beta = jnp.where(active, sigma / jnp.expm1(u), 0.0)
-    # d beta / d t = -beta * phi(x) (1 + x)^2 / x^2, and (1 + x) / x = 1 / (1 - e^{-u}).
-    dbeta = jnp.where(active, -beta * m / one_minus_exp_neg(u) ** 2, 0.0)
-    return beta, dbeta
-
-
-def weighted_bracket(sigma, w_norm, active):
-    """``ln mu`` bracket: best link alone takes all of W / every link takes <= W/n."""
-    n = jnp.sum(active).astype(sigma.dtype)
-    lo = masked_max(w_norm * phi_u(jnp.log1p(sigma)), active)
-    hi = masked_max(w_norm * phi_u(jnp.log1p(n * sigma)), active)
-    return jnp.log(lo), jnp.log(hi)
+    return jax.lax.fori_loop(0, n_steps, body, (t0, u0))
 
 
 def _prepare(sigma, weights, active):
     active = active & (sigma > 0) & (weights > 0)
     sg = jnp.where(active, sigma, 1.0)
-    wmax = masked_max(weights, active)
+    wmax = masked_max(weights, active, axis=0)
     wn = jnp.where(active, weights / wmax, 1.0)
     return sg, wn, active
 
 
 def _normalise(beta):
-    total = jnp.sum(beta)
+    total = _sum(beta)
     return jnp.where(total > 0, beta / jnp.where(total > 0, total, 1.0), 0.0)
 
 
+def weighted_bracket(sigma, w_norm, active):
+    """``ln mu`` bracket: best link alone takes all of W / every link takes <= W/n."""
+    n = _sum(active).astype(sigma.dtype)
+    lo = masked_max(w_norm * phi_u(jnp.log1p(sigma)), active, axis=0)
+    hi = masked_max(w_norm * phi_u(jnp.log1p(n * sigma)), active, axis=0)
+    return jnp.log(lo), jnp.log(hi)
+
+
 def weighted_one(sigma, weights, active, n_steps: int):
-    """Weighted sum-rate shares ``beta [K]`` of one geometry (see the module docstring)."""
+    """Weighted sum-rate shares ``beta [K]`` of one geometry (see the module docstring);
+    ``[K, G]`` inputs give ``[K, G]`` (every reduction is over the leading axis)."""
     sg, wn, active = _prepare(sigma, weights, active)
     lo, hi = weighted_bracket(sg, wn, active)
+    cap = jnp.asarray(u_max(sg.dtype), sg.dtype)
+    inv_w = 1.0 / wn
+    u0 = phi_inverse_u(jnp.minimum(jnp.exp(hi) * inv_w, phi_u(cap)), n_iter=1)
 
-    def fn(t):
-        beta, dbeta = weighted_demand(t, sg, wn, active)
-        total = jnp.sum(beta)
-        return jnp.log(total), jnp.sum(dbeta) / total
+    def residual(t, u):  # phi(u_k) - mu / w_k
+        f, slope, x = _phi_and_slope(u)
+        m = jnp.exp(t) * inv_w
+        beta = jnp.where(active, sg / x, 0.0)
+        # d beta / d u = -sigma e^u / x^2 = -beta (1 + x) / x
+        return (jnp.where(active, f - m, 0.0), slope, -m, beta, -beta * (1.0 + x) / x)
 
-    t = _safeguarded_newton(fn, hi, lo, hi, n_steps, increasing=False)
-    beta, _ = weighted_demand(t, sg, wn, active)
-    return _normalise(beta)
-
-
-def maxmin_demand(t, log_sigma, active):
-    """Shares at which each link reaches the rate ``r = e^t`` and ``d beta_k / d t``
-    (``= r / phi``, the inverse of the link's marginal rate)."""
-    r = jnp.exp(t)
-    L = jnp.maximum(log_sigma - t, jnp.finfo(log_sigma.dtype).tiny)
-    u = psi_inverse_u(L)
-    beta = jnp.where(active, r / u, 0.0)
-    dbeta = jnp.where(active, r / phi_u(u), 0.0)
-    return beta, dbeta
+    _, u = _arrow_newton(residual, hi, jnp.where(active, u0, 1.0), lo, hi, active, n_steps, cap)
+    return _normalise(jnp.where(active, sg / jnp.expm1(u), 0.0))
 
 
 def maxmin_one(sigma, active, n_steps: int):
-    """Max-min (equal-rate) shares ``beta [K]`` of one geometry."""
+    """Max-min (equal-rate) shares ``beta [K]`` of one geometry; ``[K, G]`` inputs give
+    ``[K, G]``."""
     active = active & (sigma > 0)
     sg = jnp.where(active, sigma, 1.0)
-    n = jnp.sum(active).astype(sg.dtype)
+    n = _sum(active).astype(sg.dtype)
     nn = jnp.maximum(n, 1.0)
-    lo = jnp.log(masked_min(jnp.log1p(nn * sg) / nn, active))
-    hi = jnp.log(masked_min(jnp.log1p(sg), active))
-
+    lo = jnp.log(masked_min(jnp.log1p(nn * sg) / nn, active, axis=0))
+    hi = jnp.log(masked_min(jnp.log1p(sg), active, axis=0))
     log_sg = jnp.log(sg)
+    cap = jnp.asarray(0.9 * np.log(np.finfo(sg.dtype).max), sg.dtype)  # expm1 stays finite
+    u0 = psi_inverse_u(jnp.maximum(log_sg - hi, jnp.finfo(sg.dtype).tiny), n_iter=1)
 
-    def fn(t):
-        beta, dbeta = maxmin_demand(t, log_sg, active)
-        total = jnp.sum(beta)
-        return jnp.log(total), jnp.sum(dbeta) / total
+    def residual(t, u):  # psi(u_k) - ln(sigma_k / r)
+        f, d1, x = _psi_and_slope(u)
+        beta = jnp.where(active, sg / x, 0.0)
+        return (jnp.where(active, f + t - log_sg, 0.0), d1, jnp.ones_like(u), beta,
+                -beta * (1.0 + x) / x)
 
-    # ln sum beta is convex and increasing in t: Newton from the upper end converges
-    # monotonically (from the midpoint it overshoots past hi when the root sits near hi).
-    t = _safeguarded_newton(fn, hi, lo, hi, n_steps, increasing=True)
-    beta, _ = maxmin_demand(t, log_sg, active)
-    return _normalise(beta)
+    _, u = _arrow_newton(residual, hi, jnp.where(active, u0, 1.0), lo, hi, active, n_steps, cap)
+    return _normalise(jnp.where(active, sg / jnp.expm1(u), 0.0))
 
 
 @functools.partial(jax.jit, static_argnames=("n_steps",))
 def weighted_shares(sigma, weights, active, *, n_steps: int):
     """Batched weighted sum-rate shares: ``[G, K]`` -> ``[G, K]`` fractions of W."""
-    return jax.vmap(functools.partial(weighted_one, n_steps=n_steps))(sigma, weights, active)
+    return weighted_one(sigma.T, weights.T, active.T, n_steps).T
 
 
 @functools.partial(jax.jit, static_argnames=("n_steps",))
 def maxmin_shares(sigma, active, *, n_steps: int):
     """Batched max-min (equal-rate) shares: ``[G, K]`` -> ``[G, K]`` fractions of W."""
-    return jax.vmap(functools.partial(maxmin_one, n_steps=n_steps))(sigma, active)
+    return maxmin_one(sigma.T, active.T, n_steps).T
