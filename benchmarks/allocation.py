@@ -1,23 +1,27 @@
 """Batched JAX allocation vs the cvxpy/Clarabel DPP loop on the same geometries.
 
-    python benchmarks/allocation.py --geometries 1000
+    python benchmarks/allocation.py                      # 1000 and 10,000 geometries
+    python benchmarks/allocation.py --sizes 1000 --cvxpy-geometries 1000
 
-For each of TWF, TWD, C-AOL and SmartCooper it prints one line
+For each of TWF, TWD, C-AOL and SmartCooper and each size G it prints one line
 
-    <scheme> jax_s=<seconds> cvxpy_s=<seconds> speedup=<ratio> max_rel_gap=<gap>
+    <scheme> geometries=<G> jax_ms=<ms> cvxpy_ms=<ms> speedup=<ratio> max_rel_gap=<gap>
 
-with ``jax_s`` the wall time of one ``allocate(..., solver="jax")`` call over all the
-geometries after compilation (best of ``--repeats``), ``cvxpy_s`` that of
-``allocate(..., solver="cvxpy")`` (every program already built, so each geometry is a DPP
-re-solve), and ``max_rel_gap`` the largest relative difference of the two objectives. It
-then times ``--large`` geometries (default 100,000) in one JAX call after compilation:
-
-    large <scheme> geometries=<n> jax_s=<seconds> us_per_geometry=<microseconds>
+``jax_ms`` is one ``allocate(..., solver="jax")`` call over all G geometries after
+compilation: ``timeit``'s autorange picks the calls per measurement (>= 0.2 s), and the
+best of ``--repeats`` (default 30) measurements is kept, which is stable to a few percent
+on a quiet machine (the spread is printed as ``jax_median_ms``). ``cvxpy_ms`` is the DPP
+loop (every program already built, each geometry a re-solve), timed on the first
+``--cvxpy-geometries`` geometries (default 1000; best of ``--cvxpy-repeats``) and scaled
+to G: the loop solves one geometry at a time, so its cost is linear in G (say
+``--cvxpy-geometries 10000`` to time it at full size). ``max_rel_gap`` is the largest
+relative difference of the two objectives over the geometries both solved.
 
 Links: highway LOS path loss (3GPP TR 37.885) over 5-70 m, 3 dB shadowing, Rayleigh
 fading, 8 mW, 200 MHz, ``--collaborators`` per geometry (default 3); importance weights
 uniform in [0.05, 1]; the SmartCooper keep mask drops a collaborator whose weight is below
-0.4 beyond 35 m. Everything runs in float64.
+0.4 beyond 35 m. Everything runs in float64. The last line gives the load average: the
+ratios move with it (cvxpy's loop is slowed by load more than one compiled call).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+import timeit
 
 import jax
 import numpy as np
@@ -38,50 +43,72 @@ SCHEMES = ("TWF", "TWD", "C-AOL", "SmartCooper")
 
 def _links(n_geometries, n_links, seed):
     gain, dist, w = sample_links(jax.random.PRNGKey(seed), n_geometries, n_links)
-    return dict(gain_linear=gain, weights=w, keep=distance_keep(dist, w),
+    return dict(gain_linear=np.asarray(gain), weights=np.asarray(w),
+                keep=np.asarray(distance_keep(dist, w)),
                 tx_power_mw=units.TX_POWER_MW, bandwidth_hz=units.BANDWIDTH_HZ,
                 n_subchannels=max(n_links, units.N_SUBCHANNELS))
 
 
-def _timed(fn, repeats):
+def _head(links, n):
+    return {k: (v[:n] if isinstance(v, np.ndarray) else v) for k, v in links.items()}
+
+
+def best_of(fn, repeats):
+    """(best, median) seconds of one call: autorange calls per measurement, ``repeats``
+    measurements."""
+    timer = timeit.Timer(lambda: jax.block_until_ready(fn()))
+    number, _ = timer.autorange()
+    runs = np.array(timer.repeat(repeat=repeats, number=number)) / number
+    return float(runs.min()), float(np.median(runs))
+
+
+def _cvxpy_seconds(scheme, links, repeats):
     best, out = np.inf, None
     for _ in range(repeats):
         t0 = time.perf_counter()
-        out = fn()
-        jax.block_until_ready(out)
+        out = allocate(scheme, solver="cvxpy", **links)
         best = min(best, time.perf_counter() - t0)
     return best, out
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--geometries", type=int, default=1000)
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10_000])
     parser.add_argument("--collaborators", type=int, default=3)
-    parser.add_argument("--large", type=int, default=100_000, help="0 skips the large batch")
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--cvxpy-geometries", type=int, default=1000)
+    parser.add_argument("--cvxpy-repeats", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
 
+    worst = {}
     with jax.enable_x64(True):
-        links = _links(args.geometries, args.collaborators, args.seed)
-        warm = {k: (v[:8] if isinstance(v, np.ndarray) else v) for k, v in links.items()}
+        links = _links(max(args.sizes), args.collaborators, args.seed)
+        n_cvx = min(args.cvxpy_geometries, max(args.sizes))
+        ref = _head(links, n_cvx)
         for scheme in SCHEMES:
-            allocate(scheme, solver="jax", **links)  # compile for this shape
-            allocate(scheme, solver="cvxpy", **warm)  # build the DPP programs
-            jax_s, a = _timed(lambda s=scheme: allocate(s, solver="jax", **links), args.repeats)
-            cvx_s, b = _timed(lambda s=scheme: allocate(s, solver="cvxpy", **links), 1)
-            oa, ob = np.asarray(a.objective), np.asarray(b.objective)
-            gap = float(np.max(np.abs(oa - ob) / np.maximum(np.abs(ob), 1e-300)))
-            print(f"{scheme} jax_s={jax_s:.6f} cvxpy_s={cvx_s:.3f} speedup={cvx_s / jax_s:.0f} "
-                  f"max_rel_gap={gap:.2e}", flush=True)
-        if args.large:
-            big = _links(args.large, args.collaborators, args.seed + 1)
-            for scheme in SCHEMES:
-                allocate(scheme, solver="jax", **big)
-                jax_s, _ = _timed(lambda s=scheme: allocate(s, solver="jax", **big), 3)
-                print(f"large {scheme} geometries={args.large} jax_s={jax_s:.3f} "
-                      f"us_per_geometry={jax_s / args.large * 1e6:.2f}", flush=True)
-    print(f"# cpu_count={os.cpu_count()} jax={jax.__version__} backend={jax.default_backend()}")
+            allocate(scheme, solver="cvxpy", **_head(links, 8))  # build the DPP programs
+            cvx_s, b = _cvxpy_seconds(scheme, ref, args.cvxpy_repeats)
+            per_geometry = cvx_s / n_cvx
+            ob = np.asarray(b.objective)
+            for g in args.sizes:
+                part = _head(links, g)
+                a = allocate(scheme, solver="jax", **part)  # compile for this shape
+                jax_s, jax_med = best_of(lambda s=scheme, p=part: allocate(s, solver="jax", **p),
+                                         args.repeats)
+                m = min(g, n_cvx)
+                oa = np.asarray(a.objective)[:m]
+                gap = float(np.max(np.abs(oa - ob[:m]) / np.maximum(np.abs(ob[:m]), 1e-300)))
+                ratio = per_geometry * g / jax_s
+                worst[g] = min(worst.get(g, np.inf), ratio)
+                print(f"{scheme} geometries={g} jax_ms={jax_s * 1e3:.3f} "
+                      f"jax_median_ms={jax_med * 1e3:.3f} cvxpy_ms={per_geometry * g * 1e3:.0f} "
+                      f"speedup={ratio:.0f} max_rel_gap={gap:.2e}", flush=True)
+    for g, r in worst.items():
+        print(f"slowest scheme at {g} geometries: {r:.0f}x")
+    print(f"# cvxpy timed on {n_cvx} geometries; cpu_count={os.cpu_count()} "
+          f"jax={jax.__version__} backend={jax.default_backend()} "
+          f"loadavg={' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
 if __name__ == "__main__":

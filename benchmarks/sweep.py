@@ -1,132 +1,283 @@
-"""Benchmark of ``python -m scjax.sweep``: the default sweep's time (compilation vs compute)
-and the memory of one million geometries streamed at one setting.
+"""Benchmark of ``python -m scjax.sweep``: cold and warm starts, one large setting, and the
+plain NumPy + cvxpy loop that scjax replaces.
 
-    python benchmarks/sweep.py                 # both, each in a fresh process
-    python benchmarks/sweep.py default         # the default sweep (all products)
-    python benchmarks/sweep.py stream [N]      # N geometries (default 1e6) at one setting
+    python benchmarks/sweep.py                          # default sweep cold/warm + baseline
+    python benchmarks/sweep.py --geometries 1000000     # ... and one setting of 1e6 geometries
+    python benchmarks/sweep.py --only stream --geometries 1000000
 
-Compilation time is what JAX reports through :mod:`jax.monitoring` (tracing, lowering and
-XLA compilation of every jitted function); compute is the rest of the wall time. The
-streaming run also counts compilations after the first chunk: with fixed chunk shapes there
-must be none. Peak memory is the process's maximum resident set size
-(``resource.getrusage``) and the peak of Python-tracked allocations, NumPy arrays included
-(``tracemalloc``).
+Every run is a fresh interpreter started by this script (``python -c``), which enables the
+persistent compilation cache in a directory of its own (``SCJAX_CACHE_DIR``, a new
+temporary directory) and calls the command line's ``main``:
+
+* **cold**: the default sweep with that cache directory empty; **warm**: the same again,
+  the cache now filled. Each prints the wall time of the whole process (interpreter start
+  to exit), the import time, the time JAX reports for tracing, lowering and compiling
+  (``jax.monitoring`` durations; on a warm start "compiling" is loading from the cache),
+  the rest (compute, host work, I/O), the number of XLA programs compiled or loaded (the
+  "Finished XLA compilation" records of ``jax_log_compiles``) and the cache hits.
+* **stream** (``--geometries N``): the scheme comparison at one setting (8 mW, 200 MHz) of
+  N geometries, warm cache: wall time, peak resident memory (``ru_maxrss``).
+* **baseline**: one Table II setting (8 mW, 200 MHz, the five schemes) the way one would
+  write it without scjax: a loop over ``--baseline-geometries`` geometries (default 500)
+  that, per geometry, solves each scheme's allocation with cvxpy/Clarabel (the DPP
+  programs of :mod:`scjax.allocation.cvx`, built once and re-solved: the fastest use of
+  cvxpy), applies Eq. 2 and the latency in NumPy, and looks the geometry up in the same AP
+  table. Its inputs (gains, distances, scores, the judger's mask) are drawn by scjax's
+  scene stage beforehand and not timed, so the ratio understates the gap. scjax's side is
+  the command line's sweep of the same setting (``--sweep point``, default 10,000
+  geometries) in a fresh process without the persistent cache: the first call includes
+  compilation, a second call in the same process excludes it. The ratio is per geometry.
+
+Figures move with the machine's load: each line ends with the load average.
 """
 
 from __future__ import annotations
 
-import logging
+import argparse
+import json
 import os
-import re
-import resource
 import subprocess
 import sys
 import tempfile
 import time
-import tracemalloc
+from pathlib import Path
 
-_COMPILE_EVENTS = (
-    "/jax/core/compile/jaxpr_trace_duration",
-    "/jax/core/compile/jaxpr_to_mlir_module_duration",
-    "/jax/core/compile/backend_compile_duration",
-)
+ROOT = Path(__file__).resolve().parents[1]
 
-
-class _Compiles(logging.Handler):
-    """Collects "Finished XLA compilation of jit(NAME)" log records."""
-
-    def __init__(self):
-        super().__init__(logging.WARNING)
-        self.names: list[str] = []
-
+# The child: instruments JAX, enables the cache (BENCH_CACHE=1), runs the CLI's main once
+# or more, prints one JSON line.
+_CHILD = r"""
+import json, logging, os, resource, sys, time
+t0 = time.perf_counter()
+import jax
+acc = {"trace_s": 0.0, "lower_s": 0.0, "compile_s": 0.0, "hits": 0, "programs": 0}
+_DUR = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
+        "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+        "/jax/core/compile/backend_compile_duration": "compile_s"}
+def _dur(event, duration, **_):
+    if event in _DUR:
+        acc[_DUR[event]] += duration
+def _ev(event, **_):
+    if event == "/jax/compilation_cache/cache_hits":
+        acc["hits"] += 1
+jax.monitoring.register_event_duration_secs_listener(_dur)
+jax.monitoring.register_event_listener(_ev)
+class _Programs(logging.Handler):
     def emit(self, record):
-        m = re.search(r"Finished XLA compilation of (\S+)", record.getMessage())
-        if m:
-            self.names.append(m.group(1))
+        if record.getMessage().startswith("Finished XLA compilation"):
+            acc["programs"] += 1
+log = logging.getLogger("jax")
+log.addHandler(_Programs(logging.WARNING))
+log.setLevel(logging.WARNING)
+log.propagate = False
+jax.config.update("jax_log_compiles", True)
+import scjax
+if os.environ.get("BENCH_CACHE") == "1":
+    scjax.enable_cache()
+from scjax.sweep.cli import main
+out = {"import_s": time.perf_counter() - t0, "calls": []}
+for argv in json.loads(sys.argv[1]):
+    before = dict(acc)
+    t1 = time.perf_counter()
+    rc = main(argv)
+    call = {k: acc[k] - before[k] for k in acc}
+    call.update(rc=rc, wall_s=time.perf_counter() - t1)
+    out["calls"].append(call)
+out["maxrss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print("BENCH " + json.dumps(out))
+"""
 
 
-def _instrument():
+def _load() -> str:
+    return "load " + " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def _child(argvs: list[list[str]], cache_dir: str | None) -> tuple[dict, float]:
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("SCJAX_CACHE_DIR", None)
+    env["BENCH_CACHE"] = "0"
+    if cache_dir is not None:
+        env.update(SCJAX_CACHE_DIR=cache_dir, BENCH_CACHE="1")
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(argvs)], env=env,
+                          cwd=ROOT, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        sys.exit(f"benchmark child failed:\n{proc.stderr[-4000:]}")
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("BENCH ")][-1]
+    return json.loads(line[6:]), wall
+
+
+def _describe(name: str, res: dict, wall: float) -> str:
+    c = res["calls"][0]
+    jax_s = c["trace_s"] + c["lower_s"] + c["compile_s"]
+    rest = c["wall_s"] - jax_s
+    return (f"{name}: total {wall:.1f} s (process) = import {res['import_s']:.1f} s + sweep "
+            f"{c['wall_s']:.1f} s [trace {c['trace_s']:.1f} + lower {c['lower_s']:.1f} + "
+            f"compile/load {c['compile_s']:.1f} s; compute, host work and I/O {rest:.1f} s]; "
+            f"{c['programs']} XLA programs, {c['hits']} cache hits; "
+            f"peak RSS {res['maxrss_mib']:.0f} MiB; {_load()}")
+
+
+def bench_default(cache_dir: str) -> None:
+    out = os.path.join(cache_dir, "..", "out_default")
+    argv = ["--out", out, "--quiet"]
+    cold, wall = _child([argv], cache_dir)
+    print(_describe("default sweep, cold (empty cache)", cold, wall), flush=True)
+    warm, wall = _child([argv], cache_dir)
+    print(_describe("default sweep, warm (filled cache)", warm, wall), flush=True)
+
+
+def bench_stream(cache_dir: str, n_geometries: int) -> None:
+    out = os.path.join(cache_dir, "..", "out_stream")
+    argv = ["--sweep", "point", f"geometries={n_geometries}", "power=8", "bandwidth=200",
+            "--out", out, "--quiet"]
+    res, wall = _child([argv], cache_dir)
+    print(_describe(f"one setting, {n_geometries} geometries", res, wall), flush=True)
+
+
+# --- the loop without scjax -------------------------------------------------------------
+
+
+def _baseline_inputs(n_geometries: int):
+    """Per-geometry inputs of the point setting at 8 mW / 200 MHz, drawn by scjax's scene
+    stage (not timed): ``(values, scenes)`` with one (chunk, keep) per scene size."""
     import jax
 
-    spent = {"s": 0.0}
-
-    def listener(event, duration, **_):
-        if event in _COMPILE_EVENTS:
-            spent["s"] += duration
-
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    jax.config.update("jax_log_compiles", True)
-    handler = _Compiles()
-    logging.getLogger("jax").addHandler(handler)
-    logging.getLogger("jax").setLevel(logging.WARNING)
-    logging.getLogger("jax").propagate = False
-    return spent, handler
-
-
-def run_default(extra: list[str]) -> None:
-    t0 = time.perf_counter()
-    spent, handler = _instrument()
-    from scjax.sweep import config, outputs, pipeline
-
-    t_import = time.perf_counter() - t0
-    with tempfile.TemporaryDirectory() as tmp:
-        plan = config.resolve(None, extra, os.path.join(tmp, "out"))
-        t1 = time.perf_counter()
-        results = pipeline.Runner(plan).run()
-        with outputs.staged_directory(plan.out) as stage:
-            outputs.render(plan, results, stage)
-        t_run = time.perf_counter() - t1
-    total = time.perf_counter() - t0
-    n_set = sum(len(s.points) for s in plan.studies)
-    print(f"default sweep ({n_set} settings, {plan.settings['geometries']} geometries each, "
-          f"{os.cpu_count()} CPUs): total {total:.1f} s = import {t_import:.1f} s + "
-          f"run {t_run:.1f} s (compilation {spent['s']:.1f} s, compute and I/O "
-          f"{t_run - spent['s']:.1f} s); {len(handler.names)} compilations")
-
-
-def run_stream(n_geometries: int, extra: list[str]) -> None:
-    spent, handler = _instrument()
+    jax.config.update("jax_enable_x64", True)
     from scjax.sweep import config, pipeline
 
-    tracemalloc.start()
-    with tempfile.TemporaryDirectory() as tmp:
-        plan = config.resolve("point", [f"geometries={n_geometries}", *extra],
-                              os.path.join(tmp, "out"))
-        runner = pipeline.Runner(plan)
-        marks = []
-
-        def tick(n):
-            marks.append(len(handler.names))
-
-        runner.tick = tick
-        t0 = time.perf_counter()
-        res = runner.run()
-        wall = time.perf_counter() - t0
-    _, py_peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
-    rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
-    size = runner.chunk_size(plan.study("schemes").points[0])
-    # Compilations after the first chunk of each scene stream (3-CAV, then 4-CAV scenes).
-    per = len(marks) // 2
-    late = (marks[per - 1] - marks[0]) + (marks[-1] - marks[per]) if per else 0
-    print(f"stream: {n_geometries} geometries at one setting in {len(marks)} chunks of {size}: "
-          f"{wall:.1f} s (compilation {spent['s']:.1f} s); peak RSS {rss_mib:.0f} MiB, "
-          f"peak traced Python/NumPy allocations {py_peak / 2**20:.0f} MiB; compilations "
-          f"after the first chunk of each stream: {late}")
-    row = res.results[res.results.scheme == "SmartCooper"].iloc[0]
-    print(f"  SmartCooper ap50 {row.ap50:.4f} [{row.ap50_ci_low:.4f}, {row.ap50_ci_high:.4f}]")
+    plan = config.resolve("point", ["power=8", "bandwidth=200",
+                                    f"geometries={n_geometries}"], None)
+    values = plan.study("schemes").points[0]
+    scenes = []
+    for n_cavs, n in pipeline.scene_split(values["geometries"], values["n_cavs"]):
+        chunk = pipeline.compute_scene_chunk(values, n_cavs, 0, n)
+        scenes.append((chunk, pipeline.keep_mask(values, chunk)))
+    return values, scenes
 
 
-def main(argv: list[str]) -> None:
-    if argv and argv[0] == "default":
-        run_default(argv[1:])
-    elif argv and argv[0] == "stream":
-        n = int(float(argv[1])) if len(argv) > 1 else 1_000_000
-        run_stream(n, argv[2:])
-    else:
-        for mode in (["default"], ["stream"]):
-            subprocess.run([sys.executable, __file__, *mode], check=True)
+def _loop(values, scenes, table) -> tuple[dict, int]:
+    """The plain per-geometry loop: cvxpy/Clarabel allocations, Eq. 2, the AP lookup."""
+    import numpy as np
+
+    from scjax import units
+    from scjax.allocation import cvx
+
+    w_hz = values["bandwidth"] * 1e6
+    p_mw = values["power"]
+    v_bits = values["frame"] * 1e6
+    t_s = values["frame_interval"] * 1e-3
+    rho = float(units.noise_psd_mw_hz(values["noise_psd"], values["noise_figure"]))
+    ap = {s: [] for s in ("No Fusion", "TWD", "TWF", "C-AOL", "SmartCooper")}
+    count = 0
+    for chunk, keep in scenes:
+        for g in range(chunk.distance_m.shape[0]):
+            present = chunk.present[g]
+            gain = np.where(present, chunk.gain_linear[g], 0.0)
+            sigma = gain * p_mw / (rho * w_hz)
+            score = chunk.score_norm[g]
+            dist = chunk.distance_m[g]
+            for scheme in ap:
+                active = present & (sigma > 0)
+                if scheme in ("C-AOL", "SmartCooper"):
+                    active &= score > 0
+                if scheme == "SmartCooper":
+                    active &= keep[g]
+                if scheme == "No Fusion" or not active.any():
+                    beta = np.zeros_like(sigma)
+                elif scheme == "TWF":
+                    beta = cvx.maxmin_shares(sigma[None], active[None])[0]
+                else:
+                    w = np.ones_like(sigma) if scheme == "TWD" else score
+                    beta = cvx.weighted_shares(sigma[None], w[None], active[None])[0]
+                safe = np.where(beta > 0, beta, 1.0)
+                cap = np.where(beta > 0, w_hz * safe * np.log1p(sigma / safe) / np.log(2), 0.0)
+                fused = active & (beta > 0) & (cap > 0)
+                c = np.where(fused, cap, 1.0)
+                if scheme == "TWD":
+                    alpha = np.where(fused, 1.0, 0.0)
+                    lat = np.where(fused, v_bits / c, 0.0)
+                else:
+                    alpha = np.where(fused, np.clip(cap * t_s / v_bits, 0.0, 1.0), 0.0)
+                    lat = np.where(fused, alpha * v_bits / c, 0.0)
+                a50, _ = table.predict(fused=fused[None], alpha=alpha[None],
+                                       latency_ms=lat[None] * 1e3, distance_m=dist[None],
+                                       clamp_latency=values["clamp_latency"])
+                ap[scheme].append(float(a50[0]))
+            count += 1
+    return {s: float(np.mean(v)) for s, v in ap.items()}, count
+
+
+def bench_baseline(n_baseline: int, n_scjax: int) -> None:
+    from scjax import ap_table
+
+    values, scenes = _baseline_inputs(n_baseline)
+    table = ap_table.load(values["ap_table"])
+    from scjax.allocation import cvx
+
+    for k in range(1, 5):  # build the DPP programs before timing (a user would, too)
+        cvx.program("weighted", k)
+        cvx.program("maxmin", k)
+    t0 = time.perf_counter()
+    means, count = _loop(values, scenes, table)
+    loop_s = time.perf_counter() - t0
+    per_loop = loop_s / count
+    print(f"baseline (NumPy + cvxpy/Clarabel per geometry, 5 schemes, 8 mW, 200 MHz): "
+          f"{count} geometries in {loop_s:.1f} s = {per_loop * 1e3:.2f} ms per geometry; "
+          f"mean AP50 " + ", ".join(f"{s} {m:.3f}" for s, m in means.items()) + f"; {_load()}",
+          flush=True)
+    tmp = tempfile.mkdtemp(prefix="scjax_bench_")
+    # The same geometries through scjax (the loop's inputs are its first chunk of each
+    # scene size): the mean AP must agree to the solvers' tolerance.
+    import pandas as pd
+
+    from scjax.sweep import cli
+
+    same = os.path.join(tmp, "same")
+    cli.main(["--sweep", "point", "power=8", "bandwidth=200",
+              f"geometries={n_baseline}", "--out", same, "--quiet"])
+    rows = pd.read_parquet(os.path.join(same, "results.parquet")).set_index("scheme")["ap50"]
+    diff = max(abs(float(rows[s]) - m) for s, m in means.items())
+    print(f"  the same {count} geometries through scjax: largest mean-AP50 difference "
+          f"{diff:.1e}")
+    argv = ["--sweep", "point", "power=8", "bandwidth=200", f"geometries={n_scjax}",
+            "--quiet"]
+    if any("--no-cache" in a.option_strings for a in cli.build_parser()._actions):
+        argv.append("--no-cache")  # once the command line caches by default
+    res, _ = _child([argv + ["--out", os.path.join(tmp, "a")],
+                     argv + ["--out", os.path.join(tmp, "b")]], None)
+    first, second = res["calls"]
+    with_compile = (first["wall_s"] + res["import_s"]) / n_scjax
+    without = second["wall_s"] / n_scjax
+    print(f"scjax sweep of the same setting, {n_scjax} geometries, no persistent cache: "
+          f"{first['wall_s']:.2f} s with compilation (+ import {res['import_s']:.1f} s), "
+          f"{second['wall_s']:.2f} s without (second call, {second['programs']} programs "
+          f"compiled); per geometry {with_compile * 1e6:.0f} us with compilation and import, "
+          f"{without * 1e6:.0f} us without; {_load()}")
+    print(f"per-geometry ratio baseline / scjax: {per_loop / with_compile:.0f}x with "
+          f"compilation and import, {per_loop / without:.0f}x without")
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--geometries", type=int, default=0,
+                        help="also time one setting of this many geometries (e.g. 1000000)")
+    parser.add_argument("--only", choices=("default", "stream", "baseline"), default=None)
+    parser.add_argument("--baseline-geometries", type=int, default=500)
+    parser.add_argument("--scjax-geometries", type=int, default=10_000,
+                        help="geometries of scjax's sweep in the baseline comparison")
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="scjax_bench_") as tmp:
+        cache = os.path.join(tmp, "cache")
+        print(f"# {os.cpu_count()} CPUs; cache directory {cache} (starts empty); {_load()}")
+        if args.only in (None, "default"):
+            bench_default(cache)
+        if args.geometries and args.only in (None, "stream"):
+            bench_stream(cache, args.geometries)
+        if args.only in (None, "baseline"):
+            bench_baseline(args.baseline_geometries, args.scjax_geometries)
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    main()
