@@ -34,6 +34,8 @@ Figures move with the machine's load: each line ends with the load average.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import subprocess
@@ -235,8 +237,9 @@ def bench_baseline(n_baseline: int, n_scjax: int) -> None:
     from scjax.sweep import cli
 
     same = os.path.join(tmp, "same")
-    cli.main(["--sweep", "point", "power=8", "bandwidth=200",
-              f"geometries={n_baseline}", "--out", same, "--quiet"])
+    with contextlib.redirect_stdout(io.StringIO()):
+        cli.main(["--sweep", "point", "power=8", "bandwidth=200",
+                  f"geometries={n_baseline}", "--out", same, "--quiet"])
     rows = pd.read_parquet(os.path.join(same, "results.parquet")).set_index("scheme")["ap50"]
     diff = max(abs(float(rows[s]) - m) for s, m in means.items())
     print(f"  the same {count} geometries through scjax: largest mean-AP50 difference "

@@ -61,6 +61,17 @@ from scjax.allocation._common import (
     u_max,
 )
 
+__all__ = [
+    "masked_max",
+    "masked_min",
+    "maxmin_one",
+    "maxmin_shares",
+    "newton_steps",
+    "weighted_bracket",
+    "weighted_one",
+    "weighted_shares",
+]
+
 
 def newton_steps(dtype, rule: str = "weighted") -> int:
     """Newton steps of ``rule`` ("weighted" or "maxmin"), enough for round-off in either
