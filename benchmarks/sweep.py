@@ -212,6 +212,11 @@ def _loop(values, scenes, table) -> tuple[dict, int]:
 
 
 def bench_baseline(n_baseline: int, n_scjax: int) -> None:
+    with tempfile.TemporaryDirectory(prefix="scjax_bench_") as tmp:
+        _bench_baseline(n_baseline, n_scjax, tmp)
+
+
+def _bench_baseline(n_baseline: int, n_scjax: int, tmp: str) -> None:
     from scjax import ap_table
 
     values, scenes = _baseline_inputs(n_baseline)
@@ -229,7 +234,6 @@ def bench_baseline(n_baseline: int, n_scjax: int) -> None:
           f"{count} geometries in {loop_s:.1f} s = {per_loop * 1e3:.2f} ms per geometry; "
           f"mean AP50 " + ", ".join(f"{s} {m:.3f}" for s, m in means.items()) + f"; {_load()}",
           flush=True)
-    tmp = tempfile.mkdtemp(prefix="scjax_bench_")
     # The same geometries through scjax (the loop's inputs are its first chunk of each
     # scene size): the mean AP must agree to the solvers' tolerance.
     import pandas as pd
