@@ -1,7 +1,8 @@
 """The package's own exception types.
 
 ``InputError`` subclasses ``ValueError`` so callers that catch ``ValueError`` keep
-working; ``SolverError`` and ``TableError`` say which geometry / file / field failed.
+working; ``SolverError`` and ``TableError`` say which geometry / file / field failed;
+``OutputError`` (an ``OSError``) which output file could not be written and why.
 """
 
 from __future__ import annotations
@@ -32,3 +33,10 @@ class InfeasibleError(SolverError):
 
 class TableError(ScjaxError, ValueError):
     """An AP lookup table is missing, corrupt, or queried outside its range."""
+
+
+class OutputError(ScjaxError, OSError):
+    """An output file could not be written (disk full, permission denied, name too long).
+
+    The message names the file and the operating system's reason; nothing was half written.
+    """

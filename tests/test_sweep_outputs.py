@@ -249,15 +249,19 @@ def test_schemes_share_geometries_and_settings_share_scenes(tmp_path, doubles):
     assert res[res.scheme == "C-AOL"].set_index("power_mw").ap50.is_monotonic_increasing
 
 
-def test_point_sweep_prints_table2_and_summary(tmp_path, doubles, capsys):
+def test_point_sweep_prints_table2_on_stdout_and_the_summary_on_stderr(tmp_path, doubles, capsys):
     out = tmp_path / "o"
     assert cli.main(["power=4,8,12", *TINY, "--out", str(out)]) == 0
-    text = capsys.readouterr().out
-    assert "| Scheme | 4 mW | 8 mW | 12 mW |" in text
-    last = text.strip().splitlines()[-1]
-    assert last.startswith("scjax.sweep:") and str(out) in last
+    captured = capsys.readouterr()
+    # stdout is the table alone: `... > table.md` captures exactly table2.md.
+    assert captured.out == (out / "table2.md").read_text() + "\n"
+    assert "| Scheme | 4 mW | 8 mW | 12 mW |" in captured.out
+    assert "scjax.sweep:" not in captured.out
+    last = captured.err.strip().splitlines()[-1]
+    assert last.startswith("scjax.sweep:") and str(out) in last and ".scjax" not in last
     assert sorted(p.name for p in out.iterdir()) == [
-        "config.json", "results.csv", "results.parquet", "table2.md", "table2.tex"]
+        ".scjax-output", "config.json", "results.csv", "results.parquet", "table2.md",
+        "table2.tex"]
 
 
 def test_varying_extra_keys_become_columns(tmp_path, doubles):
@@ -303,9 +307,9 @@ def test_staged_directory_commits_whole_or_nothing(tmp_path):
 
 def test_commit_into_existing_directory_replaces_ours_and_keeps_theirs(tmp_path):
     out = tmp_path / "o"
-    out.mkdir()
-    (out / "results.csv").write_text("old")
-    (out / "table1.csv").write_text("stale product of another sweep")
+    with outputs.staged_directory(out) as stage:  # an earlier run wrote these two
+        (stage / "results.csv").write_text("old")
+        (stage / "table1.csv").write_text("stale product of another sweep")
     (out / "notes.txt").write_text("the user's")
     with pytest.raises(KeyboardInterrupt):
         with outputs.staged_directory(out) as stage:
@@ -316,6 +320,7 @@ def test_commit_into_existing_directory_replaces_ours_and_keeps_theirs(tmp_path)
         (stage / "results.csv").write_text("new")
     assert (out / "results.csv").read_text() == "new"
     assert not (out / "table1.csv").exists() and (out / "notes.txt").read_text() == "the user's"
+    assert json.loads((out / ".scjax-output").read_text())["files"] == ["results.csv"]
 
 
 def test_interrupted_run_leaves_nothing(tmp_path, doubles, monkeypatch):
@@ -341,8 +346,7 @@ def test_failure_while_writing_leaves_previous_outputs(tmp_path, doubles, monkey
         raise OSError("disk full")
 
     monkeypatch.setattr(outputs, "write_parquet", broken)
-    with pytest.raises(OSError):
-        cli.main(["power=4,12", *TINY, "--out", str(out), "--quiet"])
+    assert cli.main(["power=4,12", *TINY, "--out", str(out), "--quiet"]) == 2
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert _no_partials(tmp_path)
     assert os.listdir(tmp_path) == ["out"]
@@ -350,7 +354,8 @@ def test_failure_while_writing_leaves_previous_outputs(tmp_path, doubles, monkey
 
 def test_progress_bar_only_on_a_terminal(tmp_path, doubles, capsys, monkeypatch):
     assert cli.main(["power=4,8", *TINY, "--out", str(tmp_path / "a"), "--quiet"]) == 0
-    assert capsys.readouterr().err == ""
+    err = capsys.readouterr().err  # the summary line alone, no progress bar
+    assert err.count("\n") == 1 and err.startswith("scjax.sweep: sweep 'point'")
     monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
     assert cli.main(["power=4,8", *TINY, "--out", str(tmp_path / "b"), "--quiet"]) == 0
     assert "sweep point" in capsys.readouterr().err

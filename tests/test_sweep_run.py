@@ -93,8 +93,8 @@ def test_rerun_is_identical(default_run, tmp_path):
 def test_exact_coverage_is_recorded(tmp_path, capsys):
     out = tmp_path / "exact"
     assert cli.main(["power=4,8", "coverage=exact", *TINY, "--out", str(out)]) == 0
-    printed = capsys.readouterr().out
-    assert "| SmartCooper |" in printed and str(out) in printed.splitlines()[-1]
+    printed = capsys.readouterr()
+    assert "| SmartCooper |" in printed.out and str(out) in printed.err.splitlines()[-1]
     assert json.loads((out / "config.json").read_text())["settings"]["coverage"] == "exact"
 
 

@@ -1,7 +1,74 @@
-"""``python -m scjax.sweep``: see :mod:`scjax.sweep.cli`."""
+"""``python -m scjax.sweep``: see :mod:`scjax.sweep.cli`.
 
+Signals. SIGINT, SIGTERM and SIGHUP end the run at any moment with exit status 128 + the
+signal's number (130, 143, 129) and one line on stderr; no staging folder is left. Python's
+default SIGINT handling raises ``KeyboardInterrupt`` wherever the main thread happens to be:
+inside a JAX/XLA compilation or in a garbage-collection callback the exception is swallowed
+("Exception ignored in _xla_gc_callback") or it leaves XLA's state half built, and the
+interpreter's teardown then crashes (exit 139). Here no exception is raised at all: the
+signal's number goes through :func:`signal.set_wakeup_fd` to a watcher thread, which removes
+this process's staging folders (waiting for a commit under way to finish), prints the line
+and leaves with :func:`os._exit`, so no teardown runs. A signal the parent set to be ignored
+(``nohup``, a background job's SIGINT) stays ignored.
+
+The handlers are installed before the command line module (and with it JAX) is imported;
+the import of the packages ``scjax`` and ``scjax.sweep`` themselves comes first.
+"""
+
+import os
+import signal
 import sys
+import threading
 
-from scjax.sweep.cli import main
+_PROG = "python -m scjax.sweep"
+_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
 
-sys.exit(main())
+
+def _on_signal(signum: int) -> None:
+    """Clean up and leave at once (runs in the watcher thread)."""
+    committed = None
+    try:
+        files = sys.modules.get("scjax.sweep.files")  # never import here (import lock)
+        abandon = getattr(files, "abandon_stages", None)
+        if abandon is not None:
+            committed = abandon()
+        if committed is not None:  # the signal came after the files moved into place
+            msg = f"{_PROG}: interrupted after the outputs were written to {committed}/\n"
+        else:
+            msg = f"{_PROG}: interrupted; nothing written\n"
+        os.write(2, msg.encode(errors="replace"))
+    finally:
+        os._exit(128 + signum)
+
+
+def _watch(read_fd: int, ours: frozenset) -> None:
+    while True:
+        try:
+            data = os.read(read_fd, 1)
+        except InterruptedError:
+            continue
+        if data and data[0] in ours:  # another library's handled signal is not an end
+            _on_signal(data[0])
+
+
+def install_signal_handlers() -> None:
+    """Route SIGINT/SIGTERM/SIGHUP to the watcher thread (main thread only)."""
+    read_fd, write_fd = os.pipe()
+    os.set_blocking(write_fd, False)
+    signal.set_wakeup_fd(write_fd, warn_on_full_buffer=False)
+    ours = set()
+    for name in _SIGNALS:
+        sig = getattr(signal, name, None)
+        if sig is not None and signal.getsignal(sig) is not signal.SIG_IGN:
+            ours.add(int(sig))
+    threading.Thread(target=_watch, args=(read_fd, frozenset(ours)), name="scjax-signals",
+                     daemon=True).start()
+    for sig in ours:
+        signal.signal(sig, lambda *_: None)  # the wakeup fd carries the signal
+
+
+if __name__ == "__main__":
+    install_signal_handlers()
+    from scjax.sweep.cli import main
+
+    sys.exit(main())

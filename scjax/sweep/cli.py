@@ -1,17 +1,23 @@
 """``python -m scjax.sweep``: parse, validate, dispatch. All the work is elsewhere.
 
-Exit codes: 0 done; 2 bad input (one line on stderr naming the key and the value, nothing
-written); 1 a solver failed (one line); 130 interrupted (nothing written).
+stdout carries the tables alone (``... > table.md`` captures just the table); the summary
+line, the progress bar, warnings and errors go to stderr.
+
+Exit codes: 0 done; 2 bad input or an output that cannot be written (one line on stderr
+naming the key, value or file; nothing written); 1 a solver failed (one line); 130
+interrupted by SIGINT, 143 by SIGTERM (nothing written; the signal handling of
+``python -m scjax.sweep`` is in :mod:`scjax.sweep.__main__`).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 
-from scjax.errors import InputError, ScjaxError, TableError
-from scjax.sweep import config, keys
+from scjax.errors import InputError, OutputError, ScjaxError, TableError
+from scjax.sweep import config, files, keys
 
 _PROG = "python -m scjax.sweep"
 
@@ -29,6 +35,11 @@ bandwidth half."""
 
 _EPILOG = "keys (default, unit, meaning):\n" + keys.help_table() + """
 
+output directory: --out is written atomically and marked as the tool's own (a file
+.scjax-output lists what it wrote); only those files are ever replaced or removed. A
+non-empty directory without the marker is refused unless --force, which writes beside its
+files and still replaces none of them.
+
 examples:
   python -m scjax.sweep power=4,8,12
   python -m scjax.sweep bandwidth=100,150,200 geometries=2000
@@ -42,16 +53,37 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+def _sweep_listing() -> str:
+    """``built-in sweeps:`` with each one's description, for --help."""
+    names = files.known_sweeps()
+    if not names:
+        return "built-in sweeps: none found (the package data is missing)"
+    rows = []
+    width = max(len(n) for n in names) + 2
+    for name in names:
+        try:
+            about = str(files._load_toml(files.sweeps_dir() / f"{name}.toml").get("description", ""))
+        except InputError:
+            about = "(unreadable)"
+        rows.append(f"  {name:<{width}}{' '.join(about.split())}")
+    return "built-in sweeps (--sweep NAME):\n" + "\n".join(rows)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=_PROG, description=_DESCRIPTION, epilog=_EPILOG,
+    p = _Parser(prog=_PROG, description=_DESCRIPTION,
+                epilog=_sweep_listing() + "\n\n" + _EPILOG,
                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    known = ", ".join(config.known_sweeps())
+    known = ", ".join(files.known_sweeps()) or "none found"
     p.add_argument("--sweep", metavar="NAME|PATH", default=None,
-                   help=f"a sweep in sweeps/ ({known}) or a path to a sweep file")
+                   help=f"a built-in sweep ({known}) or a path to a sweep file")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="output directory (default: outputs/SWEEP, or outputs/SWEEP-<hash> "
                         "with overrides)")
-    p.add_argument("--quiet", action="store_true", help="print only the summary line")
+    p.add_argument("--force", action="store_true",
+                   help="write into a non-empty directory this tool did not write, beside "
+                        "its files (none of them is replaced or deleted)")
+    p.add_argument("--quiet", action="store_true",
+                   help="print no table on stdout (the summary line still goes to stderr)")
     p.add_argument("overrides", nargs="*", metavar="key=value",
                    help="settings: key=value or key=a,b,c (see the keys below)")
     return p
@@ -60,42 +92,64 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if args.out is not None and not args.out.strip():
+            raise InputError("--out=: empty value (name a directory; --out . is the current one)")
         plan = config.resolve(args.sweep, args.overrides, args.out)
-        return _run(plan, quiet=args.quiet)
-    except (InputError, TableError) as exc:
+        return _run(plan, quiet=args.quiet, force=args.force)
+    except (InputError, TableError, OutputError) as exc:
         _fail(exc)
         return 2
     except ScjaxError as exc:
         _fail(exc)
         return 1
+    except OSError as exc:  # a file the sweep reads (an AP table, say) and the OS refused
+        where = files.short(exc.filename, 160) if exc.filename is not None else "a file"
+        _fail(f"{where}: {exc.strerror or exc}")
+        return 2
     except KeyboardInterrupt:
         print(f"{_PROG}: interrupted; nothing written", file=sys.stderr)
         return 130
 
 
-def _fail(exc: Exception) -> None:
+def _fail(exc: Exception | str) -> None:
     line = " ".join(str(exc).split())  # one line, whatever the message held
     print(f"{_PROG}: error: {line}", file=sys.stderr)
 
 
-def _run(plan: config.Plan, *, quiet: bool) -> int:
+def _run(plan: config.Plan, *, quiet: bool, force: bool = False) -> int:
     from tqdm import tqdm
 
     from scjax.sweep import outputs, pipeline
 
     t0 = time.perf_counter()
+    # Whose directory --out is, before any work (checked again when the files move in).
+    files.check_owner(plan.out, outputs.planned_outputs(s.kind for s in plan.studies),
+                      force=force)
     runner = pipeline.Runner(plan)
     runner.load_tables()  # a bad table fails here, before any work
     with tqdm(total=runner.total_chunks(), desc=f"sweep {plan.name}", unit="chunk",
               disable=not sys.stderr.isatty(), file=sys.stderr, leave=False) as bar:
         runner.tick = bar.update
         results = runner.run()
-    with outputs.staged_directory(plan.out) as stage:
+    with outputs.staged_directory(plan.out, force=force) as stage:
         printed = outputs.render(plan, results, stage)
-        names = sorted(p.name for p in stage.iterdir())
+        names = sorted(p.name for p in stage.iterdir() if not p.name.startswith("."))
     if not quiet and "table2" in printed:
-        print(printed["table2"])
+        _print_table(printed["table2"])
     n_settings = sum(len(s.points) for s in plan.studies)
     print(f"scjax.sweep: sweep '{plan.name}', {n_settings} settings in "
-          f"{time.perf_counter() - t0:.1f} s -> {plan.out}/ ({', '.join(names)})")
+          f"{time.perf_counter() - t0:.1f} s -> {plan.out}/ ({', '.join(names)})",
+          file=sys.stderr)
     return 0
+
+
+def _print_table(text: str) -> None:
+    """The table on stdout; a reader that went away (``| head``) is no error: the files
+    are written."""
+    try:
+        print(text)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # Python's flush at exit must not fail again
+        os.close(devnull)

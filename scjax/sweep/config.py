@@ -31,16 +31,21 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import itertools
-import json
-import os
-import tempfile
-import tomllib
 from pathlib import Path
 from typing import Any
 
 from scjax.allocation import SCHEMES
 from scjax.errors import InputError
 from scjax.geometry import MAX_CAVS
+from scjax.sweep.files import (  # noqa: F401 (sweeps_dir, known_sweeps: re-exported)
+    _display_path,
+    _load_toml,
+    check_out_dir,
+    default_out,
+    find_sweep,
+    known_sweeps,
+    sweeps_dir,
+)
 from scjax.sweep.keys import KEYS, check_point, defaults, format_value, keys_of
 
 KINDS = ("schemes", "table1", "min_bandwidth", "score_distance")
@@ -70,17 +75,6 @@ _FIXED_COLUMNS = {
     "min_bandwidth": ("power",),
     "score_distance": (),
 }
-
-
-def sweeps_dir() -> Path:
-    """``sweeps/`` of the source tree (beside the package), else of the working directory."""
-    here = Path(__file__).resolve().parents[2] / "sweeps"
-    return here if here.is_dir() else Path.cwd() / "sweeps"
-
-
-def known_sweeps() -> list[str]:
-    d = sweeps_dir()
-    return sorted(p.stem for p in d.glob("*.toml")) if d.is_dir() else []
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,31 +180,6 @@ def _dedupe(values) -> tuple:
 
 
 # --- Sweep files ----------------------------------------------------------------------
-
-
-def find_sweep(name_or_path: str) -> Path:
-    """A sweep by name (``sweeps/NAME.toml``) or by path."""
-    text = name_or_path.strip()
-    if not text:
-        raise InputError("--sweep=: empty value")
-    p = Path(text)
-    if p.is_file():
-        return p
-    cand = sweeps_dir() / f"{text}.toml"
-    if cand.is_file() and os.sep not in text:
-        return cand
-    known = ", ".join(known_sweeps()) or "none"
-    raise InputError(f"--sweep={text}: no such sweep (known: {known}) and no such file")
-
-
-def _load_toml(path: Path) -> dict:
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"--sweep={path}: not valid TOML ({exc})") from None
-    except OSError as exc:
-        raise InputError(f"--sweep={path}: cannot read ({exc.strerror})") from None
 
 
 def _parse_values(where: str, name: str, value, *, allow_list: bool) -> tuple:
@@ -351,37 +320,3 @@ def resolve(sweep: str | None, overrides: list[str] | tuple[str, ...], out: str 
         studies=tuple(studies),
         out=out_path,
     )
-
-
-def _display_path(path: Path) -> str:
-    """``sweeps/NAME.toml`` for a shipped sweep (machine-independent), else the path given."""
-    try:
-        return str(path.resolve().relative_to(sweeps_dir().resolve().parent))
-    except ValueError:
-        return str(path)
-
-
-def default_out(name: str, overrides) -> Path:
-    """``outputs/NAME`` or, with overrides, ``outputs/NAME-<hash of the overrides>``."""
-    if not overrides:
-        return Path("outputs") / name
-    digest = hashlib.sha256(json.dumps(list(overrides)).encode()).hexdigest()[:8]
-    return Path("outputs") / f"{name}-{digest}"
-
-
-def check_out_dir(out: Path) -> None:
-    """Fail now (before any work) when ``out`` could not be written; leaves nothing behind."""
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out={out}: exists and is not a directory")
-    anchor = out
-    while not anchor.exists():
-        if anchor.parent == anchor:
-            break
-        anchor = anchor.parent
-    if not anchor.is_dir():
-        raise InputError(f"--out={out}: {anchor} is not a directory")
-    try:
-        probe = tempfile.mkdtemp(prefix=".scjax-probe-", dir=anchor)
-        os.rmdir(probe)
-    except OSError as exc:
-        raise InputError(f"--out={out}: cannot write in {anchor} ({exc.strerror})") from None

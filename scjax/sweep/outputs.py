@@ -4,24 +4,29 @@ Every output is first written into a staging directory beside ``--out`` (same fi
 system), and only when all of them are complete are they moved into place with
 ``os.replace``: a new directory appears whole, and in an existing one each file is
 replaced in one step. An interrupted or failing run removes its staging directory and
-leaves the previous outputs as they were. Files carry no timestamps, so a rerun of the
-same configuration writes identical bytes.
+leaves the previous outputs as they were; staging directories that killed runs left are
+removed by the next run into the same ``--out``. Files carry no timestamps, so a rerun of
+the same configuration writes identical bytes.
+
+The tool replaces or removes only files it wrote itself: the marker file
+:data:`~scjax.sweep.files.MARKER` lists them (see :mod:`scjax.sweep.files`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import pandas as pd
 
+from scjax.errors import OutputError
+from scjax.sweep import files
 from scjax.sweep.keys import KEYS, format_value
 
-#: Every file name this package writes into an output directory (stale ones are removed).
+#: Every file name this package writes into an output directory (its marker included).
 KNOWN_OUTPUTS = (
     "config.json",
     "results.csv",
@@ -36,41 +41,99 @@ KNOWN_OUTPUTS = (
     "score_distance.csv",
     "score_distance.png",
     "score_distance.pdf",
+    files.MARKER,
 )
+#: The files each product may write (config.json and the marker come with every run).
+PRODUCT_OUTPUTS = {
+    "schemes": ("results.csv", "results.parquet", "table2.md", "table2.tex"),
+    "table1": ("table1.csv", "table1.md"),
+    "min_bandwidth": ("min_bandwidth.csv", "min_bandwidth.png", "min_bandwidth.pdf"),
+    "score_distance": ("score_distance.csv", "score_distance.png", "score_distance.pdf"),
+}
 
 _FLOAT_FORMAT = "%.6g"
+_NEXT_MARKER = files.MARKER + ".next"
+
+
+def planned_outputs(kinds) -> tuple[str, ...]:
+    """Every file a run of these products may write into ``--out``."""
+    names = {"config.json", files.MARKER}
+    for kind in kinds:
+        names.update(PRODUCT_OUTPUTS.get(kind, ()))
+    return tuple(sorted(names))
 
 
 @contextlib.contextmanager
-def staged_directory(out: Path):
+def staged_directory(out: Path, *, force: bool = False):
     """Yield a fresh staging directory; on normal exit move its files into ``out``.
 
     On an exception (``KeyboardInterrupt`` included) the staging directory is deleted and
-    ``out`` is untouched.
+    ``out`` is untouched. ``out`` must be missing, empty or the tool's own (marked); with
+    ``force`` an unmarked directory is accepted when none of its files would be replaced.
+    OS errors (disk full, permission, name too long) raise :class:`OutputError` naming the
+    file in ``out``.
     """
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    out = Path(os.path.realpath(out))
+    files.remove_stale_stages(out, KNOWN_OUTPUTS + (_NEXT_MARKER,))
     try:
-        yield stage
-        _commit(stage, out)
+        stage = files.new_stage(out)
+    except OSError as exc:
+        raise OutputError(_os_message(exc, out)) from None
+    committed = None
+    try:
+        try:
+            yield stage
+        except OutputError as exc:
+            raise OutputError(str(exc).replace(str(stage), str(out))) from None
+        except OSError as exc:
+            raise OutputError(_os_message(exc, out, stage)) from None
+        with files.STAGE_LOCK:
+            _commit(stage, out, force)
+        committed = out
     finally:
-        if stage.exists():
-            shutil.rmtree(stage, ignore_errors=True)
+        files.release_stage(stage, committed=committed)
 
 
-def _commit(stage: Path, out: Path) -> None:
+def _os_message(exc: OSError, out: Path, stage: Path | None = None) -> str:
+    name = exc.filename
+    if name is not None and stage is not None:
+        name = str(name).replace(str(stage), str(out)).removesuffix(_NEXT_MARKER[len(files.MARKER):])
+    where = files.short(name if name is not None else out, 160)
+    return f"cannot write {where}: {exc.strerror or exc}"
+
+
+def _commit(stage: Path, out: Path, force: bool) -> None:
+    files.unlock_file(stage)
+    written = sorted(n for n in os.listdir(stage) if n != files.MARKER)
+    _write_marker(stage / files.MARKER, written)
     if not out.exists():
         os.chmod(stage, 0o777 & ~_umask())
-        os.replace(stage, out)
-        return
-    written = {p.name for p in stage.iterdir()}
-    for name in sorted(written):
-        os.replace(stage / name, out / name)
-    for name in KNOWN_OUTPUTS:  # products of an earlier, different sweep would mislead
-        if name not in written and (out / name).is_file():
-            (out / name).unlink()
-    stage.rmdir()
+        try:
+            os.replace(stage, out)
+            return
+        except OSError as exc:
+            if exc.errno not in (errno.ENOTEMPTY, errno.EEXIST):  # not a concurrent run's
+                raise OutputError(_os_message(exc, out)) from None
+    files.check_owner(out, written, force=force)
+    ours = files.marked_files(out) or set()
+    try:
+        # The marker covers every file of ours in ``out`` at every moment: first the union
+        # of the old and the new set, then (after the moves) the new set alone.
+        _write_marker(stage / _NEXT_MARKER, ours | set(written))
+        os.replace(stage / _NEXT_MARKER, out / files.MARKER)
+        for name in written:
+            os.replace(stage / name, out / name)
+        for name in sorted(ours - set(written)):  # ours from an earlier, different sweep
+            if (out / name).is_file() and not (out / name).is_symlink():
+                (out / name).unlink()
+        os.replace(stage / files.MARKER, out / files.MARKER)
+    except OSError as exc:
+        raise OutputError(_os_message(exc, out, stage)) from None
+
+
+def _write_marker(path: Path, names) -> None:
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write(files.marker_text(names))
 
 
 def _umask() -> int:
@@ -79,31 +142,44 @@ def _umask() -> int:
     return mask
 
 
+@contextlib.contextmanager
+def _writing(path: Path):
+    """Turn an OS error while writing ``path`` into one :class:`OutputError` naming it."""
+    try:
+        yield
+    except OSError as exc:
+        raise OutputError(f"cannot write {files.short(path, 160)}: {exc.strerror or exc}") from None
+
+
 def write_json(path: Path, data) -> None:
-    with open(path, "w", encoding="utf-8") as fh:
+    with _writing(path), open(path, "w", encoding="utf-8") as fh:
         json.dump(data, fh, indent=2, sort_keys=False, allow_nan=True)
         fh.write("\n")
 
 
 def write_text(path: Path, text: str) -> None:
-    with open(path, "w", encoding="utf-8") as fh:
+    with _writing(path), open(path, "w", encoding="utf-8") as fh:
         fh.write(text)
 
 
 def write_csv(path: Path, frame: pd.DataFrame) -> None:
-    frame.to_csv(path, index=False, float_format=_FLOAT_FORMAT, lineterminator="\n")
+    with _writing(path):
+        frame.to_csv(path, index=False, float_format=_FLOAT_FORMAT, lineterminator="\n")
 
 
 def write_parquet(path: Path, frame: pd.DataFrame) -> None:
-    frame.to_parquet(path, index=False, engine="pyarrow")
+    with _writing(path):
+        frame.to_parquet(path, index=False, engine="pyarrow")
 
 
 def save_figure(fig, stem: Path) -> list[str]:
     """Write ``stem.png`` and ``stem.pdf`` without dates in their metadata."""
     png, pdf = stem.with_suffix(".png"), stem.with_suffix(".pdf")
-    fig.savefig(png, dpi=150, metadata={"Software": None})
-    fig.savefig(pdf, metadata={"CreationDate": None, "ModDate": None, "Producer": None,
-                               "Creator": None})
+    with _writing(png):
+        fig.savefig(png, dpi=150, metadata={"Software": None})
+    with _writing(pdf):
+        fig.savefig(pdf, metadata={"CreationDate": None, "ModDate": None, "Producer": None,
+                                   "Creator": None})
     return [png.name, pdf.name]
 
 
