@@ -125,6 +125,11 @@ def float_array(name: str, value):
     (random draws, ``jnp.mod``)."""
     if _is_tracer(value):
         return value
+    try:
+        if np.dtype(value.dtype).kind == "f":
+            return value  # a float array (host or device) goes on as it is: no copy
+    except (AttributeError, TypeError):
+        pass
     arr = _real_array(name, value)
     if arr.dtype.kind == "f":
         return arr
