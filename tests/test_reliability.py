@@ -349,8 +349,10 @@ def _interrupted(proc, tmp_path, code):
     assert os.listdir(tmp_path) == [], os.listdir(tmp_path)  # no --out, no staging folder
 
 
-@pytest.mark.parametrize(("signame", "code"), [("SIGINT", 130), ("SIGTERM", 143)])
-@pytest.mark.parametrize("delay", [0.0, 3.0])
+@pytest.mark.parametrize(("signame", "code", "delay"), [
+    ("SIGINT", 130, 0.0), ("SIGTERM", 143, 0.0), ("SIGHUP", 129, 0.0),
+    ("SIGINT", 130, 3.0), ("SIGTERM", 143, 3.0),
+])
 def test_a_signal_while_compiling_or_working_exits_cleanly(tmp_path, signame, code, delay):
     _interrupted(_child(tmp_path, signame, "compile", delay=delay), tmp_path, code)
 

@@ -38,7 +38,11 @@ _EPILOG = "keys (default, unit, meaning):\n" + keys.help_table() + """
 output directory: --out is written atomically and marked as the tool's own (a file
 .scjax-output lists what it wrote); only those files are ever replaced or removed. A
 non-empty directory without the marker is refused unless --force, which writes beside its
-files and still replaces none of them.
+files and still replaces none of them. stdout carries the tables alone (`> table.md` captures
+just the table); the summary line, progress and errors go to stderr.
+
+exit status: 0 done; 2 bad input or an output that cannot be written (one line, nothing
+written); 1 a solver failed; 130 SIGINT, 143 SIGTERM, 129 SIGHUP (nothing written).
 
 examples:
   python -m scjax.sweep power=4,8,12
@@ -112,8 +116,13 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _fail(exc: Exception | str) -> None:
-    line = " ".join(str(exc).split())  # one line, whatever the message held
+    # One line, whatever the message held, and no word of it longer than a screen line
+    # (a 100,000-character value is cut, not echoed).
+    line = " ".join(files.short(word, _WORD_CHARS) for word in str(exc).split())
     print(f"{_PROG}: error: {line}", file=sys.stderr)
+
+
+_WORD_CHARS = 200
 
 
 def _run(plan: config.Plan, *, quiet: bool, force: bool = False) -> int:

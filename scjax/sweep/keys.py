@@ -19,6 +19,11 @@ Each key also declares, once:
   (reading any other is an ``AttributeError``); the scene cache is keyed by that view, and
   which keys change a product's numbers follows from the stages the product runs.
 * ``column``: its column name in result tables (the unit of the value as typed).
+
+Every numeric key has a physical range (:class:`Range`, shown by ``--help``); a value
+outside it is refused when it is parsed, before any work, with the key and the range in
+the message. Numbers are ASCII (``8``, ``0.5``, ``1e-3``): full-width or other scripts'
+digits, ``1_000``, ``nan`` and ``inf`` are refused.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ import dataclasses
 import functools
 import inspect
 import math
+import re
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -79,7 +85,7 @@ class Key:
         return value if self.to_si == 1.0 else value * self.to_si
 
     def parse(self, value: Any) -> Any:
-        text = value if isinstance(value, str) else _toml_text(value)
+        text = _cut(value if isinstance(value, str) else _toml_text(value))
         if isinstance(value, str) and value.strip() == "":
             raise InputError(f"{self.name}={value}: empty value")
         try:
@@ -90,6 +96,11 @@ class Key:
 
     def describe_default(self) -> str:
         return format_value(self.default)
+
+    @property
+    def range(self) -> Range | None:
+        """The physical range of a numeric key (None for names, switches, scene mixes)."""
+        return self.parse_one if isinstance(self.parse_one, Range) else None
 
 
 def _toml_text(value) -> str:
@@ -112,76 +123,106 @@ def format_value(value) -> str:
 # --- Parsers --------------------------------------------------------------------------
 
 
+_MESSAGE_VALUE_CHARS = 40
+_ASCII_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?", re.ASCII)
+_NON_FINITE = re.compile(r"[+-]?(?:nan|inf|infinity)", re.IGNORECASE)
+
+
+def _cut(text: str) -> str:
+    """A value as echoed in a message: at most about 40 characters."""
+    text = str(text)
+    if len(text) <= _MESSAGE_VALUE_CHARS:
+        return text
+    return f"{text[:24]}...({len(text)} characters)"
+
+
 def _number(value) -> float:
+    """A finite float from a TOML number or ASCII text (``8``, ``-0.5``, ``1e-3``)."""
     if isinstance(value, bool):
         raise ValueError("not a number")
     if isinstance(value, int | float):
-        x = float(value)
-    else:
         try:
-            x = float(str(value).strip())
-        except ValueError:
-            raise ValueError("not a number") from None
+            x = float(value)
+        except OverflowError:  # a TOML integer beyond any float
+            raise ValueError("must be a finite number") from None
+    else:
+        text = str(value).strip()
+        if _NON_FINITE.fullmatch(text):
+            raise ValueError("must be a finite number")
+        if not _ASCII_NUMBER.fullmatch(text):
+            raise ValueError("not a number (ASCII digits, e.g. 8, 0.5 or 1e-3)")
+        x = float(text)
     if not math.isfinite(x):
         raise ValueError("must be a finite number")
     return x
 
 
-def _positive(value) -> float:
-    x = _number(value)
-    if x <= 0:
-        raise ValueError("must be > 0")
-    return x
+def _g(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e16 else f"{x:g}"
 
 
-def _finite(value) -> float:
-    return _number(value)
+@dataclasses.dataclass(frozen=True)
+class Range:
+    """The physical range of a numeric key, and its parser.
 
+    Attributes:
+        low, high: the bounds, in the key's unit as typed.
+        integer: the value is a count (an integer; ``1e3`` is read as 1000).
+        low_open: ``low`` itself is excluded (a quantity that must be > 0, ...).
+        high_open: ``high`` itself is excluded.
+        why: where the bounds come from (shown by ``--help`` with the key).
+    """
 
-def _nonnegative(value) -> float:
-    x = _number(value)
-    if x < 0:
-        raise ValueError("must be >= 0")
-    return x
+    low: float
+    high: float
+    integer: bool = False
+    low_open: bool = False
+    high_open: bool = False
+    why: str = ""
 
+    def text(self) -> str:
+        lo, hi = ("(" if self.low_open else "["), (")" if self.high_open else "]")
+        return f"{lo}{_g(self.low)}, {_g(self.high)}{hi}"
 
-def _unit_interval(value) -> float:
-    x = _number(value)
-    if not 0.0 <= x <= 1.0:
-        raise ValueError("must be in [0, 1]")
-    return x
-
-
-def _open_closed_unit(value) -> float:
-    x = _number(value)
-    if not 0.0 < x <= 1.0:
-        raise ValueError("must be in (0, 1]")
-    return x
-
-
-def _open_unit(value) -> float:
-    x = _number(value)
-    if not 0.0 < x < 1.0:
-        raise ValueError("must be in (0, 1)")
-    return x
-
-
-def _integer(low: int, high: int):
-    def parse(value) -> int:
-        if isinstance(value, bool):
-            raise ValueError(f"must be an integer in [{low}, {high}]")
-        if isinstance(value, int):
-            n = value
+    def __call__(self, value):
+        if self.integer:
+            if isinstance(value, bool):
+                raise ValueError(f"must be an integer in {self.text()}")
+            if isinstance(value, int):
+                x = value
+            else:
+                try:
+                    f = _number(value)
+                except ValueError as exc:
+                    if "finite" in str(exc):  # nan, inf, or more digits than a float holds
+                        raise ValueError(f"must be an integer in {self.text()}") from None
+                    raise
+                if not f.is_integer():
+                    raise ValueError(f"must be an integer in {self.text()}")
+                x = int(f)
         else:
             x = _number(value)
-            if not x.is_integer():
-                raise ValueError(f"must be an integer in [{low}, {high}]")
-            n = int(x)
-        if not low <= n <= high:
-            raise ValueError(f"must be an integer in [{low}, {high}]")
-        return n
+        below = x <= self.low if self.low_open else x < self.low
+        above = x >= self.high if self.high_open else x > self.high
+        if below or above:
+            if self.integer:
+                raise ValueError(f"must be an integer in {self.text()}")
+            if x <= 0 and (self.low > 0 or (self.low == 0 and self.low_open)):
+                raise ValueError(f"must be > 0, in {self.text()}")
+            raise ValueError(f"must be in {self.text()}")
+        return x
 
-    return parse
+
+def _real(low: float, high: float, why: str = "", *, low_open=False, high_open=False) -> Range:
+    return Range(float(low), float(high), low_open=low_open, high_open=high_open, why=why)
+
+
+def _integer(low: int, high: int, why: str = "") -> Range:
+    return Range(low, high, integer=True, why=why)
+
+
+def _unit_interval(why: str = "") -> Range:
+    return _real(0.0, 1.0, why)
 
 
 def _choice(*options: str):
@@ -255,10 +296,12 @@ _RADIO = frozenset({"allocation", "min_bandwidth"})
 KEYS: dict[str, Key] = {
     k.name: k
     for k in (
-        Key("power", units.TX_POWER_MW, "mW", "transmit power of every CAV", _positive, "power_mw",
+        Key("power", units.TX_POWER_MW, "mW", "transmit power of every CAV",
+            _real(1e-3, 1e4, "-30 to 40 dBm; C-V2X UEs send at most 23 dBm, TS 36.101 power "
+                  "class 3"), "power_mw",
             field="tx_power_mw", stages=_RADIO),
         Key("bandwidth", units.BANDWIDTH_HZ / 1e6, "MHz", "total bandwidth W shared by the links",
-            _positive, "bandwidth_mhz", field="bandwidth_hz", to_si=1e6, stages={"allocation"}),
+            _real(1e-3, 1e4, "1 kHz to 10 GHz"), "bandwidth_mhz", field="bandwidth_hz", to_si=1e6, stages={"allocation"}),
         Key("geometries", 10_000, "", "highway geometries per setting (split equally over the scene mix)",
             _integer(1, 100_000_000), "geometries", field="n_geometries", stages={"sampling"}),
         Key("seed", 0, "", "seed of every random draw (geometries, channel, Monte Carlo, bootstrap)",
@@ -268,16 +311,18 @@ KEYS: dict[str, Key] = {
             stages={"sampling"}),
         Key("subchannels", units.N_SUBCHANNELS, "", "OFDM sub-channels N (upper bound, Eq. 1)",
             _integer(1, 64), "subchannels", field="n_subchannels", stages={"allocation"}),
-        Key("threshold_3cav", judger.THRESHOLD_3CAV, "", "judger score threshold in 3-CAV scenes", _unit_interval,
+        Key("threshold_3cav", judger.THRESHOLD_3CAV, "", "judger score threshold in 3-CAV scenes", _unit_interval("a normalised score"),
             "threshold_3cav", field="threshold_3cav", stages={"judger"}),
-        Key("threshold_4cav", judger.THRESHOLD_4CAV, "", "judger score threshold in 4-CAV scenes", _unit_interval,
+        Key("threshold_4cav", judger.THRESHOLD_4CAV, "", "judger score threshold in 4-CAV scenes", _unit_interval("a normalised score"),
             "threshold_4cav", field="threshold_4cav", stages={"judger"}),
         Key("distance_factor", judger.DISTANCE_FACTOR, "", "judger drops only beyond distance_factor * d_max",
-            _unit_interval, "distance_factor", field="distance_factor", stages={"judger"}),
-        Key("d_single", units.D_SINGLE_M, "m", "sensing radius of one CAV", _positive, "d_single_m",
+            _unit_interval("a fraction of d_max"), "distance_factor", field="distance_factor", stages={"judger"}),
+        Key("d_single", units.D_SINGLE_M, "m", "sensing radius of one CAV",
+            _real(0.1, 1000, "camera and lidar ranges are 10-300 m"), "d_single_m",
             field="d_single_m", stages={"scene", "score_curve"}),
         Key("d_max", units.D_MAX_M, "m", "maximum collaborative sensing coverage (MCSC) radius",
-            _positive, "d_max_m", field="d_max_m", stages={"scene", "judger", "score_curve"}),
+            _real(0.1, 2000, f"up to 5 highway sections of {_HIGHWAY.road_length_m:g} m"),
+            "d_max_m", field="d_max_m", stages={"scene", "judger", "score_curve"}),
         Key("normalisation", "disk", "", "score normalisation of the judger: disk, peak or peer",
             _choice("disk", "peak", "peer"), "normalisation", field="normalisation",
             stages={"scene", "score_curve"}),
@@ -291,13 +336,16 @@ KEYS: dict[str, Key] = {
             "one (false: such a setting fails)", _boolean, "clamp_latency", field="clamp_latency",
             stages={"ap_table"}),
         Key("frame", units.FRAME_BITS / 1e6, "Mbit", "raw camera frame volume V of one CAV",
-            _positive, "frame_mbit", field="frame_bits", to_si=1e6, stages=_RADIO),
+            _real(1e-6, 1e6, "1 bit to 1 Tbit"), "frame_mbit", field="frame_bits", to_si=1e6, stages=_RADIO),
         Key("frame_interval", units.FRAME_INTERVAL_S * 1e3, "ms",
-            "frame interval T, the latency budget of Eq. 2", _positive, "frame_interval_ms",
+            "frame interval T, the latency budget of Eq. 2",
+            _real(0.01, 1e5, "10 us to 100 s"), "frame_interval_ms",
             field="frame_interval_s", to_si=1e-3, stages=_RADIO),
-        Key("noise_psd", units.THERMAL_NOISE_DBM_HZ, "dBm/Hz", "thermal noise PSD", _finite,
+        Key("noise_psd", units.THERMAL_NOISE_DBM_HZ, "dBm/Hz", "thermal noise PSD",
+            _real(-200, -100, "kT: -174 dBm/Hz at 290 K, -200 at 0.7 K"),
             "noise_psd_dbm_hz", field="noise_psd_dbm_hz", stages=_RADIO),
-        Key("noise_figure", units.NOISE_FIGURE_DB, "dB", "receiver noise figure", _finite,
+        Key("noise_figure", units.NOISE_FIGURE_DB, "dB", "receiver noise figure",
+            _real(0, 30, "receivers: 2-15 dB"),
             "noise_figure_db", field="noise_figure_db", stages=_RADIO),
         Key("fading", _CHANNEL.fading, "", "fast fading: auto (Rician LOS, Rayleigh NLOSv), rayleigh, "
             "rician or none", _choice("auto", "rayleigh", "rician", "none"), "fading",
@@ -306,38 +354,46 @@ KEYS: dict[str, Key] = {
             _choice("geometric", "probabilistic", "los"), "blockage", field="blockage",
             stages={"channel"}),
         Key("shadowing", _CHANNEL.shadowing_sigma_db, "dB", "log-normal shadowing std",
-            _nonnegative, "shadowing_db", field="shadowing_sigma_db", stages={"channel"}),
-        Key("antenna_gain", _CHANNEL.antenna_gain_dbi, "dBi", "gain of each antenna", _finite,
+            _real(0, 30, "TR 37.885: 3-4.5 dB"), "shadowing_db", field="shadowing_sigma_db", stages={"channel"}),
+        Key("antenna_gain", _CHANNEL.antenna_gain_dbi, "dBi", "gain of each antenna",
+            _real(-30, 30, "vehicular antennas: -5 to 10 dBi"),
             "antenna_gain_dbi", field="antenna_gain_dbi", stages={"channel"}),
         Key("antenna_height", _CHANNEL.antenna_height_m, "m", "antenna height of every CAV; "
-            "with vehicle_height it picks TR 37.885's NLOSv case", _positive, "antenna_height_m",
+            "with vehicle_height it picks TR 37.885's NLOSv case",
+            _real(0.1, 20, "cars 1.5 m, trucks up to 4 m"), "antenna_height_m",
             field="antenna_height_m", stages={"channel"}),
         Key("vehicle_height", _CHANNEL.vehicle_height_m, "m", "height of the blocking vehicles "
-            "(the scene's cars)", _positive, "vehicle_height_m", field="vehicle_height_m",
+            "(the scene's cars)",
+            _real(0.1, 20, "cars 1.6 m, trucks up to 4 m"), "vehicle_height_m", field="vehicle_height_m",
             stages={"channel"}),
         Key("k_factor_sigma", _CHANNEL.k_factor_sigma_db, "dB", "spread of the Rician K-factor "
-            "around its 9 dB mean (LOS links)", _nonnegative, "k_factor_sigma_db",
+            "around its 9 dB mean (LOS links)",
+            _real(0, 20, "TR 37.885: 3.5 dB"), "k_factor_sigma_db",
             field="k_factor_sigma_db", stages={"channel"}),
         Key("vehicles_per_lane", _HIGHWAY.vehicles_per_lane, "",
             f"vehicles per lane on the {_HIGHWAY.road_length_m:g} m highway section",
             _integer(1, 60), "vehicles_per_lane", field="vehicles_per_lane", stages={"scene"}),
         Key("collaborator_range", _HIGHWAY.com_range_m, "m", "collaborators are drawn among the "
-            "vehicles within this distance of the ego (default d_max + d_single)", _positive,
+            "vehicles within this distance of the ego (default d_max + d_single)",
+            _real(0.1, 1e4, "beyond the section's length every vehicle is in range"),
             "collaborator_range_m", field="collaborator_range_m", stages={"scene"}),
         Key("joint_power", False, "", "allocate power jointly with bandwidth (true/false)",
             _boolean, "joint_power", field="joint_power", stages={"allocation"}),
         Key("solver", "jax", "", "allocation solver: jax (batched) or cvxpy (reference)",
             _choice("jax", "cvxpy"), "solver", field="solver", stages=_RADIO),
         Key("alpha_target", 1.0, "", "compression ratio a link must reach for the minimum "
-            "bandwidth (1 = full-quality data)", _open_closed_unit, "alpha_target",
+            "bandwidth (1 = full-quality data)",
+            _real(0, 1, "a compression ratio", low_open=True), "alpha_target",
             field="alpha_target", stages={"min_bandwidth"}),
         Key("min_bandwidth_quantile", 0.5, "", "statistic of the minimum bandwidth over "
             "geometries: this quantile (0.5 = enough for half of the geometries; inf where a "
-            "larger share cannot reach the target at any bandwidth)", _open_closed_unit,
+            "larger share cannot reach the target at any bandwidth)",
+            _real(0, 1, "a quantile", low_open=True),
             "min_bandwidth_quantile", field="min_bandwidth_quantile", stages={"min_bandwidth"}),
         Key("bootstrap", 1000, "", "bootstrap resamples for the confidence intervals",
             _integer(10, 100_000), "bootstrap", field="bootstrap_resamples", stages={"bootstrap"}),
-        Key("ci", 0.95, "", "confidence level of the bootstrap intervals", _open_unit, "ci",
+        Key("ci", 0.95, "", "confidence level of the bootstrap intervals",
+            _real(0, 1, "a probability", low_open=True, high_open=True), "ci",
             field="ci_level", stages={"bootstrap"}),
         Key("chunk", 16_384, "", "geometries per streamed chunk (bounds memory; fixed shapes)",
             _integer(1, 1 << 22), "chunk", field="chunk_size", stages={"sampling"}),
@@ -429,10 +485,14 @@ def check_point(values: dict[str, Any]) -> None:
 
 
 def help_table() -> str:
-    """The key listing for ``--help``: key, default with unit, meaning."""
+    """The key listing for ``--help``: key, default with unit, meaning, and the range of a
+    numeric key (with where its bounds come from)."""
     rows = []
     width = max(len(k) for k in KEYS) + 2
     for key in KEYS.values():
         unit = f" {key.unit}" if key.unit else ""
         rows.append(f"  {key.name:<{width}}{key.describe_default() + unit:<16}{key.help}")
+        if key.range is not None:
+            why = f" ({key.range.why})" if key.range.why else ""
+            rows.append(f"  {'':<{width}}{'':<16}range {key.range.text()}{unit}{why}")
     return "\n".join(rows)
