@@ -134,6 +134,7 @@ def _run(plan: config.Plan, *, quiet: bool, force: bool = False) -> int:
     # Whose directory --out is, before any work (checked again when the files move in).
     files.check_owner(plan.out, outputs.planned_outputs(s.kind for s in plan.studies),
                       force=force)
+    outputs.remove_stale_stages(plan.out)  # what killed runs left (again before the commit)
     runner = pipeline.Runner(plan)
     runner.load_tables()  # a bad table fails here, before any work
     with tqdm(total=runner.total_chunks(), desc=f"sweep {plan.name}", unit="chunk",

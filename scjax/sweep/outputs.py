@@ -74,7 +74,7 @@ def staged_directory(out: Path, *, force: bool = False):
     file in ``out``.
     """
     out = Path(os.path.realpath(out))
-    files.remove_stale_stages(out, KNOWN_OUTPUTS + (_NEXT_MARKER,))
+    remove_stale_stages(out)
     try:
         stage = files.new_stage(out)
     except OSError as exc:
@@ -92,6 +92,12 @@ def staged_directory(out: Path, *, force: bool = False):
         committed = out
     finally:
         files.release_stage(stage, committed=committed)
+
+
+def remove_stale_stages(out: Path) -> list[Path]:
+    """Remove the staging folders that killed runs left beside ``out`` (see
+    :func:`scjax.sweep.files.remove_stale_stages`)."""
+    return files.remove_stale_stages(Path(os.path.realpath(out)), KNOWN_OUTPUTS + (_NEXT_MARKER,))
 
 
 def _os_message(exc: OSError, out: Path, stage: Path | None = None) -> str:
