@@ -8,9 +8,24 @@ asked for, matplotlib only when a figure is drawn). ``scjax.enable_cache()`` kee
 compiled XLA programs on disk across runs (:mod:`scjax._cache`).
 """
 
-from scjax import channel, compression, coverage, geometry, judger, units
+import importlib
+
 from scjax._cache import enable_cache
 from scjax.errors import InfeasibleError, InputError, ScjaxError, SolverError, TableError
+
+# The kernels (and with them JAX) load on first use, so that `python -m scjax.sweep` sets
+# up its signal handling before JAX is imported (PEP 562).
+_KERNELS = ("channel", "compression", "coverage", "geometry", "judger", "units")
+
+
+def __getattr__(name):
+    if name in _KERNELS:
+        return importlib.import_module(f"scjax.{name}")
+    raise AttributeError(f"module 'scjax' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(__all__)
 
 __version__ = "0.1.0"
 

@@ -444,8 +444,13 @@ def spectral_snr_hz(
         power = np.asarray(tx_power_mw, units._host_float(tx_power_mw))
         # Times the reciprocal rounded in rho's dtype: XLA's rewrite of a division by a
         # broadcast scalar, so the host path gives the JAX path's bits.
-        return gain * power * (rho.dtype.type(1.0) / rho)
-    return jnp.asarray(gain_linear) * jnp.asarray(tx_power_mw) / rho
+        with np.errstate(over="ignore", divide="ignore", invalid="ignore"):  # checked below
+            snr = gain * power * (rho.dtype.type(1.0) / rho)
+    else:
+        snr = jnp.asarray(gain_linear) * jnp.asarray(tx_power_mw) / rho
+    v.check_finite_output("spectral SNR gain_linear * tx_power_mw / noise PSD", snr,
+                          inputs="gain_linear, tx_power_mw, noise_psd_dbm_hz, noise_figure_db")
+    return snr
 
 
 def _capacity(snr_hz, bandwidth_hz):

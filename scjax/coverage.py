@@ -141,6 +141,8 @@ def coverage_scores(
         ``(score_m2, stderr_m2)``, each ``[G, K]``: the estimate of
         ``|(C_cav n D_max) \\ C_ego|`` in m^2 and its standard error.
     """
+    v.check_key("key", key)
+    ego_xy, cav_xy = v.float_array("ego_xy", ego_xy), v.float_array("cav_xy", cav_xy)
     v.check_shape("ego_xy", ego_xy, 2, trailing=(2,))
     v.check_shape("cav_xy", cav_xy, 3, trailing=(2,))
     if np.shape(cav_xy)[0] != np.shape(ego_xy)[0]:
@@ -218,6 +220,8 @@ def coverage_scores_iid(
     Same contract as :func:`coverage_scores`; the standard error is the binomial one,
     ``pi d^2 sqrt(p (1 - p) / n)``. Kept as the textbook estimator the benchmark compares.
     """
+    v.check_key("key", key)
+    ego_xy, cav_xy = v.float_array("ego_xy", ego_xy), v.float_array("cav_xy", cav_xy)
     v.check_shape("ego_xy", ego_xy, 2, trailing=(2,))
     v.check_shape("cav_xy", cav_xy, 3, trailing=(2,))
     _check_radii(d_single_m, d_max_m)

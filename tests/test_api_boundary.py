@@ -2,9 +2,7 @@
 magnitudes JAX's float type cannot hold, overflow, and how values print in messages.
 
 Every refusal is one :class:`InputError` line naming the argument; nothing reaches a
-kernel that would raise a raw JAX error or return ``inf`` silently. The tests marked xfail
-need a change at the call site (a kernel module handing its input through a stricter
-helper of ``scjax._validate``); the reason says which.
+kernel that would raise a raw JAX error or return ``inf`` silently.
 """
 
 from __future__ import annotations
@@ -203,20 +201,15 @@ def test_allocate_reads_integer_arguments_as_floats():
     np.testing.assert_array_equal(np.asarray(a.bandwidth_hz), np.asarray(b.bandwidth_hz))
 
 
-# --- needing a change at the call site -----------------------------------------------
+# --- checks made at the kernel modules' call sites -------------------------------------
 
 
-@pytest.mark.xfail(strict=True, reason="coverage.coverage_scores (and coverage_scores_iid) "
-                   "must hand ego_xy/cav_xy through v.float_array before jnp.asarray: an "
-                   "integer array reaches jax.random.uniform's dtype today")
 def test_coverage_reads_integer_positions_as_floats():
     got, _ = coverage.coverage_scores(KEY, EGO.astype(int), CAV.astype(int))
     want, _ = coverage.coverage_scores(KEY, EGO, CAV)
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-6)
 
 
-@pytest.mark.xfail(strict=True, reason="coverage.coverage_scores (and coverage_scores_iid) "
-                   "must call v.check_key('key', key) first: a non-key reaches JAX today")
 @pytest.mark.parametrize("bad", ["abc", 3, np.zeros(3)])
 def test_coverage_refuses_a_non_key(bad):
     with pytest.raises(InputError) as exc:
@@ -224,10 +217,6 @@ def test_coverage_refuses_a_non_key(bad):
     _one_line(exc, "key must be a PRNG key")
 
 
-@pytest.mark.xfail(strict=True, reason="channel.spectral_snr_hz must end with "
-                   "v.check_finite_output('spectral SNR gain_linear * tx_power_mw / noise PSD', "
-                   "snr, inputs='gain_linear, tx_power_mw, noise_psd_dbm_hz, noise_figure_db'): "
-                   "finite inputs whose product overflows return inf today")
 @pytest.mark.parametrize("kw", [
     {"gain_linear": 1e20, "tx_power_mw": 1e20},  # each within float32, the product not
     {"noise_psd_dbm_hz": -1e30},  # the noise PSD underflows to 0

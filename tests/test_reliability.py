@@ -363,9 +363,6 @@ def test_a_signal_while_writing_exits_cleanly(tmp_path, jax_cache, signame, code
                  code)
 
 
-@pytest.mark.xfail(strict=True, reason="`python -m scjax.sweep` imports the packages scjax and "
-                   "scjax.sweep, hence JAX, before its signal handling is set up; needs their "
-                   "__init__ to import lazily (PEP 562)")
 @pytest.mark.parametrize(("signame", "code"), [("SIGINT", 130)])
 def test_a_signal_while_jax_is_imported_exits_cleanly(tmp_path, signame, code):
     _interrupted(_child(tmp_path, signame, "import"), tmp_path, code)

@@ -5,16 +5,25 @@
 :class:`Runner`, and written atomically beside its resolved configuration.
 """
 
-from scjax.allocation import SCHEMES
-from scjax.sweep.config import (
-    Plan,
-    Study,
-    find_sweep,
-    known_sweeps,
-    parse_overrides,
-    resolve,
-)
-from scjax.sweep.keys import KEYS, Key, Settings
+import importlib
+
+# Loaded on first use, so that `python -m scjax.sweep` sets up its signal handling before
+# JAX is imported (PEP 562).
+_FROM = {"SCHEMES": "scjax.allocation", "Plan": "scjax.sweep.config",
+         "Study": "scjax.sweep.config", "find_sweep": "scjax.sweep.config",
+         "known_sweeps": "scjax.sweep.config", "parse_overrides": "scjax.sweep.config",
+         "resolve": "scjax.sweep.config", "KEYS": "scjax.sweep.keys",
+         "Key": "scjax.sweep.keys", "Settings": "scjax.sweep.keys"}
+
+
+def __getattr__(name):
+    if name in _FROM:
+        return getattr(importlib.import_module(_FROM[name]), name)
+    raise AttributeError(f"module 'scjax.sweep' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(__all__)
 
 __all__ = [
     "KEYS",

@@ -16,6 +16,7 @@ import os
 import sys
 import time
 
+from scjax._cache import enable_cache
 from scjax.errors import InputError, OutputError, ScjaxError, TableError
 from scjax.sweep import config, files, keys
 
@@ -86,6 +87,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true",
                    help="write into a non-empty directory this tool did not write, beside "
                         "its files (none of them is replaced or deleted)")
+    p.add_argument("--no-cache", action="store_true",
+                   help="keep no compiled programs on disk (default: kept in $SCJAX_CACHE_DIR, "
+                        "else $XDG_CACHE_HOME/scjax/jax or ~/.cache/scjax/jax, so a second run "
+                        "starts without compiling)")
     p.add_argument("--quiet", action="store_true",
                    help="print no table on stdout (the summary line still goes to stderr)")
     p.add_argument("overrides", nargs="*", metavar="key=value",
@@ -99,6 +104,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.out is not None and not args.out.strip():
             raise InputError("--out=: empty value (name a directory; --out . is the current one)")
         plan = config.resolve(args.sweep, args.overrides, args.out)
+        if not args.no_cache:
+            enable_cache()
         return _run(plan, quiet=args.quiet, force=args.force)
     except (InputError, TableError, OutputError) as exc:
         _fail(exc)
