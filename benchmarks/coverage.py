@@ -62,7 +62,7 @@ def main(argv=None):
 
     t0 = time.perf_counter()
     est, se = coverage.coverage_scores(
-        key, ego, cav, n_samples=args.samples, n_replicates=args.replicates
+        key, ego, cav, coverage_samples=args.samples, n_replicates=args.replicates
     )
     jax.block_until_ready(est)
     first = time.perf_counter() - t0
@@ -70,7 +70,7 @@ def main(argv=None):
     for _ in range(3):
         t0 = time.perf_counter()
         est, se = coverage.coverage_scores(
-            key, ego, cav, n_samples=args.samples, n_replicates=args.replicates
+            key, ego, cav, coverage_samples=args.samples, n_replicates=args.replicates
         )
         jax.block_until_ready(est)
         runs.append(time.perf_counter() - t0)

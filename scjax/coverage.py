@@ -121,7 +121,7 @@ def coverage_scores(
     *,
     d_single_m: float = D_SINGLE_M,
     d_max_m: float = D_MAX_M,
-    n_samples: int = 1024,
+    coverage_samples: int = 1024,
     n_replicates: int = 16,
 ):
     """Monte Carlo Eq. 5 score of every collaborator, with its standard error.
@@ -132,7 +132,7 @@ def coverage_scores(
         cav_xy: ``[G, K, 2]`` collaborator positions, metres.
         d_single_m: single-CAV sensing radius (< ``d_max_m``).
         d_max_m: MCSC radius around the ego.
-        n_samples: points per collaborator in total (split over the replicates; rounded
+        coverage_samples: points per collaborator in total (split over the replicates; rounded
             up to a multiple of ``n_replicates``).
         n_replicates: independent randomly shifted lattices; the standard error is their
             spread over sqrt(n_replicates) (>= 2).
@@ -150,9 +150,9 @@ def coverage_scores(
     v.check_finite("ego_xy", ego_xy)
     v.check_finite("cav_xy", cav_xy)
     _check_radii(d_single_m, d_max_m)
-    n_samples = v.check_int_range("n_samples", n_samples, 2, 1 << 24)
+    coverage_samples = v.check_int_range("coverage_samples", coverage_samples, 2, 1 << 24)
     n_replicates = v.check_int_range("n_replicates", n_replicates, 2, 4096)
-    n_per = -(-n_samples // n_replicates)
+    n_per = -(-coverage_samples // n_replicates)
     return _scores(  # arrays go to the jitted kernel as they are (no staging program)
         key,
         ego_xy,
@@ -211,7 +211,7 @@ def _scores(key, ego_xy, cav_xy, d_single_m, d_max_m, n_per, n_replicates):
 
 
 def coverage_scores_iid(
-    key, ego_xy, cav_xy, *, d_single_m=D_SINGLE_M, d_max_m=D_MAX_M, n_samples=1024
+    key, ego_xy, cav_xy, *, d_single_m=D_SINGLE_M, d_max_m=D_MAX_M, coverage_samples=1024
 ):
     """Plain Monte Carlo (i.i.d. uniform points in each CAV's disk) of the Eq. 5 score.
 
@@ -221,14 +221,14 @@ def coverage_scores_iid(
     v.check_shape("ego_xy", ego_xy, 2, trailing=(2,))
     v.check_shape("cav_xy", cav_xy, 3, trailing=(2,))
     _check_radii(d_single_m, d_max_m)
-    n_samples = v.check_int_range("n_samples", n_samples, 2, 1 << 24)
-    return _scores_iid(key, ego_xy, cav_xy, float(d_single_m), float(d_max_m), n_samples)
+    coverage_samples = v.check_int_range("coverage_samples", coverage_samples, 2, 1 << 24)
+    return _scores_iid(key, ego_xy, cav_xy, float(d_single_m), float(d_max_m), coverage_samples)
 
 
 @functools.partial(jax.jit, static_argnums=(3, 4, 5))
-def _scores_iid(key, ego_xy, cav_xy, d_single_m, d_max_m, n_samples):
+def _scores_iid(key, ego_xy, cav_xy, d_single_m, d_max_m, coverage_samples):
     dtype = cav_xy.dtype
-    u = jax.random.uniform(key, cav_xy.shape[:2] + (n_samples, 2), dtype)
+    u = jax.random.uniform(key, cav_xy.shape[:2] + (coverage_samples, 2), dtype)
     rad = d_single_m * jnp.sqrt(u[..., 0])
     ang = 2.0 * jnp.pi * u[..., 1]
     rel = cav_xy - ego_xy[:, None, :]
@@ -237,4 +237,4 @@ def _scores_iid(key, ego_xy, cav_xy, d_single_m, d_max_m, n_samples):
     r2 = px**2 + py**2
     p = jnp.mean(((r2 <= d_max_m**2) & (r2 > d_single_m**2)).astype(dtype), axis=-1)
     disk_m2 = jnp.pi * d_single_m**2
-    return disk_m2 * p, disk_m2 * jnp.sqrt(p * (1 - p) / (n_samples - 1))
+    return disk_m2 * p, disk_m2 * jnp.sqrt(p * (1 - p) / (coverage_samples - 1))

@@ -12,9 +12,9 @@ shortened section, then add ``i * spacing``). The default density, 12 vehicles p
 400 m (one per 33 m), is close to TR 37.885's highway drop (2.5 s headway at 50 km/h,
 ~35 m). Speeds are uniform on [0, 50] km/h.
 
-Collaborators are drawn uniformly at random from the vehicles within ``com_range_m`` of
-the ego and listed nearest first, so "adding collaborators by distance" (Table I) takes a
-prefix of the collaborator axis. The default range is d_max + d_single = 105 m: every
+Collaborators are drawn uniformly at random from the vehicles within
+``collaborator_range_m`` of the ego and listed nearest first, so "adding collaborators by
+distance" (Table I) takes a prefix of the collaborator axis. The default range is d_max + d_single = 105 m: every
 vehicle whose sensing disk reaches into the 70-m MCSC, so the judger sees all four cases
 of Fig. 2 (``units.COLLABORATOR_RANGE_M``).
 """
@@ -47,7 +47,7 @@ class HighwayConfig:
     vehicles_per_lane: int = units.VEHICLES_PER_LANE
     min_gap_m: float = units.MIN_GAP_M
     speed_max_kmh: float = units.SPEED_MAX_KMH
-    com_range_m: float = units.COLLABORATOR_RANGE_M
+    collaborator_range_m: float = units.COLLABORATOR_RANGE_M
     vehicle_length_m: float = units.VEHICLE_LENGTH_M
     vehicle_width_m: float = units.VEHICLE_WIDTH_M
 
@@ -57,7 +57,7 @@ class HighwayConfig:
         for name in (
             "lane_width_m",
             "road_length_m",
-            "com_range_m",
+            "collaborator_range_m",
             "vehicle_length_m",
             "vehicle_width_m",
         ):
@@ -233,7 +233,7 @@ def _one_scene(key, n_collab, config: HighwayConfig):
 
     # Collaborators: uniform among vehicles in range, then sorted nearest first.
     dist = jnp.linalg.norm(xy - xy[0], axis=-1)
-    in_range = (dist <= config.com_range_m) & (jnp.arange(x.shape[0]) > 0)
+    in_range = (dist <= config.collaborator_range_m) & (jnp.arange(x.shape[0]) > 0)
     priority = jax.random.uniform(k_pick, x.shape) + jnp.where(in_range, 0.0, 2.0)
     priority = priority.at[0].set(jnp.inf)
     chosen = jnp.argsort(priority)[:n_collab]

@@ -119,7 +119,7 @@ def _check_within_stderr(est, se, exact):
 
 def test_monte_carlo_within_3_stderr_of_exact(geo1000):
     est, se = coverage.coverage_scores(
-        jax.random.key(12), geo1000.ego_xy_m, geo1000.cav_xy_m, n_samples=1024
+        jax.random.key(12), geo1000.ego_xy_m, geo1000.cav_xy_m, coverage_samples=1024
     )
     exact = coverage.exact_scores_m2(geo1000.cav_distance_m)
     assert est.shape == se.shape == (1000, 4)
@@ -129,7 +129,7 @@ def test_monte_carlo_within_3_stderr_of_exact(geo1000):
 
 def test_iid_monte_carlo_within_3_stderr(geo1000):
     est, se = coverage.coverage_scores_iid(
-        jax.random.key(13), geo1000.ego_xy_m, geo1000.cav_xy_m, n_samples=2048
+        jax.random.key(13), geo1000.ego_xy_m, geo1000.cav_xy_m, coverage_samples=2048
     )
     exact = np.asarray(coverage.exact_scores_m2(geo1000.cav_distance_m))
     z = (np.asarray(est) - exact) / np.where(np.asarray(se) > 0, se, 1.0)
@@ -140,7 +140,7 @@ def test_iid_monte_carlo_within_3_stderr(geo1000):
 def test_monte_carlo_bounds_and_special_points():
     ego = jnp.zeros((3, 2))
     cav = jnp.array([[[0.0, 0.0]], [[110.0, 0.0]], [[0.0, 20.0]]])
-    est, se = coverage.coverage_scores(jax.random.key(0), ego, cav, n_samples=512)
+    est, se = coverage.coverage_scores(jax.random.key(0), ego, cav, coverage_samples=512)
     assert float(est[0, 0]) == 0.0 and float(se[0, 0]) == 0.0  # at the ego
     assert float(est[1, 0]) == 0.0 and float(se[1, 0]) == 0.0  # beyond d_max + d_single
     assert 0.0 < float(est[2, 0]) < DISK
@@ -150,8 +150,8 @@ def test_monte_carlo_translation_rotation_invariant():
     ego = jnp.array([[0.0, 0.0]])
     cav = jnp.array([[[30.0, 40.0], [-60.0, 10.0]]])
     shift = jnp.array([123.0, -45.0])
-    a, _ = coverage.coverage_scores(jax.random.key(1), ego, cav, n_samples=2048)
-    b, _ = coverage.coverage_scores(jax.random.key(1), ego + shift, cav + shift, n_samples=2048)
+    a, _ = coverage.coverage_scores(jax.random.key(1), ego, cav, coverage_samples=2048)
+    b, _ = coverage.coverage_scores(jax.random.key(1), ego + shift, cav + shift, coverage_samples=2048)
     np.testing.assert_allclose(a, b, atol=1e-3 * DISK)
 
 
@@ -179,7 +179,7 @@ def test_jit_equals_eager_and_vmap_equals_loop(geo1000):
         (dict(d_single_m=80.0, d_max_m=70.0), "d_single_m"),
         (dict(d_single_m=-1.0, d_max_m=70.0), "d_single_m"),
         (dict(d_single_m=35.0, d_max_m=float("nan")), "d_max_m"),
-        (dict(n_samples=1), "n_samples"),
+        (dict(coverage_samples=1), "coverage_samples"),
     ],
 )
 def test_bad_input(kwargs, name):

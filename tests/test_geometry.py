@@ -52,7 +52,7 @@ def test_collaborators_distinct_sorted_in_range(geo):
     assert all(len(set(row)) == len(row) for row in idx)
     d = np.asarray(geo.cav_distance_m)
     assert np.all(np.diff(d, axis=1) >= 0)
-    assert np.all(d <= CFG.com_range_m + 1e-4)
+    assert np.all(d <= CFG.collaborator_range_m + 1e-4)
     assert np.all(np.asarray(geo.cav_in_range))
 
 
@@ -66,7 +66,7 @@ def test_collaborator_choice_is_uniform_over_range(geo):
     expected = np.zeros(3)
     chosen = np.asarray(geo.cav_index) - 1
     for g in range(xy.shape[0]):
-        in_range = np.flatnonzero(d_all[g] <= CFG.com_range_m)
+        in_range = np.flatnonzero(d_all[g] <= CFG.collaborator_range_m)
         order = in_range[np.argsort(d_all[g, in_range])]
         tercile = np.zeros(d_all.shape[1], int)
         tercile[order] = (3 * np.arange(order.size)) // order.size

@@ -88,16 +88,16 @@ def test_resample_spread_is_the_analytic_standard_error(n, n_resamples):
     # the sd of B draws is off by ~ 1 / sqrt(2 B) relative (gamma(2): kurtosis small at G)
     np.testing.assert_allclose(means.std(0, ddof=1), se, rtol=4 / np.sqrt(2 * n_resamples))
     np.testing.assert_allclose(means.mean(0), x.mean(0), atol=4 * se.max() / np.sqrt(n_resamples))
-    lo, hi = stats.bootstrap_mean_ci(x, n_resamples=n_resamples, level=0.9, seed=1)
+    lo, hi = stats.bootstrap_mean_ci(x, bootstrap_resamples=n_resamples, ci_level=0.9, seed=1)
     np.testing.assert_allclose(hi - lo, 2 * 1.6448536 * se, rtol=0.15)
 
 
 def test_reruns_are_byte_identical_and_seeds_differ():
     x = np.random.default_rng(5).uniform(size=(70_000, 2))
-    a = stats.bootstrap_mean_ci(x, n_resamples=8, level=0.95, seed=2)
-    b = stats.bootstrap_mean_ci(x, n_resamples=8, level=0.95, seed=2)
+    a = stats.bootstrap_mean_ci(x, bootstrap_resamples=8, ci_level=0.95, seed=2)
+    b = stats.bootstrap_mean_ci(x, bootstrap_resamples=8, ci_level=0.95, seed=2)
     assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
-    c = stats.bootstrap_mean_ci(x, n_resamples=8, level=0.95, seed=3)
+    c = stats.bootstrap_mean_ci(x, bootstrap_resamples=8, ci_level=0.95, seed=3)
     assert not np.array_equal(a, c)
 
 

@@ -136,7 +136,7 @@ def _run(tmp_path, *args, name="out"):
 def test_bootstrap_interval_matches_the_normal_theory():
     rng = np.random.default_rng(1)
     x = rng.normal(0.5, 0.1, size=(4000, 1))
-    lo, hi = stats.bootstrap_mean_ci(x, n_resamples=2000, level=0.95, seed=0)
+    lo, hi = stats.bootstrap_mean_ci(x, bootstrap_resamples=2000, ci_level=0.95, seed=0)
     half = 1.959964 * x.std(ddof=1) / np.sqrt(len(x))
     assert hi[0] - lo[0] == pytest.approx(2 * half, rel=0.1)
     assert lo[0] < x.mean() < hi[0]
@@ -144,11 +144,11 @@ def test_bootstrap_interval_matches_the_normal_theory():
 
 def test_bootstrap_is_seeded_and_paired():
     x = np.random.default_rng(2).uniform(size=(300, 1))
-    a = stats.bootstrap_mean_ci(np.hstack([x, x]), n_resamples=200, level=0.9, seed=5)
-    b = stats.bootstrap_mean_ci(np.hstack([x, x]), n_resamples=200, level=0.9, seed=5)
+    a = stats.bootstrap_mean_ci(np.hstack([x, x]), bootstrap_resamples=200, ci_level=0.9, seed=5)
+    b = stats.bootstrap_mean_ci(np.hstack([x, x]), bootstrap_resamples=200, ci_level=0.9, seed=5)
     np.testing.assert_array_equal(a, b)
     assert a[0][0] == a[0][1] and a[1][0] == a[1][1]  # same resamples for both columns
-    c = stats.bootstrap_mean_ci(x, n_resamples=200, level=0.9, seed=6)
+    c = stats.bootstrap_mean_ci(x, bootstrap_resamples=200, ci_level=0.9, seed=6)
     assert c[0][0] != a[0][0]
 
 

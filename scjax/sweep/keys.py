@@ -37,7 +37,7 @@ MAX_CAVS = geometry.MAX_CAVS  # counting the ego
 # The models' own defaults, so that a sweep without overrides runs the models as shipped.
 _HIGHWAY = geometry.HighwayConfig()
 _CHANNEL = channel.ChannelConfig()
-_MC_SAMPLES = inspect.signature(coverage.coverage_scores).parameters["n_samples"].default
+_MC_SAMPLES = inspect.signature(coverage.coverage_scores).parameters["coverage_samples"].default
 
 
 @dataclasses.dataclass(frozen=True)
@@ -321,7 +321,7 @@ KEYS: dict[str, Key] = {
         Key("vehicles_per_lane", _HIGHWAY.vehicles_per_lane, "",
             f"vehicles per lane on the {_HIGHWAY.road_length_m:g} m highway section",
             _integer(1, 60), "vehicles_per_lane", field="vehicles_per_lane", stages={"scene"}),
-        Key("collaborator_range", _HIGHWAY.com_range_m, "m", "collaborators are drawn among the "
+        Key("collaborator_range", _HIGHWAY.collaborator_range_m, "m", "collaborators are drawn among the "
             "vehicles within this distance of the ego (default d_max + d_single)", _positive,
             "collaborator_range_m", field="collaborator_range_m", stages={"scene"}),
         Key("joint_power", False, "", "allocate power jointly with bandwidth (true/false)",

@@ -107,7 +107,7 @@ def scene_split(n_geometries: int, mix: tuple[int, ...]) -> list[tuple[int, int]
 def highway_config(s) -> geometry.HighwayConfig:
     """The highway of the scene stage's settings ``s``."""
     return geometry.HighwayConfig(vehicles_per_lane=s.vehicles_per_lane,
-                                  com_range_m=s.collaborator_range_m)
+                                  collaborator_range_m=s.collaborator_range_m)
 
 
 def channel_config(s) -> channel.ChannelConfig:
@@ -150,7 +150,7 @@ def compute_scene_chunk(s, n_cavs: int, chunk_index: int, size: int) -> SceneChu
         score = coverage.exact_scores_m2(dist, **radii)
     else:
         score, _ = coverage.coverage_scores(k_cov, geo.ego_xy_m, geo.cav_xy_m,
-                                            n_samples=s.coverage_samples, **radii)
+                                            coverage_samples=s.coverage_samples, **radii)
     score = np.where(present, np.asarray(score), 0.0).astype(dist.dtype)
     norm = np.asarray(judger.normalised_score(score, normalisation=s.normalisation, **radii))
     return SceneChunk(n_cavs, dist, present, gain, score, np.where(present, norm, 0.0))
@@ -370,8 +370,8 @@ class Runner:
         a50 = np.stack([np.concatenate(ap50[name]) for name in schemes], axis=1)
         a70 = np.stack([np.concatenate(ap70[name]) for name in schemes], axis=1)
         boot = s.view("bootstrap")
-        low, high = bootstrap_mean_ci(a50, n_resamples=boot.bootstrap_resamples,
-                                      level=boot.ci_level, seed=boot.seed)
+        low, high = bootstrap_mean_ci(a50, bootstrap_resamples=boot.bootstrap_resamples,
+                                      ci_level=boot.ci_level, seed=boot.seed)
         rows = []
         for j, scheme in enumerate(schemes):
             rows.append(dict(scheme=scheme, ap50=float(a50[:, j].mean()),

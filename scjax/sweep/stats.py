@@ -96,13 +96,13 @@ def _resample_means(x, n_resamples: int, seed: int, tile: int = TILE_GEOMETRIES)
     return sums / n
 
 
-def bootstrap_mean_ci(samples, *, n_resamples: int, level: float, seed: int):
+def bootstrap_mean_ci(samples, *, bootstrap_resamples: int, ci_level: float, seed: int):
     """Percentile bootstrap interval of the mean of every column.
 
     Args:
         samples: ``[G, S]`` values (G geometries, S paired columns), finite.
-        n_resamples: bootstrap resamples B.
-        level: confidence level in (0, 1), e.g. 0.95.
+        bootstrap_resamples: bootstrap resamples B.
+        ci_level: confidence level in (0, 1), e.g. 0.95.
         seed: seeds the resampling (a rerun gives the same interval).
 
     Returns:
@@ -111,8 +111,8 @@ def bootstrap_mean_ci(samples, *, n_resamples: int, level: float, seed: int):
     x = np.asarray(samples, dtype=np.float64)
     if x.ndim == 1:
         x = x[:, None]
-    means = _resample_means(np.ascontiguousarray(x), n_resamples, seed)
-    tail = (1.0 - level) / 2.0
+    means = _resample_means(np.ascontiguousarray(x), bootstrap_resamples, seed)
+    tail = (1.0 - ci_level) / 2.0
     return np.quantile(means, tail, axis=0), np.quantile(means, 1.0 - tail, axis=0)
 
 
