@@ -17,11 +17,13 @@ import numpy as np
 import pandas as pd
 
 from scjax.errors import TableError
+from scjax.geometry import MAX_CAVS
 
 __all__ = ["MAX_COLLABORATORS", "REQUIRED_COLUMNS", "ROLES", "Cells", "Interpolator",
            "axis_weights", "build_cells", "describe_cell"]
 
-MAX_COLLABORATORS = 4
+#: Collaborators a table's cells can fuse, the ego not counted: the scene limit less the ego.
+MAX_COLLABORATORS = MAX_CAVS - 1
 REQUIRED_COLUMNS = ("role", "n_collaborators", "alpha", "latency_ms", "ap50", "ap70",
                     "ap50_se", "ap70_se")
 ROLES = ("baseline", "probe", "uniform")
