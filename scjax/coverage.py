@@ -27,6 +27,9 @@ from scjax import _validate as v
 from scjax import units
 from scjax.errors import InputError
 
+__all__ = ["D_MAX_M", "D_SINGLE_M", "coverage_scores", "coverage_scores_iid", "exact_scores_m2",
+           "lens_area_m2", "peak_score_m2"]
+
 D_SINGLE_M = units.D_SINGLE_M  # defaults and their reading: scjax.units, README "Judger defaults"
 D_MAX_M = units.D_MAX_M
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # generator of the rank-1 lattice

@@ -6,6 +6,8 @@ working; ``SolverError`` and ``TableError`` say which geometry / file / field fa
 
 from __future__ import annotations
 
+__all__ = ["InfeasibleError", "InputError", "ScjaxError", "SolverError", "TableError"]
+
 
 class ScjaxError(Exception):
     """Base class of every error scjax raises on purpose."""

@@ -35,6 +35,9 @@ import numpy as np
 
 from scjax.errors import InfeasibleError, SolverError
 
+__all__ = ["CLARABEL_SETTINGS", "joint_shares", "maxmin_shares", "minbw_maxmin",
+           "minbw_proportional", "program", "weighted_shares"]
+
 #: Clarabel settings of the reference solves (tighter than its 1e-8 defaults so that the
 #: allocations, not just the objective, are resolved to ~1e-6 of W).
 CLARABEL_SETTINGS = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}

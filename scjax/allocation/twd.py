@@ -44,6 +44,9 @@ import jax.numpy as jnp
 from scjax.allocation._common import one_minus_exp_neg, phi_inverse_u, phi_u, rate_nats, u_max
 from scjax.allocation.kkt import masked_max
 
+__all__ = ["DEFAULT_MAX_ITERATIONS", "centralised_shares", "default_tolerance",
+           "dual_decomposition", "dual_decomposition_one"]
+
 
 def default_tolerance(dtype) -> float:
     """Stopping tolerance on ``|ln(total demand / W)|`` per dtype."""

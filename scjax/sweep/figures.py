@@ -17,6 +17,8 @@ from scjax.sweep.keys import format_value
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
+__all__ = ["min_bandwidth_figure", "reduction_percent", "score_distance_figure"]
+
 _STYLE = {
     "SmartCooper": dict(color="tab:red", marker="o"),
     "C-AOL": dict(color="tab:blue", marker="s"),

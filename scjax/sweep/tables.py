@@ -17,6 +17,8 @@ import pandas as pd
 from scjax.allocation import SCHEMES
 from scjax.sweep.keys import KEYS, format_value
 
+__all__ = ["caption", "layout", "table1_markdown", "table2_latex", "table2_markdown"]
+
 _AP_NAMES = {"ap50": "AP@0.5", "ap70": "AP@0.7"}
 
 
