@@ -51,6 +51,8 @@ from scjax.allocation.kkt import masked_max, masked_min
 from scjax.allocation.schemes import active_links, scheme_of
 from scjax.errors import InfeasibleError, InputError, SolverError
 
+__all__ = ["min_bandwidth_hz", "min_bandwidth_units"]
+
 
 def _minbw_one(sigma_r, weights, active, *, rule: str):
     """One geometry, ``sigma_r = s / U``: least W in units of U (inf when infeasible).
@@ -129,7 +131,8 @@ def min_bandwidth_hz(
     solver="jax",
     on_infeasible="raise",
 ):
-    """Least total bandwidth W, Hz ``[G]``, at which ``scheme`` meets the quality target.
+    """Least total bandwidth W, Hz (NumPy ``[G]``), at which ``scheme`` meets the quality
+    target.
 
     Arguments as :func:`~scjax.allocation.allocate`; ``alpha_target`` in (0, 1] (ignored
     by TWD, which needs ``V / C <= T``). ``on_infeasible``: ``"raise"`` (default) raises
@@ -165,12 +168,16 @@ def min_bandwidth_hz(
         )
     rule = spec.min_bandwidth_rule
     if rule == "none":
-        return jnp.zeros(shape[0], dtype)
+        return np.zeros(shape[0], dtype)
     if solver == "jax":
-        out = min_bandwidth_units(
-            jnp.asarray(sigma_r, dtype), jnp.asarray(weights, dtype), jnp.asarray(active), rule=rule
-        ) * jnp.asarray(rate_u, dtype)
-        nan = np.isnan(np.asarray(out))
+        # Host arrays go to the compiled kernel as they are and U multiplies on the host:
+        # one XLA program a call (no staging, conversion or scaling programs), the same
+        # IEEE product in ``dtype``.
+        out = np.asarray(min_bandwidth_units(
+            sigma_r.astype(dtype, copy=False), weights.astype(dtype, copy=False), active,
+            rule=rule,
+        )) * dtype.type(rate_u)
+        nan = np.isnan(out)
         if nan.any():
             g = int(np.argmax(nan))
             raise SolverError(f"minimum bandwidth is NaN for geometry {g}", geometry_index=g,
@@ -186,4 +193,4 @@ def min_bandwidth_hz(
     else:
         lower = cvx.minbw_maxmin(sigma_r, ok) * rate_u
         out = _bisect_weighted_cvxpy(s_hz, weights, ok, rate_u, lower)
-    return jnp.asarray(np.where(infeasible, np.inf, out), dtype)
+    return np.where(infeasible, np.inf, out).astype(dtype)
