@@ -35,7 +35,7 @@ def test_path_loss_design_values(d_m, expected_db):
 
 @pytest.mark.parametrize("d_m, snr_db, cap_mbps", [(70.0, 11.1, 252.0), (10.0, 28.0, 620.0)])
 def test_eq1_worked_check(d_m, snr_db, cap_mbps, x64):
-    # DESIGN.md worked check: no gains, no fading, NF 9 dB, W/N = 200/3 MHz, 8 mW.
+    # docs/design.md, Channel, worked check of Eq. 1: no gains, no fading, NF 9 dB, W/N = 200/3 MHz, 8 mW.
     gain = 10 ** (-_ref_path_loss_db(d_m) / 10)
     w_n = 200e6 / 3
     noise_mw = 10 ** ((-174 + NF_DB) / 10) * w_n
