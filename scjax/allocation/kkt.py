@@ -32,8 +32,9 @@ inverse, with both levels linearised together): unknowns ``t`` (``ln mu`` or ``l
 and ``u_k = ln(1 + x_k)``, equations ``phi(u_k) = e^t / w_k`` (weighted) or
 ``psi(u_k) = ln sigma_k - t`` (max-min), per link, and
 ``ln sum_k sigma_k / expm1(u_k) = 0``. The Jacobian is an arrow (each link's equation
-involves only its ``u_k`` and ``t``), so a step eliminates the ``u_k`` and solves one scalar equation for ``dt``: one ``expm1`` per link a step (and a
-``log`` for max-min), against the five or so of a nested solve. The start is the upper end
+involves only its ``u_k`` and ``t``), so a step eliminates the ``u_k`` and solves one
+scalar equation for ``dt``: one ``expm1`` per link a step (and a ``log`` for max-min),
+against the five or so of a nested solve. The start is the upper end
 of the bracket of ``t`` (weighted ``[max_k w_k phi(sigma_k), max_k w_k phi(n sigma_k)]``:
 at the lower end the best link alone takes all of W, at the upper one every link takes
 at most W/n; max-min ``[min_k ln(1 + n sigma_k)/n, min_k ln(1 + sigma_k)]``), with the
