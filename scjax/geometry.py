@@ -14,9 +14,9 @@ shortened section, then add ``i * spacing``). The default density, 12 vehicles p
 
 Collaborators are drawn uniformly at random from the vehicles within
 ``collaborator_range_m`` of the ego and listed nearest first, so "adding collaborators by
-distance" (Table I) takes a prefix of the collaborator axis. The default range is d_max + d_single = 105 m: every
-vehicle whose sensing disk reaches into the 70-m MCSC, so the judger sees all four cases
-of Fig. 2 (``units.COLLABORATOR_RANGE_M``).
+distance" (Table I) takes a prefix of the collaborator axis. The default range is
+d_max + d_single = 105 m: every vehicle whose sensing disk reaches into the 70-m MCSC, so
+the judger sees all four cases of Fig. 2 (``units.COLLABORATOR_RANGE_M``).
 """
 
 from __future__ import annotations

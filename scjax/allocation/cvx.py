@@ -5,9 +5,9 @@ of the total bandwidth W (shares ``beta = b / W``, spectral SNR ``sigma = s / W`
 Clarabel sees numbers of order one. The rate ``beta ln(1 + sigma / beta)`` is the concave
 ``-rel_entr(beta, beta + sigma)`` (docs/design.md, "Allocation", convex formulation);
 weights and SNRs are ``cp.Parameter``s and the weighted objective goes through an
-epigraph variable ``t <= -rel_entr(...)``, which keeps the program DPP. Each program is built once per
-``(kind, n)``, checked with ``is_dcp(dpp=True)``, cached, and re-solved by setting the
-parameters' values.
+epigraph variable ``t <= -rel_entr(...)``, which keeps the program DPP. Each program is
+built once per ``(kind, n)``, checked with ``is_dcp(dpp=True)``, cached, and re-solved
+by setting the parameters' values.
 
 Programs (``beta``, ``q`` variables; the rest parameters):
 
