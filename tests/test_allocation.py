@@ -162,6 +162,29 @@ def test_kkt_shares_match_scipy_reference(x64):
         np.testing.assert_allclose(bm[g, idx], _maxmin_ref(sig[g, idx]), rtol=1e-9)
 
 
+#: One strong link and three ~1e9 times weaker ones: the weak links' SNRs x_k ~ 1e6 put
+#: the Newton iterates where ``e^{-u}`` formed as ``1 + expm1(-u)`` cancels (the weighted
+#: kernel then returned zeros for the second weight row; kkt._phi_and_slope forms it as
+#: ``1 / (1 + x)``).
+EXTREME_SIGMA = np.array([9.7e5, 3.7e-4, 1e-4, 4e-4])
+
+
+@pytest.mark.parametrize("weights", [(1.0, 1.0, 1.0, 1.0), (1.0, 0.6, 0.3, 0.9),
+                                     (0.2, 1.0, 0.5, 0.8)])
+def test_kkt_shares_of_an_extreme_row_match_scipy(weights, x64):
+    """Every share, however small (down to 1e-23 of W), to 1e-9 relative of nested brentq."""
+    sig, w = EXTREME_SIGMA[None], np.asarray(weights)[None]
+    act = np.ones(sig.shape, bool)
+    bw = np.asarray(kkt.weighted_shares(jnp.asarray(sig), jnp.asarray(w), jnp.asarray(act),
+                                        n_steps=NS))
+    bm = np.asarray(kkt.maxmin_shares(jnp.asarray(sig), jnp.asarray(act), n_steps=NS_MM))
+    assert bw.dtype == bm.dtype == np.float64
+    ref_w = _weighted_ref(EXTREME_SIGMA, w[0] / w[0].max())
+    assert np.all(ref_w > 0)
+    np.testing.assert_allclose(bw[0], ref_w, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(bm[0], _maxmin_ref(EXTREME_SIGMA), rtol=1e-9, atol=0)
+
+
 def test_kkt_conditions_hold(x64):
     """Weighted: w_k phi(x_k) is one price; TWF: one rate; TWD: one SNR (all to 1e-9)."""
     gain, _, w, keep = batch()
