@@ -570,3 +570,40 @@ def test_bad_input_raises(kwargs, match):
     args = dict(GOOD, gain_linear=np.array([[1e-8, 2e-8]])) | kwargs
     with pytest.raises(InputError, match=match):
         allocate(scheme, **args)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, -1e-30])
+@pytest.mark.parametrize("name", ["gain_linear", "tx_power_mw", "weights", "bandwidth_hz",
+                                  "frame_bits", "frame_interval_s"])
+def test_a_bad_value_anywhere_gets_the_full_checks_message(name, bad):
+    """The boundary's fast test (one min and one max) lets no bad value through, and what it
+    does not pass gets :mod:`scjax._validate`'s message, naming the first bad value."""
+    from scjax import _validate
+
+    gain = np.full((3, 2), 1e-8)
+    args = dict(gain_linear=gain, tx_power_mw=np.full((3, 2), P_MW), weights=np.ones((3, 2)),
+                bandwidth_hz=np.full(3, W_HZ), frame_bits=46e6, frame_interval_s=0.1)
+    if np.ndim(args[name]):
+        value = args[name].copy()
+        value.flat[-1] = bad
+    else:
+        value = bad
+    args[name] = value
+    positive = name in ("bandwidth_hz", "frame_bits", "frame_interval_s")
+    check = _validate.check_positive if positive else _validate.check_nonnegative
+    with pytest.raises(InputError) as want:
+        check(name, value)
+    with pytest.raises(InputError) as got:
+        allocate("SmartCooper", **args)
+    assert str(got.value) == str(want.value)
+
+
+def test_allocate_leaves_its_inputs_alone(x64):
+    gain, _, w, keep = batch(seed=5, n_geom=20)
+    inputs = dict(gain_linear=gain.copy(), weights=w.copy(), keep=keep.copy(),
+                  tx_power_mw=np.full(gain.shape, P_MW), bandwidth_hz=np.full(20, W_HZ))
+    before = {k: v.copy() for k, v in inputs.items()}
+    for solver in ("jax", "cvxpy"):
+        allocate("SmartCooper", n_subchannels=K, solver=solver, **inputs)
+    for k, v in inputs.items():
+        np.testing.assert_array_equal(v, before[k], err_msg=k)

@@ -203,10 +203,43 @@ def check_solver(solver):
         raise InputError(f"solver must be one of {SOLVERS}, got {solver!r}")
 
 
-def check_gains(gain_linear) -> np.ndarray:
-    arr = v.as_float_array("gain_linear", gain_linear)
+def _concrete(name, value, what) -> np.ndarray:
+    arr = v.as_float_array(name, value)
     if arr is None:
-        raise InputError("gain_linear must be a concrete array (call allocate outside jit)")
+        raise InputError(f"{name} must be {what} (call allocate outside jit)")
+    return arr
+
+
+def _check_values(name, value, arr, *, positive: bool) -> None:
+    """``arr`` (the float view of ``value``) finite and >= 0 (> 0 with ``positive``).
+
+    The fast test is one min and one max (NaN propagates into both): enough to pass a valid
+    array. Anything it does not pass goes to the full check of :mod:`scjax._validate`,
+    which raises its one-line message naming the first bad value (or passes: a max
+    that overflowed to inf never comes out of finite data)."""
+    if arr.size:
+        lo, hi = arr.min(), arr.max()
+        if (lo > 0 if positive else lo >= 0) and hi < math.inf:
+            return
+    (v.check_positive if positive else v.check_nonnegative)(name, value)
+
+
+def _scalar(value) -> float | None:
+    """``value`` as a float when it is a Python or NumPy float/int scalar, else None."""
+    if isinstance(value, float | int | np.floating | np.integer):
+        return float(value)
+    return None
+
+
+def check_positive_scalar(name, value) -> None:
+    """:func:`scjax._validate.check_positive` with a fast path for a plain number."""
+    x = _scalar(value)
+    if x is None or not (x > 0 and x < math.inf):
+        v.check_positive(name, value)
+
+
+def check_gains(gain_linear) -> np.ndarray:
+    arr = _concrete("gain_linear", gain_linear, "a concrete array")
     if arr.ndim != 2:
         raise InputError(
             f"gain_linear must be 2-d [n_geometries, n_collaborators], got shape {arr.shape}"
@@ -215,32 +248,41 @@ def check_gains(gain_linear) -> np.ndarray:
         raise InputError(f"gain_linear has no geometries (shape {arr.shape})")
     if arr.shape[1] < 1:
         raise InputError(f"gain_linear has no collaborators (shape {arr.shape}); K >= 1 required")
-    v.check_nonnegative("gain_linear", arr)
+    _check_values("gain_linear", gain_linear, arr, positive=False)
     return arr
 
 
 def broadcast_gk(name, value, shape, *, default=None) -> np.ndarray:
-    """A scalar or ``[G, K]`` argument as a float ``[G, K]`` NumPy array (checked >= 0)."""
+    """A scalar or ``[G, K]`` argument as a float ``[G, K]`` NumPy array (checked >= 0).
+
+    The array is the caller's own (converted to float64 only if it is not already) or a
+    read-only broadcast view of it: the allocation never writes into its inputs."""
     if value is None:
         value = default
-    arr = v.as_float_array(name, value)
-    if arr is None:
-        raise InputError(f"{name} must be a concrete array (call allocate outside jit)")
-    v.check_nonnegative(name, arr)
+    x = _scalar(value)
+    if x is not None and x >= 0 and x < math.inf:
+        return np.full(shape, x)
+    arr = _concrete(name, value, "a concrete array")
+    _check_values(name, value, arr, positive=False)
+    if arr.shape == shape:
+        return arr
     try:
-        return np.broadcast_to(arr, shape).astype(float)
+        return np.broadcast_to(arr, shape)
     except ValueError as exc:
         raise InputError(f"{name} must be a scalar or of shape {shape}, got {arr.shape}") from exc
 
 
 def broadcast_g(name, value, n_geometries) -> np.ndarray:
     """A scalar or ``[G]`` argument (checked finite and > 0) as a float ``[G]`` array."""
-    arr = v.as_float_array(name, value)
-    if arr is None:
-        raise InputError(f"{name} must be concrete (call outside jit)")
-    v.check_positive(name, arr)
+    x = _scalar(value)
+    if x is not None and x > 0 and x < math.inf:
+        return np.full(n_geometries, x)
+    arr = _concrete(name, value, "concrete")
+    _check_values(name, value, arr, positive=True)
+    if arr.shape == (n_geometries,):
+        return arr
     try:
-        return np.broadcast_to(arr, (n_geometries,)).astype(float)
+        return np.broadcast_to(arr, (n_geometries,))
     except ValueError as exc:
         raise InputError(
             f"{name} must be a scalar or of shape ({n_geometries},), got {arr.shape}"
@@ -253,8 +295,10 @@ def keep_mask(keep, shape) -> np.ndarray:
     arr = np.asarray(keep)
     if arr.dtype != bool:
         raise InputError(f"keep must be a bool mask of shape {shape}, got dtype {arr.dtype}")
+    if arr.shape == shape:
+        return arr
     try:
-        return np.broadcast_to(arr, shape).copy()
+        return np.broadcast_to(arr, shape)
     except ValueError as exc:
         raise InputError(f"keep must be of shape {shape}, got {arr.shape}") from exc
 
@@ -288,6 +332,6 @@ def link_inputs(scheme, solver, gain_linear, tx_power_mw, weights, keep, frame_b
     power = broadcast_gk("tx_power_mw", tx_power_mw, shape)
     weights = broadcast_gk("weights", weights, shape, default=1.0)
     keep = keep_mask(keep, shape) if scheme.uses_judger else np.ones(shape, bool)
-    v.check_positive("frame_bits", frame_bits)
-    v.check_positive("frame_interval_s", frame_interval_s)
+    check_positive_scalar("frame_bits", frame_bits)
+    check_positive_scalar("frame_interval_s", frame_interval_s)
     return gain, power, weights, keep, float_dtype(gain_linear)
