@@ -162,6 +162,29 @@ def test_kkt_shares_match_scipy_reference(x64):
         np.testing.assert_allclose(bm[g, idx], _maxmin_ref(sig[g, idx]), rtol=1e-9)
 
 
+#: One strong link and three ~1e9 times weaker ones: the weak links' SNRs x_k ~ 1e6 put
+#: the Newton iterates where ``e^{-u}`` formed as ``1 + expm1(-u)`` cancels (the weighted
+#: kernel then returned zeros for the second weight row; kkt._phi_and_slope forms it as
+#: ``1 / (1 + x)``).
+EXTREME_SIGMA = np.array([9.7e5, 3.7e-4, 1e-4, 4e-4])
+
+
+@pytest.mark.parametrize("weights", [(1.0, 1.0, 1.0, 1.0), (1.0, 0.6, 0.3, 0.9),
+                                     (0.2, 1.0, 0.5, 0.8)])
+def test_kkt_shares_of_an_extreme_row_match_scipy(weights, x64):
+    """Every share, however small (down to 1e-23 of W), to 1e-9 relative of nested brentq."""
+    sig, w = EXTREME_SIGMA[None], np.asarray(weights)[None]
+    act = np.ones(sig.shape, bool)
+    bw = np.asarray(kkt.weighted_shares(jnp.asarray(sig), jnp.asarray(w), jnp.asarray(act),
+                                        n_steps=NS))
+    bm = np.asarray(kkt.maxmin_shares(jnp.asarray(sig), jnp.asarray(act), n_steps=NS_MM))
+    assert bw.dtype == bm.dtype == np.float64
+    ref_w = _weighted_ref(EXTREME_SIGMA, w[0] / w[0].max())
+    assert np.all(ref_w > 0)
+    np.testing.assert_allclose(bw[0], ref_w, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(bm[0], _maxmin_ref(EXTREME_SIGMA), rtol=1e-9, atol=0)
+
+
 def test_kkt_conditions_hold(x64):
     """Weighted: w_k phi(x_k) is one price; TWF: one rate; TWD: one SNR (all to 1e-9)."""
     gain, _, w, keep = batch()
@@ -547,3 +570,40 @@ def test_bad_input_raises(kwargs, match):
     args = dict(GOOD, gain_linear=np.array([[1e-8, 2e-8]])) | kwargs
     with pytest.raises(InputError, match=match):
         allocate(scheme, **args)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, -1e-30])
+@pytest.mark.parametrize("name", ["gain_linear", "tx_power_mw", "weights", "bandwidth_hz",
+                                  "frame_bits", "frame_interval_s"])
+def test_a_bad_value_anywhere_gets_the_full_checks_message(name, bad):
+    """The boundary's fast test (one min and one max) lets no bad value through, and what it
+    does not pass gets :mod:`scjax._validate`'s message, naming the first bad value."""
+    from scjax import _validate
+
+    gain = np.full((3, 2), 1e-8)
+    args = dict(gain_linear=gain, tx_power_mw=np.full((3, 2), P_MW), weights=np.ones((3, 2)),
+                bandwidth_hz=np.full(3, W_HZ), frame_bits=46e6, frame_interval_s=0.1)
+    if np.ndim(args[name]):
+        value = args[name].copy()
+        value.flat[-1] = bad
+    else:
+        value = bad
+    args[name] = value
+    positive = name in ("bandwidth_hz", "frame_bits", "frame_interval_s")
+    check = _validate.check_positive if positive else _validate.check_nonnegative
+    with pytest.raises(InputError) as want:
+        check(name, value)
+    with pytest.raises(InputError) as got:
+        allocate("SmartCooper", **args)
+    assert str(got.value) == str(want.value)
+
+
+def test_allocate_leaves_its_inputs_alone(x64):
+    gain, _, w, keep = batch(seed=5, n_geom=20)
+    inputs = dict(gain_linear=gain.copy(), weights=w.copy(), keep=keep.copy(),
+                  tx_power_mw=np.full(gain.shape, P_MW), bandwidth_hz=np.full(20, W_HZ))
+    before = {k: v.copy() for k, v in inputs.items()}
+    for solver in ("jax", "cvxpy"):
+        allocate("SmartCooper", n_subchannels=K, solver=solver, **inputs)
+    for k, v in inputs.items():
+        np.testing.assert_array_equal(v, before[k], err_msg=k)
