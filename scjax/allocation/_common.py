@@ -219,7 +219,8 @@ def _check_values(name, value, arr, *, positive: bool) -> None:
     that overflowed to inf never comes out of finite data)."""
     if arr.size:
         lo, hi = arr.min(), arr.max()
-        if (lo > 0 if positive else lo >= 0) and hi < math.inf:
+        fmax, tiny = v._limits()  # the float type JAX computes in bounds what passes
+        if (lo >= tiny if positive else lo >= 0) and hi <= fmax:
             return
     (v.check_positive if positive else v.check_nonnegative)(name, value)
 
@@ -234,7 +235,8 @@ def _scalar(value) -> float | None:
 def check_positive_scalar(name, value) -> None:
     """:func:`scjax._validate.check_positive` with a fast path for a plain number."""
     x = _scalar(value)
-    if x is None or not (x > 0 and x < math.inf):
+    fmax, tiny = v._limits()
+    if x is None or not (tiny <= x <= fmax):
         v.check_positive(name, value)
 
 
@@ -260,7 +262,7 @@ def broadcast_gk(name, value, shape, *, default=None) -> np.ndarray:
     if value is None:
         value = default
     x = _scalar(value)
-    if x is not None and x >= 0 and x < math.inf:
+    if x is not None and 0 <= x <= v._limits()[0]:
         return np.full(shape, x)
     arr = _concrete(name, value, "a concrete array")
     _check_values(name, value, arr, positive=False)
