@@ -1,0 +1,445 @@
+"""Delivery: what a collaborator sends, how long it takes, how old it is at fusion, and
+whether the ego fuses it. The one place in scjax that decides timing.
+
+Per link (``[G, K]``, elementwise; any batch shape works) the inputs are the capacity
+``C`` of its sub-channel (bit/s, from the allocation), the raw frame volume ``V`` (bit)
+and the frame interval ``T`` (s). With ``q = C T / V`` (the share of a raw frame the link
+can carry within one interval):
+
+1. the **adjuster** sets the budget ``alpha`` (compressed / raw bits allowed);
+2. the **codec** sends ``alpha_used(alpha) V <= alpha V`` bits (its rate ladder rarely
+   fills the budget: the AP table's ``alpha_used`` column), so the transmit time is
+   ``t = alpha_used V / C`` and ``r = t / T = alpha_used / q``;
+3. the **age reading** turns ``t`` into the data age at fusion; the frame is *late* when
+   ``t > T`` (it was not received within its interval);
+4. the **late reading** says whether a late frame is fused.
+
+Readings (each one frozen description, looked up once by name: :data:`AGE_READINGS`,
+:data:`LATE_READINGS`, :data:`ADJUSTERS`):
+
+* age ``frames`` (default): OpenCOOD's convention, under which the paper's perception
+  results were produced. A frame received within its interval is fused as synchronous
+  (age 0); one that needs longer is ``ceil(t / T) - 1`` whole frames old. OpenCOOD counts a
+  delay of ``d`` ms as ``d // 100`` frames at 10 Hz (DerrickXuNu/OpenCOOD,
+  ``opencood/data_utils/datasets/basedataset.py``, ``time_delay_calculation``, whose frame
+  index ``retrieve_base_data`` then reads); the two agree except at exact multiples of T,
+  where a frame that arrives exactly at the end of its interval still counts as on time.
+* age ``continuous``: the age is the transmit time ``t`` itself.
+* late ``stale`` (default): a late frame is fused at its age. ``drop``: the ego fuses only
+  the frames received within the interval.
+* adjuster ``fill`` (default; the paper's Eq. 2): ``alpha* = min(1, C T / V)``, the
+  largest budget whose full use still arrives within T. ``rd`` (beyond the paper): per
+  link, among ``alpha*`` and the positive alpha grid points of a single-link AP table
+  (``alpha = 1`` included, even where it arrives late), the budget whose predicted AP is
+  highest given the age its bits imply (the codec's rate-distortion-latency frontier;
+  ``alpha*`` wins ties, so ``rd`` never predicts less than ``fill``).
+* :data:`UNCOMPRESSED` (not a key: the budget of a scheme that does not compress, TWD):
+  ``alpha = 1``, the raw frame.
+
+The age is charged for the bits the codec sends at the budget, never for the budget.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable, Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from scjax import _validate as v
+from scjax.errors import InputError
+
+#: ``[G, K]`` per-link arrays (G geometries, K collaborator slots).
+LinkFloats = Float[Array, "G K"]
+LinkMask = Bool[Array, "G K"]
+
+# --- the codec: bits sent at a budget -----------------------------------------------------
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Codec:
+    """Fraction of the raw frame bits the codec sends at a budget, piecewise linear.
+
+    Attributes:
+        alpha: ``[A]`` budgets, increasing, from 0 to 1.
+        used: ``[A]`` fraction of the raw bits sent at each budget, ``0 <= used <= alpha``.
+
+    Build with :meth:`identity` (the codec fills the budget) or :meth:`from_callable`
+    (e.g. ``APTable.alpha_used`` sampled on a grid); both check the invariants once.
+    """
+
+    alpha: jax.Array
+    used: jax.Array
+
+    @classmethod
+    def identity(cls) -> Codec:
+        """A codec that sends exactly its budget (``alpha_used(alpha) = alpha``)."""
+        grid = np.array([0.0, 1.0])
+        return cls.from_arrays(grid, grid)
+
+    @classmethod
+    def from_arrays(cls, alpha, used) -> Codec:
+        a = np.asarray(alpha, float)
+        u = np.asarray(used, float)
+        if a.ndim != 1 or a.shape != u.shape or a.size < 2:
+            raise InputError(f"codec alpha and used must be 1-d of one length >= 2, got shapes "
+                             f"{a.shape} and {u.shape}")
+        if not (np.isfinite(a).all() and np.isfinite(u).all()):
+            raise InputError("codec alpha and used must be finite")
+        if a[0] != 0.0 or a[-1] != 1.0 or np.any(np.diff(a) <= 0):
+            raise InputError(f"codec alpha must increase strictly from 0 to 1, got {a.tolist()}")
+        if np.any(u < 0) or np.any(u > a + 1e-12):
+            k = int(np.argmax((u < 0) | (u > a + 1e-12)))
+            raise InputError(f"codec used must lie in [0, alpha], got used={u[k]!r} at "
+                             f"alpha={a[k]!r}")
+        return cls(a, np.minimum(u, a))  # host arrays: the caller's precision decides
+
+    @classmethod
+    def from_callable(cls, alpha_used: Callable[[np.ndarray], np.ndarray], alpha_grid) -> Codec:
+        """Sample ``alpha_used`` (host function, budgets -> sent fractions) on ``alpha_grid``
+        (0 and 1 added); between the samples the codec is linear."""
+        grid = np.union1d(np.clip(np.asarray(alpha_grid, float), 0.0, 1.0), [0.0, 1.0])
+        return cls.from_arrays(grid, np.asarray(alpha_used(grid), float))
+
+    def sent_fraction(self, alpha):
+        """``alpha_used(alpha)``, never above ``alpha`` (same shape as ``alpha``)."""
+        alpha = jnp.asarray(alpha)
+        grid = jnp.asarray(self.alpha, alpha.dtype)
+        used = jnp.interp(alpha, grid, jnp.asarray(self.used, alpha.dtype))
+        return jnp.minimum(used, alpha)
+
+
+# --- a single-link AP table (the value the rd adjuster maximises) -------------------------
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class LinkTable:
+    """Predicted AP of the ego fusing one collaborator, on a (distance, alpha, age) grid.
+
+    Attributes:
+        distance_m: ``[D]`` increasing collaborator distances, m.
+        alpha: ``[A]`` increasing budgets in [0, 1] (its positive points are ``rd``'s
+            candidates).
+        age_ms: ``[L]`` increasing data ages >= 0, ms.
+        ap: ``[D, A, L]`` AP of the ego fusing that one collaborator.
+        ap_alone: ``[]`` AP of the ego alone (the value of a frame that is not fused).
+
+    Read multilinearly with every axis clamped to its grid (an age beyond the last point is
+    as stale as the stalest measured). Build with :meth:`from_callable`, which samples a
+    host predictor (e.g. an ``APTable``'s prediction for one fused collaborator).
+    """
+
+    distance_m: jax.Array
+    alpha: jax.Array
+    age_ms: jax.Array
+    ap: jax.Array
+    ap_alone: jax.Array
+
+    @classmethod
+    def from_callable(cls, predict: Callable, *, distance_m, alpha, age_ms, ap_alone) -> LinkTable:
+        """``predict(distance_m, alpha, age_ms)`` (host, three equal-shape arrays -> AP of the
+        same shape) sampled on the grid's cartesian product."""
+        axes = {}
+        for name, val in (("distance_m", distance_m), ("alpha", alpha), ("age_ms", age_ms)):
+            a = np.asarray(val, float)
+            if a.ndim != 1 or a.size < 1 or not np.isfinite(a).all() or np.any(np.diff(a) <= 0):
+                raise InputError(f"link table {name} must be a finite, strictly increasing "
+                                 f"1-d grid, got {val!r}")
+            axes[name] = a
+        if axes["alpha"][0] < 0 or axes["alpha"][-1] > 1 or not np.any(axes["alpha"] > 0):
+            raise InputError(f"link table alpha must lie in [0, 1] with a positive point, "
+                             f"got {axes['alpha'].tolist()}")
+        if axes["age_ms"][0] < 0:
+            raise InputError(f"link table age_ms must be >= 0, got {axes['age_ms'].tolist()}")
+        d, a, t = np.meshgrid(axes["distance_m"], axes["alpha"], axes["age_ms"], indexing="ij")
+        ap = np.asarray(predict(d, a, t), float)
+        if ap.shape != d.shape or not np.isfinite(ap).all():
+            raise InputError(f"link table predictor must return finite values of shape "
+                             f"{d.shape}, got shape {ap.shape}")
+        v.check_finite("ap_alone", ap_alone)
+        return cls(*(axes[k] for k in ("distance_m", "alpha", "age_ms")), ap,
+                   np.asarray(float(ap_alone)))
+
+    def value(self, distance_m, alpha, age_ms):
+        """AP of fusing one collaborator at ``(distance_m, alpha, age_ms)`` (equal shapes)."""
+        dtype = jnp.result_type(alpha)
+        (i0, w0), (i1, w1), (i2, w2) = (
+            _bracket(jnp.asarray(g, dtype), x) for g, x in
+            ((self.distance_m, distance_m), (self.alpha, alpha), (self.age_ms, age_ms)))
+        ap = jnp.asarray(self.ap, dtype)
+        out = 0.0
+        for a, wa in ((i0, 1 - w0), (i0 + 1, w0)):
+            for b, wb in ((i1, 1 - w1), (i1 + 1, w1)):
+                for c, wc in ((i2, 1 - w2), (i2 + 1, w2)):
+                    out = out + wa * wb * wc * ap[_clip_index(a, ap.shape[0]),
+                                                  _clip_index(b, ap.shape[1]),
+                                                  _clip_index(c, ap.shape[2])]
+        return out
+
+
+def _clip_index(i, n):
+    return jnp.minimum(i, n - 1)
+
+
+def _bracket(grid, x):
+    """Lower index and weight of ``x`` on ``grid`` (clamped to its ends; 1 point: weight 0)."""
+    n = grid.shape[0]
+    if n == 1:
+        return jnp.zeros(jnp.shape(x), jnp.int32), jnp.zeros(jnp.shape(x), grid.dtype)
+    xc = jnp.clip(x, grid[0], grid[-1])
+    i = jnp.clip(jnp.searchsorted(grid, xc, side="right") - 1, 0, n - 2)
+    lo, hi = grid[i], grid[i + 1]
+    return i, (xc - lo) / (hi - lo)
+
+
+# --- the readings ------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class AgeReading:
+    """How a transmit time becomes the data age at fusion.
+
+    ``age_intervals(r)``: the age in frame intervals for a transmit time of ``r`` intervals.
+    """
+
+    name: str
+    summary: str
+    age_intervals: Callable
+
+
+@dataclasses.dataclass(frozen=True)
+class LateReading:
+    """Whether a frame received after its interval (``t > T``) is fused."""
+
+    name: str
+    summary: str
+    fuses_late: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class Adjuster:
+    """How a link's budget ``alpha`` is chosen.
+
+    ``choose(q, link)``: budget ``[...]`` from the link's capacity in raw frames per
+    interval ``q = C T / V`` (> 0 on the links that transmit); ``link`` is a
+    :class:`_Link` (the timing, codec, link table and distances).
+    """
+
+    name: str
+    summary: str
+    choose: Callable
+    needs_link_table: bool = False
+
+
+def _frames(r):
+    return jnp.maximum(jnp.ceil(r) - 1.0, 0.0)
+
+
+def _continuous(r):
+    return r
+
+
+FRAMES = AgeReading("frames", "OpenCOOD's convention: a frame received within its interval "
+                    "is synchronous (age 0), a later one ceil(t/T) - 1 whole frames old", _frames)
+CONTINUOUS = AgeReading("continuous", "the age is the transmit time t", _continuous)
+STALE = LateReading("stale", "a late frame (t > T) is fused at its age", True)
+DROP = LateReading("drop", "only frames received within the interval (t <= T) are fused",
+                   False)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Link:
+    """What an adjuster may read besides ``q``."""
+
+    timing: Timing
+    codec: Codec
+    link_table: LinkTable | None
+    distance_m: jax.Array
+
+
+def _fill(q, link):
+    return jnp.minimum(q, 1.0)  # Eq. 2: alpha* = min(1, C T / V)
+
+
+def _uncompressed(q, link):
+    return jnp.ones_like(q)
+
+
+def _rd(q, link):
+    table, timing = link.link_table, link.timing
+    grid = jnp.asarray(table.alpha, q.dtype)
+    batch = q.shape
+    cands = jnp.concatenate([jnp.minimum(q, 1.0)[..., None],
+                             jnp.broadcast_to(grid, batch + grid.shape)], axis=-1)  # [..., C]
+    r = link.codec.sent_fraction(cands) / q[..., None]  # transmit time in intervals
+    age_ms = 1e3 * timing.frame_interval_s * timing.age.age_intervals(r)
+    fused = (r <= 1.0) | timing.late.fuses_late
+    value = table.value(jnp.broadcast_to(link.distance_m[..., None], cands.shape), cands, age_ms)
+    value = jnp.where(fused, value, jnp.asarray(table.ap_alone, q.dtype))
+    positive = jnp.concatenate([jnp.ones(batch + (1,), bool),
+                                jnp.broadcast_to(grid > 0, batch + grid.shape)], axis=-1)
+    value = jnp.where(positive, value, -jnp.inf)  # a budget of 0 is not a delivery
+    best = jnp.argmax(value, axis=-1)  # the first maximum: alpha* on ties
+    return jnp.take_along_axis(cands, best[..., None], axis=-1)[..., 0]
+
+
+FILL = Adjuster("fill", "Eq. 2, the paper's adjuster: alpha* = min(1, C T / V)", _fill)
+RD = Adjuster("rd", "beyond the paper: per link, the budget among alpha* and the AP table's "
+              "alpha grid points (1 included) that maximises the single-link AP table's "
+              "prediction at the age its bits imply", _rd, needs_link_table=True)
+UNCOMPRESSED = Adjuster("uncompressed", "the raw frame, alpha = 1 (a scheme that does not "
+                        "compress, TWD)", _uncompressed)
+
+AGE_READINGS: Mapping[str, AgeReading] = {r.name: r for r in (FRAMES, CONTINUOUS)}
+LATE_READINGS: Mapping[str, LateReading] = {r.name: r for r in (STALE, DROP)}
+ADJUSTERS: Mapping[str, Adjuster] = {a.name: a for a in (FILL, RD)}
+
+
+def lookup(kind: str, table: Mapping, name: str):
+    """``table[name]``, or an :class:`InputError` naming ``kind``, the value and the choices."""
+    try:
+        return table[name]
+    except (KeyError, TypeError):
+        raise InputError(f"{kind} must be one of {tuple(table)}, got {name!r}") from None
+
+
+@dataclasses.dataclass(frozen=True)
+class Timing:
+    """The static part of a delivery: the three readings, V and T (checked once here).
+
+    Hashable, so :func:`deliver` compiles once per Timing; the codec and the single-link
+    table are array arguments of :func:`deliver` instead.
+    """
+
+    age: AgeReading = FRAMES
+    late: LateReading = STALE
+    adjuster: Adjuster = FILL
+    frame_bits: float = 4 * 800 * 600 * 24.0
+    frame_interval_s: float = 0.1
+
+    def __post_init__(self):
+        v.check_positive("frame_bits", self.frame_bits)
+        v.check_positive("frame_interval_s", self.frame_interval_s)
+        object.__setattr__(self, "frame_bits", float(self.frame_bits))
+        object.__setattr__(self, "frame_interval_s", float(self.frame_interval_s))
+
+    @classmethod
+    def from_names(cls, *, age: str = "frames", late: str = "stale", adjuster: str = "fill",
+                   **kwargs) -> Timing:
+        """The readings by their key names (``InputError`` naming the key otherwise)."""
+        return cls(age=lookup("age", AGE_READINGS, age), late=lookup("late", LATE_READINGS, late),
+                   adjuster=lookup("adjuster", ADJUSTERS, adjuster), **kwargs)
+
+    def uncompressed(self) -> Timing:
+        """The same readings for a scheme that sends raw frames (TWD)."""
+        return dataclasses.replace(self, adjuster=UNCOMPRESSED)
+
+
+# --- the kernel --------------------------------------------------------------------------
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Delivery:
+    """Per-link delivery (all ``[G, K]``; 0 / False on links that do not transmit).
+
+    Attributes:
+        alpha: budget set by the adjuster (compressed / raw bits allowed), in [0, 1].
+        bits_sent: bits the codec sends, ``alpha_used(alpha) V <= alpha V``.
+        transmit_time_s: ``bits_sent / C``, s.
+        age_s: data age at fusion under the age reading, s.
+        late: the frame took longer than one interval (``t > T``).
+        fused: the ego fuses the frame (the link transmits, and it is on time or the late
+            reading fuses late frames).
+    """
+
+    alpha: jax.Array
+    bits_sent: jax.Array
+    transmit_time_s: jax.Array
+    age_s: jax.Array
+    late: jax.Array
+    fused: jax.Array
+
+
+@functools.partial(jax.jit, static_argnames=("timing",))
+def deliver(
+    capacity_bps: LinkFloats,
+    transmits: LinkMask,
+    *,
+    timing: Timing,
+    codec: Codec | None = None,
+    distance_m: LinkFloats | None = None,
+    link_table: LinkTable | None = None,
+) -> Delivery:
+    """Budget, bits sent, transmit time, age at fusion and fused flag of every link.
+
+    Args:
+        capacity_bps: ``[G, K]`` capacity C of each link's sub-channel, bit/s (>= 0).
+        transmits: ``[G, K]`` bool, the links the scheme lets transmit (the judger's and
+            the allocation's choice); a link with ``C = 0`` never delivers.
+        timing: the readings, V and T (static: one compilation per Timing and shape).
+        codec: the codec's ``alpha_used`` curve (default :meth:`Codec.identity`).
+        distance_m: ``[G, K]`` collaborator distance, m (read by the ``rd`` adjuster only).
+        link_table: the single-link AP table (the ``rd`` adjuster only).
+
+    Any batch shape works in place of ``[G, K]`` (the kernel is elementwise per link).
+
+    Returns:
+        :class:`Delivery`, in the float dtype of ``capacity_bps``. Values are not checked
+        here (the allocation produces them); the readings are checked where ``timing`` is
+        built, the codec and the link table where they are built.
+    """
+    c = jnp.asarray(capacity_bps)
+    dtype = c.dtype if jnp.issubdtype(c.dtype, jnp.floating) else jnp.float32
+    c = c.astype(dtype)
+    if timing.adjuster.needs_link_table and (link_table is None or distance_m is None):
+        raise InputError(f"adjuster={timing.adjuster.name!r} needs link_table and distance_m "
+                         "(the AP table's single-link prediction at each link's distance)")
+    codec = Codec.identity() if codec is None else codec
+    dist = jnp.zeros_like(c) if distance_m is None else jnp.asarray(distance_m, dtype)
+    on = jnp.asarray(transmits, bool) & (c > 0)
+    T = timing.frame_interval_s
+    q = jnp.where(on, c * (T / timing.frame_bits), 1.0)  # raw frames the link carries per T
+    alpha = timing.adjuster.choose(q, _Link(timing, codec, link_table, dist))
+    sent = codec.sent_fraction(alpha)
+    r = sent / q  # t / T; exactly 1 where fill's budget is sent in full
+    late = on & (r > 1.0)
+    fused = on & (~late | timing.late.fuses_late)
+    zero = jnp.zeros_like(c)
+    return Delivery(
+        alpha=jnp.where(on, alpha, zero),
+        bits_sent=jnp.where(on, sent * timing.frame_bits, zero),
+        transmit_time_s=jnp.where(on, r * T, zero),
+        age_s=jnp.where(fused, timing.age.age_intervals(r) * T, zero),
+        late=late,
+        fused=fused,
+    )
+
+
+__all__ = [
+    "ADJUSTERS",
+    "AGE_READINGS",
+    "CONTINUOUS",
+    "DROP",
+    "FILL",
+    "FRAMES",
+    "LATE_READINGS",
+    "RD",
+    "STALE",
+    "UNCOMPRESSED",
+    "Adjuster",
+    "AgeReading",
+    "Codec",
+    "Delivery",
+    "LateReading",
+    "LinkTable",
+    "Timing",
+    "deliver",
+    "lookup",
+]
