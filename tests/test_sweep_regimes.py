@@ -1,0 +1,73 @@
+"""Tests of the regime map's layout and its verdicts (scjax.sweep.regimes).
+
+Reference: hand-made contrast frames whose verdicts and ranges are known by construction.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from scjax.sweep import regimes
+
+
+def _contrasts():
+    rows = []
+    for age, alloc, p, w in itertools.product(("frames", "continuous"), ("equal", "weighted"),
+                                              (2.0, 8.0), (10.0, 50.0, 200.0)):
+        for c in regimes.CONTRASTS:
+            for m in regimes.METRICS:
+                # SmartCooper - C-AOL: positive from 50 MHz under frames, negative otherwise
+                d = (0.02 if w >= 50 else -0.01) if age == "frames" else -0.02
+                half = 0.03 if (age, w, p) == ("frames", 50, 2) else 0.005  # one undecided cell
+                rows.append(dict(contrast=c.name, metric=m, difference=d, ci_low=d - half,
+                                 ci_high=d + half, age=age, allocation=alloc, power_mw=p,
+                                 bandwidth_mhz=w))
+    return pd.DataFrame(rows)
+
+
+def _minbw():
+    rows = []
+    for reading, alloc, p in itertools.product(("least", "own"), ("equal", "weighted"), (2, 8)):
+        for s, w in (("C-AOL", 100.0), ("SmartCooper", 60.0 if reading == "least" else 120.0)):
+            rows.append(dict(scheme=s, power_mw=p, reading=reading, allocation=alloc,
+                             min_bandwidth_mhz=w))
+    return pd.DataFrame(rows)
+
+
+def test_verdicts_follow_the_interval():
+    v = regimes.verdict([0.1, -0.3, -0.1], [0.2, -0.1, 0.1])
+    assert v.tolist() == ["holds", "fails", "undecided"]
+
+
+def test_regime_frame_is_tidy_with_verdicts():
+    frame = regimes.regime_frame(_contrasts(), _minbw())
+    ap = frame[frame.claim != regimes.MINBW_CLAIM]
+    assert len(ap) == 2 * 2 * 2 * 3 * len(regimes.CONTRASTS) * 2
+    sc = ap[(ap.quantity == "SmartCooper - C-AOL") & (ap.metric == "ap70")]
+    cell = sc[(sc.age == "frames") & (sc.allocation == "equal") & (sc.power_mw == 8) & (sc.bandwidth_mhz == 200)]
+    assert cell.value.item() == pytest.approx(2.0) and cell.verdict.item() == "holds"
+    assert (sc[sc.age == "continuous"].verdict == "fails").all()
+    assert (sc[(sc.bandwidth_mhz == 50) & (sc.power_mw == 2)].verdict[sc.age == "frames"]
+            == "undecided").all()
+    mb = frame[frame.claim == regimes.MINBW_CLAIM]
+    least = mb[mb.metric == "least"]
+    np.testing.assert_allclose(least.value, 40.0)
+    assert (least.verdict == "holds").all() and (mb[mb.metric == "own"].verdict == "fails").all()
+
+
+def test_claim_sentences_state_counts_and_ranges():
+    text = "\n".join(regimes.claim_sentences(regimes.regime_frame(_contrasts(), _minbw())))
+    assert "age=frames, allocation=equal: holds in 3/6 cells, fails in 2, undecided in 1" in text
+    assert "holds at 2 mW: 200 MHz; 8 mW: 50-200 MHz" in text
+    assert "age=continuous, allocation=weighted: holds in 0/6 cells, fails in 6" in text
+    assert "reading=least, allocation=equal: the reduction is positive at 2/2 powers" in text
+
+
+def test_regime_figure_draws_every_panel():
+    fig = regimes.regime_figure(regimes.regime_frame(_contrasts(), _minbw()))
+    titled = [ax for ax in fig.axes if ax.get_title()]
+    assert len(titled) == len(regimes.CONTRASTS) * 2 * 4 + 1
