@@ -51,7 +51,7 @@ def scheme_means(table, allocs, clamp_latency: bool) -> dict:
     sums = {s: [[], []] for s in pipeline.SCHEMES}
     for scene, n, res in allocs:
         for s, r in res.items():
-            a50, a70 = pipeline.predict(table, scene, r["fused"], r["alpha"], r["latency_s"],
+            a50, a70 = pipeline.predict(table, scene, r["fused"], r["alpha"], r["age_s"],
                                         clamp_latency=clamp_latency)
             sums[s][0].append(a50[:n])
             sums[s][1].append(a70[:n])

@@ -1,10 +1,10 @@
-"""Frame volume, the channel-aware compression ratio (Eq. 2) and data age.
+"""Frame volume and the channel-aware compression ratio (Eq. 2).
 
 Eq. 2 writes ``alpha* = SC / V``: a rate over a volume. It is read here with the frame
 interval T as the latency budget: a CAV must deliver one frame per interval, so it can send
 ``SC * T`` bits of a ``V``-bit frame, ``alpha* = min(1, SC * T / V)`` (the paper's
-``0 <= alpha* <= 1``). Uncompressed sending (TWD) instead takes ``V / SC`` seconds, which is
-its data age.
+``0 <= alpha* <= 1``). What the codec then sends, how long it takes and how old the frame
+is at fusion is :mod:`scjax.delivery`'s (the one place that decides timing).
 
 Eq. 2 is written once, in :func:`alpha_star` (a pure kernel, traceable, no checks): the
 allocation stage calls it inside its compiled program, and :func:`compression_ratio` is
@@ -18,8 +18,7 @@ import jax.numpy as jnp
 from scjax import _validate as v
 from scjax import units
 
-__all__ = ["alpha_star", "compression_ratio", "data_age_s", "frame_bits", "frames_late",
-           "transmit_time_s"]
+__all__ = ["alpha_star", "compression_ratio", "frame_bits"]
 
 
 def frame_bits(
@@ -53,24 +52,3 @@ def alpha_star(capacity_bps, frame_bits, frame_interval_s):
     """Eq. 2 kernel, ``min(1, C T / V)`` clipped to [0, 1], elementwise; no input checks
     (traceable: arguments may be tracers; the caller checks them at its boundary)."""
     return jnp.clip(capacity_bps * frame_interval_s / frame_bits, 0.0, 1.0)
-
-
-def transmit_time_s(capacity_bps, *, frame_bits=units.FRAME_BITS):
-    """Time to send ``frame_bits`` at ``capacity_bps``, s (``inf`` where the capacity is 0)."""
-    v.check_nonnegative("capacity_bps", capacity_bps)
-    v.check_positive("frame_bits", frame_bits)
-    c = jnp.asarray(capacity_bps)
-    return jnp.where(c > 0, frame_bits / jnp.where(c > 0, c, 1.0), jnp.inf)
-
-
-def data_age_s(capacity_bps, alpha, *, frame_bits=units.FRAME_BITS):
-    """Age of a frame compressed to ``alpha`` when it arrives: ``alpha V / SC``, s."""
-    v.check_unit_interval("alpha", alpha)
-    return jnp.asarray(alpha) * transmit_time_s(capacity_bps, frame_bits=frame_bits)
-
-
-def frames_late(latency_s, *, frame_interval_s=units.FRAME_INTERVAL_S):
-    """Whole frames a delivery lags behind, ``floor(latency / T)`` (OpenCOOD's async mode)."""
-    v.check_nonnegative("latency_s", latency_s)
-    v.check_positive("frame_interval_s", frame_interval_s)
-    return jnp.floor(jnp.asarray(latency_s) / frame_interval_s + 1e-9).astype(jnp.int32)

@@ -51,6 +51,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from scjax import _validate as v
+from scjax import compression
 from scjax.errors import InputError
 
 #: ``[G, K]`` per-link arrays (G geometries, K collaborator slots).
@@ -261,10 +262,12 @@ class _Link:
     codec: Codec
     link_table: LinkTable | None
     distance_m: jax.Array
+    capacity_bps: jax.Array
 
 
 def _fill(q, link):
-    return jnp.minimum(q, 1.0)  # Eq. 2: alpha* = min(1, C T / V)
+    t = link.timing  # Eq. 2 (written once, in scjax.compression); equals min(q, 1) exactly
+    return compression.alpha_star(link.capacity_bps, t.frame_bits, t.frame_interval_s)
 
 
 def _uncompressed(q, link):
@@ -275,7 +278,7 @@ def _rd(q, link):
     table, timing = link.link_table, link.timing
     grid = jnp.asarray(table.alpha, q.dtype)
     batch = q.shape
-    cands = jnp.concatenate([jnp.minimum(q, 1.0)[..., None],
+    cands = jnp.concatenate([_fill(q, link)[..., None],
                              jnp.broadcast_to(grid, batch + grid.shape)], axis=-1)  # [..., C]
     r = link.codec.sent_fraction(cands) / q[..., None]  # transmit time in intervals
     age_ms = 1e3 * timing.frame_interval_s * timing.age.age_intervals(r)
@@ -405,8 +408,9 @@ def deliver(
     dist = jnp.zeros_like(c) if distance_m is None else jnp.asarray(distance_m, dtype)
     on = jnp.asarray(transmits, bool) & (c > 0)
     T = timing.frame_interval_s
-    q = jnp.where(on, c * (T / timing.frame_bits), 1.0)  # raw frames the link carries per T
-    alpha = timing.adjuster.choose(q, _Link(timing, codec, link_table, dist))
+    # raw frames the link carries per interval, in Eq. 2's order of operations
+    q = jnp.where(on, c * T / timing.frame_bits, 1.0)
+    alpha = timing.adjuster.choose(q, _Link(timing, codec, link_table, dist, c))
     sent = codec.sent_fraction(alpha)
     r = sent / q  # t / T; exactly 1 where fill's budget is sent in full
     late = on & (r > 1.0)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from scjax import channel, compression, units
+from scjax import channel, compression, delivery, units
 from scjax.allocation import SCHEMES, Allocation, Scheme, allocate, cvx, jain_index, kkt, twd
 from scjax.allocation import schemes as schemes_module
 from scjax.allocation._common import phi_inverse_u, psi_inverse_u
@@ -310,23 +310,30 @@ def test_shares_within_total_and_outputs_finite(scheme, solver):
 
 @pytest.mark.parametrize("scheme", SOLVED)
 def test_capacity_alpha_latency_match_core_kernels(scheme):
-    """Capacity = channel.capacity_bps over the share; alpha = Eq. 2; latency per scheme."""
+    """Capacity = channel.capacity_bps over the share; alpha = Eq. 2 (1 for TWD); the
+    delivery of the allocation takes V / C (TWD) or alpha V / C <= T (the rest)."""
     res = solved(scheme, "jax")
     gain = batch()[0]
     with jax.enable_x64(True):
         cap = np.asarray(channel.capacity_bps(gain_linear=gain, tx_power_mw=P_MW,
                                               bandwidth_hz=res.bandwidth_hz))
         alpha = np.asarray(compression.compression_ratio(res.capacity_bps))
-        t_send = np.asarray(compression.transmit_time_s(np.where(res.fused, res.capacity_bps, 1.0)))
+        timing = delivery.Timing()
+        if not SCHEMES[scheme].compresses:
+            timing = timing.uncompressed()
+        sent = delivery.deliver(jnp.asarray(res.capacity_bps), jnp.asarray(res.fused),
+                                timing=timing)
+        t_send = units.FRAME_BITS / np.where(res.fused, res.capacity_bps, 1.0)
     np.testing.assert_allclose(res.capacity_bps, cap, rtol=1e-12)
+    t = np.asarray(sent.transmit_time_s)
     if not SCHEMES[scheme].compresses:
         np.testing.assert_array_equal(res.alpha, res.fused.astype(float))
-        np.testing.assert_allclose(res.latency_s, np.where(res.fused, t_send, 0.0), rtol=1e-12)
+        np.testing.assert_allclose(t, np.where(res.fused, t_send, 0.0), rtol=1e-12)
     else:
         np.testing.assert_allclose(res.alpha, np.where(res.fused, alpha, 0.0), rtol=1e-12)
-        np.testing.assert_allclose(res.latency_s, np.where(res.fused, res.alpha * t_send, 0.0),
-                                   rtol=1e-12)
-        assert np.all(res.latency_s <= units.FRAME_INTERVAL_S * (1 + 1e-12))
+        np.testing.assert_allclose(sent.alpha, res.alpha, rtol=1e-12)
+        np.testing.assert_allclose(t, np.where(res.fused, res.alpha * t_send, 0.0), rtol=1e-12)
+        assert np.all(t <= units.FRAME_INTERVAL_S * (1 + 1e-12))
 
 
 @pytest.mark.parametrize("scheme", SOLVED)
@@ -607,3 +614,48 @@ def test_allocate_leaves_its_inputs_alone(x64):
         allocate("SmartCooper", n_subchannels=K, solver=solver, **inputs)
     for k, v in inputs.items():
         np.testing.assert_array_equal(v, before[k], err_msg=k)
+
+
+# --- the allocation readings of C-AOL and SmartCooper -----------------------------------
+
+
+@pytest.mark.parametrize("scheme", ["C-AOL", "SmartCooper"])
+@pytest.mark.parametrize("solver", ["jax", "cvxpy"])
+def test_equal_gives_w_over_n_to_each_of_n_transmitters(scheme, solver):
+    """Eq. 1 as written: each of the n transmitting collaborators of a geometry gets W / n
+    (idle sub-channels lend their width); zero-weight links transmit too."""
+    spec = SCHEMES[scheme].under(schemes_module.ALLOCATION_READINGS["equal"])
+    assert spec.allocation_rule == "equal_split" and not spec.weighted
+    n_geom = 500 if solver == "jax" else 40
+    gain, _, w, keep = batch()
+    with jax.enable_x64(True):
+        res = jax.tree.map(np.asarray, allocate(
+            spec, gain_linear=gain[:n_geom], tx_power_mw=P_MW, bandwidth_hz=W_HZ,
+            weights=np.where(np.arange(K) == 0, 0.0, w[:n_geom]), keep=keep[:n_geom],
+            n_subchannels=K, solver=solver))
+    want_tx = gain[:n_geom] > 0
+    if spec.uses_judger:
+        want_tx &= keep[:n_geom]
+    np.testing.assert_array_equal(res.fused, want_tx)
+    n = want_tx.sum(1, keepdims=True)
+    np.testing.assert_allclose(res.bandwidth_hz, np.where(want_tx, W_HZ / np.maximum(n, 1), 0.0),
+                               rtol=1e-12)
+    # each compresses to its own alpha* (Eq. 2) at its own capacity
+    np.testing.assert_allclose(res.alpha, np.where(
+        want_tx, np.minimum(1.0, res.capacity_bps * units.FRAME_INTERVAL_S / units.FRAME_BITS),
+        0.0), rtol=1e-12)
+
+
+def test_allocation_readings_change_only_the_schemes_that_follow_them():
+    equal = schemes_module.allocation_reading("equal")
+    weighted = schemes_module.allocation_reading("weighted")
+    for name, spec in SCHEMES.items():
+        if spec.follows_allocation_reading:
+            assert spec.under(equal).allocation_rule == "equal_split"
+            assert spec.under(weighted) == spec  # the description's own rule is the weighted one
+        else:
+            assert spec.under(equal) is spec and spec.under(weighted) is spec, name
+    assert {n for n, s in SCHEMES.items() if s.follows_allocation_reading} == {"C-AOL",
+                                                                               "SmartCooper"}
+    with pytest.raises(InputError, match="allocation must be one of"):
+        schemes_module.allocation_reading("fair")

@@ -87,10 +87,12 @@ def test_min_bandwidth_is_the_least(scheme):
         below = allocate(scheme, bandwidth_hz=w_min[ok] * (1 - 1e-6), **kw)
     fused = np.asarray(at.fused)
     if not SCHEMES[scheme].compresses:  # TWD: the whole frame within one interval
-        lat = np.where(fused, np.asarray(at.latency_s), 0.0)
-        assert np.all(lat.max(1) <= units.FRAME_INTERVAL_S * (1 + 1e-9))
-        lat_b = np.where(fused, np.asarray(below.latency_s), 0.0)
-        assert np.all(lat_b.max(1) > units.FRAME_INTERVAL_S)
+        def send_s(res):  # the raw frame's transmit time, V / C
+            c = np.asarray(res.capacity_bps)
+            return np.where(fused, units.FRAME_BITS / np.where(fused, c, 1.0), 0.0)
+
+        assert np.all(send_s(at).max(1) <= units.FRAME_INTERVAL_S * (1 + 1e-9))
+        assert np.all(send_s(below).max(1) > units.FRAME_INTERVAL_S)
     else:
         alpha = np.where(fused, np.asarray(at.alpha), 1.0)
         assert np.all(alpha.min(1) >= 0.5 * (1 - 1e-9))
@@ -167,3 +169,92 @@ def test_every_scheme_name_is_accepted():
     for scheme in SCHEMES:
         out = np.asarray(min_bandwidth_hz(scheme, gain_linear=gain, tx_power_mw=P_MW))
         assert out.shape == (1,) and np.isfinite(out).all()
+
+
+# --- the two readings: least and own ------------------------------------------------------
+
+READINGS = ("equal", "weighted")
+
+
+@functools.cache
+def need_under(scheme, allocation, reading, solver="jax"):
+    from scjax.allocation import allocation_reading
+
+    spec = SCHEMES[scheme].under(allocation_reading(allocation))
+    gain, w, keep = batch()
+    with jax.enable_x64(True):
+        out = min_bandwidth_hz(spec, gain_linear=gain, tx_power_mw=P_MW, weights=w, keep=keep,
+                               on_infeasible="inf", reading=reading, solver=solver)
+    return np.asarray(out)
+
+
+def _per_link_minimum_hz(s_hz, rate_bps):
+    """The least width b with b log2(1 + s / b) = R, by SciPy's brentq (inf if s/ln2 <= R)."""
+    from scipy.optimize import brentq
+
+    if s_hz / np.log(2.0) <= rate_bps:
+        return np.inf
+    f = lambda b: b * np.log2(1.0 + s_hz / b) - rate_bps  # noqa: E731
+    hi = rate_bps
+    while f(hi) < 0:
+        hi *= 2.0
+    return brentq(f, 1e-9 * rate_bps, hi, xtol=1e-6, rtol=1e-13)
+
+
+def _reference(n_geom=60):
+    """Per-link minima [G, K] (Hz) of the first geometries, inf where unreachable."""
+    from scjax import channel
+
+    gain, _, _ = batch()
+    with jax.enable_x64(True):
+        s = np.asarray(channel.spectral_snr_hz(gain_linear=gain[:n_geom], tx_power_mw=P_MW))
+    rate = units.FRAME_BITS / units.FRAME_INTERVAL_S
+    return np.array([[_per_link_minimum_hz(x, rate) if x > 0 else 0.0 for x in row] for row in s])
+
+
+@pytest.mark.parametrize("allocation", READINGS)
+@pytest.mark.parametrize("scheme", SOLVED)
+def test_least_never_exceeds_own(scheme, allocation):
+    least, own = need_under(scheme, allocation, "least"), need_under(scheme, allocation, "own")
+    assert np.isfinite(least).mean() > 0.3
+    assert np.all(least <= own * (1 + 1e-12))  # every geometry; inf <= inf
+    np.testing.assert_array_equal(np.isfinite(least), np.isfinite(own))
+
+
+@pytest.mark.parametrize("allocation", READINGS)
+def test_smartcooper_least_never_exceeds_caol_least(allocation):
+    sc, ca = need_under("SmartCooper", allocation, "least"), need_under("C-AOL", allocation,
+                                                                        "least")
+    assert np.all(sc <= ca * (1 + 1e-12))
+    assert np.any(sc < ca * (1 - 1e-6))
+
+
+def test_least_is_the_sum_of_per_link_minima_and_twf_own():
+    """least = sum over the fused links of SciPy's per-link minima; for TWF it is TWF's own
+    (equal rates at the least total), here against the same reference."""
+    ref = _reference()
+    gain = batch()[0][: len(ref)]
+    want = np.where(np.isinf(ref).any(1), np.inf, np.where(gain > 0, ref, 0.0).sum(1))
+    for scheme in ("TWF", "TWD"):
+        np.testing.assert_allclose(need_under(scheme, "equal", "least")[: len(ref)], want,
+                                   rtol=1e-9)
+    np.testing.assert_allclose(need_under("TWF", "equal", "own")[: len(ref)], want, rtol=1e-9)
+    np.testing.assert_allclose(need_under("C-AOL", "equal", "least")[: len(ref)], want,
+                               rtol=1e-9)
+
+
+def test_equal_own_is_n_times_the_widest_per_link_minimum():
+    ref = _reference()
+    gain = batch()[0][: len(ref)]
+    n = (gain > 0).sum(1)
+    widest = np.where(gain > 0, ref, 0.0).max(1)
+    want = np.where(np.isinf(ref).any(1), np.inf, n * widest)
+    np.testing.assert_allclose(need_under("C-AOL", "equal", "own")[: len(ref)], want, rtol=1e-9)
+    # Clarabel's path computes the same closed form
+    np.testing.assert_allclose(need_under("C-AOL", "equal", "own", "cvxpy")[: len(ref)], want,
+                               rtol=1e-9)
+
+
+def test_unknown_reading_names_the_argument():
+    with pytest.raises(InputError, match="reading must be one of"):
+        min_bandwidth_hz("TWF", gain_linear=np.ones((1, 1)), tx_power_mw=1.0, reading="median")

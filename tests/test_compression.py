@@ -1,4 +1,4 @@
-"""Eq. 2 compression ratio, frame volume and data age."""
+"""Eq. 2 compression ratio and frame volume (timing: tests/test_delivery.py)."""
 
 import jax
 import jax.numpy as jnp
@@ -32,20 +32,6 @@ def test_alpha_bounded_and_monotone(c1, c2, t, v):
     assert 0.0 <= a_lo <= a_hi <= 1.0
 
 
-def test_transmit_time_and_age():
-    assert float(compression.transmit_time_s(460.8e6)) == pytest.approx(0.1)
-    assert float(compression.transmit_time_s(0.0)) == np.inf
-    c = jnp.array([100e6, 300e6, 800e6])
-    alpha = compression.compression_ratio(c)
-    age = compression.data_age_s(c, alpha)
-    # Compressed frames arrive within the frame interval; full-quality ones earlier.
-    assert np.all(np.asarray(age) <= units.FRAME_INTERVAL_S * (1 + 1e-6))
-    np.testing.assert_allclose(age[:2], 0.1, rtol=1e-6)
-    np.testing.assert_array_equal(
-        compression.frames_late(jnp.array([0.0, 0.099, 0.1, 0.25])), [0, 0, 1, 2]
-    )
-
-
 def test_jit_and_vmap():
     c = jnp.linspace(0, 1e9, 12).reshape(3, 4)
     eager = compression.alpha_star(c, units.FRAME_BITS, units.FRAME_INTERVAL_S)
@@ -63,7 +49,6 @@ def test_jit_and_vmap():
         (lambda: compression.compression_ratio(float("nan")), "capacity_bps"),
         (lambda: compression.compression_ratio(1e6, frame_bits=0.0), "frame_bits"),
         (lambda: compression.compression_ratio(1e6, frame_interval_s=-0.1), "frame_interval_s"),
-        (lambda: compression.data_age_s(1e6, 1.5), "alpha"),
         (lambda: compression.frame_bits(n_cameras=0), "n_cameras"),
     ],
 )

@@ -18,8 +18,12 @@ import pytest
 from scjax.sweep import cli, config, outputs, pipeline, stats, tables
 
 RESULTS_COLUMNS = ["scheme", "power_mw", "bandwidth_mhz", "ap50", "ap70", "ap50_ci_low",
-                   "ap50_ci_high", "mean_alpha", "mean_latency_ms", "fused_fraction",
-                   "bandwidth_used_mhz"]
+                   "ap50_ci_high", "mean_alpha", "mean_bits_sent_mbit", "mean_transmit_ms",
+                   "late_fraction", "mean_age_ms", "fused_fraction", "bandwidth_used_mhz"]
+MIN_BANDWIDTH_COLUMNS = ["scheme", "power_mw", "reading", "min_bandwidth_mhz", "q25_mhz",
+                         "q75_mhz", "infeasible_fraction", "reduction_vs_caol_pct"]
+#: What a sweep without a complete power x bandwidth grid writes (no regime map).
+NO_REGIMES = sorted(set(outputs.KNOWN_OUTPUTS) - {"regimes.csv", "regimes.png", "regimes.pdf"})
 TINY = ["geometries=60", "coverage_samples=64", "bootstrap=50"]
 
 
@@ -34,7 +38,6 @@ class FakeAllocation:
     tx_power_mw: np.ndarray
     capacity_bps: np.ndarray
     alpha: np.ndarray
-    latency_s: np.ndarray
     fused: np.ndarray
 
 
@@ -54,23 +57,24 @@ class FakeAllocationModule:
     def allocate(self, scheme, *, gain_linear, tx_power_mw, bandwidth_hz, weights=None, keep=None,
                  n_subchannels=3, frame_bits, frame_interval_s, noise_psd_dbm_hz=-174.0,
                  noise_figure_db=9.0, joint_power=False, power_cap_mw=None, solver="jax"):
-        self.calls.append(scheme)
+        from scjax.allocation.schemes import scheme_of
+
+        spec = scheme_of(scheme)
+        self.calls.append(spec.name)
         g = np.asarray(gain_linear, float)
-        fused = np.ones(g.shape, bool) if scheme != "No Fusion" else np.zeros(g.shape, bool)
-        if scheme == "SmartCooper" and keep is not None:
+        fused = np.full(g.shape, spec.fuses)
+        if spec.uses_judger and keep is not None:
             fused &= np.asarray(keep)
         n = np.maximum(fused.sum(axis=1, keepdims=True), 1)
         b = np.where(fused, bandwidth_hz / n, 0.0)
         s = _snr_hz(g, tx_power_mw, noise_psd_dbm_hz, noise_figure_db)
         with np.errstate(divide="ignore", invalid="ignore"):
             c = np.where(b > 0, b * np.log2(1 + s / np.where(b > 0, b, 1)), 0.0)
-            if scheme == "TWD":
+            if not spec.compresses:
                 alpha = np.where(fused, 1.0, 0.0)
-                lat = np.where(fused, frame_bits / np.maximum(c, 1e-9), 0.0)
             else:
                 alpha = np.where(fused, np.clip(c * frame_interval_s / frame_bits, 0, 1), 0.0)
-                lat = np.where(fused, alpha * frame_bits / np.maximum(c, 1e-9), 0.0)
-        return FakeAllocation(b, np.where(fused, tx_power_mw, 0.0), c, alpha, lat, fused)
+        return FakeAllocation(b, np.where(fused, tx_power_mw, 0.0), c, alpha, fused)
 
     def min_bandwidth_hz(self, scheme, *, gain_linear, tx_power_mw, weights=None, keep=None,
                          alpha_target=1.0, frame_bits, frame_interval_s, noise_psd_dbm_hz=-174.0,
@@ -208,7 +212,7 @@ def test_table2_layout_cross_power_only_band_only_and_other():
 def test_default_sweep_writes_every_product_with_the_spec_columns(tmp_path, doubles):
     out = _run(tmp_path, *TINY)
     names = sorted(p.name for p in out.iterdir())
-    assert names == sorted(outputs.KNOWN_OUTPUTS)
+    assert names == NO_REGIMES
     res = pd.read_csv(out / "results.csv")
     assert list(res.columns) == RESULTS_COLUMNS
     assert len(res) == 5 * 5  # five schemes x five distinct settings
@@ -224,7 +228,12 @@ def test_default_sweep_writes_every_product_with_the_spec_columns(tmp_path, doub
     one = t1[t1.n_cavs == 1]
     assert one.ap50.nunique() == 1  # the ego alone: the same under both conditions
     mb = pd.read_csv(out / "min_bandwidth.csv")
-    assert list(mb.columns) == ["scheme", "power_mw", "min_bandwidth_mhz", "infeasible_fraction"]
+    assert list(mb.columns) == MIN_BANDWIDTH_COLUMNS
+    assert set(mb.reading) == {"least", "own"}
+    ct = pd.read_csv(out / "contrasts.csv")
+    assert list(ct.columns) == ["contrast", "metric", "power_mw", "bandwidth_mhz", "difference",
+                                "ci_low", "ci_high"]
+    assert len(ct) == 5 * 4 * 2 and (ct.ci_low <= ct.difference + 1e-12).all()
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["sweep"] == "default" and cfg["overrides"] == TINY
     assert cfg["ap_tables"]["default"]["sha256"] == "f" * 64
@@ -237,7 +246,7 @@ def test_default_sweep_writes_every_product_with_the_spec_columns(tmp_path, doub
 def test_rerun_writes_identical_files(tmp_path, doubles):
     a = _run(tmp_path, *TINY, name="a")
     b = _run(tmp_path, *TINY, name="b")
-    for name in outputs.KNOWN_OUTPUTS:
+    for name in NO_REGIMES:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
@@ -260,7 +269,8 @@ def test_point_sweep_prints_table2_on_stdout_and_the_summary_on_stderr(tmp_path,
     last = captured.err.strip().splitlines()[-1]
     assert last.startswith("scjax.sweep:") and str(out) in last and ".scjax" not in last
     assert sorted(p.name for p in out.iterdir()) == [
-        ".scjax-output", "config.json", "results.csv", "results.parquet", "table2.md",
+        ".scjax-output", "config.json", "contrasts.csv", "results.csv", "results.parquet",
+        "table2.md",
         "table2.tex"]
 
 
@@ -269,6 +279,24 @@ def test_varying_extra_keys_become_columns(tmp_path, doubles):
     res = pd.read_csv(out / "results.csv")
     assert list(res.columns) == RESULTS_COLUMNS[:3] + ["threshold_3cav"] + RESULTS_COLUMNS[3:]
     assert "threshold_3cav=0.2" in (out / "table2.md").read_text()
+
+
+def test_a_complete_grid_writes_the_regime_map(tmp_path, doubles):
+    out = _run(tmp_path, "power=4,8", "bandwidth=50,200", "age=frames,continuous", *TINY)
+    res = pd.read_csv(out / "results.csv")
+    assert list(res.columns) == RESULTS_COLUMNS[:3] + ["age"] + RESULTS_COLUMNS[3:]
+    reg = pd.read_csv(out / "regimes.csv")
+    assert list(reg.columns) == ["claim", "quantity", "metric", "age", "allocation", "power_mw",
+                                 "bandwidth_mhz", "value", "ci_low", "ci_high", "verdict"]
+    assert len(reg) == 2 * 2 * 2 * 4 * 2  # powers x bandwidths x ages x contrasts x metrics
+    assert set(reg.verdict) <= {"holds", "fails", "undecided"}
+    ct = pd.read_csv(out / "contrasts.csv")
+    row = ct[(ct.contrast == "smartcooper_vs_caol") & (ct.metric == "ap50")].iloc[0]
+    cell = reg[(reg.quantity == "SmartCooper - C-AOL") & (reg.metric == "ap50")
+               & (reg.power_mw == row.power_mw) & (reg.bandwidth_mhz == row.bandwidth_mhz)
+               & (reg.age == row.age)]
+    assert cell.value.item() == pytest.approx(100 * row.difference)
+    assert (out / "regimes.png").stat().st_size > 0 and (out / "regimes.pdf").stat().st_size > 0
 
 
 def test_ego_only_scenes(tmp_path, doubles):

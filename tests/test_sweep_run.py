@@ -27,7 +27,9 @@ def default_run(tmp_path_factory):
 
 
 def test_every_product_is_written(default_run):
-    assert sorted(p.name for p in default_run.iterdir()) == sorted(outputs.KNOWN_OUTPUTS)
+    regime_map = {"regimes.csv", "regimes.png", "regimes.pdf"}  # a complete grid's only
+    assert sorted(p.name for p in default_run.iterdir()) == sorted(
+        set(outputs.KNOWN_OUTPUTS) - regime_map)
 
 
 def test_results_hold_the_schemes_invariants(default_run):
@@ -46,7 +48,11 @@ def test_results_hold_the_schemes_invariants(default_run):
     assert np.allclose(twd.mean_alpha, 1.0)
     comp = res[res.scheme.isin([n for n, s in SCHEMES.items() if s.compresses])]
     assert (comp.mean_alpha <= 1 + 1e-9).all()
-    assert (comp.mean_latency_ms <= 100 + 1e-6).all()  # alpha V / C <= T for the compressing schemes
+    # Eq. 2's budget always fits the interval, and the codec sends no more than it: never late
+    assert (comp.mean_transmit_ms <= 100 + 1e-6).all() and (comp.late_fraction == 0).all()
+    assert (comp.mean_age_ms == 0).all()  # age=frames: on time is synchronous
+    assert (comp.mean_bits_sent_mbit <= comp.mean_alpha * 46.08 + 1e-6).all()
+    assert np.allclose(twd.mean_bits_sent_mbit, 46.08) and (twd.late_fraction > 0).all()
     for setting, rows in res.groupby(["power_mw", "bandwidth_mhz"]):
         by = rows.set_index("scheme")
         assert by.fused_fraction["SmartCooper"] <= by.fused_fraction["C-AOL"] + 1e-12, setting
@@ -55,17 +61,26 @@ def test_results_hold_the_schemes_invariants(default_run):
 
 def test_minimum_bandwidth_properties(default_run):
     mb = pd.read_csv(default_run / "min_bandwidth.csv")
-    sc = mb[mb.scheme == "SmartCooper"].set_index("power_mw").min_bandwidth_mhz
-    caol = mb[mb.scheme == "C-AOL"].set_index("power_mw").min_bandwidth_mhz
-    # The judger only removes links, so SmartCooper never needs more than C-AOL ...
-    assert (sc <= caol * (1 + 1e-6)).all()
-    # ... and the unweighted rules need less as the power grows (per geometry, hence per
-    # quantile). The weighted rules need not: more power makes bandwidth worth more to the
-    # strong, heavily weighted links, which then take a larger share before the weakest
-    # link reaches full quality.
-    for _, rows in mb[mb.scheme.isin(["TWF", "TWD"])].groupby("scheme"):
-        w = rows.sort_values("power_mw").min_bandwidth_mhz.to_numpy()
-        assert (np.diff(w[np.isfinite(w)]) <= 1e-6 * w[np.isfinite(w)][:-1]).all()
+    assert set(mb.reading) == {"least", "own"}
+    assert np.isfinite(mb.min_bandwidth_mhz).all()  # statistics over feasible geometries only
+    assert ((mb.q25_mhz <= mb.min_bandwidth_mhz) & (mb.min_bandwidth_mhz <= mb.q75_mhz)).all()
+    least = mb[mb.reading == "least"].set_index(["scheme", "power_mw"])
+    own = mb[mb.reading == "own"].set_index(["scheme", "power_mw"])
+    # the same geometries are feasible under both readings; least is TWF's own for TWF
+    np.testing.assert_allclose(least.infeasible_fraction, own.infeasible_fraction)
+    np.testing.assert_allclose(least.loc["TWF"].min_bandwidth_mhz, own.loc["TWF"].min_bandwidth_mhz)
+    # The judger only removes links: SmartCooper is feasible at least as often as C-AOL, and
+    # its reduction (on the geometries feasible for both) is >= 0 under the least reading.
+    for part in (least, own):
+        assert (part.loc["SmartCooper"].infeasible_fraction
+                <= part.loc["C-AOL"].infeasible_fraction + 1e-12).all()
+    assert (least.loc["SmartCooper"].reduction_vs_caol_pct >= -1e-9).all()
+    # More power: every per-link minimum falls, so no geometry becomes infeasible (the
+    # per-geometry orderings least <= own and SmartCooper <= C-AOL are
+    # tests/test_allocation_minbw.py's).
+    for _, rows in mb.groupby(["scheme", "reading"]):
+        f = rows.sort_values("power_mw").infeasible_fraction.to_numpy()
+        assert (np.diff(f) <= 1e-12).all()
 
 
 def test_table1_ego_alone_is_the_same_under_both_conditions(default_run):
@@ -151,7 +166,7 @@ class Recorder:
         self.tables = {}
 
     def allocate(self, scheme, **kwargs):
-        self.calls.append(("allocate", kwargs))
+        self.calls.append(("allocate", kwargs | {"scheme": scheme}))
         return allocation.allocate(scheme, **kwargs)
 
     def min_bandwidth_hz(self, scheme, **kwargs):
@@ -189,11 +204,35 @@ def test_each_key_reaches_the_kernels_under_its_field_name(tmp_path):
         kwargs = next(kw for name, kw in rec.calls if name == kernel)
         passed = [f for f in fields if f in kwargs]
         assert {f: kwargs[f] for f in passed} == {f: getattr(s, f) for f in passed}, stage
-        # Not passed: the statistic over geometries and the table's name (the loader's).
-        assert set(fields) - set(passed) <= {"min_bandwidth_quantile", "ap_table"}, stage
+        # Not passed: the statistic over geometries, the table's name (the loader's) and the
+        # allocation reading (applied to the scheme's description, checked below).
+        assert set(fields) - set(passed) <= {"min_bandwidth_quantile", "ap_table",
+                                             "allocation"}, stage
     first = next(kw for name, kw in rec.calls if name == "allocate")
     assert first["tx_power_mw"] == 5.0 and first["bandwidth_hz"] == 120e6
     assert first["frame_bits"] == 40e6 and first["frame_interval_s"] == pytest.approx(0.08)
+    # the default allocation reading (equal) reaches C-AOL and SmartCooper as their rule
+    rules = {kw["scheme"].name: kw["scheme"].allocation_rule for name, kw in rec.calls
+             if name == "allocate"}
+    assert rules["C-AOL"] == rules["SmartCooper"] == "equal_split"
+    assert rules["TWF"] == "max_min" and rules["TWD"] == "sum_rate_dual"
+
+
+def test_the_delivery_keys_reach_the_ap_table(tmp_path):
+    """age=continuous charges TWD its transmit time; frames charges whole frames only."""
+    ages = {}
+    for age in ("frames", "continuous"):
+        plan = config.resolve(None, [f"age={age}", "bandwidth=50", *TINY], str(tmp_path / age))
+        rec = Recorder()
+        runner = pipeline.Runner(plan, allocator=rec, load_table=rec.load_table)
+        runner.scheme_point(plan.study("schemes").points[0], ("TWD",))
+        ages[age] = np.concatenate([np.asarray(kw["latency_ms"])[np.asarray(kw["fused"])]
+                                    for name, kw in rec.calls if name == "predict"])
+    assert len(ages["frames"]) == len(ages["continuous"]) > 0
+    whole = 100.0 * np.round(ages["frames"] / 100.0)  # whole frames, to float32 rounding
+    np.testing.assert_allclose(ages["frames"], whole, rtol=1e-6, atol=1e-6)
+    assert np.all(ages["frames"] <= ages["continuous"] + 1e-3)
+    assert np.all(ages["continuous"] - ages["frames"] <= 100.0 + 1e-3)
 
 
 def test_scene_chunks_are_shared_by_settings_that_differ_outside_the_scene_stages(tmp_path):

@@ -9,12 +9,22 @@ cvxpy/Clarabel reference programs (``solver="cvxpy"``, :mod:`~scjax.allocation.c
 :data:`SCHEMES` maps each scheme's name to its one :class:`Scheme` description (whether it
 fuses, uses the judger, compresses, and its allocation and minimum-bandwidth rules), which
 every stage reads instead of testing names; the readings are in
-:mod:`~scjax.allocation.schemes`.
+:mod:`~scjax.allocation.schemes` (C-AOL's and SmartCooper's two allocation readings,
+:data:`ALLOCATION_READINGS`) and :mod:`~scjax.allocation.minbw` (the two readings of the
+minimum bandwidth, :data:`MIN_BANDWIDTH_READINGS`).
 """
 
 from scjax.allocation._common import SOLVERS, Allocation, jain_index
-from scjax.allocation.minbw import min_bandwidth_hz
-from scjax.allocation.schemes import SCHEMES, Scheme, allocate
+from scjax.allocation.minbw import MIN_BANDWIDTH_READINGS, min_bandwidth_hz
+from scjax.allocation.schemes import (
+    ALLOCATION_READINGS,
+    SCHEMES,
+    AllocationReading,
+    Scheme,
+    allocate,
+    allocation_reading,
+)
 
-__all__ = ["SCHEMES", "SOLVERS", "Allocation", "Scheme", "allocate", "jain_index",
+__all__ = ["ALLOCATION_READINGS", "MIN_BANDWIDTH_READINGS", "SCHEMES", "SOLVERS", "Allocation",
+           "AllocationReading", "Scheme", "allocate", "allocation_reading", "jain_index",
            "min_bandwidth_hz"]

@@ -46,14 +46,13 @@ class Allocation:
         tx_power_mw: transmit power used, mW (the input power, or the solved power with
             ``joint_power=True``; 0 where not fused).
         capacity_bps: ``b_k log2(1 + g_k p_k / (rho_n b_k))``, bit/s (0 where not fused).
-        alpha: compression ratio (Eq. 2), ``min(1, C T / V)`` for the compressing schemes,
-            1 for TWD (uncompressed), 0 where not fused.
-        latency_s: data age of the delivered frame, s: ``alpha V / C`` for the compressing
-            schemes (so at most T), ``V / C`` for TWD; 0 where not fused.
-        fused: bool, the collaborator's data reach the ego's fusion.
+        alpha: Eq. 2's budget ``alpha* = min(1, C T / V)`` for the compressing schemes, 1
+            for TWD (uncompressed), 0 where not fused. What the codec sends, when it
+            arrives and whether it is fused is :func:`scjax.delivery.deliver`'s.
+        fused: bool, the collaborator transmits (has a share and a positive capacity).
         objective: ``[G]`` the scheme's own objective at the returned allocation, bit/s:
-            ``sum_k w_k C_k`` (C-AOL, SmartCooper), ``sum_k C_k`` (TWD), ``min_k C_k``
-            over the fused (TWF), 0 (No Fusion).
+            ``sum_k w_k C_k`` (the weighted sum rate), ``sum_k C_k`` (TWD, and the equal
+            split), ``min_k C_k`` over the fused (TWF), 0 (No Fusion).
         jain_index: ``[G]`` Jain's index of the fused collaborators' capacities (1 when
             none or one is fused).
         iterations: ``[G]`` int32, price broadcasts of TWD's distributed algorithm (0 for
@@ -66,7 +65,6 @@ class Allocation:
     tx_power_mw: jax.Array
     capacity_bps: jax.Array
     alpha: jax.Array
-    latency_s: jax.Array
     fused: jax.Array
     objective: jax.Array
     jain_index: jax.Array

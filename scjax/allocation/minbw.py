@@ -1,12 +1,17 @@
 """Minimum required bandwidth of each scheme (the paper's Fig. "minimum required bandwidth").
 
-Reading. The least total bandwidth W at which the scheme's *own* allocation gives every
-collaborator it fuses full-quality data, or a stated quality: ``alpha* >= alpha_target``,
-i.e. a capacity of at least ``R = alpha_target V / T``. TWD does not compress; its
-criterion is its data arriving within one frame interval (``V / C <= T``, so ``R = V / T``
-whatever ``alpha_target``). No Fusion sends nothing and needs 0 Hz.
+The target: every collaborator the scheme fuses gets full-quality data, or a stated
+quality: ``alpha* >= alpha_target``, i.e. a capacity of at least ``R = alpha_target V / T``.
+TWD does not compress; its criterion is its data arriving within one frame interval
+(``V / C <= T``, so ``R = V / T`` whatever ``alpha_target``). No Fusion sends nothing and
+needs 0 Hz. Two readings (:data:`MIN_BANDWIDTH_READINGS`, argument ``reading``):
 
-The rule is the scheme's :attr:`~scjax.allocation.schemes.Scheme.min_bandwidth_rule`.
+* ``least``: the least total bandwidth at which *some* allocation gives every fused link
+  the target: the sum of the per-link minima (the ``max_min`` rule below over the links
+  the scheme fuses). A scheme enters only through whom it fuses, so SmartCooper's never
+  exceeds C-AOL's, and it never exceeds the scheme's ``own``.
+* ``own``: the least total bandwidth at which the scheme's own allocation rule does, the
+  scheme's :attr:`~scjax.allocation.schemes.Scheme.min_bandwidth_rule`.
 Every scheme's per-link capacities grow with W, so the least W is where the last link
 reaches R. With ``U = R ln 2`` and ``u_k`` the log-SNR at which link k of spectral SNR
 ``s_k`` reaches R (``s_k ln(1+x)/x = U``, :func:`~scjax.allocation._common.psi_inverse_u`):
@@ -14,6 +19,8 @@ reaches R. With ``U = R ln 2`` and ``u_k`` the log-SNR at which link k of spectr
 * ``max_min`` (TWF, equal rates): every link exactly at R, ``W = sum_k U / u_k``.
 * ``proportional`` (TWD's sum rate, ``b_k = W s_k / S``, a common SNR ``x = S / W``): the
   weakest link binds, ``W = S / min_k expm1(u_k)``.
+* ``equal_split`` (Eq. 1, ``W / n`` each): the link needing the widest sub-channel binds,
+  ``W = n max_k U / u_k``.
 * ``weighted_sum_rate`` (C-AOL, SmartCooper; common price ``mu = w_k phi(x_k)``): W grows as
   mu falls, so the binding link is the one with the smallest ``w_k phi(expm1(u_k))``;
   at that price ``W = sum_j s_j / phi^{-1}(mu / w_j)``. SmartCooper sums over fewer links
@@ -25,13 +32,16 @@ A link with ``s_k <= U`` cannot reach R at any bandwidth (``C -> s / ln 2`` as
 ``solver="cvxpy"`` computes the same quantities with Clarabel: a convex program for TWF
 (least total width with every rate >= R) and TWD (least width of the proportional split),
 and for the weighted schemes a bisection on W over Clarabel's allocations (their least W
-is not itself a convex program).
+is not itself a convex program); the equal split is a closed form under both solvers.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
+from collections.abc import Callable, Mapping
+from types import MappingProxyType
 
 import jax
 import jax.numpy as jnp
@@ -48,10 +58,11 @@ from scjax.allocation._common import (
     rate_nats,
 )
 from scjax.allocation.kkt import masked_max, masked_min
-from scjax.allocation.schemes import active_links, scheme_of
+from scjax.allocation.schemes import Scheme, active_links, scheme_of
 from scjax.errors import InfeasibleError, InputError, SolverError
 
-__all__ = ["min_bandwidth_hz", "min_bandwidth_units"]
+__all__ = ["MIN_BANDWIDTH_READINGS", "MinBandwidthReading", "min_bandwidth_hz",
+           "min_bandwidth_units"]
 
 
 def _minbw_one(sigma_r, weights, active, *, rule: str):
@@ -66,6 +77,8 @@ def _minbw_one(sigma_r, weights, active, *, rule: str):
     u = psi_inverse_u(jnp.log(sr))
     if rule == "max_min":
         total = jnp.sum(jnp.where(ok, 1.0 / u, 0.0))
+    elif rule == "equal_split":
+        total = jnp.sum(ok) / masked_min(u, ok)
     elif rule == "proportional":
         x_min = masked_min(jnp.expm1(u), ok)
         total = jnp.sum(jnp.where(ok, sr, 0.0)) / x_min
@@ -83,6 +96,29 @@ def _minbw_one(sigma_r, weights, active, *, rule: str):
 def min_bandwidth_units(sigma_r, weights, active, *, rule: str):
     """Batched least bandwidth ``[G]`` in units of ``U = R ln 2`` (see the module docstring)."""
     return jax.vmap(functools.partial(_minbw_one, rule=rule))(sigma_r, weights, active)
+
+
+@dataclasses.dataclass(frozen=True)
+class MinBandwidthReading:
+    """One reading of a scheme's minimum bandwidth: ``rule_of(scheme)`` names the rule."""
+
+    name: str
+    summary: str
+    rule_of: Callable[[Scheme], str]
+
+
+#: The two readings (the ``reading`` column of the sweep's min_bandwidth.csv).
+MIN_BANDWIDTH_READINGS: Mapping[str, MinBandwidthReading] = MappingProxyType({
+    r.name: r
+    for r in (
+        MinBandwidthReading("least", "sum of the per-link minima over the links the scheme "
+                            "fuses (some allocation reaches the target)",
+                            lambda spec: spec.min_bandwidth_rule if spec.min_bandwidth_rule
+                            == "none" else "max_min"),
+        MinBandwidthReading("own", "the scheme's own allocation rule reaches the target",
+                            lambda spec: spec.min_bandwidth_rule),
+    )
+})
 
 
 def _bisect_weighted_cvxpy(s_hz, weights, active, rate_u, lower_hz):
@@ -130,6 +166,7 @@ def min_bandwidth_hz(
     noise_figure_db=units.NOISE_FIGURE_DB,
     solver="jax",
     on_infeasible="raise",
+    reading="own",
 ):
     """Least total bandwidth W, Hz (NumPy ``[G]``), at which ``scheme`` meets the quality
     target.
@@ -138,8 +175,15 @@ def min_bandwidth_hz(
     by TWD, which needs ``V / C <= T``). ``on_infeasible``: ``"raise"`` (default) raises
     :class:`~scjax.errors.InfeasibleError` naming the first geometry and collaborator that
     cannot reach the target at any bandwidth; ``"inf"`` returns ``inf`` for them instead.
+    ``reading``: ``"own"`` (default: the scheme's own allocation rule) or ``"least"`` (the
+    sum of the per-link minima over the links it fuses), see :data:`MIN_BANDWIDTH_READINGS`.
     """
     spec = scheme_of(scheme)
+    try:
+        rule = MIN_BANDWIDTH_READINGS[reading].rule_of(spec)
+    except (KeyError, TypeError):
+        raise InputError(f"reading must be one of {tuple(MIN_BANDWIDTH_READINGS)}, "
+                         f"got {reading!r}") from None
     gain, power, weights, keep, dtype = link_inputs(
         spec, solver, gain_linear, tx_power_mw, weights, keep, frame_bits, frame_interval_s
     )
@@ -166,7 +210,6 @@ def min_bandwidth_hz(
             f"{rate_u / math.log(2.0):.4g} bit/s (alpha_target={target})",
             geometry_index=g, status="infeasible_target",
         )
-    rule = spec.min_bandwidth_rule
     if rule == "none":
         return np.zeros(shape[0], dtype)
     if solver == "jax":
@@ -188,6 +231,9 @@ def min_bandwidth_hz(
     ok = active & ~infeasible[:, None]
     if rule == "max_min":
         out = cvx.minbw_maxmin(sigma_r, ok) * rate_u
+    elif rule == "equal_split":  # a closed form: n times the widest per-link minimum
+        out = np.asarray(min_bandwidth_units(jnp.asarray(sigma_r), jnp.asarray(weights),
+                                             jnp.asarray(ok), rule=rule)) * rate_u
     elif rule == "proportional":
         out = cvx.minbw_proportional(sigma_r, ok) * rate_u
     else:

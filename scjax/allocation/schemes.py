@@ -21,13 +21,22 @@ Readings (DESIGN.md, "Open readings"; the paper's Sec. III-A and V-B):
 * TWD (transmission with distribution, after Lyu et al.): the sum rate maximised by a
   distributed dual decomposition (:mod:`scjax.allocation.twd`); frames are sent
   uncompressed, so ``alpha = 1`` and the data age is ``V / C``, which may exceed T.
-* C-AOL (channel-aware only): the importance-weighted sum rate ``sum_k w_k C_k``, weights
-  the caller's importance scores (the sweep passes the normalised coverage scores); every
-  collaborator is kept and compresses to ``alpha*``. A zero weight gets no bandwidth.
+* C-AOL (channel-aware only): every collaborator is kept and compresses to its own
+  ``alpha*``. Two readings of its allocation (:data:`ALLOCATION_READINGS`, the sweep's key
+  ``allocation``): ``equal`` (the sweep's default), Eq. 1 as the paper's Sec. III-A writes
+  it: each transmitting collaborator gets an equal share ``W / n`` of the band (idle
+  sub-channels lend their width); ``weighted`` (the reading of the paper's discussion of
+  results, and :data:`SCHEMES`' own rule): the importance-weighted sum rate
+  ``sum_k w_k C_k``, weights the caller's importance scores (the sweep passes the
+  normalised coverage scores); a zero weight then gets no bandwidth.
 * SmartCooper: the judger runs first (its scores depend only on where the vehicles are,
   which the ego knows before any image is sent), and C-AOL's rule is solved over the kept
   collaborators only, so the bandwidth of those dropped goes to those kept. With a judger
   that keeps everyone it runs the same computation as C-AOL and returns identical arrays.
+
+What a delivered frame costs in time (bits the codec sends, transmit time, age at fusion,
+whether it is fused) is decided by :mod:`scjax.delivery`; the allocation reports the
+capacities, the shares and Eq. 2's budget ``alpha*``.
 
 Joint power (``joint_power=True``). The powers become variables too. Without a shared
 budget the rate is increasing in each CAV's own power and the answer would be trivially
@@ -65,9 +74,9 @@ from scjax.allocation._common import (
 from scjax.errors import InputError, SolverError
 
 #: Allocation rules (``Scheme.allocation_rule``): how the band W is split.
-ALLOCATION_RULES = ("none", "max_min", "sum_rate_dual", "weighted_sum_rate")
+ALLOCATION_RULES = ("none", "max_min", "sum_rate_dual", "weighted_sum_rate", "equal_split")
 #: Minimum-bandwidth rules (``Scheme.min_bandwidth_rule``), see :mod:`scjax.allocation.minbw`.
-MIN_BANDWIDTH_RULES = ("none", "max_min", "proportional", "weighted_sum_rate")
+MIN_BANDWIDTH_RULES = ("none", "max_min", "proportional", "weighted_sum_rate", "equal_split")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,10 +94,13 @@ class Scheme:
         allocation_rule: how the band is split over the transmitting links, one of
             :data:`ALLOCATION_RULES`: ``max_min`` (equal rates, Jain's index 1),
             ``sum_rate_dual`` (sum rate by distributed dual decomposition),
-            ``weighted_sum_rate`` (importance-weighted sum rate), ``none``.
+            ``weighted_sum_rate`` (importance-weighted sum rate), ``equal_split`` (Eq. 1:
+            ``W / n`` each), ``none``.
         min_bandwidth_rule: the least-bandwidth computation under that allocation, one of
             :data:`MIN_BANDWIDTH_RULES` (``proportional``: the sum-rate optimum's split
             ``b_k = W s_k / S``).
+        follows_allocation_reading: the allocation key (:data:`ALLOCATION_READINGS`)
+            chooses this scheme's rules (C-AOL, SmartCooper); see :meth:`under`.
     """
 
     name: str
@@ -97,6 +109,7 @@ class Scheme:
     compresses: bool
     allocation_rule: str
     min_bandwidth_rule: str
+    follows_allocation_reading: bool = False
 
     def __post_init__(self):
         if self.allocation_rule not in ALLOCATION_RULES:
@@ -111,6 +124,44 @@ class Scheme:
         """The allocation reads the caller's importance weights (a zero weight: no share)."""
         return self.allocation_rule == "weighted_sum_rate"
 
+    def under(self, reading: AllocationReading) -> Scheme:
+        """This scheme under an allocation reading (itself if it does not follow one)."""
+        if not self.follows_allocation_reading:
+            return self
+        return dataclasses.replace(self, allocation_rule=reading.allocation_rule,
+                                   min_bandwidth_rule=reading.min_bandwidth_rule)
+
+
+@dataclasses.dataclass(frozen=True)
+class AllocationReading:
+    """One reading of how C-AOL and SmartCooper split the band (the sweep key ``allocation``)."""
+
+    name: str
+    summary: str
+    allocation_rule: str
+    min_bandwidth_rule: str
+
+
+#: The readings of C-AOL's and SmartCooper's allocation, by the ``allocation`` key's values.
+ALLOCATION_READINGS: Mapping[str, AllocationReading] = MappingProxyType({
+    r.name: r
+    for r in (
+        AllocationReading("equal", "Eq. 1 as written: each transmitting collaborator gets W/n "
+                          "and compresses to its own alpha*", "equal_split", "equal_split"),
+        AllocationReading("weighted", "the importance-weighted sum rate (the paper's discussion "
+                          "of results)", "weighted_sum_rate", "weighted_sum_rate"),
+    )
+})
+
+
+def allocation_reading(name: str) -> AllocationReading:
+    """The :class:`AllocationReading` named ``name`` (``InputError`` naming the key otherwise)."""
+    try:
+        return ALLOCATION_READINGS[name]
+    except (KeyError, TypeError):
+        raise InputError(f"allocation must be one of {tuple(ALLOCATION_READINGS)}, "
+                         f"got {name!r}") from None
+
 
 #: The five schemes of the paper's Table II, in its order (iteration gives the names).
 SCHEMES: Mapping[str, Scheme] = MappingProxyType({
@@ -123,9 +174,11 @@ SCHEMES: Mapping[str, Scheme] = MappingProxyType({
         Scheme("TWF", fuses=True, uses_judger=False, compresses=True,
                allocation_rule="max_min", min_bandwidth_rule="max_min"),
         Scheme("C-AOL", fuses=True, uses_judger=False, compresses=True,
-               allocation_rule="weighted_sum_rate", min_bandwidth_rule="weighted_sum_rate"),
+               allocation_rule="weighted_sum_rate", min_bandwidth_rule="weighted_sum_rate",
+               follows_allocation_reading=True),
         Scheme("SmartCooper", fuses=True, uses_judger=True, compresses=True,
-               allocation_rule="weighted_sum_rate", min_bandwidth_rule="weighted_sum_rate"),
+               allocation_rule="weighted_sum_rate", min_bandwidth_rule="weighted_sum_rate",
+               follows_allocation_reading=True),
     )
 })
 
@@ -157,7 +210,7 @@ def _objective(rule: str, capacity, fused, weights):
     c_fused = jnp.where(fused, capacity, 0.0)
     if rule == "max_min":
         return jnp.where(fused.any(-1), jnp.min(jnp.where(fused, capacity, jnp.inf), -1), 0.0)
-    if rule == "sum_rate_dual":
+    if rule in ("sum_rate_dual", "equal_split"):
         return jnp.sum(c_fused, -1)
     if rule == "weighted_sum_rate":
         return jnp.sum(weights * c_fused, -1)
@@ -171,27 +224,30 @@ def _assemble(beta, sigma, bandwidth_hz, power_mw, weights, active, iterations, 
     share_hz = beta * bandwidth_hz[:, None]
     capacity = capacity_from_shares(beta, sigma, bandwidth_hz)
     fused = active & (beta > 0) & (capacity > 0)
-    safe_c = jnp.where(fused, capacity, 1.0)
     if compresses:
         alpha = jnp.where(fused, compression.alpha_star(capacity, frame_bits, frame_interval_s),
                           0.0)
-        latency = jnp.where(fused, alpha * frame_bits / safe_c, 0.0)
     else:
         alpha = jnp.where(fused, 1.0, 0.0).astype(beta.dtype)
-        latency = jnp.where(fused, frame_bits / safe_c, 0.0)
     c_fused = jnp.where(fused, capacity, 0.0)
     return Allocation(
         bandwidth_hz=jnp.where(fused, share_hz, 0.0),
         tx_power_mw=jnp.where(fused, power_mw, 0.0),
         capacity_bps=c_fused,
         alpha=alpha,
-        latency_s=latency,
         fused=fused,
         objective=_objective(rule, capacity, fused, weights).astype(beta.dtype),
         jain_index=_jain(c_fused, fused),
         iterations=iterations.astype(jnp.int32),
         gap=gap.astype(beta.dtype),
     )
+
+
+def equal_shares(active):
+    """Eq. 1's split, ``[G, K]``: ``1 / n`` of W to each of the n transmitting links of a
+    geometry (idle sub-channels lend their width), 0 elsewhere."""
+    n = jnp.sum(active, axis=-1, keepdims=True)
+    return jnp.where(active, 1.0 / jnp.maximum(n, 1), 0.0)
 
 
 def _check_finite_result(name, arr):
@@ -323,6 +379,8 @@ def _jax_allocate(gain, power, bandwidth_hz, weights, active, scalars, *, rule, 
     iterations, gap = jnp.zeros(G, jnp.int32), jnp.zeros(G, dtype)
     if rule == "none":
         beta = jnp.zeros_like(sigma)
+    elif rule == "equal_split":
+        beta = equal_shares(active).astype(dtype)
     elif rule == "max_min":
         beta = kkt.maxmin_shares(sigma, active, n_steps=kkt.newton_steps(dtype, "maxmin"))
     elif rule == "sum_rate_dual":
@@ -347,11 +405,14 @@ def _solve_cvxpy(rule, sigma, weights, active):
     cvx = cvx_programs()
     if rule == "none":
         return np.zeros(sigma.shape), zeros_i, zeros_f
+    if rule == "equal_split":  # a closed form: no program to solve
+        return np.asarray(equal_shares(jnp.asarray(active)), float), zeros_i, zeros_f
     if rule == "max_min":
         return cvx.maxmin_shares(sigma, active), zeros_i, zeros_f
     w = weights if rule == "weighted_sum_rate" else np.ones_like(sigma)
     return cvx.weighted_shares(sigma, w, active), zeros_i, zeros_f
 
 
-__all__ = ["ALLOCATION_RULES", "MIN_BANDWIDTH_RULES", "SCHEMES", "Allocation", "Scheme",
-           "active_links", "allocate", "scheme_of"]
+__all__ = ["ALLOCATION_READINGS", "ALLOCATION_RULES", "MIN_BANDWIDTH_RULES", "SCHEMES",
+           "Allocation", "AllocationReading", "Scheme", "active_links", "allocate",
+           "allocation_reading", "equal_shares", "scheme_of"]

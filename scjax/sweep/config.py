@@ -54,8 +54,9 @@ KINDS = ("schemes", "table1", "min_bandwidth", "score_distance")
 #: product's numbers exactly when it declares one of them (``Key.stages``); two settings
 #: that differ only in other keys are one.
 PRODUCT_STAGES = {
-    "schemes": ("sampling", "scene", "channel", "judger", "allocation", "ap_table", "bootstrap"),
-    "table1": ("sampling", "scene", "channel", "allocation", "ap_table"),
+    "schemes": ("sampling", "scene", "channel", "judger", "allocation", "delivery", "ap_table",
+                "bootstrap"),
+    "table1": ("sampling", "scene", "channel", "allocation", "delivery", "ap_table"),
     "min_bandwidth": ("sampling", "scene", "channel", "judger", "min_bandwidth"),
     # The curve, and the sampled collaborators of the first setting (positions, scores and
     # the judger's verdict; their link gains are not drawn).

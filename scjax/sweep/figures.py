@@ -1,4 +1,5 @@
-"""Figures: minimum required bandwidth vs power, and the score vs collaborator distance.
+"""Figures: minimum required bandwidth vs power, and the score vs collaborator distance
+(the regime map's heat maps are :func:`scjax.sweep.regimes.regime_figure`).
 
 Built on :class:`matplotlib.figure.Figure` directly (no pyplot state, no GUI backend), so
 they render the same headless, in a notebook, or in a test.
@@ -13,6 +14,7 @@ import pandas as pd
 
 from scjax.allocation import SCHEMES
 from scjax.sweep.keys import format_value
+from scjax.sweep.regimes import reduction_percent
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -28,60 +30,54 @@ _STYLE = {
 }
 
 
-def reduction_percent(frame: pd.DataFrame, *, better="SmartCooper", base="C-AOL") -> pd.Series:
-    """``100 (1 - W_better / W_base)`` per power, from a min-bandwidth frame (100 where only
-    the base is infinite, NaN where both are)."""
-    a = frame[frame.scheme == better].set_index("power_mw").min_bandwidth_mhz
-    b = frame[frame.scheme == base].set_index("power_mw").min_bandwidth_mhz
-    common = a.index.intersection(b.index)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return (100.0 * (1.0 - a[common] / b[common])).sort_index()
-
-
 def min_bandwidth_figure(frame: pd.DataFrame, *, statistic: str, title_extra: str = "") -> Figure:
-    """Minimum required bandwidth (MHz) vs transmit power (mW), one line per scheme.
+    """Minimum required bandwidth (MHz) vs transmit power (mW): the ``least`` reading (the
+    sum of per-link minima over the links each scheme fuses) on the left, each scheme's
+    ``own`` allocation rule on the right; one line per scheme.
 
-    The SmartCooper-vs-C-AOL reduction is written at every power and its smallest value in
-    the title. Infinite requirements (a link that cannot reach the target at any
-    bandwidth) are left out of the lines and listed in the legend label.
+    The statistic is taken over the geometries where every fused link can reach the target;
+    the infeasible share at the highest power is in each legend label. The
+    SmartCooper-vs-C-AOL reduction (on the geometries feasible for both) is written at
+    every power; the least reading's smallest one in the title.
     """
     from matplotlib.figure import Figure  # imported when a figure is drawn
 
-    fig = Figure(figsize=(6.4, 4.4), layout="constrained")
-    ax = fig.add_subplot()
-    for scheme, sub in frame.groupby("scheme", sort=False):
-        if not SCHEMES[scheme].fuses:  # needs no bandwidth: nothing to draw
-            continue
-        sub = sub.sort_values("power_mw")
-        finite = np.isfinite(sub.min_bandwidth_mhz)
-        inf_at = ", ".join(format_value(float(p)) for p in sub.power_mw[~finite])
-        label = scheme + ("" if finite.all() else f" (infinite at {inf_at} mW)")
-        ax.plot(sub.power_mw[finite], sub.min_bandwidth_mhz[finite], label=label,
-                **_STYLE.get(scheme, {}))
-    red = reduction_percent(frame)
-    sc = frame[frame.scheme == "SmartCooper"].set_index("power_mw").min_bandwidth_mhz
-    caol = frame[frame.scheme == "C-AOL"].set_index("power_mw").min_bandwidth_mhz
-    for p, r in red.items():
-        if not np.isfinite(sc.get(p, np.nan)):
-            continue
-        if np.isfinite(caol[p]):
-            text = f"-{r:.0f}%" if r >= 0 else f"+{-r:.0f}%"
-        else:
-            text = "C-AOL: inf"
-        ax.annotate(text, (p, sc[p]), textcoords="offset points", xytext=(0, 8), ha="center",
-                    fontsize=8, color=_STYLE["SmartCooper"]["color"])
-    finite_red = red[np.isfinite(red) & np.isfinite(caol.reindex(red.index))]
+    fig = Figure(figsize=(11.0, 4.4), layout="constrained")
+    axes = fig.subplots(1, 2, sharey=True)
     head = "Minimum required bandwidth"
-    if len(finite_red):
-        head += f": SmartCooper needs at least {finite_red.min():.0f}% less than C-AOL"
-    ax.set_title(head + (f"\n{title_extra}" if title_extra else ""), fontsize=9)
-    ax.margins(x=0.08)
-    ax.set_xlabel("transmit power per CAV (mW)")
-    ax.set_ylabel(f"minimum bandwidth (MHz), {statistic}")
-    if np.isfinite(frame.min_bandwidth_mhz).any() and (frame.min_bandwidth_mhz > 0).any():
-        ax.set_yscale("log")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    for ax, reading in zip(axes, ("least", "own"), strict=True):
+        part = frame[frame.reading == reading]
+        for scheme, sub in part.groupby("scheme", sort=False):
+            if not SCHEMES[scheme].fuses:  # needs no bandwidth: nothing to draw
+                continue
+            sub = sub.sort_values("power_mw")
+            inf_share = float(sub.infeasible_fraction.iloc[-1])
+            label = f"{scheme} ({100 * inf_share:.0f}% infeasible at " \
+                    f"{format_value(float(sub.power_mw.iloc[-1]))} mW)"
+            ax.plot(sub.power_mw, sub.min_bandwidth_mhz, label=label, **_STYLE.get(scheme, {}))
+        red = reduction_percent(part)
+        sc = part[part.scheme == "SmartCooper"].set_index("power_mw").min_bandwidth_mhz
+        for p, r in red.items():
+            if np.isfinite(r) and np.isfinite(sc.get(p, np.nan)):
+                text = f"-{r:.0f}%" if r >= 0 else f"+{-r:.0f}%"
+                ax.annotate(text, (p, sc[p]), textcoords="offset points", xytext=(0, 8),
+                            ha="center", fontsize=8, color=_STYLE["SmartCooper"]["color"])
+        finite_red = red[np.isfinite(red)]
+        if reading == "least" and len(finite_red):
+            head += (f": SmartCooper needs {finite_red.min():.0f}-{finite_red.max():.0f}% less "
+                     "than C-AOL (least)")
+        ax.set_title(f"reading = {reading}: " + ("sum of per-link minima over the fused links"
+                                                if reading == "least" else
+                                                "each scheme's own allocation rule"), fontsize=9)
+        ax.margins(x=0.08)
+        ax.set_xlabel("transmit power per CAV (mW)")
+        vals = part.min_bandwidth_mhz
+        if np.isfinite(vals).any() and (vals > 0).any():
+            ax.set_yscale("log")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[0].set_ylabel(f"minimum bandwidth (MHz), {statistic}")
+    fig.suptitle(head + (f"\n{title_extra}" if title_extra else ""), fontsize=9)
     return fig
 
 

@@ -36,7 +36,8 @@ import re
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from scjax import channel, coverage, geometry, judger, units
+from scjax import channel, coverage, delivery, geometry, judger, units
+from scjax.allocation import ALLOCATION_READINGS
 from scjax.errors import InputError
 
 MAX_CAVS = geometry.MAX_CAVS  # counting the ego
@@ -282,7 +283,9 @@ STAGES = {
     "scene": "the cached scene chunk: positions, coverage scores, normalised scores",
     "channel": "the cached scene chunk's link gains",
     "judger": "the judger's keep mask",
-    "allocation": "the schemes' allocation: shares, capacity, alpha, data age",
+    "allocation": "the schemes' allocation: shares, capacity, Eq. 2's budget",
+    "delivery": "what each link sends, its transmit time, its data age at fusion, whether "
+                "it is fused (scjax.delivery)",
     "ap_table": "the AP table join",
     "bootstrap": "the confidence intervals of the mean AP",
     "min_bandwidth": "the minimum bandwidth per geometry and its statistic",
@@ -292,6 +295,7 @@ STAGES = {
 SCENE_STAGES = ("scene", "channel")
 
 _RADIO = frozenset({"allocation", "min_bandwidth"})
+_FRAME = _RADIO | {"delivery"}
 
 KEYS: dict[str, Key] = {
     k.name: k
@@ -336,11 +340,27 @@ KEYS: dict[str, Key] = {
             "one (false: such a setting fails)", _boolean, "clamp_latency", field="clamp_latency",
             stages={"ap_table"}),
         Key("frame", units.FRAME_BITS / 1e6, "Mbit", "raw camera frame volume V of one CAV",
-            _real(1e-6, 1e6, "1 bit to 1 Tbit"), "frame_mbit", field="frame_bits", to_si=1e6, stages=_RADIO),
+            _real(1e-6, 1e6, "1 bit to 1 Tbit"), "frame_mbit", field="frame_bits", to_si=1e6,
+            stages=_FRAME),
         Key("frame_interval", units.FRAME_INTERVAL_S * 1e3, "ms",
             "frame interval T, the latency budget of Eq. 2",
             _real(0.01, 1e5, "10 us to 100 s"), "frame_interval_ms",
-            field="frame_interval_s", to_si=1e-3, stages=_RADIO),
+            field="frame_interval_s", to_si=1e-3, stages=_FRAME),
+        Key("age", "frames", "", "data age of a delivered frame: frames (OpenCOOD's convention: "
+            "received within the interval T = age 0, else ceil(t/T) - 1 whole frames) or "
+            "continuous (the transmit time t)", _choice(*delivery.AGE_READINGS), "age",
+            field="age", stages={"delivery"}),
+        Key("late", "stale", "", "a frame received after its interval T: stale (fused at its "
+            "age) or drop (not fused)", _choice(*delivery.LATE_READINGS), "late", field="late",
+            stages={"delivery"}),
+        Key("adjuster", "fill", "", "compression budget: fill (Eq. 2, alpha* = min(1, C T / V), "
+            "the paper's) or rd (beyond the paper: the budget among alpha* and the AP table's "
+            "alpha grid, 1 included, with the best single-link AP@0.7 at the age its bits imply)",
+            _choice(*delivery.ADJUSTERS), "adjuster", field="adjuster", stages={"delivery"}),
+        Key("allocation", "equal", "", "C-AOL's and SmartCooper's band split: equal (Eq. 1 as "
+            "written, W/n to each of n transmitting collaborators) or weighted (importance-"
+            "weighted sum rate)", _choice(*ALLOCATION_READINGS), "allocation",
+            field="allocation", stages=_RADIO),
         Key("noise_psd", units.THERMAL_NOISE_DBM_HZ, "dBm/Hz", "thermal noise PSD",
             _real(-200, -100, "kT: -174 dBm/Hz at 290 K, -200 at 0.7 K"),
             "noise_psd_dbm_hz", field="noise_psd_dbm_hz", stages=_RADIO),
@@ -385,9 +405,9 @@ KEYS: dict[str, Key] = {
             "bandwidth (1 = full-quality data)",
             _real(0, 1, "a compression ratio", low_open=True), "alpha_target",
             field="alpha_target", stages={"min_bandwidth"}),
-        Key("min_bandwidth_quantile", 0.5, "", "statistic of the minimum bandwidth over "
-            "geometries: this quantile (0.5 = enough for half of the geometries; inf where a "
-            "larger share cannot reach the target at any bandwidth)",
+        Key("min_bandwidth_quantile", 0.5, "", "statistic of the minimum bandwidth: this "
+            "quantile over the geometries where every fused link can reach the target (0.5: "
+            "the median; the infeasible share is reported beside, never ranked)",
             _real(0, 1, "a quantile", low_open=True),
             "min_bandwidth_quantile", field="min_bandwidth_quantile", stages={"min_bandwidth"}),
         Key("bootstrap", 1000, "", "bootstrap resamples for the confidence intervals",

@@ -31,6 +31,10 @@ KNOWN_OUTPUTS = (
     "config.json",
     "results.csv",
     "results.parquet",
+    "contrasts.csv",
+    "regimes.csv",
+    "regimes.png",
+    "regimes.pdf",
     "table2.md",
     "table2.tex",
     "table1.csv",
@@ -195,14 +199,30 @@ STATISTICS = {
     "ap50, ap70": "mean over geometries of the per-geometry AP from the AP table",
     "ap50_ci_low, ap50_ci_high": "percentile bootstrap interval of the mean AP@0.5, resampling "
     "geometries (paired across schemes), level `ci`, `bootstrap` resamples",
-    "mean_alpha, mean_latency_ms": "mean over the fused collaborator links (NaN when none is fused)",
-    "fused_fraction": "fused collaborator links / all collaborator links",
+    "mean_alpha, mean_age_ms": "mean over the fused collaborator links of the budget and of "
+    "the data age at fusion (scjax.delivery; NaN when none is fused)",
+    "mean_bits_sent_mbit, mean_transmit_ms": "mean over the transmitting links of the bits "
+    "the codec sends (alpha_used V) and of their transmit time",
+    "late_fraction": "transmitting links whose frame took longer than the frame interval / "
+    "transmitting links",
+    "fused_fraction": "collaborator links fused (after the judger and after lateness) / all "
+    "collaborator links",
     "bandwidth_used_mhz": "mean over geometries of the total bandwidth allocated, MHz",
-    "min_bandwidth_mhz": "the `min_bandwidth_quantile` quantile over geometries (inverted-CDF "
-    "order statistic) of each geometry's least total bandwidth at which every fused link "
-    "reaches alpha >= `alpha_target` (TWD: arrives within one frame interval); inf for a "
-    "geometry with a link that cannot reach it at any bandwidth",
-    "infeasible_fraction": "share of geometries whose minimum bandwidth is infinite",
+    "contrasts.csv": "per setting, the mean over geometries of a paired AP difference "
+    "(scjax.sweep.regimes.CONTRASTS) and its percentile bootstrap interval (the schemes' "
+    "resamples)",
+    "regimes.csv": "the contrasts in AP points and the SmartCooper-vs-C-AOL minimum-bandwidth "
+    "reduction in %, with a verdict per cell (holds: interval above 0; fails: below; "
+    "undecided: contains 0)",
+    "min_bandwidth_mhz, q25_mhz, q75_mhz": "the `min_bandwidth_quantile` quantile and the "
+    "quartiles (inverted-CDF order statistics) over the geometries where every fused link "
+    "can reach alpha >= `alpha_target` (TWD: arrives within one frame interval) of each "
+    "geometry's least total bandwidth; reading least: the sum of the per-link minima over "
+    "the links the scheme fuses; own: under the scheme's own allocation rule",
+    "infeasible_fraction": "share of geometries with a fused link that cannot reach the "
+    "target at any bandwidth (left out of the statistics above)",
+    "reduction_vs_caol_pct": "SmartCooper's rows: 100 (1 - its quantile / C-AOL's), both "
+    "over the geometries where both are feasible",
 }
 
 
@@ -247,6 +267,13 @@ def render(plan, results, stage: Path) -> dict[str, str]:
         write_text(stage / "table2.md", md)
         write_text(stage / "table2.tex", tables.table2_latex(results.results, study.varying, meta))
         printed["table2"] = md
+    if results.contrasts is not None:
+        write_csv(stage / "contrasts.csv", results.contrasts)
+    if results.regimes is not None:
+        from scjax.sweep import regimes
+
+        write_csv(stage / "regimes.csv", results.regimes)
+        save_figure(regimes.regime_figure(results.regimes), stage / "regimes")
     if results.table1 is not None:
         study = plan.study("table1")
         write_csv(stage / "table1.csv", results.table1)
@@ -257,8 +284,8 @@ def render(plan, results, stage: Path) -> dict[str, str]:
         frame = results.min_bandwidth
         write_csv(stage / "min_bandwidth.csv", frame)
         q = study.points[0]["min_bandwidth_quantile"]
-        stat = ("median over geometries" if q == 0.5 else f"{100 * q:g}th percentile over geometries"
-                if q < 1 else "maximum over geometries")
+        stat = ("median" if q == 0.5 else f"{100 * q:g}th percentile" if q < 1 else "maximum"
+                ) + " over feasible geometries"
         extra = ""
         if study.varying:  # the figure shows the first setting of the other varying keys
             first = {KEYS[k].column: frame[KEYS[k].column].iloc[0] for k in study.varying}

@@ -4,9 +4,16 @@ Per setting (docs/design.md data flow)::
 
     sample geometries (3- and 4-CAV scenes)  -> link gains [G, K]
     -> coverage scores (Monte Carlo or exact) -> normalised scores -> judger keep mask
-    -> allocation per scheme (weights = normalised scores for the weighted schemes)
-    -> alpha, latency, fused -> AP table -> AP per geometry
-    -> mean AP, 95% paired bootstrap interval over geometries, link statistics
+    -> allocation per scheme (weights = normalised scores for the weighted schemes;
+       C-AOL's and SmartCooper's rule from the ``allocation`` key)  -> capacities [G, K]
+    -> delivery (scjax.delivery: budget, bits sent, transmit time, age at fusion, fused;
+       the ``age``, ``late`` and ``adjuster`` keys) -> AP table -> AP per geometry
+    -> mean AP, 95% paired bootstrap intervals over geometries (of each scheme's mean and
+       of the paired contrasts of scjax.sweep.regimes), link statistics
+
+Timing is decided in one place, :func:`scjax.delivery.deliver`, for every scheme (a
+scheme that does not compress sends its raw frame); the codec's ``alpha_used`` curve and,
+for ``adjuster=rd``, the single-link table come from the setting's AP table.
 
 Settings. Each point of the plan (canonical key values, as recorded in config.json) is
 converted once into :class:`~scjax.sweep.keys.Settings` (SI units); a stage reads only
@@ -39,11 +46,13 @@ from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from scjax import allocation, ap_table, channel, coverage, geometry, judger
-from scjax.allocation import SCHEMES
+from scjax import allocation, ap_table, channel, coverage, delivery, geometry, judger
+from scjax.allocation import MIN_BANDWIDTH_READINGS, SCHEMES, allocation_reading
+from scjax.sweep import regimes
 from scjax.sweep.config import PRODUCT_STAGES, Plan, Study
 from scjax.sweep.keys import KEYS, SCENE_STAGES, Settings, as_settings, format_value
 from scjax.sweep.stats import bootstrap_mean_ci, quantile_over_geometries
@@ -171,27 +180,79 @@ def _links(scene: SceneChunk) -> np.ndarray:
     return np.where(scene.present, scene.gain_linear, 0.0).astype(scene.gain_linear.dtype)
 
 
-def predict(table, scene: SceneChunk, fused, alpha, latency_s, *, clamp_latency: bool
+def predict(table, scene: SceneChunk, fused, alpha, age_s, *, clamp_latency: bool
             ) -> tuple[np.ndarray, np.ndarray]:
-    """Per-geometry ``(ap50, ap70)`` from the AP table (no collaborator fused: the ego alone)."""
-    ap50, ap70 = table.predict(fused=fused, alpha=alpha, latency_ms=np.asarray(latency_s) * 1e3,
+    """Per-geometry ``(ap50, ap70)`` from the AP table (no collaborator fused: the ego alone).
+
+    ``fused``, ``alpha`` (the budget) and ``age_s`` (data age at fusion) are a delivery's
+    (:func:`scjax.delivery.deliver`)."""
+    ap50, ap70 = table.predict(fused=fused, alpha=alpha, latency_ms=np.asarray(age_s) * 1e3,
                                distance_m=scene.distance_m, clamp_latency=clamp_latency)
     return np.asarray(ap50, np.float64), np.asarray(ap70, np.float64)
+
+
+def codec_of(table) -> delivery.Codec:
+    """The codec of an AP table: its ``alpha_used`` curve (what the codec sent at each
+    budget when the table was measured); a table without one sends its whole budget."""
+    curve = getattr(table, "alpha_used_curve", None)
+    if curve is None:
+        curve = _alpha_used_of_frame(getattr(table, "frame", None))
+    return delivery.Codec.identity() if curve is None else delivery.Codec.from_arrays(*curve)
+
+
+def _alpha_used_of_frame(frame):
+    """``(alpha, alpha_used)`` of a table's cells: the mean sent fraction at each budget
+    over the probe and uniform cells, never above the budget (None without the column)."""
+    if frame is None or "alpha_used" not in frame:
+        return None
+    f = frame[frame["role"].isin(("probe", "uniform"))]
+    used = pd.to_numeric(f["alpha_used"], errors="coerce").groupby(f["alpha"].astype(float)).mean()
+    grid = used.index.to_numpy(float)
+    return grid, np.minimum(used.to_numpy(float), grid)
+
+
+#: IoU of the AP the ``rd`` adjuster maximises (Table II's AP@0.7).
+RD_METRIC = "ap70"
+
+
+def link_table_of(table) -> delivery.LinkTable:
+    """The AP table's single-link prediction (one fused collaborator) on its own grid of
+    distance-bin centres, budgets and ages: what the ``rd`` adjuster maximises."""
+    frame = table.frame
+    probe = frame[frame["role"] == "probe"]
+    grid = dict(distance_m=np.unique(0.5 * (probe["distance_lo_m"] + probe["distance_hi_m"])),
+                alpha=np.unique(probe["alpha"].astype(float)),
+                age_ms=np.unique(probe["latency_ms"].astype(float)))
+    col = 1 if RD_METRIC == "ap70" else 0
+
+    def one_link(d, a, t):
+        flat = [np.reshape(x, (-1, 1)) for x in (d, a, t)]
+        out = table.predict(fused=np.ones(flat[0].shape, bool), alpha=flat[1], latency_ms=flat[2],
+                            distance_m=flat[0])
+        return np.asarray(out[col]).reshape(np.shape(d))
+
+    alone = table.predict(fused=np.zeros((1, 1), bool), alpha=np.zeros((1, 1)),
+                          latency_ms=np.zeros((1, 1)), distance_m=grid["distance_m"][:1, None])
+    return delivery.LinkTable.from_callable(one_link, ap_alone=float(alone[col][0]), **grid)
 
 
 class _LinkStats:
     """Running sums of the link statistics of one scheme at one setting."""
 
     def __init__(self):
-        self.alpha = self.latency_s = self.bandwidth_hz = 0.0
-        self.fused = self.links = self.geometries = 0
+        self.alpha = self.age_s = self.transmit_s = self.bits = self.bandwidth_hz = 0.0
+        self.fused = self.sent = self.late = self.links = self.geometries = 0
 
     def add(self, res: dict, present: np.ndarray, n: int) -> None:
-        f = res["fused"][:n]
+        f, t = res["fused"][:n], res["transmits"][:n]
         self.alpha += float(np.sum(res["alpha"][:n], where=f))
-        self.latency_s += float(np.sum(res["latency_s"][:n], where=f))
+        self.age_s += float(np.sum(res["age_s"][:n], where=f))
+        self.transmit_s += float(np.sum(res["transmit_time_s"][:n], where=t))
+        self.bits += float(np.sum(res["bits_sent"][:n], where=t))
         self.bandwidth_hz += float(np.sum(res["bandwidth_hz"][:n]))
         self.fused += int(f.sum())
+        self.sent += int(t.sum())
+        self.late += int(res["late"][:n].sum())
         self.links += int(present[:n].sum())
         self.geometries += n
 
@@ -199,10 +260,18 @@ class _LinkStats:
         nan = float("nan")
         return dict(
             mean_alpha=self.alpha / self.fused if self.fused else nan,
-            mean_latency_ms=1e3 * self.latency_s / self.fused if self.fused else nan,
+            mean_bits_sent_mbit=self.bits / self.sent / 1e6 if self.sent else nan,
+            mean_transmit_ms=1e3 * self.transmit_s / self.sent if self.sent else nan,
+            late_fraction=self.late / self.sent if self.sent else nan,
+            mean_age_ms=1e3 * self.age_s / self.fused if self.fused else nan,
             fused_fraction=self.fused / self.links if self.links else nan,
             bandwidth_used_mhz=self.bandwidth_hz / self.geometries / 1e6,
         )
+
+
+#: The link statistics of results.csv, in order (see scjax.sweep.outputs.STATISTICS).
+LINK_COLUMNS = ("mean_alpha", "mean_bits_sent_mbit", "mean_transmit_ms", "late_fraction",
+                "mean_age_ms", "fused_fraction", "bandwidth_used_mhz")
 
 
 @dataclasses.dataclass
@@ -210,6 +279,8 @@ class Results:
     """Everything a sweep computed (frames are ``None`` for products the sweep lacks)."""
 
     results: pd.DataFrame | None = None
+    contrasts: pd.DataFrame | None = None
+    regimes: pd.DataFrame | None = None
     table1: pd.DataFrame | None = None
     min_bandwidth: pd.DataFrame | None = None
     score_distance: pd.DataFrame | None = None
@@ -241,6 +312,8 @@ class Runner:
         self._cache: dict[tuple, SceneChunk] = {}
         self._cache_bytes = 0
         self.tables: dict[str, Any] = {}
+        self._codecs: dict[str, delivery.Codec] = {}
+        self._link_tables: dict[str, delivery.LinkTable] = {}
 
     # -- shared pieces ---------------------------------------------------------------
     def table(self, name: str):
@@ -280,14 +353,31 @@ class Runner:
                     self._cache_bytes += chunk.nbytes
             yield chunk, min(size, n_geometries - i * size)
 
+    def codec(self, name: str) -> delivery.Codec:
+        if name not in self._codecs:
+            self._codecs[name] = codec_of(self.table(name))
+        return self._codecs[name]
+
+    def link_table(self, name: str) -> delivery.LinkTable:
+        if name not in self._link_tables:
+            self._link_tables[name] = link_table_of(self.table(name))
+        return self._link_tables[name]
+
+    @staticmethod
+    def scheme(point: Point, scheme: str) -> allocation.Scheme:
+        """The description of ``scheme`` under the setting's allocation reading."""
+        reading = allocation_reading(as_settings(point).view("allocation").allocation)
+        return SCHEMES[scheme].under(reading)
+
     def allocate(self, point: Point, scheme: str, scene: SceneChunk, keep: np.ndarray | None
                  ) -> dict[str, np.ndarray]:
         """One scheme's allocation over a chunk (weights = normalised scores for a weighted
-        scheme, the judger's mask for one that uses the judger)."""
+        scheme, the judger's mask for one that uses the judger): ``transmits``,
+        ``capacity_bps`` and ``bandwidth_hz``, ``[c, K]``."""
         s = as_settings(point).view("allocation")
-        spec = SCHEMES[scheme]
+        spec = self.scheme(point, scheme)
         res = self.allocator.allocate(
-            scheme,
+            spec,
             gain_linear=_links(scene),
             weights=scene.score_norm if spec.weighted else None,
             keep=keep if spec.uses_judger else None,
@@ -301,13 +391,34 @@ class Runner:
             joint_power=s.joint_power,
             solver=s.solver,
         )
-        fused = np.asarray(res.fused) & scene.present
         return dict(
-            fused=fused,
-            alpha=np.asarray(res.alpha),
-            latency_s=np.asarray(res.latency_s),
+            transmits=np.asarray(res.fused) & scene.present,
+            capacity_bps=np.asarray(res.capacity_bps),
             bandwidth_hz=np.asarray(res.bandwidth_hz),
         )
+
+    def deliver(self, point: Point, scheme: str, scene: SceneChunk, alloc: dict) -> dict:
+        """The delivery of an allocation (:func:`scjax.delivery.deliver`), ``[c, K]`` each:
+        ``fused``, ``alpha``, ``bits_sent``, ``transmit_time_s``, ``age_s``, ``late``,
+        plus the allocation's ``transmits`` and ``bandwidth_hz``."""
+        s = as_settings(point)
+        d = s.view("delivery")
+        timing = delivery.Timing.from_names(age=d.age, late=d.late, adjuster=d.adjuster,
+                                            frame_bits=d.frame_bits,
+                                            frame_interval_s=d.frame_interval_s)
+        if not SCHEMES[scheme].compresses:
+            timing = timing.uncompressed()
+        table = self.link_table(s.ap_table) if timing.adjuster.needs_link_table else None
+        out = delivery.deliver(jnp.asarray(alloc["capacity_bps"]), jnp.asarray(alloc["transmits"]),
+                               timing=timing, codec=self.codec(s.ap_table),
+                               distance_m=jnp.asarray(scene.distance_m), link_table=table)
+        res = {f.name: np.asarray(getattr(out, f.name)) for f in dataclasses.fields(out)}
+        return res | dict(transmits=alloc["transmits"], bandwidth_hz=alloc["bandwidth_hz"])
+
+    def delivered(self, point: Point, scheme: str, scene: SceneChunk, keep: np.ndarray | None
+                  ) -> dict:
+        """Allocation, then delivery, of one scheme over a chunk."""
+        return self.deliver(point, scheme, scene, self.allocate(point, scheme, scene, keep))
 
     def total_chunks(self) -> int:
         total = 0
@@ -327,21 +438,25 @@ class Runner:
         out = Results()
         for study in self.plan.studies:
             if study.kind == "schemes":
-                out.results = self.run_schemes(study)
+                out.results, out.contrasts = self.run_schemes(study)
             elif study.kind == "table1":
                 out.table1 = self.run_table1(study)
             elif study.kind == "min_bandwidth":
                 out.min_bandwidth = self.run_min_bandwidth(study)
             elif study.kind == "score_distance":
                 out.score_distance, out.score_scatter = self.run_score_distance(study)
+        schemes = self.plan.study("schemes")
+        if schemes is not None and is_complete_grid(schemes):
+            out.regimes = regimes.regime_frame(out.contrasts, out.min_bandwidth)
         out.tables = dict(self.tables)
         return out
 
     # -- products --------------------------------------------------------------------
     def allocations(self, point: Point, schemes=SCHEMES
                     ) -> Iterator[tuple[SceneChunk, int, dict[str, dict]]]:
-        """``(chunk, n_valid, {scheme: allocation})`` over the setting's scene mix (the
-        judger's mask for a scheme that uses it; nothing fused in 1-CAV scenes).
+        """``(chunk, n_valid, {scheme: delivery})`` over the setting's scene mix (the
+        judger's mask for a scheme that uses it; nothing fused in 1-CAV scenes): each
+        scheme's allocation followed by its delivery (:meth:`delivered`).
         ``schemes``: scheme names (default: all of :data:`scjax.allocation.SCHEMES`)."""
         s = as_settings(point)
         judge = s.view("judger")
@@ -349,19 +464,22 @@ class Runner:
             for scene, n in self.scenes(s, n_cavs, n_geom):
                 keep = keep_mask(judge, scene) if n_cavs > 1 else None
                 yield scene, n, {name: (_nothing_fused(scene) if n_cavs == 1
-                                        else self.allocate(s, name, scene, keep))
+                                        else self.delivered(s, name, scene, keep))
                                  for name in schemes}
 
-    def scheme_point(self, point: Point, schemes=SCHEMES) -> list[dict]:
-        """The schemes at one setting: one row each (AP, interval, link statistics)."""
+    def scheme_point(self, point: Point, schemes=SCHEMES) -> tuple[list[dict], list[dict]]:
+        """The schemes at one setting: one row each (AP, interval, link statistics), and one
+        row per paired contrast and metric (:data:`scjax.sweep.regimes.CONTRASTS`: mean
+        difference and its bootstrap interval, the same resamples as the schemes')."""
         s = as_settings(point)
+        schemes = tuple(schemes)
         table = self.table(s.ap_table)
         ap50 = {name: [] for name in schemes}
         ap70 = {name: [] for name in schemes}
         stats = {name: _LinkStats() for name in schemes}
         for scene, n, allocs in self.allocations(s, schemes):
             for scheme, res in allocs.items():
-                a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["latency_s"],
+                a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["age_s"],
                                    clamp_latency=s.clamp_latency)
                 ap50[scheme].append(a50[:n])
                 ap70[scheme].append(a70[:n])
@@ -369,26 +487,38 @@ class Runner:
             self.tick(1)
         a50 = np.stack([np.concatenate(ap50[name]) for name in schemes], axis=1)
         a70 = np.stack([np.concatenate(ap70[name]) for name in schemes], axis=1)
+        diffs = regimes.contrast_columns({"ap50": a50, "ap70": a70}, schemes)
         boot = s.view("bootstrap")
-        low, high = bootstrap_mean_ci(a50, bootstrap_resamples=boot.bootstrap_resamples,
+        low, high = bootstrap_mean_ci(np.column_stack([a50, *diffs.values()]),
+                                      bootstrap_resamples=boot.bootstrap_resamples,
                                       ci_level=boot.ci_level, seed=boot.seed)
         rows = []
         for j, scheme in enumerate(schemes):
             rows.append(dict(scheme=scheme, ap50=float(a50[:, j].mean()),
                              ap70=float(a70[:, j].mean()), ap50_ci_low=float(low[j]),
                              ap50_ci_high=float(high[j]), **stats[scheme].row()))
-        return rows
+        contrasts = []
+        for j, (name, d) in enumerate(diffs.items(), start=len(schemes)):
+            contrast, metric = name.split(":")
+            contrasts.append(dict(contrast=contrast, metric=metric, difference=float(d.mean()),
+                                  ci_low=float(low[j]), ci_high=float(high[j])))
+        return rows, contrasts
 
-    def run_schemes(self, study: Study) -> pd.DataFrame:
-        rows = []
+    def run_schemes(self, study: Study) -> tuple[pd.DataFrame, pd.DataFrame]:
+        """results.csv's frame, and the paired contrasts of every setting."""
+        rows, contrasts = [], []
         for values in study.points:
-            for row in self.scheme_point(values):
-                rows.append(_key_columns(study, values) | row)
+            key_cols = _key_columns(study, values)
+            point_rows, point_contrasts = self.scheme_point(values)
+            rows += [key_cols | row for row in point_rows]
+            contrasts += [key_cols | row for row in point_contrasts]
         frame = pd.DataFrame(rows)
-        cols = ["scheme", *(KEYS[k].column for k in study.columns), "ap50", "ap70", "ap50_ci_low",
-                "ap50_ci_high", "mean_alpha", "mean_latency_ms", "fused_fraction",
-                "bandwidth_used_mhz"]
-        return frame[cols]
+        key_names = [KEYS[k].column for k in study.columns]
+        cols = ["scheme", *key_names, "ap50", "ap70", "ap50_ci_low", "ap50_ci_high",
+                *LINK_COLUMNS]
+        cframe = pd.DataFrame(contrasts, columns=["contrast", "metric", *key_names,
+                                                  "difference", "ci_low", "ci_high"])
+        return frame[cols], cframe
 
     def table1_point(self, point: Point, cavs: tuple[int, ...]) -> list[dict]:
         """Table I at one setting: the nearest n-1 collaborators of max(cavs)-CAV scenes."""
@@ -405,10 +535,10 @@ class Runner:
                         res = _nothing_fused(sub)
                     elif cond == "ideal":  # every one of the nearest m-1 fused, alpha 1, no delay
                         shape = sub.distance_m.shape
-                        res = dict(fused=sub.present, alpha=np.ones(shape), latency_s=np.zeros(shape))
+                        res = dict(fused=sub.present, alpha=np.ones(shape), age_s=np.zeros(shape))
                     else:
-                        res = self.allocate(s, "C-AOL", sub, None)
-                    a50, a70 = predict(table, sub, res["fused"], res["alpha"], res["latency_s"],
+                        res = self.delivered(s, "C-AOL", sub, None)
+                    a50, a70 = predict(table, sub, res["fused"], res["alpha"], res["age_s"],
                                        clamp_latency=s.clamp_latency)
                     sums[(m, cond)] += (a50[:n].sum(), a70[:n].sum())
             count += n
@@ -430,41 +560,51 @@ class Runner:
 
     def min_bandwidth_point(self, point: Point, schemes) -> list[dict]:
         """Each scheme's least total bandwidth giving every fused link alpha >= alpha_target,
-        per geometry, summarised by the ``min_bandwidth_quantile`` over geometries."""
+        per geometry, under both readings (:data:`scjax.allocation.MIN_BANDWIDTH_READINGS`),
+        summarised over the geometries where every fused link can reach the target: the
+        ``min_bandwidth_quantile`` (default the median), the quartiles, the infeasible
+        share; SmartCooper's rows carry its reduction against C-AOL on the geometries where
+        both are feasible (the same quantile of each)."""
         s = as_settings(point)
         judge, mb = s.view("judger"), s.view("min_bandwidth")
-        need = {name: [] for name in schemes}
+        need = {(r, name): [] for r in MIN_BANDWIDTH_READINGS for name in schemes}
         for n_cavs, n_geom in scene_split(s.n_geometries, s.n_cavs):
             for scene, n in self.scenes(s, n_cavs, n_geom):
                 keep = keep_mask(judge, scene) if n_cavs > 1 else None
-                for scheme in schemes:
-                    spec = SCHEMES[scheme]
-                    if n_cavs == 1 or not spec.fuses:
-                        need[scheme].append(np.zeros(n))
-                        continue
-                    w = self.allocator.min_bandwidth_hz(
-                        scheme,
-                        gain_linear=_links(scene),
-                        weights=scene.score_norm if spec.weighted else None,
-                        keep=keep if spec.uses_judger else None,
-                        alpha_target=mb.alpha_target,
-                        on_infeasible="inf",
-                        tx_power_mw=mb.tx_power_mw,
-                        frame_bits=mb.frame_bits,
-                        frame_interval_s=mb.frame_interval_s,
-                        noise_psd_dbm_hz=mb.noise_psd_dbm_hz,
-                        noise_figure_db=mb.noise_figure_db,
-                        solver=mb.solver,
-                    )
-                    need[scheme].append(np.asarray(w, np.float64)[:n])
+                for name in schemes:
+                    spec = self.scheme(s, name)
+                    for reading in MIN_BANDWIDTH_READINGS:
+                        if n_cavs == 1 or not spec.fuses:
+                            need[reading, name].append(np.zeros(n))
+                            continue
+                        w = self.allocator.min_bandwidth_hz(
+                            spec,
+                            gain_linear=_links(scene),
+                            weights=scene.score_norm if spec.weighted else None,
+                            keep=keep if spec.uses_judger else None,
+                            alpha_target=mb.alpha_target,
+                            on_infeasible="inf",
+                            reading=reading,
+                            tx_power_mw=mb.tx_power_mw,
+                            frame_bits=mb.frame_bits,
+                            frame_interval_s=mb.frame_interval_s,
+                            noise_psd_dbm_hz=mb.noise_psd_dbm_hz,
+                            noise_figure_db=mb.noise_figure_db,
+                            solver=mb.solver,
+                        )
+                        need[reading, name].append(np.asarray(w, np.float64)[:n])
                 self.tick(1)
+        q = mb.min_bandwidth_quantile
         rows = []
-        for name in schemes:
-            w = np.concatenate(need[name])
-            rows.append(dict(scheme=name,
-                             min_bandwidth_mhz=quantile_over_geometries(
-                                 w, mb.min_bandwidth_quantile) / 1e6,
-                             infeasible_fraction=float(np.mean(~np.isfinite(w)))))
+        for reading in MIN_BANDWIDTH_READINGS:
+            for name in schemes:
+                w = np.concatenate(need[reading, name])
+                rows.append(dict(scheme=name, reading=reading, **_need_summary(w, q),
+                                 reduction_vs_caol_pct=float("nan")))
+            if "SmartCooper" in schemes and "C-AOL" in schemes:
+                rows[-len(schemes) + schemes.index("SmartCooper")]["reduction_vs_caol_pct"] = (
+                    paired_reduction_pct(np.concatenate(need[reading, "SmartCooper"]),
+                                         np.concatenate(need[reading, "C-AOL"]), q))
         return rows
 
     def run_min_bandwidth(self, study: Study) -> pd.DataFrame:
@@ -473,8 +613,9 @@ class Runner:
             for row in self.min_bandwidth_point(values, study.options["schemes"]):
                 rows.append(_key_columns(study, values) | row)
         frame = pd.DataFrame(rows)
-        cols = ["scheme", *(KEYS[k].column for k in study.columns), "min_bandwidth_mhz",
-                "infeasible_fraction"]
+        cols = ["scheme", *(KEYS[k].column for k in study.columns), "reading",
+                "min_bandwidth_mhz", "q25_mhz", "q75_mhz", "infeasible_fraction",
+                "reduction_vs_caol_pct"]
         return frame[cols]
 
     def run_score_distance(self, study: Study) -> tuple[pd.DataFrame, pd.DataFrame | None]:
@@ -516,10 +657,41 @@ def score_curve(point: Point, max_distance: float | None, n_distances: int) -> p
     return pd.DataFrame(dict(distance_m=dist, score_m2=exact, score_norm=norm))
 
 
+def _need_summary(w_hz: np.ndarray, q: float) -> dict:
+    """The statistics of per-geometry minimum bandwidths (Hz; ``inf``: infeasible) over the
+    feasible geometries, in MHz (NaN when none is feasible)."""
+    finite = w_hz[np.isfinite(w_hz)]
+    stat = (lambda p: quantile_over_geometries(finite, p) / 1e6) if finite.size else (
+        lambda p: float("nan"))
+    return dict(min_bandwidth_mhz=stat(q), q25_mhz=stat(0.25), q75_mhz=stat(0.75),
+                infeasible_fraction=float(np.mean(~np.isfinite(w_hz))) if w_hz.size else 0.0)
+
+
+def paired_reduction_pct(better_hz: np.ndarray, base_hz: np.ndarray, q: float) -> float:
+    """``100 (1 - Q(better) / Q(base))`` with Q the ``q``-quantile over the geometries where
+    both are finite (NaN when there are none or the base's is 0)."""
+    both = np.isfinite(better_hz) & np.isfinite(base_hz)
+    if not both.any():
+        return float("nan")
+    b = quantile_over_geometries(base_hz[both], q)
+    return float(100.0 * (1.0 - quantile_over_geometries(better_hz[both], q) / b)) if b > 0 \
+        else float("nan")
+
+
 def _nothing_fused(scene: SceneChunk) -> dict:
     shape = scene.distance_m.shape
-    return dict(fused=np.zeros(shape, bool), alpha=np.zeros(shape), latency_s=np.zeros(shape),
-                bandwidth_hz=np.zeros(shape))
+    zeros, no = np.zeros(shape), np.zeros(shape, bool)
+    return dict(fused=no, transmits=no, late=no, alpha=zeros, age_s=zeros, bits_sent=zeros,
+                transmit_time_s=zeros, bandwidth_hz=zeros)
+
+
+def is_complete_grid(study: Study) -> bool:
+    """The study's points are the full product of two or more powers, two or more
+    bandwidths and its other varying keys: a regime map (scjax.sweep.regimes) of it has
+    every cell."""
+    cols = ("power", "bandwidth", *study.varying)
+    distinct = [len({format_value(p[k]) for p in study.points}) for k in cols]
+    return distinct[0] > 1 and distinct[1] > 1 and len(study.points) == math.prod(distinct)
 
 
 def _column_value(key: str, value):

@@ -108,13 +108,13 @@ def regime_frame(contrasts: pd.DataFrame, min_bandwidth: pd.DataFrame | None) ->
 
 
 def reduction_percent(frame: pd.DataFrame, *, better="SmartCooper", base="C-AOL") -> pd.Series:
-    """``100 (1 - W_better / W_base)`` per power from a min-bandwidth frame of one reading
-    (the column ``reduction_pct`` when present: it is computed on the geometries where both
-    schemes are feasible)."""
+    """``100 (1 - W_better / W_base)`` per power from a min-bandwidth frame of one reading:
+    the column ``reduction_vs_caol_pct`` when present (computed on the geometries where
+    both schemes are feasible), else from the two statistics."""
     b = frame[frame.scheme == better].set_index("power_mw")
     a = frame[frame.scheme == base].set_index("power_mw")
-    if "reduction_pct" in b:
-        return b.reduction_pct.sort_index()
+    if "reduction_vs_caol_pct" in b and base == "C-AOL":
+        return b.reduction_vs_caol_pct.sort_index()
     common = a.index.intersection(b.index)
     with np.errstate(divide="ignore", invalid="ignore"):
         return (100.0 * (1.0 - b.min_bandwidth_mhz[common] / a.min_bandwidth_mhz[common])
