@@ -47,14 +47,23 @@ def min_bandwidth_figure(frame: pd.DataFrame, *, statistic: str, title_extra: st
     head = "Minimum required bandwidth"
     for ax, reading in zip(axes, ("least", "own"), strict=True):
         part = frame[frame.reading == reading]
+        lines: list[tuple[list[str], pd.DataFrame]] = []  # schemes with identical curves share one
         for scheme, sub in part.groupby("scheme", sort=False):
             if not SCHEMES[scheme].fuses:  # needs no bandwidth: nothing to draw
                 continue
             sub = sub.sort_values("power_mw")
+            same = next((names for names, other in lines if np.array_equal(
+                other.min_bandwidth_mhz.to_numpy(), sub.min_bandwidth_mhz.to_numpy(),
+                equal_nan=True)), None)
+            if same is not None:
+                same.append(scheme)
+            else:
+                lines.append(([scheme], sub))
+        for names, sub in lines:
             inf_share = float(sub.infeasible_fraction.iloc[-1])
-            label = f"{scheme} ({100 * inf_share:.0f}% infeasible at " \
+            label = f"{' = '.join(names)} ({100 * inf_share:.0f}% infeasible at " \
                     f"{format_value(float(sub.power_mw.iloc[-1]))} mW)"
-            ax.plot(sub.power_mw, sub.min_bandwidth_mhz, label=label, **_STYLE.get(scheme, {}))
+            ax.plot(sub.power_mw, sub.min_bandwidth_mhz, label=label, **_STYLE.get(names[0], {}))
         red = reduction_percent(part)
         sc = part[part.scheme == "SmartCooper"].set_index("power_mw").min_bandwidth_mhz
         for p, r in red.items():

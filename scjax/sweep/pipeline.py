@@ -192,23 +192,11 @@ def predict(table, scene: SceneChunk, fused, alpha, age_s, *, clamp_latency: boo
 
 
 def codec_of(table) -> delivery.Codec:
-    """The codec of an AP table: its ``alpha_used`` curve (what the codec sent at each
-    budget when the table was measured); a table without one sends its whole budget."""
+    """The codec of an AP table: its ``alpha_used`` curve (the fraction of the raw bits the
+    codec sent at each budget when the table was measured, ``APTable.alpha_used_curve``);
+    a table that offers none is taken to send its whole budget."""
     curve = getattr(table, "alpha_used_curve", None)
-    if curve is None:
-        curve = _alpha_used_of_frame(getattr(table, "frame", None))
     return delivery.Codec.identity() if curve is None else delivery.Codec.from_arrays(*curve)
-
-
-def _alpha_used_of_frame(frame):
-    """``(alpha, alpha_used)`` of a table's cells: the mean sent fraction at each budget
-    over the probe and uniform cells, never above the budget (None without the column)."""
-    if frame is None or "alpha_used" not in frame:
-        return None
-    f = frame[frame["role"].isin(("probe", "uniform"))]
-    used = pd.to_numeric(f["alpha_used"], errors="coerce").groupby(f["alpha"].astype(float)).mean()
-    grid = used.index.to_numpy(float)
-    return grid, np.minimum(used.to_numpy(float), grid)
 
 
 #: IoU of the AP the ``rd`` adjuster maximises (Table II's AP@0.7).
@@ -218,11 +206,8 @@ RD_METRIC = "ap70"
 def link_table_of(table) -> delivery.LinkTable:
     """The AP table's single-link prediction (one fused collaborator) on its own grid of
     distance-bin centres, budgets and ages: what the ``rd`` adjuster maximises."""
-    frame = table.frame
-    probe = frame[frame["role"] == "probe"]
-    grid = dict(distance_m=np.unique(0.5 * (probe["distance_lo_m"] + probe["distance_hi_m"])),
-                alpha=np.unique(probe["alpha"].astype(float)),
-                age_ms=np.unique(probe["latency_ms"].astype(float)))
+    cells = table.cells
+    grid = dict(distance_m=cells.distance_m, alpha=cells.alpha, age_ms=cells.latency_ms)
     col = 1 if RD_METRIC == "ap70" else 0
 
     def one_link(d, a, t):

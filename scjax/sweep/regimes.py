@@ -127,10 +127,10 @@ def _panels(frame: pd.DataFrame) -> list[tuple]:
 
 
 def regime_figure(frame: pd.DataFrame) -> Figure:
-    """Heat maps: one row per contrast and metric, one column per (age, allocation); in each,
-    bandwidth (x) by power (y), the difference in AP points written in every cell, a
-    hatched cell where the interval contains 0. A last row: the minimum-bandwidth reduction
-    by power for each reading and allocation."""
+    """Heat maps: one row per contrast and metric (one symmetric colour scale per row), one
+    column per (age, allocation); in each, bandwidth (x) by power (y), the difference in AP
+    points written in every cell, a hatched cell where the interval contains 0. A last row:
+    the minimum-bandwidth reduction by power for each reading and allocation."""
     ap = frame[frame.claim != MINBW_CLAIM]
     mb = frame[frame.claim == MINBW_CLAIM]
     panels = _panels(ap)
@@ -139,10 +139,11 @@ def regime_figure(frame: pd.DataFrame) -> Figure:
     n_cols = max(len(panels), 1)
     fig = Figure(figsize=(3.1 * n_cols + 0.8, 2.5 * n_rows + 0.6), layout="constrained")
     axes = fig.subplots(n_rows, n_cols, squeeze=False)
-    lim = float(np.nanmax(np.abs(ap.value))) if len(ap) else 1.0
-    lim = lim if np.isfinite(lim) and lim > 0 else 1.0
-    image = None
     for i, (qty, metric) in enumerate(quantities):
+        row = ap[(ap.quantity == qty) & (ap.metric == metric)]
+        lim = float(np.nanmax(np.abs(row.value))) if len(row) else 1.0
+        lim = lim if np.isfinite(lim) and lim > 0 else 1.0  # one symmetric scale per row
+        image = None
         for j, (age, alloc) in enumerate(panels):
             ax = axes[i, j]
             sub = ap[(ap.quantity == qty) & (ap.metric == metric) & _eq(ap.age, age)
@@ -166,6 +167,10 @@ def regime_figure(frame: pd.DataFrame) -> Figure:
                 ax.set_xlabel("bandwidth (MHz)", fontsize=7)
             if j == 0:
                 ax.set_ylabel("power (mW)", fontsize=7)
+        if image is not None:
+            bar = fig.colorbar(image, ax=axes[i].tolist(), shrink=0.9, pad=0.01)
+            bar.ax.tick_params(labelsize=6)
+            bar.set_label("AP points", fontsize=6)
     if len(mb):
         row = axes[-1]
         for j, ax in enumerate(row):
@@ -182,9 +187,8 @@ def regime_figure(frame: pd.DataFrame) -> Figure:
         ax.set_title("minimum bandwidth, SmartCooper vs C-AOL", fontsize=7)
         ax.legend(fontsize=6)
         ax.grid(True, alpha=0.3)
-    if image is not None:
-        fig.colorbar(image, ax=axes[: len(quantities)].ravel().tolist(), shrink=0.6,
-                     label="difference (AP points); hatched: 95% interval contains 0")
+    fig.suptitle("Regime map: better - base in AP points (colour scale per row); hatched: the "
+                 "95% paired interval contains 0", fontsize=8)
     return fig
 
 

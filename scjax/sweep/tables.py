@@ -94,8 +94,8 @@ def caption(meta: dict, cols, metric: str) -> str:
               else " and ".join(str(n) for n in mix) + "-CAV scenes in equal shares")
     return (
         f"{_AP_NAMES[metric]} in % (BEV boxes, IoU threshold 0.{metric[2]}), mean over "
-        f"{meta['geometries']} geometries per setting, {scenes} (CAV counts include the ego); "
-        + "; ".join(fixed)
+        f"{meta['geometries']} geometries per setting, {scenes} (CAV counts include the ego)"
+        + "".join(f"; {f}" for f in fixed)
         + f". AP table: {meta['ap_table']} (sha256 {meta['ap_sha256'][:12]})."
     )
 
