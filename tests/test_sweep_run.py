@@ -243,3 +243,33 @@ def test_scene_chunks_are_shared_by_settings_that_differ_outside_the_scene_stage
     b, _ = next(runner.scenes(dict(point, power=2.0, threshold_3cav=0.1), 3, 10))
     c, _ = next(runner.scenes(dict(point, shadowing=4.0), 3, 10))
     assert a is b and c is not a
+
+
+def test_rd_never_predicts_less_than_fill_on_the_shipped_table():
+    """The rd adjuster on the default table's single-link prediction and codec: per link,
+    the table's own single-link AP at rd's budget and age is >= at fill's (every reading)."""
+    import jax.numpy as jnp
+
+    from scjax import delivery
+
+    table = ap_table.load("default")
+    link, codec = pipeline.link_table_of(table), pipeline.codec_of(table)
+    rng = np.random.default_rng(0)
+    c = jnp.asarray(rng.uniform(1e6, 2e9, (64, 4)))
+    dist = rng.uniform(0.0, 80.0, (64, 4))
+    for age in delivery.AGE_READINGS:
+        for late in delivery.LATE_READINGS:
+            value = {}
+            for adjuster in ("fill", "rd"):
+                timing = delivery.Timing.from_names(age=age, late=late, adjuster=adjuster)
+                d = delivery.deliver(c, c > 0, timing=timing, codec=codec,
+                                     distance_m=jnp.asarray(dist), link_table=link)
+                fused = np.asarray(d.fused)
+                ap = table.predict(fused=fused.reshape(-1, 1),
+                                   alpha=np.asarray(d.alpha).reshape(-1, 1),
+                                   latency_ms=1e3 * np.asarray(d.age_s).reshape(-1, 1),
+                                   distance_m=dist.reshape(-1, 1), clamp_latency=True)[1]
+                value[adjuster] = ap
+            assert np.all(value["rd"] >= value["fill"] - 1e-6), (age, late)
+            if age == "continuous":  # the raw frame at alpha* = 1 is not always worth its age
+                assert np.any(value["rd"] > value["fill"] + 1e-3)

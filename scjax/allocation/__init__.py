@@ -1,7 +1,7 @@
 """Joint capacity allocation of the five schemes (stage 5 of the data flow).
 
 ``allocate(scheme, ...)`` gives, per collaborator, its bandwidth share, power, capacity,
-compression ratio (Eq. 2) and data age under No Fusion, TWD, TWF, C-AOL or SmartCooper;
+compression budget (Eq. 2) under No Fusion, TWD, TWF, C-AOL or SmartCooper;
 ``min_bandwidth_hz(scheme, ...)`` the least total bandwidth at which a scheme delivers
 full-quality data. Two solvers reach the same optimum: batched JAX KKT solvers
 (``solver="jax"``, :mod:`~scjax.allocation.kkt`, :mod:`~scjax.allocation.twd`) and the

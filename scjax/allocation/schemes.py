@@ -20,7 +20,7 @@ Readings (DESIGN.md, "Open readings"; the paper's Sec. III-A and V-B):
   data compressed to ``alpha* = min(1, C T / V)`` (Eq. 2).
 * TWD (transmission with distribution, after Lyu et al.): the sum rate maximised by a
   distributed dual decomposition (:mod:`scjax.allocation.twd`); frames are sent
-  uncompressed, so ``alpha = 1`` and the data age is ``V / C``, which may exceed T.
+  uncompressed, so ``alpha = 1`` and the transmit time is ``V / C``, which may exceed T.
 * C-AOL (channel-aware only): every collaborator is kept and compresses to its own
   ``alpha*``. Two readings of its allocation (:data:`ALLOCATION_READINGS`, the sweep's key
   ``allocation``): ``equal`` (the sweep's default), Eq. 1 as the paper's Sec. III-A writes
@@ -88,9 +88,9 @@ class Scheme:
         name: the scheme's name as in the paper's Table II.
         fuses: the ego fuses collaborators' data at all (False: No Fusion).
         uses_judger: only the collaborators the judger keeps may transmit (SmartCooper).
-        compresses: each link compresses to Eq. 2's ``alpha* = min(1, C T / V)`` and its
-            data age is ``alpha V / C``; False: frames go uncompressed (``alpha = 1``,
-            age ``V / C``, TWD) or not at all (No Fusion).
+        compresses: each link's budget is Eq. 2's ``alpha* = min(1, C T / V)`` (the
+            delivery's adjuster may choose another, :mod:`scjax.delivery`); False: frames
+            go uncompressed (``alpha = 1``, TWD) or not at all (No Fusion).
         allocation_rule: how the band is split over the transmitting links, one of
             :data:`ALLOCATION_RULES`: ``max_min`` (equal rates, Jain's index 1),
             ``sum_rate_dual`` (sum rate by distributed dual decomposition),

@@ -9,7 +9,7 @@ in which no node needs the others' channels. The ego broadcasts a bandwidth pric
 ``lambda``; each CAV solves its own sub-problem ``max_b C_k(b) - lambda b`` (closed form up to
 one scalar inversion: ``phi(s_k / b) = lambda ln 2``) and reports its demand ``b_k(lambda)``;
 the ego only sees the total demand and moves the price until the demand fills W. TWD sends
-its frames uncompressed (``alpha = 1``), so its cost is the data age ``V / C``.
+its frames uncompressed (``alpha = 1``), so each takes ``V / C`` to send (scjax.delivery).
 
 Price update. The dual function is convex in ``lambda`` and its derivative is
 ``W - sum_k b_k(lambda)``. With each demand every CAV also reports its local sensitivity
