@@ -15,12 +15,15 @@ reduction is positive.
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
-from matplotlib.figure import Figure
 
 from scjax.sweep.keys import format_value
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,6 +134,8 @@ def regime_figure(frame: pd.DataFrame) -> Figure:
     column per (age, allocation); in each, bandwidth (x) by power (y), the difference in AP
     points written in every cell, a hatched cell where the interval contains 0. A last row:
     the minimum-bandwidth reduction by power for each reading and allocation."""
+    from matplotlib.figure import Figure  # imported when a figure is drawn
+
     ap = frame[frame.claim != MINBW_CLAIM]
     mb = frame[frame.claim == MINBW_CLAIM]
     panels = _panels(ap)
