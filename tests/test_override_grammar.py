@@ -160,7 +160,7 @@ def test_every_numeric_key_has_a_documented_range():
     # Keys without a range are names, switches and the scene mix, never numbers.
     assert set(KEYS) - set(NUMERIC) == {"n_cavs", "normalisation", "coverage", "ap_table",
                                         "clamp_latency", "fading", "blockage", "joint_power",
-                                        "solver"}
+                                        "solver", "age", "late", "adjuster", "allocation"}
 
 
 @pytest.mark.parametrize(("override", "needle"), [

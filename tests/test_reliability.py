@@ -101,7 +101,8 @@ def test_force_writes_beside_the_users_files(tmp_path, stand_ins, capsys):
     assert (mine / "notes.txt").read_text() == "notes\n"
     assert (mine / "results.csv").is_file()
     ours = json.loads((mine / files.MARKER).read_text())["files"]
-    assert ours == ["config.json", "results.csv", "results.parquet", "table2.md", "table2.tex"]
+    assert ours == ["config.json", "contrasts.csv", "results.csv", "results.parquet", "table2.md",
+                    "table2.tex"]
     # Now marked: a later run needs no --force, and still leaves notes.txt alone.
     assert _main("power=4,12", *TINY, "--out", str(mine)) == 0
     assert (mine / "notes.txt").read_text() == "notes\n"
