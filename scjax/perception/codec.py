@@ -190,14 +190,32 @@ def rate_controlled(p, x, alpha, *, cfg: CodecConfig = CodecConfig()):
 
     Returns:
         (received ``[A, N, H, W, 2]`` (zero rasters where not delivered), delivered
-        ``[A, N]`` bool, alpha_used ``[A, N]`` = bits sent / raw bits).
+        ``[A, N]`` bool, alpha_used ``[A, N]`` = bits sent / raw bits). Only the budgets
+        that send a coded frame are decoded: ``alpha >= 1`` sends the raw raster, and a
+        budget that no frame's lowest rung fits sends nothing.
     """
-    alpha = jnp.asarray(np.atleast_1d(np.asarray(alpha, float)), jnp.float32)
+    alpha_np = np.atleast_1d(np.asarray(alpha, float))
     raw = raw_bits(x.shape[1:3])
     rungs = jnp.asarray(ladder(cfg), jnp.float32)
     y, bits = _rung_bits(p, x, rungs)
-    rec, delivered, used = _deliver(p, x, y, bits, rungs, alpha, raw)
-    return rec, delivered, used / raw
+    fits_any = np.asarray(jnp.min(bits, axis=0) <= jnp.asarray(alpha_np, jnp.float32)[:, None]
+                          * raw).any(axis=1)
+    coded = (alpha_np < 1.0) & fits_any
+    recs, dels, useds = [], [], []
+    if coded.any():
+        r, d, u = _deliver(p, x, y, bits, rungs, jnp.asarray(alpha_np[coded], jnp.float32), raw)
+    j = 0
+    for a, c in zip(alpha_np, coded, strict=True):
+        if c:
+            recs.append(r[j]), dels.append(d[j]), useds.append(u[j])
+            j += 1
+        elif a >= 1.0:
+            recs.append(x), dels.append(jnp.ones(x.shape[0], bool))
+            useds.append(jnp.full(x.shape[0], raw, jnp.float32))
+        else:
+            recs.append(jnp.zeros_like(x)), dels.append(jnp.zeros(x.shape[0], bool))
+            useds.append(jnp.zeros(x.shape[0], jnp.float32))
+    return jnp.stack(recs), jnp.stack(dels), jnp.stack(useds) / raw
 
 
 def train(key, rasters_fn, *, steps: int, batch: int, lr: float = 5e-3,

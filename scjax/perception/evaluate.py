@@ -1,24 +1,57 @@
-"""Detection evaluator: AP at BEV IoU thresholds, VOC-style, OpenCOOD's convention, and BEV IoU.
+"""Detection evaluator: AP at BEV IoU thresholds exactly as OpenCOOD computes it, and BEV IoU.
 
-OpenCOOD (``opencood/utils/eval_utils.py``): in every frame the detections are sorted by
-score and each, in turn, is a true positive when its best IoU with a not yet matched
-ground-truth box reaches the threshold (that box is then used up), otherwise a false
-positive; the flags of all frames are then sorted by score together, and AP is the VOC 2010
-all-point area under the interpolated precision envelope, with recall padded by 0 and 1
-(``voc_ap``). Boxes are BEV rotated rectangles (x, y, length, width, yaw).
+OpenCOOD (``opencood/utils/eval_utils.py``, ``caluclate_tp_fp`` / ``calculate_ap`` /
+``voc_ap``): in every frame the detections are taken in descending score order and each,
+in turn, is a true positive when its best IoU with a ground-truth box not yet matched in
+that frame reaches the threshold (that box is then used up; among equal IoUs the first box
+wins), otherwise a false positive. The flags of all frames are then put in one list, the
+cumulative TP / FP counts give recall ``tp / n_gt`` and precision ``tp / (tp + fp)`` at
+every detection, recall is padded with 0 in front and 1 at the end, precision with 0 at
+both ends, the precision is replaced by its running maximum from the right (the envelope)
+and AP is the sum of ``(r_i - r_{i-1}) * p_i`` over the points where recall changes (VOC
+2010 all-point interpolation). Boxes are BEV rotated rectangles (x, y, length, width, yaw)
+and the IoU is the exact polygon IoU for any yaw.
 
-Two IoU routines: :func:`rotated_iou` (NumPy, exact for any yaw, convex-polygon clipping)
-and :func:`aligned_iou` (JAX, exact when every yaw is a multiple of pi / 2, as on the
-straight highway of the scenes, where it is used inside the batched table build).
+Two conventions for the order of that list (``convention=``):
+
+* ``"opencood"`` (OpenCOOD's default, written to ``eval.yaml`` and the one the OPV2V
+  literature reports): each frame's flags in that frame's score order, the frames
+  concatenated in frame order. Scores are never compared across frames, so the curve
+  depends on the order of the frames: a confident false positive in a late frame lowers
+  only the precision after it, and a frame of many low-score false positives drags the
+  precision down for every later frame's true positives.
+* ``"global"`` (``--global_sort_detections``, ``eval_global_sort.yaml``): all frames'
+  detections sorted by score together, the textbook VOC / KITTI curve, independent of the
+  frame order. The two agree when every frame holds one detection or the scores are
+  ordered alike in every frame; on detections whose per-frame scores are uncalibrated
+  across frames they differ by tens of AP points (``tests/test_perception_eval.py``).
+
+Ties in score keep the input order (a stable sort); OpenCOOD's ``np.argsort`` with the
+default quicksort leaves tied scores in an order of the sort's own choosing. An empty set
+of ground truth gives AP 0 (OpenCOOD divides by zero).
+
+Routines: :func:`average_precision` (the NumPy reference, one frame at a time, with
+:func:`rotated_iou` by convex-polygon clipping), and the batched JAX path the table build
+uses: :func:`rotated_iou_jax` (Green's theorem over the clipped edges of both boxes, a
+second exact method), :func:`match_frames` (the greedy matching of many frames at once) and
+:func:`ap_and_se` (AP in both conventions with bootstrap standard errors).
 """
 
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+__all__ = ["IOU_THRESHOLDS", "CONVENTIONS", "box_corners", "rotated_iou", "rotated_iou_jax",
+           "average_precision", "frame_flags", "voc_ap", "voc_ap_from_flags", "match_frames",
+           "ap_and_se", "bev_iou", "rasterize_boxes"]
+
 IOU_THRESHOLDS = (0.3, 0.5, 0.7)
+#: AP conventions (see the module docstring); the first is the default.
+CONVENTIONS = ("opencood", "global")
 
 
 def box_corners(boxes):
@@ -98,69 +131,165 @@ def rotated_iou(a, b):
     return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
 
 
-def aligned_iou(a, b):
-    """IoU [..., N, M] of boxes a [..., N, 5], b [..., M, 5] whose yaws are multiples of pi/2."""
-    def extent(x):
-        swap = jnp.abs(jnp.sin(x[..., 4])) > 0.5
-        ex = jnp.where(swap, x[..., 3], x[..., 2]) * 0.5
-        ey = jnp.where(swap, x[..., 2], x[..., 3]) * 0.5
-        return x[..., 0], x[..., 1], ex, ey
-
-    ax, ay, aex, aey = extent(a)
-    bx, by, bex, bey = extent(b)
-    ix = jnp.clip(jnp.minimum(ax[..., :, None] + aex[..., :, None], bx[..., None, :] + bex[..., None, :])
-                  - jnp.maximum(ax[..., :, None] - aex[..., :, None], bx[..., None, :] - bex[..., None, :]),
-                  0.0)
-    iy = jnp.clip(jnp.minimum(ay[..., :, None] + aey[..., :, None], by[..., None, :] + bey[..., None, :])
-                  - jnp.maximum(ay[..., :, None] - aey[..., :, None], by[..., None, :] - bey[..., None, :]),
-                  0.0)
-    inter = ix * iy
-    union = (4 * aex * aey)[..., :, None] + (4 * bex * bey)[..., None, :] - inter
-    return inter / jnp.maximum(union, 1e-12)
+def _corners_jax(b):
+    """Corners [..., 4, 2] (counter-clockwise) of boxes [..., 5], JAX."""
+    c, s = jnp.cos(b[..., 4]), jnp.sin(b[..., 4])
+    hl, hw = 0.5 * b[..., 2], 0.5 * b[..., 3]
+    lx = jnp.stack([hl, -hl, -hl, hl], axis=-1)
+    ly = jnp.stack([hw, hw, -hw, -hw], axis=-1)
+    x = b[..., 0, None] + c[..., None] * lx - s[..., None] * ly
+    y = b[..., 1, None] + s[..., None] * lx + c[..., None] * ly
+    return jnp.stack([x, y], axis=-1)
 
 
-@jax.jit
-def match_frames(det_boxes, det_scores, gt_boxes, gt_mask, thresholds=jnp.array(IOU_THRESHOLDS)):
-    """OpenCOOD per-frame greedy matching, batched over frames and IoU thresholds.
+#: Distance (m) below which an edge counts as lying on the other box's edge line.
+_COLLINEAR_TOL_M = 1e-4
 
-    det_boxes [F, D, 5], det_scores [F, D] (0 = padding), gt_boxes [F, G, 5], gt_mask [F, G].
-    Returns tp [T, F, D] bool (false for padding); detections keep their input order.
+
+def _clipped_edge_integral(p, q, keep_collinear_same_dir: bool):
+    """Sum over the edges of quad p of 1/2 (x dy - y dx) along their parts inside quad q.
+
+    p, q ``[..., 4, 2]`` counter-clockwise, in coordinates near the origin. Each edge
+    ``p_i -> p_{i+1}`` is clipped to the four half-planes of q (Cyrus-Beck). An edge lying
+    on one of q's edge lines is kept whole when ``keep_collinear_same_dir`` and both run
+    the same way, else dropped, so that a boundary shared by the two boxes is counted once
+    and a boundary where they only touch from outside not at all.
     """
-    iou = aligned_iou(det_boxes, gt_boxes)  # [F, D, G]
-    order = jnp.argsort(-det_scores, axis=1)
+    p0 = p[..., :, None, :]  # [..., 4 (edge of p), 1, 2]
+    p1 = jnp.roll(p, -1, axis=-2)[..., :, None, :]
+    q0 = q[..., None, :, :]  # [..., 1, 4 (edge of q), 2]
+    eq = jnp.roll(q, -1, axis=-2)[..., None, :, :] - q0
+    len_q = jnp.maximum(jnp.linalg.norm(eq, axis=-1), 1e-12)
+
+    def cross(e, r):
+        return e[..., 0] * r[..., 1] - e[..., 1] * r[..., 0]
+
+    d0 = cross(eq, p0 - q0) / len_q  # signed distance, > 0 inside q's half-plane
+    d1 = cross(eq, p1 - q0) / len_q
+    collinear = (jnp.abs(d0) <= _COLLINEAR_TOL_M) & (jnp.abs(d1) <= _COLLINEAR_TOL_M)
+    same_dir = jnp.sum(eq * (p1 - p0), axis=-1) > 0
+    keep_col = (same_dir if keep_collinear_same_dir else jnp.zeros_like(same_dir))
+    denom = jnp.where(jnp.abs(d0 - d1) > 0, d0 - d1, 1.0)
+    t = d0 / denom
+    lo = jnp.where((d0 < 0) & (d1 >= 0), t, 0.0)  # entering
+    hi = jnp.where((d0 >= 0) & (d1 < 0), t, 1.0)  # leaving
+    out = (d0 < 0) & (d1 < 0)
+    lo = jnp.where(collinear, 0.0, lo)
+    hi = jnp.where(collinear, 1.0, hi)
+    out = jnp.where(collinear, ~keep_col, out)
+    t_lo = jnp.max(jnp.where(out, 2.0, lo), axis=-1)  # [..., 4]
+    t_hi = jnp.min(jnp.where(out, -1.0, hi), axis=-1)
+    a, b = p[..., :, :], jnp.roll(p, -1, axis=-2)
+    s0 = a + t_lo[..., None] * (b - a)
+    s1 = a + t_hi[..., None] * (b - a)
+    contrib = 0.5 * cross(s0, s1)
+    return jnp.sum(jnp.where(t_hi > t_lo, contrib, 0.0), axis=-1)
+
+
+def rotated_iou_jax(a, b):
+    """IoU of rotated BEV boxes a ``[..., 5]`` and b ``[..., 5]`` (broadcast), any yaw, JAX.
+
+    The intersection of two convex polygons is bounded by the parts of each one's edges
+    that lie inside the other, so by Green's theorem its area is the sum of
+    ``1/2 (x dy - y dx)`` over those clipped edges: a fixed-size computation (8 edges x 4
+    half-planes) with no vertex lists, exact up to rounding and independent of
+    :func:`rotated_iou` (polygon clipping).
+    """
+    a = jnp.asarray(a)
+    b = jnp.asarray(b)
+    origin = a[..., None, :2]
+    ca = _corners_jax(a) - origin
+    cb = _corners_jax(b) - origin
+    inter = _clipped_edge_integral(ca, cb, True) + _clipped_edge_integral(cb, ca, False)
+    area_a, area_b = a[..., 2] * a[..., 3], b[..., 2] * b[..., 3]
+    inter = jnp.clip(inter, 0.0, jnp.minimum(area_a, area_b))
+    union = area_a + area_b - inter
+    return jnp.where(union > 0, inter / jnp.maximum(union, 1e-12), 0.0)
+
+
+@functools.partial(jax.jit, static_argnames=("n_candidates",))
+def match_frames(det_boxes, det_scores, gt_boxes, gt_mask, thresholds=IOU_THRESHOLDS, *,
+                 n_candidates: int = 8):
+    """OpenCOOD's per-frame greedy matching (rotated IoU), batched over frames and thresholds.
+
+    Args:
+        det_boxes: ``[F, D, 5]``; det_scores ``[F, D]`` (0 = padding); gt_boxes ``[F, G, 5]``;
+            gt_mask ``[F, G]``; thresholds: IoU thresholds ``[T]``.
+        n_candidates: ground-truth boxes per detection whose IoU is computed, the nearest by
+            centre distance. Two boxes overlap only when their centres are closer than the
+            sum of their half-diagonals, so the result is exact whenever no detection has
+            more than ``n_candidates`` boxes that close; ``exact`` says whether that held.
+
+    Returns:
+        (tp ``[T, F, D]`` bool, false for padding, detections in their input order;
+        exact: bool scalar).
+    """
+    thresholds = jnp.asarray(thresholds, jnp.float32)
+    f, d, g = gt_boxes.shape[0], det_boxes.shape[1], gt_boxes.shape[1]
+    k = min(n_candidates, g)
+    dist = jnp.linalg.norm(det_boxes[:, :, None, :2] - gt_boxes[:, None, :, :2], axis=-1)
+    dist = jnp.where(gt_mask[:, None, :], dist, jnp.inf)  # [F, D, G]
+    neg, idx = jax.lax.top_k(-dist, min(k + 1, g))
+    reach = (0.5 * jnp.hypot(det_boxes[..., 2], det_boxes[..., 3])
+             + jnp.max(jnp.where(gt_mask, 0.5 * jnp.hypot(gt_boxes[..., 2], gt_boxes[..., 3]),
+                                 0.0), axis=1)[:, None])  # [F, D]
+    if k < g:
+        exact = jnp.all((det_scores <= 0) | (-neg[..., k] >= reach))
+    else:
+        exact = jnp.array(True)
+    idx = jnp.sort(idx[..., :k], axis=-1)  # ascending: among equal IoUs the first box wins
+    cand = jnp.take_along_axis(gt_boxes[:, None, :, :], idx[..., None], axis=2)  # [F, D, K, 5]
+    ok = jnp.take_along_axis(jnp.broadcast_to(gt_mask[:, None, :], dist.shape), idx, axis=2)
+    iou = jnp.where(ok, rotated_iou_jax(det_boxes[:, :, None, :], cand), -1.0)  # [F, D, K]
+
+    order = jnp.argsort(-det_scores, axis=1, stable=True)
     iou_s = jnp.take_along_axis(iou, order[..., None], axis=1)
+    idx_s = jnp.take_along_axis(idx, order[..., None], axis=1)
     valid_s = jnp.take_along_axis(det_scores, order, axis=1) > 0
+    inv = jnp.argsort(order, axis=1)
 
     def per_thr(thr):
         def step(free, inp):
-            row, ok = inp  # [F, G], [F]
-            cand = jnp.where(free, row, -1.0)
-            best = jnp.argmax(cand, axis=1)
-            best_iou = jnp.max(cand, axis=1)
-            hit = ok & (best_iou >= thr)
-            free = free & ~(hit[:, None] & (jnp.arange(row.shape[1])[None] == best[:, None]))
+            row, gi, live = inp  # [F, K], [F, K], [F]
+            cand_iou = jnp.where(jnp.take_along_axis(free, gi, axis=1), row, -1.0)
+            best = jnp.argmax(cand_iou, axis=1)
+            hit = live & (jnp.max(cand_iou, axis=1) >= thr)
+            used = jnp.take_along_axis(gi, best[:, None], axis=1)[:, 0]
+            free = free & ~(hit[:, None] & (jnp.arange(g)[None] == used[:, None]))
             return free, hit
 
-        _, hits = jax.lax.scan(step, gt_mask, (jnp.swapaxes(iou_s, 0, 1), valid_s.T))
-        hits = hits.T  # [F, D] in sorted order
-        inv = jnp.argsort(order, axis=1)
-        return jnp.take_along_axis(hits, inv, axis=1)
+        _, hits = jax.lax.scan(step, gt_mask, (jnp.swapaxes(iou_s, 0, 1),
+                                               jnp.swapaxes(idx_s, 0, 1), valid_s.T))
+        return jnp.take_along_axis(hits.T, inv, axis=1)
 
-    return jax.vmap(per_thr)(thresholds)
+    del f, d
+    return jax.vmap(per_thr)(thresholds), exact
 
 
-def voc_ap(tp, scores, n_gt):
-    """VOC 2010 AP from flat tp flags and scores of every detection of a set of frames.
+def frame_flags(det_boxes, det_scores, gt_boxes, iou_threshold: float):
+    """One frame, OpenCOOD's ``caluclate_tp_fp``: (tp flags, scores), both in the frame's
+    descending score order (stable). det_boxes ``[n, 5]``, det_scores ``[n]``, gt ``[m, 5]``."""
+    det = np.asarray(det_boxes, float).reshape(-1, 5)
+    score = np.asarray(det_scores, float).reshape(-1)
+    gt = np.asarray(gt_boxes, float).reshape(-1, 5)
+    order = np.argsort(-score, kind="stable")
+    iou = rotated_iou(det[order], gt)
+    free = np.ones(len(gt), bool)
+    tp = np.zeros(len(order), bool)
+    for i in range(len(order)):
+        cand = np.where(free, iou[i], -1.0)
+        if free.any() and cand.max() >= iou_threshold:
+            tp[i] = True
+            free[int(np.argmax(cand))] = False
+    return tp, score[order]
 
-    Mirrors OpenCOOD's ``calculate_ap`` + ``voc_ap``. ``n_gt`` = ground-truth boxes in those
-    frames. An empty set of ground truth gives AP 0.
-    """
+
+def voc_ap_from_flags(tp, n_gt) -> float:
+    """VOC 2010 all-point AP of TP flags already in the evaluation order (OpenCOOD's
+    ``calculate_ap`` after its ordering step, and ``voc_ap``). n_gt = 0 gives 0."""
     tp = np.asarray(tp, bool).ravel()
-    scores = np.asarray(scores, float).ravel()
     if n_gt <= 0:
         return 0.0
-    order = np.argsort(-scores, kind="stable")
-    tp = tp[order]
     ctp = np.cumsum(tp)
     cfp = np.cumsum(~tp)
     rec = ctp / n_gt
@@ -172,39 +301,128 @@ def voc_ap(tp, scores, n_gt):
     return float(np.sum((mrec[i] - mrec[i - 1]) * mpre[i]))
 
 
-def ap_with_bootstrap(tp, scores, n_gt_per_frame, *, n_boot: int = 200, seed: int = 0):
-    """AP of a set of frames and its bootstrap standard error (frames resampled).
+def voc_ap(tp, scores, n_gt) -> float:
+    """VOC 2010 AP of flat flags and scores sorted by score together (the ``"global"``
+    convention)."""
+    order = np.argsort(-np.asarray(scores, float).ravel(), kind="stable")
+    return voc_ap_from_flags(np.asarray(tp, bool).ravel()[order], n_gt)
 
-    tp [F, D] bool, scores [F, D] (0 = padding, ignored), n_gt_per_frame [F].
-    Returns (ap, se). Resampling weights every frame's detections and ground truth by its
-    multiplicity, so one sort serves all resamples.
+
+def _check_convention(convention):
+    if convention not in CONVENTIONS:
+        from scjax.errors import InputError
+
+        raise InputError(f"convention must be one of {list(CONVENTIONS)}, got {convention!r}")
+
+
+def average_precision(det_boxes, det_scores, gt_boxes, *, iou_threshold: float,
+                      convention: str = "opencood") -> float:
+    """AP of a set of frames exactly as OpenCOOD's ``eval_utils`` computes it (reference).
+
+    Args:
+        det_boxes: list of ``[n_f, 5]`` arrays, one per frame (x, y, length, width, yaw in
+            metres and radians); det_scores: list of ``[n_f]``; gt_boxes: list of ``[m_f, 5]``.
+        iou_threshold: rotated BEV IoU a match needs (OpenCOOD: 0.3, 0.5, 0.7).
+        convention: ``"opencood"`` (per-frame score order, frames concatenated; OpenCOOD's
+            default) or ``"global"`` (sorted by score across frames; OpenCOOD's
+            ``--global_sort_detections``). See the module docstring.
+
+    Returns:
+        AP in [0, 1].
+    """
+    _check_convention(convention)
+    if not (len(det_boxes) == len(det_scores) == len(gt_boxes)):
+        from scjax.errors import InputError
+
+        raise InputError(f"det_boxes, det_scores, gt_boxes must list the same frames, got "
+                         f"{len(det_boxes)}, {len(det_scores)}, {len(gt_boxes)}")
+    flags, scores, n_gt = [], [], 0
+    for det, sc, gt in zip(det_boxes, det_scores, gt_boxes, strict=True):
+        t, s = frame_flags(det, sc, gt, iou_threshold)
+        flags.append(t), scores.append(s)
+        n_gt += np.asarray(gt).reshape(-1, 5).shape[0]
+    flags = np.concatenate(flags) if flags else np.zeros(0, bool)
+    if convention == "global":
+        return voc_ap(flags, np.concatenate(scores) if scores else np.zeros(0), n_gt)
+    return voc_ap_from_flags(flags, n_gt)
+
+
+def _envelope_ap(t, ctp, cw, n_gt_b, weight=None):
+    """Sum over the TP positions of (recall step) * (precision envelope), per resample.
+
+    t ``[T, B, N]`` TP flags, ctp ``[T, B, N]`` cumulative TPs, cw ``[B, N]`` cumulative
+    detections (weights), n_gt_b ``[B]``; weight ``[B, N]`` the recall step of a TP (1 if
+    None). Positions before the first detection have precision 0.
+    """
+    prec = ctp / np.maximum(cw, 1)[None]
+    env = np.maximum.accumulate(prec[..., ::-1], axis=-1)[..., ::-1]
+    step = t if weight is None else t * weight[None]
+    return np.einsum("tbn,tbn->tb", step.astype(np.float64), env) / np.maximum(n_gt_b, 1e-12)
+
+
+def _boot_opencood(tp_pf, valid_pf, counts, n_gt):
+    """Bootstrap APs [T, B], frames resampled with their multiplicities ``counts`` [B, F]
+    and listed in their original order (a frame drawn c times: its block repeated c times
+    in place), from per-frame score-ordered flags tp_pf [T, F, D] and valid_pf [F, D]."""
+    b, f = counts.shape
+    idx = np.repeat(np.broadcast_to(np.arange(f), (b, f)).ravel(), counts.ravel()).reshape(b, f)
+    t = tp_pf[:, idx].reshape(tp_pf.shape[0], b, -1)  # [T, B, F*D]
+    v = valid_pf[idx].reshape(b, -1)
+    cw = np.cumsum(v, axis=1, dtype=np.int32)
+    ctp = np.cumsum(t, axis=2, dtype=np.int32)
+    return _envelope_ap(t, ctp, cw, counts @ n_gt)
+
+
+def _boot_global(tp_g, frame_g, counts, n_gt):
+    """Bootstrap APs [T, B] of the globally sorted flags tp_g [T, N] (frame_g [N]): a frame
+    drawn c times enters as every one of its detections weighted by c, which gives the AP
+    of the resample exactly (the c copies of a detection are tied, hence adjacent, and
+    within a run of tied TPs the envelope is the precision after the run)."""
+    w = counts[:, frame_g]  # [B, N]
+    cw = np.cumsum(w, axis=1, dtype=np.int32)
+    ctp = np.cumsum(w[None] * tp_g[:, None], axis=2, dtype=np.int32)
+    return _envelope_ap(tp_g[:, None].astype(bool), ctp, cw, counts @ n_gt, weight=w)
+
+
+def ap_and_se(tp, scores, n_gt_per_frame, *, n_boot: int = 100, seed: int = 0) -> dict:
+    """AP in both conventions with bootstrap standard errors, from matched flags.
+
+    Args:
+        tp: ``[T, F, D]`` bool (:func:`match_frames`), scores ``[F, D]`` (0 = padding),
+            n_gt_per_frame ``[F]``.
+        n_boot: bootstrap resamples of the frames (the same resamples for every threshold
+            and convention); seed: their NumPy seed.
+
+    Returns:
+        ``{convention: (ap [T], se [T])}``; the APs are the reference's (float64, exactly
+        :func:`voc_ap_from_flags`), the SEs the standard deviation over the resamples
+        (NumPy; integer counts, so bit-reproducible from ``seed``).
     """
     tp = np.asarray(tp, bool)
     scores = np.asarray(scores, float)
     n_gt = np.asarray(n_gt_per_frame, float)
-    f, _ = scores.shape
+    f = scores.shape[0]
     valid = scores > 0
-    frame_of = np.broadcast_to(np.arange(f)[:, None], scores.shape)[valid]
-    s, t = scores[valid], tp[valid]
-    ap = voc_ap(t, s, n_gt.sum())
+    tp = tp & valid[None]
+    d_eff = max(int(valid.sum(axis=1).max()), 1)  # padding (score 0) sorts last: drop it
+    order_pf = np.argsort(-scores, axis=1, kind="stable")[:, :d_eff]
+    tp_pf = np.take_along_axis(tp, order_pf[None], axis=2)
+    valid_pf = np.take_along_axis(valid, order_pf, axis=1)
+    flat_s = scores[valid]
+    order_g = np.argsort(-flat_s, kind="stable")
+    tp_g = tp[:, valid][:, order_g]
+    frame_g = np.broadcast_to(np.arange(f)[:, None], scores.shape)[valid][order_g]
+    total = n_gt.sum()
+    ap = {"opencood": np.array([voc_ap_from_flags(t[valid_pf], total) for t in tp_pf]),
+          "global": np.array([voc_ap_from_flags(t, total) for t in tp_g])}
     if n_boot <= 0 or f < 2:
-        return ap, float("nan")
-    order = np.argsort(-s, kind="stable")
-    t, frame_of = t[order], frame_of[order]
+        return {c: (ap[c], np.full(len(tp), np.nan)) for c in CONVENTIONS}
     rng = np.random.default_rng(seed)
-    w = rng.multinomial(f, np.full(f, 1.0 / f), size=n_boot).astype(float)  # [B, F]
-    wd = w[:, frame_of]  # [B, N]
-    ctp = np.cumsum(wd * t, axis=1)
-    cfp = np.cumsum(wd * ~t, axis=1)
-    tot = np.maximum(w @ n_gt, 1e-12)[:, None]
-    rec = ctp / tot
-    prec = np.where(ctp + cfp > 0, ctp / np.maximum(ctp + cfp, 1e-12), 0.0)
-    b = w.shape[0]
-    mrec = np.concatenate([np.zeros((b, 1)), rec, np.ones((b, 1))], axis=1)
-    mpre = np.concatenate([np.zeros((b, 1)), prec, np.zeros((b, 1))], axis=1)
-    mpre = np.maximum.accumulate(mpre[:, ::-1], axis=1)[:, ::-1]
-    aps = np.sum(np.diff(mrec, axis=1) * mpre[:, 1:], axis=1)
-    return ap, float(np.std(aps, ddof=1))
+    counts = rng.multinomial(f, np.full(f, 1.0 / f), size=n_boot).astype(np.int32)  # [B, F]
+    b_oc = _boot_opencood(tp_pf, valid_pf, counts, n_gt)
+    b_gl = _boot_global(tp_g, frame_g, counts, n_gt)
+    se = {"opencood": np.std(b_oc, axis=1, ddof=1), "global": np.std(b_gl, axis=1, ddof=1)}
+    return {c: (ap[c], se[c]) for c in CONVENTIONS}
 
 
 def bev_iou(pred_occupancy, true_occupancy, *, threshold: float = 0.5):

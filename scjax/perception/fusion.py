@@ -31,7 +31,7 @@ MAX_DETECTIONS = 48
 @dataclasses.dataclass(frozen=True)
 class FusionConfig:
     width: int = 24
-    score_floor: float = 0.05
+    score_floor: float = 0.20  # OpenCOOD postprocess target_args.score_threshold
 
 
 def pool_inputs(ego, collab, collab_mask):

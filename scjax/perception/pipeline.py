@@ -95,7 +95,7 @@ def detect_and_match(p_fusion, ego, collab, mask, gt_boxes, gt_mask, *, setup: S
                      chunk: int = 256):
     """Fuse, detect and match. ego [S, H, W, 2], collab [S, K, H, W, 2], mask [S, K].
 
-    Returns (tp [T, S, D] bool for IoU 0.3 / 0.5 / 0.7, scores [S, D], n_gt [S]).
+    Returns (tp [T, S, D] bool for IoU 0.3 / 0.5 / 0.7 (rotated IoU), scores [S, D], n_gt [S]).
     """
     tps, scs = [], []
     for i in range(0, ego.shape[0], chunk):
@@ -103,16 +103,33 @@ def detect_and_match(p_fusion, ego, collab, mask, gt_boxes, gt_mask, *, setup: S
         x = fusion.pool_inputs(ego[sl], collab[sl], mask[sl])
         boxes, score = fusion.detect(p_fusion, x, scene_cfg=setup.scene,
                                      score_floor=setup.fusion.score_floor)
-        tps.append(evaluate.match_frames(boxes, score, gt_boxes[sl], gt_mask[sl]))
+        tp, exact = evaluate.match_frames(boxes, score, gt_boxes[sl], gt_mask[sl])
+        if not bool(exact):  # a crowd: more boxes within reach than candidates, take them all
+            tp, _ = evaluate.match_frames(boxes, score, gt_boxes[sl], gt_mask[sl],
+                                          n_candidates=gt_boxes.shape[1])
+        tps.append(tp)
         scs.append(score)
     return (np.asarray(jnp.concatenate(tps, axis=1)), np.asarray(jnp.concatenate(scs)),
             np.asarray(gt_mask).sum(axis=1))
 
 
-def ap_summary(tp, scores, n_gt, *, n_boot: int = 100, seed: int = 0) -> dict:
-    """AP at IoU 0.3 / 0.5 / 0.7 with bootstrap standard errors (same resamples)."""
+#: AP columns of a table cell: the declared convention's, then each convention's own.
+AP_COLUMNS = ("ap30", "ap30_se", "ap50", "ap50_se", "ap70", "ap70_se",
+              *(f"ap{t}_{c}{se}" for c in evaluate.CONVENTIONS for t in (50, 70)
+                for se in ("", "_se")))
+
+
+def ap_summary(tp, scores, n_gt, *, n_boot: int = 100, seed: int = 0,
+               convention: str = "opencood") -> dict:
+    """AP at IoU 0.3 / 0.5 / 0.7 with bootstrap standard errors (same resamples), in both
+    conventions: ``ap30 .. ap70_se`` in the declared ``convention``, and ``ap50_<c>``,
+    ``ap70_<c>`` (with ``_se``) for every convention c of :data:`evaluate.CONVENTIONS`."""
+    res = evaluate.ap_and_se(tp, scores, n_gt, n_boot=n_boot, seed=seed)
     out = {}
-    for t, name in zip(tp, ("ap30", "ap50", "ap70"), strict=True):
-        ap, se = evaluate.ap_with_bootstrap(t, scores, n_gt, n_boot=n_boot, seed=seed)
-        out[name], out[name + "_se"] = ap, se
+    ap, se = res[convention]
+    for i, name in enumerate(("ap30", "ap50", "ap70")):
+        out[name], out[name + "_se"] = float(ap[i]), float(se[i])
+    for c in evaluate.CONVENTIONS:
+        for i, t in ((1, 50), (2, 70)):
+            out[f"ap{t}_{c}"], out[f"ap{t}_{c}_se"] = float(res[c][0][i]), float(res[c][1][i])
     return out

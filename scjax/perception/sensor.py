@@ -7,8 +7,15 @@ to every pixel against the rotated boxes of its nearest vehicles). Camera-like e
 with range r: the detection probability falls and the radial (depth) error grows as
 ``(r / d_single)^2``, the tangential error linearly; a vehicle is only detected when
 enough of it is visible (five sample points ray-cast against the other boxes); false
-evidence appears at random places on the lanes, more of it far away. A collaborator also
-carries a localisation error (a rigid offset of its whole raster). Nothing beyond
+evidence appears at random places on the lanes, more of it far away. A collaborator may
+also carry a localisation error (``pose_sigma_m``, ``pose_yaw_sigma_deg``, default none):
+its pose estimate is off by a Gaussian offset per axis and a Gaussian heading error, so
+everything it reports lands in the ego frame rotated about its true position and shifted,
+as OpenCOOD's ``loc_err`` setting warps a collaborator's point cloud with a noisy pose
+(``opencood/data_utils/datasets/basedataset.py``, ``add_loc_noise``: ``xyz_std`` per axis
+in metres, ``ryp_std`` on the yaw in degrees; its standard robustness setting is 0.2 m and
+0.2 degrees). OpenCOOD re-seeds before every draw, so all its collaborators share one
+offset; here every collaborator and frame draws its own. Nothing beyond
 ``d_single_m`` is drawn. Parameters are readings chosen for a camera BEV, not measured
 values; each is a field of :class:`SensorConfig`.
 """
@@ -45,8 +52,8 @@ class SensorConfig:
     confidence_near: float = 0.95
     confidence_far: float = 0.55
     false_per_frame: float = 0.6
-    pose_sigma_m: float = 0.1
-    pose_yaw_sigma_deg: float = 0.2
+    pose_sigma_m: float = 0.0  # localisation error of a collaborator, sd per axis
+    pose_yaw_sigma_deg: float = 0.0  # its heading error, sd
     edge_softness_m: float = 0.3
 
     def __post_init__(self):
