@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from scjax import ap_table
-from scjax.perception import build_table, nn
+from scjax.perception import build_table, cells, evaluate, nn, pipeline
 
 
 @pytest.fixture(scope="module")
@@ -33,6 +33,11 @@ def test_outputs_and_provenance(built):
     for name in ("codec", "fusion"):  # training ran and lowered its loss
         hist = prov["training_history"][name]
         assert len(hist) >= 2 and hist[-1][1] < hist[0][1]
+    assert prov["ap_convention"] == "opencood"
+    assert prov["ap_conventions"] == list(evaluate.CONVENTIONS)
+    assert prov["pose_noise"] == {"position_m": 0.0, "yaw_deg": 0.0}
+    assert prov["latency_grid_ms"] == list(build_table.QUICK.latency_ms)
+    assert prov["weights_reused"] is False and prov["weights_reused_from"] is None
     params = nn.load_params(built / "weights.npz")
     assert any(k.startswith("codec/") for k in params) and any(k.startswith("fusion/") for k in params)
 
@@ -63,8 +68,13 @@ def test_table_cells(built):
     assert (probe[probe.alpha == 1].delivered == 1).all()
     lossy = probe[(probe.alpha > 0) & (probe.alpha < 1)]
     assert (lossy.alpha_used <= lossy.alpha + 1e-9).all()
-    for c in ("ap30", "ap50", "ap70"):
+    for c in ("ap30", "ap50", "ap70", "ap50_opencood", "ap70_opencood", "ap50_global",
+              "ap70_global"):
         assert f[c].between(0, 1).all() and (f[c + "_se"] >= 0).all()
+    assert set(pipeline.AP_COLUMNS) <= set(f.columns)
+    # the declared convention's columns are the opencood ones
+    np.testing.assert_array_equal(f.ap50, f.ap50_opencood)
+    np.testing.assert_array_equal(f.ap70_se, f.ap70_opencood_se)
     uni = f[f.role == "uniform"]
     assert sorted(uni.n_collaborators.unique()) == [n for n in plan.n_values if n >= 2]
     assert len(uni) == sum(n >= 2 for n in plan.n_values) * n_alpha * len(plan.latency_ms)
@@ -92,3 +102,52 @@ def test_rd_curve_recorded(built):
     rd = pd.read_csv(built / "rd_curve.csv")
     assert {"log10_lambda", "alpha", "psnr_db"} <= set(rd.columns)
     assert (rd.alpha >= 0).all() and len(rd) == 10
+
+
+def test_default_latency_grid_is_every_frame():
+    assert build_table.BuildPlan().latency_ms == tuple(100.0 * k for k in range(11))
+
+
+def test_cell_groups_cover_every_role():
+    plan = build_table.QUICK
+    groups = build_table.cell_groups(plan)
+    assert [g.role for g in groups].count("baseline") == max(plan.n_values) + 1
+    probes = [g for g in groups if g.role == "probe"]
+    assert len(probes) == len(plan.n_values) * (len(plan.distance_edges_m) - 1)
+    assert all(g.degraded == (0,) and g.distance_m is not None for g in probes)
+    assert all(g.degraded == tuple(range(g.n)) for g in groups if g.role == "uniform")
+    with pytest.raises(ValueError, match="role"):
+        cells.CellGroup("other", 1, 8)
+
+
+@pytest.mark.parametrize("bad", ["0.2", "a,b", "-1,0.2", "0.2,nan"])
+def test_pose_noise_flag_rejects_bad_input(tmp_path, capsys, bad):
+    assert build_table.main(["--out", str(tmp_path), "--quick", f"--pose-noise={bad}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--pose-noise" in err[0]
+
+
+def test_missing_weights_file_is_one_line(tmp_path, capsys):
+    assert build_table.main(["--out", str(tmp_path), "--quick", "--weights",
+                             str(tmp_path / "none.npz")]) == 2
+    assert "--weights" in capsys.readouterr().err
+
+
+def test_measure_group_is_reproducible_and_dropped_cells_shared():
+    """Same key, same cells bit for bit; a budget that drops every degraded collaborator
+    gives one set of flags for every age (measured once)."""
+    import jax
+
+    from scjax.perception import codec, fusion
+
+    pf = fusion.init(jax.random.PRNGKey(0))
+    pc = codec.init(jax.random.PRNGKey(1))
+    g = cells.CellGroup.uniform(2, 6)
+    run = [cells.measure_group(jax.random.PRNGKey(3), g, pf, pc, [0.0, 1.0], [0.0, 200.0],
+                               chunk=4, n_boot=5) for _ in range(2)]
+    assert pd.DataFrame(run[0]).equals(pd.DataFrame(run[1]))
+    rows = pd.DataFrame(run[0])
+    assert len(rows) == 4 and set(rows.latency_ms) == {0.0, 200.0}
+    drop = rows[rows.alpha == 0.0]
+    assert (drop.delivered == 0).all() and drop.ap50_global_se.nunique() == 1
+    assert (rows[rows.alpha == 1.0].delivered == 1).all()

@@ -1,4 +1,5 @@
-"""Evaluator: rotated IoU vs shapely, OpenCOOD's matching and VOC AP vs literal references."""
+"""Evaluator: rotated IoU (both routines) vs shapely, OpenCOOD's matching and VOC AP in both
+conventions vs literal transcriptions of ``opencood/utils/eval_utils.py`` (DerrickXuNu/OpenCOOD)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import numpy as np
 import pytest
 import shapely.geometry as sg
 
+from scjax.errors import InputError
 from scjax.perception import evaluate
 
 
@@ -42,11 +44,28 @@ def test_rotated_iou_identity_and_disjoint():
     assert evaluate.rotated_iou(b, far)[0, 0] == 0.0
 
 
-def test_aligned_iou_equals_rotated_for_right_angles():
-    rng = np.random.default_rng(1)
-    a, b = _random_boxes(rng, 20, aligned=True), _random_boxes(rng, 15, aligned=True)
-    np.testing.assert_allclose(np.asarray(evaluate.aligned_iou(a, b)), evaluate.rotated_iou(a, b),
-                               atol=1e-5)
+@pytest.mark.parametrize("aligned", [False, True])
+def test_rotated_iou_jax_matches_shapely(aligned):
+    rng = np.random.default_rng(1 + aligned)
+    a, b = _random_boxes(rng, 30, aligned=aligned), _random_boxes(rng, 25, aligned=aligned)
+    got = np.asarray(evaluate.rotated_iou_jax(a[:, None], b[None]))
+    want = np.array([[_shapely_iou(x, y) for y in b] for x in a])
+    np.testing.assert_allclose(got, want, atol=2e-6)
+    assert (want > 0.05).sum() > 30
+
+
+def test_rotated_iou_jax_shared_and_touching_edges():
+    """Boxes whose edges lie on one line: counted once when shared, never when only touching."""
+    b = np.array([[1.0, 2.0, 4.5, 1.9, 0.3],
+                  [1.0, 2.0, 4.5, 1.9, 0.3 + np.pi],  # the same rectangle
+                  [3.0, 2.0, 4.5, 1.9, 0.0],  # long edges on the lines of the next box's
+                  [1.0, 2.0 + 1.9, 4.5, 1.9, 0.0],  # touches box 4 from outside
+                  [1.0, 2.0, 4.5, 1.9, 0.0],
+                  [1.0, 2.0, 2.0, 1.9, 0.0]])  # inside box 4, sharing both long edges
+    got = np.asarray(evaluate.rotated_iou_jax(b[:, None], b[None]))
+    want = np.array([[_shapely_iou(x, y) for y in b] for x in b])
+    np.testing.assert_allclose(got, want, atol=2e-6)
+    assert got[3, 4] == 0.0 and got[5, 4] == pytest.approx(2.0 / 4.5)
 
 
 def _voc_ap_opencood(rec, prec):
@@ -93,9 +112,11 @@ def test_match_and_ap_against_reference():
     det = np.take_along_axis(gt, src[..., None], axis=1).copy()
     det[..., 0] += rng.normal(0, 0.6, (f, d))
     det[..., 1] += rng.normal(0, 0.25, (f, d))
-    det[..., 4] = 0.0
+    det[..., 4] = rng.normal(0, 0.15, (f, d)) + rng.choice([0.0, np.pi], (f, d))  # any yaw
     score = rng.uniform(0.05, 1.0, (f, d)) * (rng.uniform(size=(f, d)) < 0.85)
-    tp = np.asarray(evaluate.match_frames(det, score, gt, gmask))
+    tp, exact = evaluate.match_frames(det, score, gt, gmask)
+    tp = np.asarray(tp)
+    assert bool(exact)
     for ti, thr in enumerate(evaluate.IOU_THRESHOLDS):
         flags, scores = [], []
         for i in range(f):
@@ -110,9 +131,176 @@ def test_match_and_ap_against_reference():
         cfp = np.cumsum(~flags[o])
         want = _voc_ap_opencood(ctp / gmask.sum(), ctp / (ctp + cfp))
         assert evaluate.voc_ap(flags, scores, gmask.sum()) == pytest.approx(want, abs=1e-12)
-        ap, se = evaluate.ap_with_bootstrap(tp[ti], score, gmask.sum(1), n_boot=50)
-        assert ap == pytest.approx(want, abs=1e-12)
-        assert 0 < se < 0.5
+        res = evaluate.ap_and_se(tp, score, gmask.sum(1), n_boot=50)
+        assert res["global"][0][ti] == pytest.approx(want, abs=1e-12)
+        assert 0 < res["global"][1][ti] < 0.5
+
+
+def test_match_candidates_exact_flag():
+    """A crowd closer than the detection's reach than n_candidates: flagged, and taking every
+    box as a candidate gives the reference's flags."""
+    gt = np.array([[[0.0, 0.0, 4.5, 1.9, 0.0], [0.5, 0.3, 4.5, 1.9, 0.0],
+                    [-0.4, -0.2, 4.5, 1.9, 0.0], [0.2, -0.4, 4.5, 1.9, 0.0]]])
+    det = gt[:, :2] + np.array([0.1, 0.0, 0, 0, 0])
+    score = np.array([[0.9, 0.8]])
+    mask = np.ones((1, 4), bool)
+    _, exact = evaluate.match_frames(det, score, gt, mask, n_candidates=2)
+    assert not bool(exact)
+    tp, exact = evaluate.match_frames(det, score, gt, mask, n_candidates=4)
+    assert bool(exact)
+    for ti, thr in enumerate(evaluate.IOU_THRESHOLDS):
+        np.testing.assert_array_equal(np.asarray(tp)[ti, 0], _match_reference(det[0], score[0],
+                                                                              gt[0], thr))
+
+
+def test_average_precision_hand_worked():
+    """Two frames, one box each. Frame 1: a hit at 0.9, a miss at 0.3; frame 2: a miss at
+    0.8, a hit at 0.6. opencood order T F | F T: precision 1, 1/2, 1/3, 1/2 at recall 1/2,
+    1/2, 1/2, 1, envelope 1 and 1/2: AP = 0.5 * 1 + 0.5 * 0.5 = 0.75. Global order 0.9 T,
+    0.8 F, 0.6 T, 0.3 F: precision 1, 1/2, 2/3, 1/2, envelope 1 and 2/3: AP = 5/6."""
+    g1 = np.array([[0.0, 0.0, 4.5, 1.9, 0.0]])
+    g2 = np.array([[10.0, 3.5, 4.5, 1.9, 0.4]])
+    d1 = np.array([[0.2, 0.0, 4.5, 1.9, 0.05], [30.0, 0.0, 4.5, 1.9, 0.0]])
+    d2 = np.array([[-20.0, 0.0, 4.5, 1.9, 0.0], [10.1, 3.5, 4.5, 1.9, 0.35]])
+    s1, s2 = np.array([0.9, 0.3]), np.array([0.8, 0.6])
+    args = ([d1, d2], [s1, s2], [g1, g2])
+    assert evaluate.average_precision(*args, iou_threshold=0.5) == pytest.approx(0.75)
+    assert evaluate.average_precision(*args, iou_threshold=0.5,
+                                      convention="global") == pytest.approx(5 / 6)
+    # a rotated pair: IoU of d2[1] with g2 is about 0.89, no hit at 0.95
+    assert evaluate.average_precision(*args, iou_threshold=0.95) == 0.0
+    with pytest.raises(InputError, match="convention"):
+        evaluate.average_precision(*args, iou_threshold=0.5, convention="voc")
+
+
+def _synthetic_frames(rng, f=40):
+    """Detections whose scores are offset per frame (uncalibrated across frames), with
+    yaws anywhere: the two conventions disagree."""
+    dets, scores, gts = [], [], []
+    for _ in range(f):
+        m = rng.integers(1, 6)
+        gt = _random_boxes(rng, m) * np.array([6, 6, 1, 1, 1])
+        hit = gt[rng.uniform(size=m) < 0.7] + rng.normal(0, 0.1, (1, 5)) * np.array([1, 1, 0, 0, 1])
+        junk = _random_boxes(rng, rng.integers(0, 5)) + np.array([60.0, 0, 0, 0, 0])
+        det = np.concatenate([hit, junk])
+        offset = rng.uniform(-0.4, 0.4)
+        raw = np.concatenate([rng.uniform(0.5, 1.0, len(hit)), rng.uniform(0.3, 0.9, len(junk))])
+        sc = 1 / (1 + np.exp(-4 * (raw + offset - 0.6)))  # in (0, 1), no ties
+        dets.append(det), scores.append(sc), gts.append(gt)
+    return dets, scores, gts
+
+
+def test_conventions_differ_and_match_literal_reference():
+    rng = np.random.default_rng(7)
+    dets, scores, gts = _synthetic_frames(rng)
+    n_gt = sum(len(g) for g in gts)
+    got = {}
+    for conv in evaluate.CONVENTIONS:
+        got[conv] = evaluate.average_precision(dets, scores, gts, iou_threshold=0.5,
+                                               convention=conv)
+        flags, sc = [], []
+        for d, s, g in zip(dets, scores, gts, strict=True):
+            t = _match_reference(d, s, g, 0.5)
+            o = np.argsort(-s, kind="stable")
+            flags.append(t[o]), sc.append(s[o])
+        flags, sc = np.concatenate(flags), np.concatenate(sc)
+        if conv == "global":
+            flags = flags[np.argsort(-sc, kind="stable")]
+        ctp, cfp = np.cumsum(flags), np.cumsum(~flags)
+        assert got[conv] == pytest.approx(_voc_ap_opencood(ctp / n_gt, ctp / (ctp + cfp)),
+                                          abs=1e-12)
+    assert abs(got["opencood"] - got["global"]) > 0.05
+
+
+def _pad(dets, scores, gts):
+    f = len(dets)
+    d_max, g_max = max(len(d) for d in dets), max(len(g) for g in gts)
+    db, ds = np.zeros((f, d_max, 5)), np.zeros((f, d_max))
+    gb, gm = np.zeros((f, g_max, 5)), np.zeros((f, g_max), bool)
+    for i, (d, s, g) in enumerate(zip(dets, scores, gts, strict=True)):
+        db[i, :len(d)], ds[i, :len(d)] = d, s
+        gb[i, :len(g)], gm[i, :len(g)] = g, True
+    return db, ds, gb, gm
+
+
+def test_batched_path_equals_reference_both_conventions():
+    rng = np.random.default_rng(8)
+    dets, scores, gts = _synthetic_frames(rng, f=30)
+    db, ds, gb, gm = _pad(dets, scores, gts)
+    tp, exact = evaluate.match_frames(db, ds, gb, gm)
+    assert bool(exact)
+    res = evaluate.ap_and_se(np.asarray(tp), ds, gm.sum(1), n_boot=20)
+    for conv in evaluate.CONVENTIONS:
+        for ti, thr in enumerate(evaluate.IOU_THRESHOLDS):
+            want = evaluate.average_precision(dets, scores, gts, iou_threshold=thr,
+                                              convention=conv)
+            assert res[conv][0][ti] == pytest.approx(want, abs=1e-12)
+
+
+def test_bootstrap_resamples_are_exact():
+    """Each bootstrap AP equals the AP of the resample listed explicitly: the frames drawn,
+    in their original order (opencood), each as often as drawn."""
+    rng = np.random.default_rng(9)
+    dets, scores, gts = _synthetic_frames(rng, f=12)
+    db, ds, gb, gm = _pad(dets, scores, gts)
+    tp = np.asarray(evaluate.match_frames(db, ds, gb, gm)[0])
+    counts = rng.multinomial(12, np.full(12, 1 / 12), size=5).astype(np.int32)
+    valid = ds > 0
+    order = np.argsort(-ds, axis=1, kind="stable")
+    tp_pf = np.take_along_axis(tp, order[None], axis=2)
+    v_pf = np.take_along_axis(valid, order, axis=1)
+    oc = evaluate._boot_opencood(tp_pf, v_pf, counts, gm.sum(1).astype(float))
+    og = np.argsort(-ds[valid], kind="stable")
+    frame_g = np.broadcast_to(np.arange(12)[:, None], ds.shape)[valid][og]
+    gl = evaluate._boot_global(tp[:, valid][:, og], frame_g, counts, gm.sum(1).astype(float))
+    for b in range(len(counts)):
+        pick = np.repeat(np.arange(12), counts[b])
+        for conv, got in (("opencood", oc), ("global", gl)):
+            want = evaluate.average_precision([dets[i] for i in pick], [scores[i] for i in pick],
+                                              [gts[i] for i in pick], iou_threshold=0.5,
+                                              convention=conv)
+            assert got[1, b] == pytest.approx(want, abs=1e-6)
+
+
+def test_flags_of_the_table_build_equal_the_reference():
+    """The build's own path (scenes, rasters, fusion net, detect_and_match) on real scenes
+    gives exactly the reference's TP / FP flags, hence its AP in both conventions."""
+    import jax
+    import jax.numpy as jnp
+
+    from scjax import ap_table
+    from scjax.perception import fusion, nn, pipeline
+
+    params = nn.load_params(ap_table.default_path() / "weights.npz")
+    pf = {k[7:]: v for k, v in params.items() if k.startswith("fusion/")}
+    setup = pipeline.Setup()
+    s = 32
+    sb = pipeline.draw_scenes(jax.random.PRNGKey(5), s, np.full((s, 2), np.nan), setup=setup)
+    ego = pipeline.render_ego(jax.random.PRNGKey(6), sb, setup)
+    col = jnp.stack([pipeline.render_collaborator(jax.random.PRNGKey(7 + j), sb, j, 0.3, setup)
+                     for j in range(2)], axis=1)
+    mask = jnp.ones((s, 2), bool)
+    tp, sc, ng = pipeline.detect_and_match(pf, ego, col, mask, sb.gt_boxes, sb.gt_mask,
+                                           setup=setup)
+    boxes, score = fusion.detect(pf, fusion.pool_inputs(ego, col, mask), scene_cfg=setup.scene,
+                                 score_floor=setup.fusion.score_floor)
+    boxes, gt, gm = np.asarray(boxes), np.asarray(sb.gt_boxes), np.asarray(sb.gt_mask)
+    np.testing.assert_array_equal(np.asarray(score), sc)
+    dets = [boxes[f][sc[f] > 0] for f in range(s)]
+    scs = [sc[f][sc[f] > 0] for f in range(s)]
+    gts = [gt[f][gm[f]] for f in range(s)]
+    for ti, thr in enumerate(evaluate.IOU_THRESHOLDS):
+        for f in range(s):
+            ref, _ = evaluate.frame_flags(dets[f], scs[f], gts[f], thr)
+            np.testing.assert_array_equal(tp[ti, f][sc[f] > 0][np.argsort(-scs[f], kind="stable")],
+                                          ref)
+    summ = pipeline.ap_summary(tp, sc, ng, n_boot=10)
+    for conv in evaluate.CONVENTIONS:
+        for t in (50, 70):
+            want = evaluate.average_precision(dets, scs, gts, iou_threshold=t / 100,
+                                              convention=conv)
+            assert summ[f"ap{t}_{conv}"] == pytest.approx(want, abs=1e-12)
+    assert summ["ap50"] == summ["ap50_opencood"]
 
 
 def test_ap_perfect_and_empty():
@@ -125,11 +313,12 @@ def test_bootstrap_se_shrinks_with_frames():
     rng = np.random.default_rng(3)
 
     def fake(f):
-        tp = rng.uniform(size=(f, 10)) < 0.7
+        tp = rng.uniform(size=(1, f, 10)) < 0.7
         sc = rng.uniform(0.1, 1, (f, 10))
-        return evaluate.ap_with_bootstrap(tp, sc, np.full(f, 10), n_boot=200)[1]
+        res = evaluate.ap_and_se(tp, sc, np.full(f, 10), n_boot=200)
+        return np.array([res[c][1][0] for c in evaluate.CONVENTIONS])
 
-    assert fake(400) < 0.7 * fake(50)
+    assert (fake(400) < 0.7 * fake(50)).all()
 
 
 def test_bev_iou_and_rasterize():

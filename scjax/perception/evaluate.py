@@ -376,8 +376,9 @@ def _boot_opencood(tp_pf, valid_pf, counts, n_gt):
 def _boot_global(tp_g, frame_g, counts, n_gt):
     """Bootstrap APs [T, B] of the globally sorted flags tp_g [T, N] (frame_g [N]): a frame
     drawn c times enters as every one of its detections weighted by c, which gives the AP
-    of the resample exactly (the c copies of a detection are tied, hence adjacent, and
-    within a run of tied TPs the envelope is the precision after the run)."""
+    of the resample exactly when no two detections tie in score (the c copies of a
+    detection are then adjacent, and within a run of copies of a TP the envelope is the
+    precision after the run); tied distinct detections are ordered arbitrarily anyway."""
     w = counts[:, frame_g]  # [B, N]
     cw = np.cumsum(w, axis=1, dtype=np.int32)
     ctp = np.cumsum(w[None] * tp_g[:, None], axis=2, dtype=np.int32)
