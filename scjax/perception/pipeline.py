@@ -34,6 +34,18 @@ class Setup:
         return {k: dataclasses.asdict(getattr(self, k)) for k in
                 ("scene", "sensor", "highway", "codec", "fusion")}
 
+    @classmethod
+    def from_dict(cls, d: dict) -> Setup:
+        """The setup a table's provenance recorded (``as_dict`` inverted)."""
+        fields = {f.name: f.type for f in dataclasses.fields(cls)}
+        kinds = dict(scene=SceneConfig, sensor=SensorConfig, highway=HighwayConfig,
+                     codec=codec.CodecConfig, fusion=fusion.FusionConfig)
+        out = {}
+        for name in fields:
+            kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d[name].items()}
+            out[name] = kinds[name](**kw)
+        return cls(**out)
+
 
 def quantise8(x):
     """The raw raster format: every value sent as 8 bits."""
