@@ -143,3 +143,32 @@ def test_fusion_targets_encode_centres():
                     np.asarray(ys)[iy] + np.asarray(off[0, iy, ix, 1]) * cell], 1)
     np.testing.assert_allclose(np.sort(rec, 0), np.sort(np.asarray(gt[0, :, :2]), 0), atol=1e-5)
     assert float(heat.max()) == pytest.approx(1.0)
+
+
+def test_localisation_error_is_rigid_with_the_set_spread():
+    """OpenCOOD's loc_err setting (basedataset.add_loc_noise: xyz_std per axis, yaw sd in
+    degrees): the reported scene is the true one turned about the CAV and shifted, with the
+    configured standard deviations (Monte Carlo, tolerance from the SE of an sd estimate)."""
+    cfg = SensorConfig(pose_sigma_m=0.2, pose_yaw_sigma_deg=0.2)
+    rng = np.random.default_rng(0)
+    xy = jnp.asarray(rng.uniform(-50, 50, (6, 2)), jnp.float32)
+    heading = jnp.asarray(rng.choice([0.0, np.pi], 6), jnp.float32)
+    n = 4000
+    keys = jax.random.split(jax.random.PRNGKey(0), 2 * n).reshape(n, 2, -1)
+    xy_b, hd_b = jax.vmap(lambda k: sensor.localisation_error(k[0], k[1], xy, heading, 2, 1.0,
+                                                              cfg))(keys)
+    xy_b, hd_b = np.asarray(xy_b, float), np.asarray(hd_b, float)
+    d_true = np.linalg.norm(np.asarray(xy)[:, None] - np.asarray(xy)[None], axis=-1)
+    d_b = np.linalg.norm(xy_b[:, :, None] - xy_b[:, None], axis=-1)
+    np.testing.assert_allclose(d_b, np.broadcast_to(d_true, d_b.shape), atol=1e-4)  # rigid
+    dth = hd_b - np.asarray(heading)[None]
+    assert np.allclose(dth, dth[:, :1], atol=1e-6)  # one turn for the whole scene
+    shift = xy_b[:, 2] - np.asarray(xy)[2]  # the CAV itself moves by dxy only
+    tol = 4 / np.sqrt(2 * n)  # relative SE of a sample sd, 4 sigma
+    assert np.std(shift, axis=0) == pytest.approx([0.2, 0.2], rel=tol)
+    assert np.rad2deg(np.std(dth[:, 0])) == pytest.approx(0.2, rel=tol)
+    # the ego (is_collaborator = 0) and a noise-free config report the truth (to rounding)
+    for c, flag in ((cfg, 0.0), (SensorConfig(), 1.0)):
+        e_xy, e_hd = sensor.localisation_error(keys[0, 0], keys[0, 1], xy, heading, 2, flag, c)
+        np.testing.assert_allclose(np.asarray(e_xy), np.asarray(xy), atol=1e-5)
+        np.testing.assert_array_equal(np.asarray(e_hd), np.asarray(heading))

@@ -93,6 +93,25 @@ def soft_box(p, c, yaw, half_l, half_w, softness):
     )
 
 
+def localisation_error(k_pose, k_yaw, xy, heading, agent, is_collaborator, cfg: SensorConfig):
+    """The scene as a CAV with a noisy pose estimate places it in the ego frame.
+
+    The CAV believes it stands ``dxy`` (Gaussian, sd ``pose_sigma_m`` per axis) away from
+    where it is and is turned by ``dth`` (Gaussian, sd ``pose_yaw_sigma_deg``), so
+    everything it reports is rotated by ``dth`` about its true position and shifted by
+    ``dxy``: a rigid motion. xy ``[V, 2]``, heading ``[V]``; ``is_collaborator`` 0 (the
+    ego, no error) or 1. Returns (xy ``[V, 2]``, heading ``[V]``) as reported.
+    """
+    s_true = xy[agent]
+    dth = is_collaborator * jnp.deg2rad(cfg.pose_yaw_sigma_deg) * jax.random.normal(k_yaw)
+    dxy = is_collaborator * cfg.pose_sigma_m * jax.random.normal(k_pose, (2,))
+    cs, sn = jnp.cos(dth), jnp.sin(dth)
+    rel = xy - s_true
+    xy_b = s_true + dxy + jnp.stack([cs * rel[:, 0] - sn * rel[:, 1],
+                                     sn * rel[:, 0] + cs * rel[:, 1]], axis=-1)
+    return xy_b, heading + dth
+
+
 def _render_one(key, xy, heading, agent, is_collaborator, scene_cfg: SceneConfig,
                 cfg: SensorConfig):
     """Raster [H, W, 2] of one CAV (vehicle index ``agent``) for one scene (xy [V, 2])."""
@@ -101,15 +120,7 @@ def _render_one(key, xy, heading, agent, is_collaborator, scene_cfg: SceneConfig
     d_single = scene_cfg.d_single_m
     n_v = xy.shape[0]
 
-    # Localisation error of a collaborator: rigid offset of everything it reports.
-    s_true = xy[agent]
-    dth = is_collaborator * jnp.deg2rad(cfg.pose_yaw_sigma_deg) * jax.random.normal(k_yaw)
-    dxy = is_collaborator * cfg.pose_sigma_m * jax.random.normal(k_pose, (2,))
-    cs, sn = jnp.cos(dth), jnp.sin(dth)
-    rel = xy - s_true
-    xy_b = s_true + dxy + jnp.stack([cs * rel[:, 0] - sn * rel[:, 1],
-                                     sn * rel[:, 0] + cs * rel[:, 1]], axis=-1)
-    head_b = heading + dth
+    xy_b, head_b = localisation_error(k_pose, k_yaw, xy, heading, agent, is_collaborator, cfg)
     s = xy_b[agent]
 
     dist = jnp.linalg.norm(xy_b - s, axis=-1)
