@@ -65,13 +65,18 @@ class BuildPlan:
     codec_steps: int = 1500
     fusion_steps: int = 1200
     batch: int = 32
-    n_cell_scenes: int = 480
+    # Scenes per probe / uniform cell group. 480 kept every cell's SE below 0.01 in both
+    # conventions but, with the eleven-age latency grid (1540 probe cells), made the build
+    # far longer than its 45-minute budget on a shared 2-core CPU; at 320 the declared
+    # (opencood) convention's SE stays near 0.006 and the global one's reaches ~0.011.
+    n_cell_scenes: int = 320
     n_baseline_scenes: int = 640
     n_values: tuple = (1, 2, 3, 4)
     distance_edges_m: tuple = (0.0, 21.0, 42.0, 63.0, 84.0, 105.0)  # the sampler pool: d_max + d_single
     n_alpha_rungs: int = 4  # lossy budgets between 0 (dropped) and 1 (raw)
     latency_ms: tuple = LATENCY_GRID_MS
-    n_validation_configs: int = 200
+    n_validation_configs: int = 100  # the builder's own set; the reported join error comes
+    # from a fresh set of 200 drawn after the table is fixed (benchmarks/perception_join.py)
     n_validation_scenes: int = 256
     n_boot: int = 100
     chunk: int = 320

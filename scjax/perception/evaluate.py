@@ -347,30 +347,38 @@ def average_precision(det_boxes, det_scores, gt_boxes, *, iou_threshold: float,
     return voc_ap_from_flags(flags, n_gt)
 
 
-def _envelope_ap(t, ctp, cw, n_gt_b, weight=None):
-    """Sum over the TP positions of (recall step) * (precision envelope), per resample.
-
-    t ``[T, B, N]`` TP flags, ctp ``[T, B, N]`` cumulative TPs, cw ``[B, N]`` cumulative
-    detections (weights), n_gt_b ``[B]``; weight ``[B, N]`` the recall step of a TP (1 if
-    None). Positions before the first detection have precision 0.
-    """
-    prec = ctp / np.maximum(cw, 1)[None]
-    env = np.maximum.accumulate(prec[..., ::-1], axis=-1)[..., ::-1]
-    step = t if weight is None else t * weight[None]
-    return np.einsum("tbn,tbn->tb", step.astype(np.float64), env) / np.maximum(n_gt_b, 1e-12)
+def _reverse_cummax(x):
+    return np.maximum.accumulate(x[..., ::-1], axis=-1)[..., ::-1]
 
 
 def _boot_opencood(tp_pf, valid_pf, counts, n_gt):
     """Bootstrap APs [T, B], frames resampled with their multiplicities ``counts`` [B, F]
     and listed in their original order (a frame drawn c times: its block repeated c times
-    in place), from per-frame score-ordered flags tp_pf [T, F, D] and valid_pf [F, D]."""
+    in place), from per-frame score-ordered flags tp_pf [T, F, D] and valid_pf [F, D].
+
+    Only the TPs are visited: the precision envelope at a TP is the largest precision at
+    this or a later TP (after a FP the precision only falls until the next TP), and a TP's
+    precision follows from the detections and TPs of the frames before it in the resample
+    plus its own rank in its frame.
+    """
     b, f = counts.shape
+    n_t = tp_pf.shape[0]
     idx = np.repeat(np.broadcast_to(np.arange(f), (b, f)).ravel(), counts.ravel()).reshape(b, f)
-    t = tp_pf[:, idx].reshape(tp_pf.shape[0], b, -1)  # [T, B, F*D]
-    v = valid_pf[idx].reshape(b, -1)
-    cw = np.cumsum(v, axis=1, dtype=np.int32)
-    ctp = np.cumsum(t, axis=2, dtype=np.int32)
-    return _envelope_ap(t, ctp, cw, counts @ n_gt)
+    n_det = valid_pf.sum(axis=1)  # [F]
+    n_tp = tp_pf.sum(axis=2)  # [T, F]
+    k_max = max(int(n_tp.max()), 1)
+    rank = np.argsort(~tp_pf, axis=2, kind="stable")[..., :k_max]  # positions of the TPs
+    live = np.arange(k_max)[None, None] < n_tp[..., None]  # [T, F, K]
+    det_before = np.cumsum(n_det[idx], axis=1) - n_det[idx]  # [B, F]
+    out = np.empty((n_t, b))
+    for t in range(n_t):
+        tp_before = np.cumsum(n_tp[t][idx], axis=1) - n_tp[t][idx]  # [B, F]
+        k = np.arange(1, k_max + 1)[None, None]
+        prec = (tp_before[..., None] + k) / (det_before[..., None] + rank[t][idx] + 1.0)
+        prec = np.where(live[t][idx], prec, 0.0).reshape(b, -1)
+        out[t] = np.sum(np.where(live[t][idx].reshape(b, -1), _reverse_cummax(prec), 0.0),
+                        axis=1)
+    return out / np.maximum(counts @ n_gt, 1e-12)[None]
 
 
 def _boot_global(tp_g, frame_g, counts, n_gt):
@@ -378,11 +386,18 @@ def _boot_global(tp_g, frame_g, counts, n_gt):
     drawn c times enters as every one of its detections weighted by c, which gives the AP
     of the resample exactly when no two detections tie in score (the c copies of a
     detection are then adjacent, and within a run of copies of a TP the envelope is the
-    precision after the run); tied distinct detections are ordered arbitrarily anyway."""
+    precision after the run); tied distinct detections are ordered arbitrarily anyway.
+    Only the TP positions are visited (see :func:`_boot_opencood`)."""
     w = counts[:, frame_g]  # [B, N]
-    cw = np.cumsum(w, axis=1, dtype=np.int32)
-    ctp = np.cumsum(w[None] * tp_g[:, None], axis=2, dtype=np.int32)
-    return _envelope_ap(tp_g[:, None].astype(bool), ctp, cw, counts @ n_gt, weight=w)
+    cw = np.cumsum(w, axis=1)
+    n_gt_b = np.maximum(counts @ n_gt, 1e-12)
+    out = np.empty((tp_g.shape[0], counts.shape[0]))
+    for t in range(tp_g.shape[0]):
+        cols = np.flatnonzero(tp_g[t])
+        wt = w[:, cols]
+        prec = np.cumsum(wt, axis=1) / np.maximum(cw[:, cols], 1)
+        out[t] = np.sum(wt * _reverse_cummax(prec), axis=1) / n_gt_b
+    return out
 
 
 def ap_and_se(tp, scores, n_gt_per_frame, *, n_boot: int = 100, seed: int = 0) -> dict:

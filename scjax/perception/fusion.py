@@ -10,6 +10,14 @@ loss of Law & Deng / Zhou et al. (alpha = 2, beta = 4) and a sub-cell centre off
 with L1. Every vehicle of the scene has the same size and is aligned with the straight road,
 so a detection's box takes the vehicle's size and the road's heading (yaw 0 in the ego
 frame); the evaluator still treats every box as rotated.
+
+Detections below ``FusionConfig.score_floor`` (default 0.20, OpenCOOD's post-processing
+``target_args.score_threshold`` in most of its model configs) are dropped, as OpenCOOD
+drops them before its evaluation. The floor matters little to AP in the global convention
+(a low-score detection comes last there) but much in OpenCOOD's per-frame convention,
+where every frame's low-score false positives sit before the next frame's hits: on the
+ego-alone baseline a floor of 0.05 gave AP@0.5 0.13 (per frame) / 0.50 (global), 0.20
+gave 0.15 / 0.50 and 0.30 gave 0.26 / 0.46 (200-320 scenes, the previous table's model).
 """
 
 from __future__ import annotations
@@ -31,7 +39,7 @@ MAX_DETECTIONS = 48
 @dataclasses.dataclass(frozen=True)
 class FusionConfig:
     width: int = 24
-    score_floor: float = 0.20  # OpenCOOD postprocess target_args.score_threshold
+    score_floor: float = 0.20  # OpenCOOD post-processing target_args.score_threshold
 
 
 def pool_inputs(ego, collab, collab_mask):
@@ -117,7 +125,8 @@ def loss(p, x, heat, off, centre):
 
 
 @functools.partial(jax.jit, static_argnames=("scene_cfg", "score_floor"))
-def detect(p, x, *, scene_cfg: SceneConfig = SceneConfig(), score_floor: float = 0.05):
+def detect(p, x, *, scene_cfg: SceneConfig = SceneConfig(),
+           score_floor: float = FusionConfig().score_floor):
     """Detections of fused inputs x [N, H, W, 5]: boxes [N, D, 5] (x, y, l, w, yaw),
     scores [N, D] (0 where padded), D = MAX_DETECTIONS, after 3x3 max-pool peak picking."""
     logit, off = forward(p, x)
