@@ -81,6 +81,8 @@ CONSUMED_BY_THE_SWEEP = {
     "coverage": "selects the estimator: coverage.coverage_scores (mc) or "
                 "coverage.exact_scores_m2 (exact)",
     "ap_table": "the table's name or path, passed positionally to ap_table.load(name_or_path)",
+    "ap_convention": "picks the table's columns: Runner.table(ap_table, ap_convention) reads "
+                     "the loaded table through APTable.with_convention",
     "min_bandwidth_quantile": "the statistic's q of the generic "
                               "stats.quantile_over_geometries(values, q), applied after the kernel",
 }

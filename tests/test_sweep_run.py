@@ -204,10 +204,11 @@ def test_each_key_reaches_the_kernels_under_its_field_name(tmp_path):
         kwargs = next(kw for name, kw in rec.calls if name == kernel)
         passed = [f for f in fields if f in kwargs]
         assert {f: kwargs[f] for f in passed} == {f: getattr(s, f) for f in passed}, stage
-        # Not passed: the statistic over geometries, the table's name (the loader's) and the
-        # allocation reading (applied to the scheme's description, checked below).
+        # Not passed: the statistic over geometries, the table's name and AP convention (the
+        # loader's: Runner.table(ap_table, ap_convention)) and the allocation reading
+        # (applied to the scheme's description, checked below).
         assert set(fields) - set(passed) <= {"min_bandwidth_quantile", "ap_table",
-                                             "allocation"}, stage
+                                             "ap_convention", "allocation"}, stage
     first = next(kw for name, kw in rec.calls if name == "allocate")
     assert first["tx_power_mw"] == 5.0 and first["bandwidth_hz"] == 120e6
     assert first["frame_bits"] == 40e6 and first["frame_interval_s"] == pytest.approx(0.08)

@@ -336,6 +336,11 @@ KEYS: dict[str, Key] = {
             _integer(32, 1 << 20), "coverage_samples", field="coverage_samples", stages={"scene"}),
         Key("ap_table", "default", "", "AP lookup table: default (shipped) or a path",
             _ap_table, "ap_table", field="ap_table", stages={"ap_table"}),
+        Key("ap_convention", "opencood", "", "AP convention of the table's cells: opencood "
+            "(each frame's detections in score order, frames concatenated: OpenCOOD's eval.yaml, "
+            "what the OPV2V literature reports) or global (sorted across frames)",
+            _choice("opencood", "global"), "ap_convention", field="ap_convention",
+            stages={"ap_table"}),
         Key("clamp_latency", True, "", "data ages beyond the AP table's largest count as that "
             "one (false: such a setting fails)", _boolean, "clamp_latency", field="clamp_latency",
             stages={"ap_table"}),

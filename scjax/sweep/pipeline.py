@@ -297,21 +297,33 @@ class Runner:
         self._cache: dict[tuple, SceneChunk] = {}
         self._cache_bytes = 0
         self.tables: dict[str, Any] = {}
+        self._conventions: dict[tuple[str, str], Any] = {}
         self._codecs: dict[str, delivery.Codec] = {}
-        self._link_tables: dict[str, delivery.LinkTable] = {}
+        self._link_tables: dict[tuple, delivery.LinkTable] = {}
 
     # -- shared pieces ---------------------------------------------------------------
-    def table(self, name: str):
+    def table(self, name: str, ap_convention: str | None = None):
+        """The AP table ``name`` read in ``ap_convention`` (None: the table's declared one).
+
+        A convention the table lacks raises :class:`~scjax.errors.TableError` naming it and
+        the ones the table holds."""
         if name not in self.tables:
             self.tables[name] = self.load_table(name)
-        return self.tables[name]
+        base = self.tables[name]
+        if ap_convention is None or ap_convention == getattr(base, "convention", ap_convention):
+            return base
+        key = (name, ap_convention)
+        if key not in self._conventions:
+            self._conventions[key] = base.with_convention(ap_convention)
+        return self._conventions[key]
 
     def load_tables(self) -> None:
         """Load every AP table the plan names (fails before any computation)."""
         for study in self.plan.studies:
             if "ap_table" in PRODUCT_STAGES[study.kind]:
                 for p in study.points:
-                    self.table(as_settings(p).ap_table)
+                    s = as_settings(p)
+                    self.table(s.ap_table, s.ap_convention)
 
     @staticmethod
     def chunk_size(point: Point) -> int:
@@ -343,10 +355,10 @@ class Runner:
             self._codecs[name] = codec_of(self.table(name))
         return self._codecs[name]
 
-    def link_table(self, name: str) -> delivery.LinkTable:
-        if name not in self._link_tables:
-            self._link_tables[name] = link_table_of(self.table(name))
-        return self._link_tables[name]
+    def link_table(self, name: str, ap_convention: str | None = None) -> delivery.LinkTable:
+        if (name, ap_convention) not in self._link_tables:
+            self._link_tables[name, ap_convention] = link_table_of(self.table(name, ap_convention))
+        return self._link_tables[name, ap_convention]
 
     @staticmethod
     def scheme(point: Point, scheme: str) -> allocation.Scheme:
@@ -393,7 +405,7 @@ class Runner:
                                             frame_interval_s=d.frame_interval_s)
         if not SCHEMES[scheme].compresses:
             timing = timing.uncompressed()
-        table = self.link_table(s.ap_table) if timing.adjuster.needs_link_table else None
+        table = self.link_table(s.ap_table, s.ap_convention) if timing.adjuster.needs_link_table else None
         out = delivery.deliver(jnp.asarray(alloc["capacity_bps"]), jnp.asarray(alloc["transmits"]),
                                timing=timing, codec=self.codec(s.ap_table),
                                distance_m=jnp.asarray(scene.distance_m), link_table=table)
@@ -458,7 +470,7 @@ class Runner:
         difference and its bootstrap interval, the same resamples as the schemes')."""
         s = as_settings(point)
         schemes = tuple(schemes)
-        table = self.table(s.ap_table)
+        table = self.table(s.ap_table, s.ap_convention)
         ap50 = {name: [] for name in schemes}
         ap70 = {name: [] for name in schemes}
         stats = {name: _LinkStats() for name in schemes}
@@ -508,7 +520,7 @@ class Runner:
     def table1_point(self, point: Point, cavs: tuple[int, ...]) -> list[dict]:
         """Table I at one setting: the nearest n-1 collaborators of max(cavs)-CAV scenes."""
         s = as_settings(point)
-        table = self.table(s.ap_table)
+        table = self.table(s.ap_table, s.ap_convention)
         scene_n = max(cavs)
         sums = {(n, c): np.zeros(2) for n in cavs for c in ("ideal", "non-ideal")}
         count = 0

@@ -96,7 +96,8 @@ def caption(meta: dict, cols, metric: str) -> str:
         f"{_AP_NAMES[metric]} in % (BEV boxes, IoU threshold 0.{metric[2]}), mean over "
         f"{meta['geometries']} geometries per setting, {scenes} (CAV counts include the ego)"
         + "".join(f"; {f}" for f in fixed)
-        + f". AP table: {meta['ap_table']} (sha256 {meta['ap_sha256'][:12]})."
+        + f". AP table: {meta['ap_table']} (sha256 {meta['ap_sha256'][:12]}), "
+        f"{meta['ap_convention']} AP convention."
     )
 
 
