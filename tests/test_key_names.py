@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from scjax import allocation, ap_table, channel, coverage, geometry, judger
+from scjax import allocation, ap_table, channel, coverage, delivery, geometry, judger
 from scjax.sweep import keys, pipeline, stats
 
 SWEEP_DIR = Path(keys.__file__).parent
@@ -62,6 +62,9 @@ CONSUMERS = {
     "vehicles_per_lane": (geometry.HighwayConfig,),
     "collaborator_range_m": (geometry.HighwayConfig,),
     "joint_power": (allocation.allocate,),
+    "age": (delivery.Timing.from_names,),
+    "late": (delivery.Timing.from_names,),
+    "adjuster": (delivery.Timing.from_names,),
     "solver": (allocation.allocate, allocation.min_bandwidth_hz),
     "alpha_target": (allocation.min_bandwidth_hz,),
     "bootstrap_resamples": (stats.bootstrap_mean_ci,),
@@ -83,6 +86,8 @@ CONSUMED_BY_THE_SWEEP = {
     "ap_table": "the table's name or path, passed positionally to ap_table.load(name_or_path)",
     "ap_convention": "picks the table's columns: Runner.table(ap_table, ap_convention) reads "
                      "the loaded table through APTable.with_convention",
+    "allocation": "names an allocation reading (allocation.ALLOCATION_READINGS), applied to a "
+                  "scheme's description by Scheme.under(reading) before allocate sees it",
     "min_bandwidth_quantile": "the statistic's q of the generic "
                               "stats.quantile_over_geometries(values, q), applied after the kernel",
 }
