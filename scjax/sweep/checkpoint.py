@@ -1,0 +1,279 @@
+"""Checkpoints: every finished task's result on disk, so a killed long sweep loses nothing.
+
+Each result is saved as it arrives (on the client: workers need no shared file system) in
+one file of a checkpoint directory, named by a hash of the resolved configuration (every
+input the result depends on, the code's own fingerprint included) and of the task's key.
+The file is written whole under a temporary name, flushed to disk (``fsync``) and moved
+into place with ``os.replace``, so a checkpoint is either complete or absent, whenever the
+process dies. A run with ``resume`` loads the checkpoints of its own configuration (and
+says ``resumed K of N chunks`` on stderr); a file of another configuration can never
+match, since its name differs, and a file that does not hold what its name says (a hash
+collision, a disk error) is recomputed. A run without ``resume`` starts afresh and removes
+what an earlier run left; a finished run removes its checkpoints.
+
+Format: one ``.npz`` (``numpy.load(..., allow_pickle=False)``: loading a checkpoint never
+runs code) holding the result's arrays and a JSON description of the rest. A result is a
+tree of ``dict`` (string keys), ``list``, ``tuple``, NumPy arrays and scalars, Python
+``bool``/``int``/``float``/``str`` and ``None``; every value reads back bit for bit
+(floats are written with ``repr``, which round-trips exactly).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+import zipfile
+from collections.abc import Callable, Hashable, Iterable, Iterator
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scjax.sweep.executor import Executor, Progress, SerialExecutor
+
+__all__ = [
+    "Checkpoints",
+    "checkpoint_dir",
+    "code_fingerprint",
+    "config_digest",
+    "run_tasks",
+]
+
+_FORMAT = "scjax-checkpoint/1"
+_SUFFIX = ".npz"
+
+
+def checkpoint_dir(out: Path) -> Path:
+    """``.NAME.checkpoints/`` beside the output directory ``out`` (same file system)."""
+    out = Path(out)
+    return out.parent / f".{out.name}.checkpoints"
+
+
+@cache
+def code_fingerprint() -> str:
+    """sha256 over the source files of the installed ``scjax`` package (paths and bytes):
+    a result computed by other code is never reused."""
+    import scjax
+
+    root = Path(scjax.__file__).resolve().parent
+    h = hashlib.sha256(scjax.__version__.encode())
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0")
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def config_digest(config: Any, *, code: bool = True) -> str:
+    """sha256 of a configuration's canonical JSON (sorted keys), plus the code's fingerprint
+    (``code=True``). NumPy scalars count as their Python values; other objects by ``str``."""
+    text = _canonical(config)
+    h = hashlib.sha256(text.encode())
+    if code:
+        h.update(b"\0" + code_fingerprint().encode())
+    return h.hexdigest()
+
+
+def _canonical(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=True,
+                      default=_json_default)
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return {"__ndarray__": obj.tolist(), "dtype": str(obj.dtype)}
+    if isinstance(obj, set | frozenset):
+        return sorted(obj, key=_canonical)
+    return str(obj)
+
+
+class Checkpoints:
+    """The checkpoint directory of one run.
+
+    Args:
+        directory: where the files live (:func:`checkpoint_dir` of ``--out``).
+        config: everything a task's result depends on besides its key (JSON-like data).
+        resume: reuse the checkpoints of this configuration; without it the directory is
+            emptied first (a fresh run must not mix with what a killed run left).
+        report: where the ``resumed K of N chunks`` line goes (default: stderr).
+    """
+
+    def __init__(self, directory: Path, config: Any, *, resume: bool = False,
+                 report: Callable[[str], None] | None = None):
+        self.directory = Path(directory)
+        self.digest = config_digest(config)
+        self.resume = resume
+        self.report = report or _stderr
+        if not resume:
+            self.clear()
+
+    def path(self, key: Hashable) -> Path:
+        """The file of the task ``key`` under this configuration."""
+        name = hashlib.sha256(f"{self.digest}\0{_canonical(key)}".encode()).hexdigest()[:40]
+        return self.directory / f"{name}{_SUFFIX}"
+
+    def load(self, key: Hashable) -> tuple[bool, Any]:
+        """``(True, result)`` for a valid checkpoint of ``key``, else ``(False, None)``."""
+        path = self.path(key)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                head = json.loads(bytes(data["__tree__"]).decode())
+                if (head.get("format") != _FORMAT or head.get("config") != self.digest
+                        or head.get("key") != _canonical(key)):
+                    return False, None
+                result = _unflatten(head["tree"], data)
+        except FileNotFoundError:
+            return False, None
+        except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, EOFError):
+            return False, None  # unreadable or not ours: the task runs again
+        return True, result
+
+    def save(self, key: Hashable, result: Any) -> None:
+        """Write ``result`` atomically (temporary file, fsync, ``os.replace``)."""
+        arrays: dict[str, np.ndarray] = {}
+        tree = _flatten(result, arrays)
+        head = {"format": _FORMAT, "config": self.digest, "key": _canonical(key), "tree": tree}
+        arrays["__tree__"] = np.frombuffer(json.dumps(head).encode(), dtype=np.uint8)
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        final = self.path(key)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{final.stem}.", suffix=".tmp", dir=self.directory)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(buf.getbuffer())
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, final)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+        _fsync_dir(self.directory)
+
+    def clear(self) -> None:
+        """Remove the checkpoint directory and everything in it."""
+        shutil.rmtree(self.directory, ignore_errors=True)
+
+
+def run_tasks(fn: Callable[[Any], Any], keys: Iterable[Hashable], *,
+              executor: Executor | None = None, checkpoints: Checkpoints | None = None,
+              ordered: bool = False, progress: Progress | None = None,
+              unit: str = "chunks") -> Iterator[tuple[Hashable, Any]]:
+    """``(key, fn(key))`` for every key: checkpointed results reused, the rest run on
+    ``executor`` (serial by default) and checkpointed as they arrive.
+
+    With ``checkpoints.resume`` the line ``resumed K of N <unit>`` goes to its report.
+    ``progress(key)`` is called once per task, reused ones included. Order: the keys' order
+    when ``ordered``, else reused results first, then as the tasks finish.
+    """
+    keys = list(keys)
+    executor = executor or SerialExecutor()
+    found: dict[int, Any] = {}
+    if checkpoints is not None and checkpoints.resume:
+        for i, key in enumerate(keys):
+            ok, result = checkpoints.load(key)
+            if ok:
+                found[i] = result
+        checkpoints.report(f"resumed {len(found)} of {len(keys)} {unit}")
+    todo = [key for i, key in enumerate(keys) if i not in found]
+
+    def computed() -> Iterator[tuple[Hashable, Any]]:
+        for key, result in executor.map(fn, todo, ordered=ordered):
+            if checkpoints is not None:
+                checkpoints.save(key, result)
+            if progress is not None:
+                progress(key)
+            yield key, result
+
+    if not ordered:
+        for i, result in found.items():
+            if progress is not None:
+                progress(keys[i])
+            yield keys[i], result
+        yield from computed()
+        return
+    fresh = computed()
+    for i, key in enumerate(keys):
+        if i in found:
+            if progress is not None:
+                progress(key)
+            yield key, found[i]
+        else:
+            yield next(fresh)
+    fresh.close()
+
+
+# --- The file format ------------------------------------------------------------------
+
+
+def _flatten(obj: Any, arrays: dict[str, np.ndarray]) -> Any:
+    """JSON description of ``obj``; arrays (and NumPy scalars, as 0-d arrays) go to ``arrays``."""
+    if obj is None or isinstance(obj, bool | str):
+        return obj
+    if isinstance(obj, int):
+        return {"int": str(obj)}
+    if isinstance(obj, float):
+        return {"float": repr(obj)} if math.isfinite(obj) else {"float": str(obj)}
+    if isinstance(obj, np.ndarray | np.generic):
+        arr = np.asarray(obj)
+        if arr.dtype.hasobject:
+            raise TypeError(f"checkpoint: object arrays cannot be saved ({arr.dtype})")
+        name = f"a{len(arrays)}"
+        arrays[name] = arr
+        return {"array" if isinstance(obj, np.ndarray) else "scalar": name}
+    if isinstance(obj, dict):
+        if not all(isinstance(k, str) for k in obj):
+            raise TypeError("checkpoint: dict keys must be strings")
+        return {"dict": [[k, _flatten(v, arrays)] for k, v in obj.items()]}
+    if isinstance(obj, list | tuple):
+        return {"list" if isinstance(obj, list) else "tuple": [_flatten(v, arrays) for v in obj]}
+    raise TypeError(f"checkpoint: cannot save a {type(obj).__name__}")
+
+
+def _unflatten(tree: Any, data) -> Any:
+    if tree is None or isinstance(tree, bool | str):
+        return tree
+    (kind, value), = tree.items()
+    if kind == "int":
+        return int(value)
+    if kind == "float":
+        return float(value)
+    if kind == "array":
+        return data[value]
+    if kind == "scalar":
+        return data[value][()]
+    if kind == "dict":
+        return {k: _unflatten(v, data) for k, v in value}
+    if kind == "list":
+        return [_unflatten(v, data) for v in value]
+    if kind == "tuple":
+        return tuple(_unflatten(v, data) for v in value)
+    raise ValueError(f"checkpoint: unknown entry {kind!r}")
+
+
+def _fsync_dir(directory: Path) -> None:
+    """Make the rename itself durable (POSIX; a no-op where directories cannot be opened)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _stderr(line: str) -> None:
+    print(f"scjax.sweep: {line}", file=sys.stderr)
