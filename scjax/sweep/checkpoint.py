@@ -21,6 +21,7 @@ tree of ``dict`` (string keys), ``list``, ``tuple``, NumPy arrays and scalars, P
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import io
 import json
@@ -73,7 +74,8 @@ def code_fingerprint() -> str:
 
 def config_digest(config: Any, *, code: bool = True) -> str:
     """sha256 of a configuration's canonical JSON (sorted keys), plus the code's fingerprint
-    (``code=True``). NumPy scalars count as their Python values; other objects by ``str``."""
+    (``code=True``). Dataclasses count by their class name and fields, NumPy scalars as
+    their Python values, other objects by ``str``."""
     text = _canonical(config)
     h = hashlib.sha256(text.encode())
     if code:
@@ -87,6 +89,9 @@ def _canonical(obj: Any) -> str:
 
 
 def _json_default(obj):
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        fields = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
+        return {"__dataclass__": type(obj).__qualname__, **fields}
     if isinstance(obj, np.generic):
         return obj.item()
     if isinstance(obj, np.ndarray):
@@ -101,13 +106,14 @@ class Checkpoints:
 
     Args:
         directory: where the files live (:func:`checkpoint_dir` of ``--out``).
-        config: everything a task's result depends on besides its key (JSON-like data).
+        config: everything a task's result depends on besides its key (JSON-like data;
+            ``None`` where the keys say it all).
         resume: reuse the checkpoints of this configuration; without it the directory is
             emptied first (a fresh run must not mix with what a killed run left).
         report: where the ``resumed K of N chunks`` line goes (default: stderr).
     """
 
-    def __init__(self, directory: Path, config: Any, *, resume: bool = False,
+    def __init__(self, directory: Path, config: Any = None, *, resume: bool = False,
                  report: Callable[[str], None] | None = None):
         self.directory = Path(directory)
         self.digest = config_digest(config)

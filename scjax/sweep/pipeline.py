@@ -23,7 +23,10 @@ depend on power, bandwidth or the judger are cached across settings.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
+import pickle
+import uuid
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -32,7 +35,9 @@ import numpy as np
 import pandas as pd
 
 from scjax import allocation, ap_table, channel, coverage, geometry, judger
+from scjax.sweep.checkpoint import Checkpoints, run_tasks
 from scjax.sweep.config import SCHEMES, Plan, Study
+from scjax.sweep.executor import Executor
 from scjax.sweep.keys import KEYS, format_value
 from scjax.sweep.stats import bootstrap_mean_ci, quantile_over_geometries
 
@@ -194,6 +199,15 @@ def predict(table, scene: SceneChunk, fused, alpha, latency_s, *, clamp_latency:
     return np.asarray(ap50, np.float64), np.asarray(ap70, np.float64)
 
 
+def _link_sums(res: dict, present: np.ndarray, n: int) -> dict:
+    """One chunk's sums of the link statistics (its first ``n`` geometries)."""
+    f = res["fused"][:n]
+    return dict(alpha=float(np.sum(res["alpha"][:n], where=f)),
+                latency_s=float(np.sum(res["latency_s"][:n], where=f)),
+                bandwidth_hz=float(np.sum(res["bandwidth_hz"][:n])),
+                fused=int(f.sum()), links=int(present[:n].sum()), geometries=n)
+
+
 class _LinkStats:
     """Running sums of the link statistics of one scheme at one setting."""
 
@@ -201,14 +215,14 @@ class _LinkStats:
         self.alpha = self.latency_s = self.bandwidth_hz = 0.0
         self.fused = self.links = self.geometries = 0
 
-    def add(self, res: dict, present: np.ndarray, n: int) -> None:
-        f = res["fused"][:n]
-        self.alpha += float(np.sum(res["alpha"][:n], where=f))
-        self.latency_s += float(np.sum(res["latency_s"][:n], where=f))
-        self.bandwidth_hz += float(np.sum(res["bandwidth_hz"][:n]))
-        self.fused += int(f.sum())
-        self.links += int(present[:n].sum())
-        self.geometries += n
+    def add(self, sums: dict) -> None:
+        """Add one chunk's :func:`_link_sums` (chunks in order: float sums are not associative)."""
+        self.alpha += sums["alpha"]
+        self.latency_s += sums["latency_s"]
+        self.bandwidth_hz += sums["bandwidth_hz"]
+        self.fused += sums["fused"]
+        self.links += sums["links"]
+        self.geometries += sums["geometries"]
 
     def row(self) -> dict:
         nan = float("nan")
@@ -232,21 +246,184 @@ class Results:
     tables: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
-class Runner:
-    """Runs a :class:`~scjax.sweep.config.Plan`; ``tick(n)`` reports finished chunks."""
+# --- Tasks: one (setting, scene size, chunk) each -------------------------------------
 
-    def __init__(self, plan: Plan, tick: Callable[[int], None] | None = None):
+
+@dataclasses.dataclass(frozen=True)
+class ChunkKey:
+    """One task: a product's numbers over one chunk of scenes at one setting.
+
+    Everything the result depends on is here (the AP table by its sha256), so the result
+    is a pure function of the key: the checkpoints are keyed by it.
+
+    Attributes:
+        kind: ``schemes`` | ``table1`` | ``min_bandwidth``.
+        setting: the setting's ``(key, value)`` pairs, sorted by key.
+        n_cavs: CAVs per scene of the chunk, ego included.
+        chunk_index: the chunk's index in its scene stream (its PRNG key, :func:`scene_key`).
+        size: geometries drawn (every chunk of a setting has one shape).
+        n_valid: geometries that count (the last chunk of a stream is cut).
+        options: the schemes (``schemes``, ``min_bandwidth``) or CAV counts (``table1``).
+        table_sha256: :func:`table_sha256` of the AP table ("" where the product reads none).
+    """
+
+    kind: str
+    setting: tuple
+    n_cavs: int
+    chunk_index: int
+    size: int
+    n_valid: int
+    options: tuple
+    table_sha256: str = ""
+
+    @property
+    def values(self) -> dict:
+        return dict(self.setting)
+
+
+#: Product kinds computed as tasks, and their task options from a study.
+_TASK_OPTIONS: dict[str, Callable[[Study], tuple]] = {
+    "schemes": lambda study: SCHEMES,
+    "table1": lambda study: tuple(study.options["cavs"]),
+    "min_bandwidth": lambda study: tuple(study.options["schemes"]),
+}
+
+#: This process's scene cache: the chunks of one run (the first _CACHE_BYTES of them).
+_SCENES: dict[str, Any] = {"run": None, "chunks": {}, "bytes": 0}
+
+
+def scene_chunk(run_id: str, values: dict, n_cavs: int, chunk_index: int, size: int) -> SceneChunk:
+    """:func:`compute_scene_chunk`, cached in this process across the settings of the run
+    ``run_id`` (the scene stages do not depend on power, bandwidth or the judger)."""
+    if _SCENES["run"] != run_id:
+        _SCENES.update(run=run_id, chunks={}, bytes=0)
+    sig = (n_cavs, chunk_index, size) + tuple(values[k] for k in _SCENE_KEYS)
+    chunk = _SCENES["chunks"].get(sig)
+    if chunk is None:
+        chunk = compute_scene_chunk(values, n_cavs, chunk_index, size)
+        if _SCENES["bytes"] + chunk.nbytes <= _CACHE_BYTES:
+            _SCENES["chunks"][sig] = chunk
+            _SCENES["bytes"] += chunk.nbytes
+    return chunk
+
+
+def table_sha256(table) -> str:
+    """sha256 of the table's whole state as loaded (cells, fitted rule, provenance, path)."""
+    return hashlib.sha256(pickle.dumps(table, protocol=5)).hexdigest()
+
+
+@dataclasses.dataclass(frozen=True)
+class ChunkWork:
+    """The task function: ``work(key) -> chunk_task(key, table)``. Picklable; it carries the
+    run's AP tables (by name), so a worker needs no table files of its own."""
+
+    run_id: str
+    tables: dict
+
+    def __call__(self, key: ChunkKey) -> dict:
+        return chunk_task(key, self.tables.get(key.values["ap_table"]), run_id=self.run_id)
+
+
+def chunk_task(key: ChunkKey, table=None, *, run_id: str = "") -> dict:
+    """One task's result (reduced by :class:`Runner` in the keys' order):
+
+    * ``schemes``: ``{scheme: {ap50, ap70: [n_valid] per-geometry AP, and the chunk's link
+      statistic sums alpha, latency_s, bandwidth_hz, fused, links, geometries}}``;
+    * ``table1``: ``{"n": n_valid, "sums": {"M CONDITION": [sum AP@0.5, sum AP@0.7]}}``;
+    * ``min_bandwidth``: ``{scheme: [n_valid] least total bandwidth, Hz (inf: infeasible)}``.
+    """
+    values = key.values
+    scene = scene_chunk(run_id, values, key.n_cavs, key.chunk_index, key.size)
+    n = key.n_valid
+    if key.kind == "schemes":
+        return _schemes_chunk(values, scene, n, key.options, table)
+    if key.kind == "table1":
+        return _table1_chunk(values, scene, n, key.options, table)
+    if key.kind == "min_bandwidth":
+        return _min_bandwidth_chunk(values, scene, n, key.options)
+    raise ValueError(f"chunk_task: unknown kind {key.kind!r}")
+
+
+def _schemes_chunk(values, scene: SceneChunk, n: int, schemes, table) -> dict:
+    keep = keep_mask(values, scene) if scene.n_cavs > 1 else None
+    out = {}
+    for scheme in schemes:
+        res = _nothing_fused(scene) if scene.n_cavs == 1 else allocate(values, scheme, scene, keep)
+        a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["latency_s"],
+                           clamp_latency=values["clamp_latency"])
+        out[scheme] = dict(ap50=a50[:n], ap70=a70[:n], **_link_sums(res, scene.present, n))
+    return out
+
+
+def _table1_chunk(values, scene: SceneChunk, n: int, cavs, table) -> dict:
+    sums = {}
+    for m in cavs:
+        sub = scene.nearest(m - 1)
+        for cond in ("ideal", "non-ideal"):
+            if m == 1:
+                res = _nothing_fused(sub)
+            elif cond == "ideal":  # every one of the nearest m-1 fused, alpha 1, no delay
+                shape = sub.distance_m.shape
+                res = dict(fused=sub.present, alpha=np.ones(shape), latency_s=np.zeros(shape))
+            else:
+                res = allocate(values, "C-AOL", sub, None)
+            a50, a70 = predict(table, sub, res["fused"], res["alpha"], res["latency_s"],
+                               clamp_latency=values["clamp_latency"])
+            sums[f"{m} {cond}"] = np.array([a50[:n].sum(), a70[:n].sum()])
+    return {"n": n, "sums": sums}
+
+
+def _min_bandwidth_chunk(values, scene: SceneChunk, n: int, schemes) -> dict:
+    keep = keep_mask(values, scene) if scene.n_cavs > 1 else None
+    out = {}
+    for scheme in schemes:
+        if scene.n_cavs == 1 or scheme == "No Fusion":
+            out[scheme] = np.zeros(n)
+            continue
+        w = allocation.min_bandwidth_hz(
+            scheme,
+            gain_linear=_links(scene),
+            weights=scene.score_norm if scheme in ("C-AOL", "SmartCooper") else None,
+            keep=keep if scheme == "SmartCooper" else None,
+            alpha_target=values["alpha_target"],
+            on_infeasible="inf",
+            **_radio(values),
+        )
+        out[scheme] = np.asarray(w, np.float64)[:n]
+    return out
+
+
+class Runner:
+    """Runs a :class:`~scjax.sweep.config.Plan`; ``tick(n)`` reports finished tasks.
+
+    The scheme comparison, Table I and the minimum bandwidth are computed as tasks of one
+    (setting, scene size, chunk) each (:class:`ChunkKey`, :func:`chunk_task`) on
+    ``executor`` (serial by default), checkpointed in ``checkpoints`` when given; the
+    runner reduces them (bootstrap, means, quantiles) in the keys' order, so where the
+    tasks ran changes no number.
+    """
+
+    def __init__(self, plan: Plan, tick: Callable[[int], None] | None = None, *,
+                 executor: Executor | None = None, checkpoints: Checkpoints | None = None):
         self.plan = plan
         self.tick = tick or (lambda n: None)
-        self._cache: dict[tuple, SceneChunk] = {}
-        self._cache_bytes = 0
+        self.executor = executor
+        self.checkpoints = checkpoints
         self.tables: dict[str, Any] = {}
+        self._run_id = uuid.uuid4().hex  # names this run's scene cache in every process
+        self._done: dict[ChunkKey, dict] = {}
+        self._table_sha: dict[str, str] = {}
 
     # -- shared pieces ---------------------------------------------------------------
     def table(self, name: str):
         if name not in self.tables:
             self.tables[name] = ap_table.load(name)
         return self.tables[name]
+
+    def table_sha256(self, name: str) -> str:
+        if name not in self._table_sha:
+            self._table_sha[name] = table_sha256(self.table(name))
+        return self._table_sha[name]
 
     def load_tables(self) -> None:
         """Load every AP table the plan names (fails before any computation)."""
@@ -268,14 +445,48 @@ class Runner:
         """``(chunk, n_valid)`` for ``n_geometries`` scenes of ``n_cavs`` CAVs."""
         size = self.chunk_size(values)
         for i in range(math.ceil(n_geometries / size)):
-            sig = (n_cavs, i, size) + tuple(values[k] for k in _SCENE_KEYS)
-            chunk = self._cache.get(sig)
-            if chunk is None:
-                chunk = compute_scene_chunk(values, n_cavs, i, size)
-                if self._cache_bytes + chunk.nbytes <= _CACHE_BYTES:
-                    self._cache[sig] = chunk
-                    self._cache_bytes += chunk.nbytes
-            yield chunk, min(size, n_geometries - i * size)
+            yield scene_chunk(self._run_id, values, n_cavs, i, size), min(size, n_geometries - i * size)
+
+    # -- tasks -----------------------------------------------------------------------
+    def point_tasks(self, kind: str, values: dict, options: tuple) -> list[ChunkKey]:
+        """The tasks of one setting of a product, in reduction order."""
+        size = self.chunk_size(values)
+        setting = tuple(sorted(values.items()))
+        if kind == "table1":
+            split = [(max(options), values["geometries"])]
+        else:
+            split = scene_split(values["geometries"], values["n_cavs"])
+        sha = "" if kind == "min_bandwidth" else self.table_sha256(values["ap_table"])
+        return [ChunkKey(kind, setting, n_cavs, i, size, min(size, n_geom - i * size), options,
+                         sha)
+                for n_cavs, n_geom in split for i in range(math.ceil(n_geom / size))]
+
+    def tasks(self) -> list[ChunkKey]:
+        """Every task of the plan, in the order the products reduce them."""
+        out = []
+        for study in self.plan.studies:
+            if study.kind in _TASK_OPTIONS:
+                opts = _TASK_OPTIONS[study.kind](study)
+                for values in study.points:
+                    out += self.point_tasks(study.kind, values, opts)
+        return out
+
+    def work(self) -> ChunkWork:
+        """The task function (picklable: it carries the loaded AP tables to the workers)."""
+        return ChunkWork(self._run_id, dict(self.tables))
+
+    def prefetch(self, keys: list[ChunkKey]) -> None:
+        """Run the tasks not yet done, all at once (an executor keeps its workers busy)."""
+        todo = [k for k in dict.fromkeys(keys) if k not in self._done]
+        if todo:
+            self._done.update(run_tasks(self.work(), todo, executor=self.executor,
+                                        checkpoints=self.checkpoints,
+                                        progress=lambda _key: self.tick(1)))
+
+    def compute(self, keys: list[ChunkKey]) -> list[dict]:
+        """The tasks' results in the keys' order (each result is handed out once)."""
+        self.prefetch(keys)
+        return [self._done.pop(k) for k in keys]
 
     def total_chunks(self) -> int:
         total = 0
@@ -291,6 +502,7 @@ class Runner:
 
     def run(self) -> Results:
         self.load_tables()
+        self.prefetch(self.tasks())
         out = Results()
         for study in self.plan.studies:
             if study.kind == "schemes":
@@ -317,20 +529,13 @@ class Runner:
 
     def scheme_point(self, values: dict, schemes: tuple[str, ...] = SCHEMES) -> list[dict]:
         """The schemes at one setting: one row each (AP, interval, link statistics)."""
-        table = self.table(values["ap_table"])
-        ap50 = {s: [] for s in schemes}
-        ap70 = {s: [] for s in schemes}
+        chunks = self.compute(self.point_tasks("schemes", values, schemes))
         stats = {s: _LinkStats() for s in schemes}
-        for scene, n, allocs in self.allocations(values, schemes):
-            for scheme, res in allocs.items():
-                a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["latency_s"],
-                                   clamp_latency=values["clamp_latency"])
-                ap50[scheme].append(a50[:n])
-                ap70[scheme].append(a70[:n])
-                stats[scheme].add(res, scene.present, n)
-            self.tick(1)
-        a50 = np.stack([np.concatenate(ap50[s]) for s in schemes], axis=1)
-        a70 = np.stack([np.concatenate(ap70[s]) for s in schemes], axis=1)
+        for chunk in chunks:
+            for s in schemes:
+                stats[s].add(chunk[s])
+        a50 = np.stack([np.concatenate([c[s]["ap50"] for c in chunks]) for s in schemes], axis=1)
+        a70 = np.stack([np.concatenate([c[s]["ap70"] for c in chunks]) for s in schemes], axis=1)
         low, high = bootstrap_mean_ci(a50, n_resamples=values["bootstrap"], level=values["ci"],
                                       seed=values["seed"])
         rows = []
@@ -353,26 +558,12 @@ class Runner:
 
     def table1_point(self, values: dict, cavs: tuple[int, ...]) -> list[dict]:
         """Table I at one setting: the nearest n-1 collaborators of max(cavs)-CAV scenes."""
-        table = self.table(values["ap_table"])
-        scene_n = max(cavs)
         sums = {(n, c): np.zeros(2) for n in cavs for c in ("ideal", "non-ideal")}
         count = 0
-        for scene, n in self.scenes(values, scene_n, values["geometries"]):
-            for m in cavs:
-                sub = scene.nearest(m - 1)
-                for cond in ("ideal", "non-ideal"):
-                    if m == 1:
-                        res = _nothing_fused(sub)
-                    elif cond == "ideal":  # every one of the nearest m-1 fused, alpha 1, no delay
-                        shape = sub.distance_m.shape
-                        res = dict(fused=sub.present, alpha=np.ones(shape), latency_s=np.zeros(shape))
-                    else:
-                        res = allocate(values, "C-AOL", sub, None)
-                    a50, a70 = predict(table, sub, res["fused"], res["alpha"], res["latency_s"],
-                                       clamp_latency=values["clamp_latency"])
-                    sums[(m, cond)] += (a50[:n].sum(), a70[:n].sum())
-            count += n
-            self.tick(1)
+        for chunk in self.compute(self.point_tasks("table1", values, cavs)):
+            for (m, cond), total in sums.items():
+                total += chunk["sums"][f"{m} {cond}"]
+            count += chunk["n"]
         rows = []
         for (m, cond), (s50, s70) in sums.items():
             rows.append(dict(n_cavs=m, condition=cond, ap50=s50 / count, ap70=s70 / count))
@@ -391,29 +582,11 @@ class Runner:
     def min_bandwidth_point(self, values: dict, schemes: tuple[str, ...]) -> list[dict]:
         """Each scheme's least total bandwidth giving every fused link alpha >= alpha_target,
         per geometry, summarised by the ``min_bandwidth_quantile`` over geometries."""
-        need = {s: [] for s in schemes}
-        for n_cavs, n_geom in scene_split(values["geometries"], values["n_cavs"]):
-            for scene, n in self.scenes(values, n_cavs, n_geom):
-                keep = keep_mask(values, scene) if n_cavs > 1 else None
-                for scheme in schemes:
-                    if n_cavs == 1 or scheme == "No Fusion":
-                        need[scheme].append(np.zeros(n))
-                        continue
-                    w = allocation.min_bandwidth_hz(
-                        scheme,
-                        gain_linear=_links(scene),
-                        weights=scene.score_norm if scheme in ("C-AOL", "SmartCooper") else None,
-                        keep=keep if scheme == "SmartCooper" else None,
-                        alpha_target=values["alpha_target"],
-                        on_infeasible="inf",
-                        **_radio(values),
-                    )
-                    need[scheme].append(np.asarray(w, np.float64)[:n])
-                self.tick(1)
+        chunks = self.compute(self.point_tasks("min_bandwidth", values, schemes))
         q = values["min_bandwidth_quantile"]
         rows = []
         for s in schemes:
-            w = np.concatenate(need[s])
+            w = np.concatenate([c[s] for c in chunks])
             rows.append(dict(scheme=s, min_bandwidth_mhz=quantile_over_geometries(w, q) / 1e6,
                              infeasible_fraction=float(np.mean(~np.isfinite(w)))))
         return rows

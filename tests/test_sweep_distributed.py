@@ -1,0 +1,172 @@
+"""The real sweep on other executors and across a crash: the output files are byte-identical
+to a serial, uninterrupted run.
+
+* serial == a local dask cluster of 2 worker processes (127.0.0.1), every product;
+* a run killed with SIGKILL part-way, then resumed from its checkpoints;
+* a worker killed with SIGKILL mid-sweep (dask reruns its tasks).
+
+Worker processes are checked gone by process id at the end of each dask test.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+
+from scjax.sweep import checkpoint, config, outputs, pipeline
+from scjax.sweep.checkpoint import Checkpoints
+from scjax.sweep.executor import DaskExecutor, SerialExecutor
+
+#: The scheme comparison at two powers in 32 tasks (8 chunks per scene stream). A sweep of
+#: one product keeps the tests short: each new process compiles the kernels it runs.
+SMALL = ["power=4,8", "geometries=160", "chunk=10", "coverage_samples=64", "bootstrap=50"]
+#: The same in 8 tasks: what the dask workers run.
+POINT = ["power=4,8", "geometries=40", "chunk=10", "coverage_samples=64", "bootstrap=50"]
+
+_DRIVER = textwrap.dedent("""
+    import sys
+    from scjax.sweep import checkpoint, config, outputs, pipeline
+    from scjax.sweep.executor import make_executor
+
+    out, resume = sys.argv[1], sys.argv[2] == "resume"
+    plan = config.resolve(None, sys.argv[3:], out)
+    ck = checkpoint.Checkpoints(checkpoint.checkpoint_dir(plan.out), resume=resume)
+    with make_executor() as ex:
+        results = pipeline.Runner(plan, executor=ex, checkpoints=ck).run()
+    with outputs.staged_directory(plan.out) as stage:
+        outputs.render(plan, results, stage)
+    ck.clear()
+""")
+
+
+def sweep(out: Path, executor=None, checkpoints=None, tick=None, overrides=SMALL) -> Path:
+    """What ``python -m scjax.sweep OVERRIDES --out out`` does, on the given executor."""
+    plan = config.resolve(None, overrides, str(out))
+    runner = pipeline.Runner(plan, tick=tick, executor=executor, checkpoints=checkpoints)
+    results = runner.run()
+    with outputs.staged_directory(plan.out) as stage:
+        outputs.render(plan, results, stage)
+    return out
+
+
+def files(d: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(d.iterdir())}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> dict[str, bytes]:
+    out = sweep(tmp_path_factory.mktemp("serial") / "out", SerialExecutor())
+    return files(out)
+
+
+@pytest.fixture(scope="module")
+def point_reference(tmp_path_factory) -> dict[str, bytes]:
+    out = sweep(tmp_path_factory.mktemp("serial") / "out", SerialExecutor(), overrides=POINT)
+    return files(out)
+
+
+def test_one_task_per_setting_scene_size_and_chunk():
+    plan = config.resolve(None, SMALL, "unused")
+    keys = pipeline.Runner(plan).tasks()
+    assert len(keys) == pipeline.Runner(plan).total_chunks() == 2 * 2 * 8
+    assert len(set(keys)) == len(keys)
+    assert {(k.n_cavs, k.chunk_index, k.size, k.n_valid) for k in keys} == {
+        (n, i, 10, 10) for n in (3, 4) for i in range(8)}
+
+
+def _gone(pids: set[int], timeout_s: float = 30.0) -> set[int]:
+    deadline = time.monotonic() + timeout_s
+    alive = set(pids)
+    while alive and time.monotonic() < deadline:
+        alive = {p for p in alive if psutil.pid_exists(p)
+                 and psutil.Process(p).status() != psutil.STATUS_ZOMBIE}
+        time.sleep(0.2)
+    return alive
+
+
+def test_two_dask_workers_write_the_same_bytes_and_survive_a_killed_worker(point_reference,
+                                                                          tmp_path):
+    pytest.importorskip("distributed")
+    ex = DaskExecutor(workers=2)
+    pids = set(ex.worker_pids().values())
+    killed = {}
+    try:
+        out = sweep(tmp_path / "dask", ex, overrides=POINT)
+        assert files(out) == point_reference
+
+        def kill_one(_n):  # after the first finished task: SIGKILL a worker holding tasks
+            if killed:
+                return
+            busy = [w for w, ks in ex.client.processing().items() if ks]
+            if busy:
+                pid = ex.worker_pids()[busy[0]]
+                killed.update(pid=pid, tasks=len(ex.client.processing()[busy[0]]))
+                os.kill(pid, signal.SIGKILL)
+
+        out = sweep(tmp_path / "killed", ex, tick=kill_one, overrides=POINT)
+        assert killed and killed["tasks"] >= 1
+        assert files(out) == point_reference
+        pids |= set(ex.worker_pids().values())  # the replacement worker
+    finally:
+        ex.close()
+    assert os.getpid() not in pids and not _gone(pids)
+
+
+def test_sigkill_then_resume_writes_the_same_bytes(reference, tmp_path):
+    out = tmp_path / "out"
+    ckdir = checkpoint.checkpoint_dir(out)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, "-c", _DRIVER, str(out), "fresh", *SMALL],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None:
+            if len(list(ckdir.glob("*.npz"))) >= 5:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(30)
+    assert not out.exists()  # killed before writing anything
+    done = len(list(ckdir.glob("*.npz")))
+    lines = []
+    ck = Checkpoints(ckdir, resume=True, report=lines.append)
+    n = len(pipeline.Runner(config.resolve(None, SMALL, str(out))).tasks())
+    sweep(out, SerialExecutor(), ck)
+    ck.clear()
+    assert lines == [f"resumed {done} of {n} chunks"] and 5 <= done < n
+    assert files(out) == reference
+    assert not ckdir.exists()
+
+
+@pytest.mark.parametrize("earlier, reused", [
+    (["seed=1"], 0),  # another seed: other scenes, no chunk is this run's
+    (["power=4,12"], 16),  # the power=4 chunks are this run's own; power=12 is stale
+])
+def test_resume_after_a_changed_setting_reuses_only_identical_chunks(reference, tmp_path,
+                                                                     earlier, reused):
+    out = tmp_path / "out"
+    ckdir = checkpoint.checkpoint_dir(out)
+    names = {a.split("=")[0] for a in earlier}
+    plan = config.resolve(None, [a for a in SMALL if a.split("=")[0] not in names] + earlier,
+                          str(out))
+    runner = pipeline.Runner(plan, checkpoints=Checkpoints(ckdir))
+    runner.load_tables()
+    runner.prefetch(runner.tasks())  # an earlier run, killed before writing its outputs
+    lines = []
+    sweep(out, SerialExecutor(), Checkpoints(ckdir, resume=True, report=lines.append))
+    assert lines == [f"resumed {reused} of 32 chunks"]
+    assert files(out) == reference
