@@ -12,7 +12,6 @@ import sys
 import time
 
 import numpy as np
-import psutil
 import pytest
 
 from scjax.errors import InputError
@@ -74,12 +73,21 @@ def _pids(ex: executor.DaskExecutor) -> set[int]:
     return pids
 
 
+def _running(pid: int) -> bool:
+    """The process exists and is not a zombie (psutil comes with dask.distributed)."""
+    import psutil
+
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
 def _assert_gone(pids: set[int], timeout_s: float = 30.0) -> None:
     deadline = time.monotonic() + timeout_s
     alive = pids
     while alive and time.monotonic() < deadline:
-        alive = {p for p in alive if psutil.pid_exists(p)
-                 and psutil.Process(p).status() != psutil.STATUS_ZOMBIE}
+        alive = {p for p in alive if _running(p)}
         time.sleep(0.2)
     assert not alive, f"worker processes still running: {sorted(alive)}"
 
@@ -157,8 +165,7 @@ def test_worker_killed_mid_run_changes_no_result(pickle_here, fresh_local2):
 
     out = dict(ex.map(_slow_toy, KEYS, ordered=False, progress=kill_one))
     assert killed and killed["tasks"] >= 1  # the victim held work: dask had to rerun it
-    assert not psutil.pid_exists(killed["pid"]) or \
-        psutil.Process(killed["pid"]).status() == psutil.STATUS_ZOMBIE
+    assert not _running(killed["pid"])
     serial = _serial()
     assert sorted(out) == sorted(KEYS) and all(_same(serial[k], out[k]) for k in KEYS)
     seen |= _pids(ex)  # the nanny's replacement worker is checked at teardown too
@@ -190,13 +197,20 @@ def test_missing_dask_is_one_line_with_the_install_command(monkeypatch):
     (dict(executor="threads"), "--executor=threads"),
     (dict(executor="serial", workers=2), "--workers=2"),
     (dict(executor="serial", scheduler="tcp://127.0.0.1:1"), "--scheduler=tcp://127.0.0.1:1"),
+])
+def test_make_executor_rejects_bad_flags(kwargs, needle):
+    with pytest.raises(InputError, match=needle):
+        executor.make_executor(**kwargs)
+
+
+@pytest.mark.parametrize("kwargs, needle", [
     (dict(executor="dask", workers=0), "--workers=0"),
     (dict(scheduler="tcp://127.0.0.1:1", workers=2), "--workers=2"),
     (dict(scheduler=" "), "--scheduler="),
 ])
-def test_make_executor_rejects_bad_flags(kwargs, needle):
+def test_make_executor_rejects_bad_dask_flags(kwargs, needle):
     pytest.importorskip("distributed")
-    with pytest.raises(InputError, match=needle.replace("?", r"\?")):
+    with pytest.raises(InputError, match=needle):
         executor.make_executor(**kwargs)
 
 

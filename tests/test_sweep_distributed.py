@@ -18,7 +18,6 @@ import textwrap
 import time
 from pathlib import Path
 
-import psutil
 import pytest
 
 from scjax.sweep import checkpoint, config, outputs, pipeline
@@ -82,12 +81,21 @@ def test_one_task_per_setting_scene_size_and_chunk():
         (n, i, 10, 10) for n in (3, 4) for i in range(8)}
 
 
+def _running(pid: int) -> bool:
+    """The process exists and is not a zombie (psutil comes with dask.distributed)."""
+    import psutil
+
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
 def _gone(pids: set[int], timeout_s: float = 30.0) -> set[int]:
     deadline = time.monotonic() + timeout_s
     alive = set(pids)
     while alive and time.monotonic() < deadline:
-        alive = {p for p in alive if psutil.pid_exists(p)
-                 and psutil.Process(p).status() != psutil.STATUS_ZOMBIE}
+        alive = {p for p in alive if _running(p)}
         time.sleep(0.2)
     return alive
 
