@@ -1,12 +1,18 @@
 """The sweep pipeline: compose the stages for every setting of a resolved plan.
 
-Per setting (DESIGN.md data flow)::
+Per setting (docs/design.md data flow)::
 
     sample geometries (3- and 4-CAV scenes)  -> link gains [G, K]
     -> coverage scores (Monte Carlo or exact) -> normalised scores -> judger keep mask
-    -> allocation per scheme (weights = normalised scores for C-AOL / SmartCooper)
+    -> allocation per scheme (weights = normalised scores for the weighted schemes)
     -> alpha, latency, fused -> AP table -> AP per geometry
     -> mean AP, 95% paired bootstrap interval over geometries, link statistics
+
+Settings. Each point of the plan (canonical key values, as recorded in config.json) is
+converted once into :class:`~scjax.sweep.keys.Settings` (SI units); a stage reads only
+:meth:`~scjax.sweep.keys.Settings.view` of the stages declared on the keys, and passes each
+value on under its field's name (``tx_power_mw`` from the command line to the kernel).
+A scheme's behaviour comes from its description, :data:`scjax.allocation.SCHEMES`.
 
 Geometries stream in chunks of a fixed size (the last one is drawn full size and cut), so
 every chunk has the same shapes and nothing recompiles; only per-geometry AP (one float
@@ -16,8 +22,20 @@ million-geometry setting.
 Random numbers: every draw of a scene (positions, channel, Monte Carlo points) comes from
 ``fold_in(fold_in(PRNGKey(seed), n_cavs), chunk_index)`` and nothing else, so all
 settings and all schemes of a sweep see the *same* scenes (common random numbers): a
-difference between two cells is the setting's, not the sample's. Scene stages that do not
-depend on power, bandwidth or the judger are cached across settings.
+difference between two cells is the setting's, not the sample's. Scene chunks are cached
+across settings, keyed by the settings of the scene stages
+(:data:`~scjax.sweep.keys.SCENE_STAGES`): the only keys the chunk can read.
+
+Collaborators. :class:`Runner` takes the allocation stage (an object with ``allocate`` and
+``min_bandwidth_hz``, default :mod:`scjax.allocation`) and the AP-table loader (default
+:func:`scjax.ap_table.load`) as arguments, so a test can hand it stand-ins.
+
+Tasks. The scheme comparison, Table I and the minimum bandwidth are computed as tasks of
+one (setting, scene size, chunk) each (:class:`ChunkKey`, :func:`chunk_task`): a pure
+function of the key, run on any :class:`~scjax.sweep.executor.Executor` (serial, or dask
+workers) and checkpointed as it finishes (:mod:`scjax.sweep.checkpoint`). The runner
+reduces the results (bootstrap, means, quantiles) in the keys' order, so where and in
+which order the tasks ran changes no number.
 """
 
 from __future__ import annotations
@@ -27,7 +45,7 @@ import hashlib
 import math
 import pickle
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
 import jax
@@ -35,17 +53,18 @@ import numpy as np
 import pandas as pd
 
 from scjax import allocation, ap_table, channel, coverage, geometry, judger
+from scjax.allocation import SCHEMES
 from scjax.sweep.checkpoint import Checkpoints, run_tasks
-from scjax.sweep.config import SCHEMES, Plan, Study
+from scjax.sweep.config import PRODUCT_STAGES, Plan, Study
 from scjax.sweep.executor import Executor
-from scjax.sweep.keys import KEYS, format_value
+from scjax.sweep.keys import KEYS, SCENE_STAGES, Settings, as_settings, format_value
 from scjax.sweep.stats import bootstrap_mean_ci, quantile_over_geometries
 
-_SCENE_KEYS = ("seed", "d_single", "d_max", "normalisation", "coverage", "coverage_samples",
-               "fading", "blockage", "shadowing", "antenna_gain", "vehicles_per_lane", "collaborator_range")
 _CACHE_BYTES = 256 << 20
 _DROP_STREAM = 0xD209  # the host-side stream that picks the slots a scene size leaves empty
 _SCATTER_PER_SCENE = 1000  # sampled collaborators per scene size in the score figure
+
+Point = Settings | Mapping[str, Any]  # a point of the plan, or its settings
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,15 +116,20 @@ def scene_split(n_geometries: int, mix: tuple[int, ...]) -> list[tuple[int, int]
     return [(n, q + (i < r)) for i, n in enumerate(mix) if q + (i < r) > 0]
 
 
-def highway_config(values: dict) -> geometry.HighwayConfig:
-    return geometry.HighwayConfig(vehicles_per_lane=values["vehicles_per_lane"],
-                                  com_range_m=values["collaborator_range"])
+def highway_config(s) -> geometry.HighwayConfig:
+    """The highway of the scene stage's settings ``s``."""
+    return geometry.HighwayConfig(vehicles_per_lane=s.vehicles_per_lane,
+                                  com_range_m=s.collaborator_range_m)
 
 
-def channel_config(values: dict) -> channel.ChannelConfig:
-    return channel.ChannelConfig(fading=values["fading"], blockage=values["blockage"],
-                                 shadowing_sigma_db=values["shadowing"],
-                                 antenna_gain_dbi=values["antenna_gain"])
+def channel_config(s) -> channel.ChannelConfig:
+    """The channel model of the channel stage's settings ``s``."""
+    return channel.ChannelConfig(fading=s.fading, blockage=s.blockage,
+                                 shadowing_sigma_db=s.shadowing_sigma_db,
+                                 antenna_gain_dbi=s.antenna_gain_dbi,
+                                 antenna_height_m=s.antenna_height_m,
+                                 vehicle_height_m=s.vehicle_height_m,
+                                 k_factor_sigma_db=s.k_factor_sigma_db)
 
 
 def scene_key(seed: int, n_cavs: int, chunk_index: int):
@@ -113,82 +137,50 @@ def scene_key(seed: int, n_cavs: int, chunk_index: int):
     return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), n_cavs), chunk_index)
 
 
-def compute_scene_chunk(values: dict, n_cavs: int, chunk_index: int, size: int) -> SceneChunk:
+def compute_scene_chunk(s, n_cavs: int, chunk_index: int, size: int) -> SceneChunk:
     """Geometries, link gains and coverage scores of one chunk (no setting-dependent stage).
 
-    Scenes are drawn with :data:`SLOTS` collaborators and ``SLOTS - (n_cavs - 1)`` of them
-    are then removed at random (those beyond the collaborator range first). The sampler
-    draws its collaborators uniformly among the vehicles in range, so the ones left are
-    distributed exactly as a direct draw of ``n_cavs - 1``; the removed vehicles stay on
-    the road (they may still block a line of sight, as any other vehicle).
+    ``s``: ``Settings.view(*SCENE_STAGES)`` (or the full settings). Scenes are drawn with
+    :data:`SLOTS` collaborators and ``SLOTS - (n_cavs - 1)`` of them are then removed at
+    random (those beyond the collaborator range first). The sampler draws its
+    collaborators uniformly among the vehicles in range, so the ones left are distributed
+    exactly as a direct draw of ``n_cavs - 1``; the removed vehicles stay on the road
+    (they may still block a line of sight, as any other vehicle).
     """
-    key = scene_key(values["seed"], n_cavs, chunk_index)
+    key = scene_key(s.seed, n_cavs, chunk_index)
     k_geo, k_chan, k_cov = jax.random.split(key, 3)
-    geo = geometry.sample_highway(k_geo, size, n_cavs=SLOTS + 1, config=highway_config(values))
+    geo = geometry.sample_highway(k_geo, size, n_cavs=SLOTS + 1, config=highway_config(s))
     dist = np.asarray(geo.cav_distance_m)
     in_range = np.asarray(geo.cav_in_range)
-    rng = np.random.default_rng([values["seed"], n_cavs, chunk_index, _DROP_STREAM])
+    rng = np.random.default_rng([s.seed, n_cavs, chunk_index, _DROP_STREAM])
     priority = rng.random(in_range.shape) + in_range
     rank = np.argsort(np.argsort(priority, axis=1), axis=1)  # 0 = removed first
     present = in_range & (rank >= SLOTS - (n_cavs - 1))
-    gain = np.asarray(channel.link_gain_linear(k_chan, geo, config=channel_config(values)))
-    radii = dict(d_single_m=values["d_single"], d_max_m=values["d_max"])
-    if values["coverage"] == "exact":
+    gain = np.asarray(channel.link_gain_linear(k_chan, geo, config=channel_config(s)))
+    radii = dict(d_single_m=s.d_single_m, d_max_m=s.d_max_m)
+    if s.coverage == "exact":
         score = coverage.exact_scores_m2(dist, **radii)
     else:
         score, _ = coverage.coverage_scores(k_cov, geo.ego_xy_m, geo.cav_xy_m,
-                                            n_samples=values["coverage_samples"], **radii)
+                                            n_samples=s.coverage_samples, **radii)
     score = np.where(present, np.asarray(score), 0.0).astype(dist.dtype)
-    norm = np.asarray(judger.normalised_score(score, normalisation=values["normalisation"], **radii))
+    norm = np.asarray(judger.normalised_score(score, normalisation=s.normalisation, **radii))
     return SceneChunk(n_cavs, dist, present, gain, score, np.where(present, norm, 0.0))
 
 
-def keep_mask(values: dict, scene: SceneChunk) -> np.ndarray:
-    """The judger's keep mask, ``[c, K]`` bool, for this setting's thresholds."""
+def keep_mask(s, scene: SceneChunk) -> np.ndarray:
+    """The judger's keep mask, ``[c, K]`` bool, for the judger stage's settings ``s``
+    (``Settings.view("judger")`` or the full settings)."""
     return np.asarray(judger.judge(
         score_norm=scene.score_norm, distance_m=scene.distance_m, n_cavs=scene.n_cavs,
-        d_max_m=values["d_max"], threshold_3cav=values["threshold_3cav"],
-        threshold_4cav=values["threshold_4cav"], distance_factor=values["distance_factor"],
+        d_max_m=s.d_max_m, threshold_3cav=s.threshold_3cav,
+        threshold_4cav=s.threshold_4cav, distance_factor=s.distance_factor,
     ))
-
-
-def _radio(values: dict) -> dict:
-    return dict(
-        tx_power_mw=values["power"],
-        frame_bits=values["frame"] * 1e6,
-        frame_interval_s=values["frame_interval"] * 1e-3,
-        noise_psd_dbm_hz=values["noise_psd"],
-        noise_figure_db=values["noise_figure"],
-        solver=values["solver"],
-    )
 
 
 def _links(scene: SceneChunk) -> np.ndarray:
     """Gains with the absent slots silenced (gain 0: no scheme lets them transmit)."""
     return np.where(scene.present, scene.gain_linear, 0.0).astype(scene.gain_linear.dtype)
-
-
-def allocate(values: dict, scheme: str, scene: SceneChunk, keep: np.ndarray | None):
-    """One scheme's allocation over a chunk (weights = normalised scores for C-AOL and
-    SmartCooper, the judger's mask for SmartCooper)."""
-    weighted = scheme in ("C-AOL", "SmartCooper")
-    res = allocation.allocate(
-        scheme,
-        gain_linear=_links(scene),
-        bandwidth_hz=values["bandwidth"] * 1e6,
-        weights=scene.score_norm if weighted else None,
-        keep=keep if scheme == "SmartCooper" else None,
-        n_subchannels=values["subchannels"],
-        joint_power=values["joint_power"],
-        **_radio(values),
-    )
-    fused = np.asarray(res.fused) & scene.present
-    return dict(
-        fused=fused,
-        alpha=np.asarray(res.alpha),
-        latency_s=np.asarray(res.latency_s),
-        bandwidth_hz=np.asarray(res.bandwidth_hz),
-    )
 
 
 def predict(table, scene: SceneChunk, fused, alpha, latency_s, *, clamp_latency: bool
@@ -246,6 +238,36 @@ class Results:
     tables: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
+def allocate(allocator, point: Point, scheme: str, scene: SceneChunk, keep: np.ndarray | None
+             ) -> dict[str, np.ndarray]:
+    """One scheme's allocation over a chunk by ``allocator`` (weights = normalised scores for
+    a weighted scheme, the judger's mask for one that uses the judger)."""
+    s = as_settings(point).view("allocation")
+    spec = SCHEMES[scheme]
+    res = allocator.allocate(
+        scheme,
+        gain_linear=_links(scene),
+        weights=scene.score_norm if spec.weighted else None,
+        keep=keep if spec.uses_judger else None,
+        tx_power_mw=s.tx_power_mw,
+        bandwidth_hz=s.bandwidth_hz,
+        n_subchannels=s.n_subchannels,
+        frame_bits=s.frame_bits,
+        frame_interval_s=s.frame_interval_s,
+        noise_psd_dbm_hz=s.noise_psd_dbm_hz,
+        noise_figure_db=s.noise_figure_db,
+        joint_power=s.joint_power,
+        solver=s.solver,
+    )
+    fused = np.asarray(res.fused) & scene.present
+    return dict(
+        fused=fused,
+        alpha=np.asarray(res.alpha),
+        latency_s=np.asarray(res.latency_s),
+        bandwidth_hz=np.asarray(res.bandwidth_hz),
+    )
+
+
 # --- Tasks: one (setting, scene size, chunk) each -------------------------------------
 
 
@@ -253,12 +275,12 @@ class Results:
 class ChunkKey:
     """One task: a product's numbers over one chunk of scenes at one setting.
 
-    Everything the result depends on is here (the AP table by its sha256), so the result
-    is a pure function of the key: the checkpoints are keyed by it.
+    Everything the result depends on is here (the AP table by :func:`table_sha256`), so the
+    result is a pure function of the key, and the checkpoints are keyed by it.
 
     Attributes:
         kind: ``schemes`` | ``table1`` | ``min_bandwidth``.
-        setting: the setting's ``(key, value)`` pairs, sorted by key.
+        settings: the setting.
         n_cavs: CAVs per scene of the chunk, ego included.
         chunk_index: the chunk's index in its scene stream (its PRNG key, :func:`scene_key`).
         size: geometries drawn (every chunk of a setting has one shape).
@@ -268,7 +290,7 @@ class ChunkKey:
     """
 
     kind: str
-    setting: tuple
+    settings: Settings
     n_cavs: int
     chunk_index: int
     size: int
@@ -276,14 +298,10 @@ class ChunkKey:
     options: tuple
     table_sha256: str = ""
 
-    @property
-    def values(self) -> dict:
-        return dict(self.setting)
 
-
-#: Product kinds computed as tasks, and their task options from a study.
+#: The products computed as tasks, and their task options from a study.
 _TASK_OPTIONS: dict[str, Callable[[Study], tuple]] = {
-    "schemes": lambda study: SCHEMES,
+    "schemes": lambda study: tuple(SCHEMES),
     "table1": lambda study: tuple(study.options["cavs"]),
     "min_bandwidth": lambda study: tuple(study.options["schemes"]),
 }
@@ -292,15 +310,15 @@ _TASK_OPTIONS: dict[str, Callable[[Study], tuple]] = {
 _SCENES: dict[str, Any] = {"run": None, "chunks": {}, "bytes": 0}
 
 
-def scene_chunk(run_id: str, values: dict, n_cavs: int, chunk_index: int, size: int) -> SceneChunk:
+def scene_chunk(run_id: str, s, n_cavs: int, chunk_index: int, size: int) -> SceneChunk:
     """:func:`compute_scene_chunk`, cached in this process across the settings of the run
-    ``run_id`` (the scene stages do not depend on power, bandwidth or the judger)."""
+    ``run_id``, keyed by the scene stages' settings ``s = Settings.view(*SCENE_STAGES)``."""
     if _SCENES["run"] != run_id:
         _SCENES.update(run=run_id, chunks={}, bytes=0)
-    sig = (n_cavs, chunk_index, size) + tuple(values[k] for k in _SCENE_KEYS)
+    sig = (n_cavs, chunk_index, size, s)
     chunk = _SCENES["chunks"].get(sig)
     if chunk is None:
-        chunk = compute_scene_chunk(values, n_cavs, chunk_index, size)
+        chunk = compute_scene_chunk(s, n_cavs, chunk_index, size)
         if _SCENES["bytes"] + chunk.nbytes <= _CACHE_BYTES:
             _SCENES["chunks"][sig] = chunk
             _SCENES["bytes"] += chunk.nbytes
@@ -308,23 +326,30 @@ def scene_chunk(run_id: str, values: dict, n_cavs: int, chunk_index: int, size: 
 
 
 def table_sha256(table) -> str:
-    """sha256 of the table's whole state as loaded (cells, fitted rule, provenance, path)."""
-    return hashlib.sha256(pickle.dumps(table, protocol=5)).hexdigest()
+    """sha256 of the table's whole state as loaded (cells, fitted rule, provenance, path); a
+    table that cannot be pickled gets a fresh random token, which no checkpoint matches."""
+    try:
+        return hashlib.sha256(pickle.dumps(table, protocol=5)).hexdigest()
+    except (pickle.PicklingError, TypeError, AttributeError):
+        return f"unpicklable-{uuid.uuid4().hex}"
 
 
 @dataclasses.dataclass(frozen=True)
 class ChunkWork:
-    """The task function: ``work(key) -> chunk_task(key, table)``. Picklable; it carries the
-    run's AP tables (by name), so a worker needs no table files of its own."""
+    """The task function ``work(key) -> chunk_task(key, ...)``. Picklable (with
+    cloudpickle, as dask ships it): it carries the run's AP tables, by name, and its
+    allocation stage, so a worker needs no table files of its own."""
 
     run_id: str
     tables: dict
+    allocator: Any = allocation
 
     def __call__(self, key: ChunkKey) -> dict:
-        return chunk_task(key, self.tables.get(key.values["ap_table"]), run_id=self.run_id)
+        table = self.tables.get(key.settings.ap_table)
+        return chunk_task(key, table, allocator=self.allocator, run_id=self.run_id)
 
 
-def chunk_task(key: ChunkKey, table=None, *, run_id: str = "") -> dict:
+def chunk_task(key: ChunkKey, table=None, *, allocator=allocation, run_id: str = "") -> dict:
     """One task's result (reduced by :class:`Runner` in the keys' order):
 
     * ``schemes``: ``{scheme: {ap50, ap70: [n_valid] per-geometry AP, and the chunk's link
@@ -332,30 +357,30 @@ def chunk_task(key: ChunkKey, table=None, *, run_id: str = "") -> dict:
     * ``table1``: ``{"n": n_valid, "sums": {"M CONDITION": [sum AP@0.5, sum AP@0.7]}}``;
     * ``min_bandwidth``: ``{scheme: [n_valid] least total bandwidth, Hz (inf: infeasible)}``.
     """
-    values = key.values
-    scene = scene_chunk(run_id, values, key.n_cavs, key.chunk_index, key.size)
-    n = key.n_valid
+    s = key.settings
+    scene = scene_chunk(run_id, s.view(*SCENE_STAGES), key.n_cavs, key.chunk_index, key.size)
     if key.kind == "schemes":
-        return _schemes_chunk(values, scene, n, key.options, table)
+        return _schemes_chunk(s, scene, key.n_valid, key.options, table, allocator)
     if key.kind == "table1":
-        return _table1_chunk(values, scene, n, key.options, table)
+        return _table1_chunk(s, scene, key.n_valid, key.options, table, allocator)
     if key.kind == "min_bandwidth":
-        return _min_bandwidth_chunk(values, scene, n, key.options)
+        return _min_bandwidth_chunk(s, scene, key.n_valid, key.options, allocator)
     raise ValueError(f"chunk_task: unknown kind {key.kind!r}")
 
 
-def _schemes_chunk(values, scene: SceneChunk, n: int, schemes, table) -> dict:
-    keep = keep_mask(values, scene) if scene.n_cavs > 1 else None
+def _schemes_chunk(s: Settings, scene: SceneChunk, n: int, schemes, table, allocator) -> dict:
+    keep = keep_mask(s.view("judger"), scene) if scene.n_cavs > 1 else None
     out = {}
     for scheme in schemes:
-        res = _nothing_fused(scene) if scene.n_cavs == 1 else allocate(values, scheme, scene, keep)
+        res = (_nothing_fused(scene) if scene.n_cavs == 1
+               else allocate(allocator, s, scheme, scene, keep))
         a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["latency_s"],
-                           clamp_latency=values["clamp_latency"])
+                           clamp_latency=s.clamp_latency)
         out[scheme] = dict(ap50=a50[:n], ap70=a70[:n], **_link_sums(res, scene.present, n))
     return out
 
 
-def _table1_chunk(values, scene: SceneChunk, n: int, cavs, table) -> dict:
+def _table1_chunk(s: Settings, scene: SceneChunk, n: int, cavs, table, allocator) -> dict:
     sums = {}
     for m in cavs:
         sub = scene.nearest(m - 1)
@@ -366,28 +391,35 @@ def _table1_chunk(values, scene: SceneChunk, n: int, cavs, table) -> dict:
                 shape = sub.distance_m.shape
                 res = dict(fused=sub.present, alpha=np.ones(shape), latency_s=np.zeros(shape))
             else:
-                res = allocate(values, "C-AOL", sub, None)
+                res = allocate(allocator, s, "C-AOL", sub, None)
             a50, a70 = predict(table, sub, res["fused"], res["alpha"], res["latency_s"],
-                               clamp_latency=values["clamp_latency"])
+                               clamp_latency=s.clamp_latency)
             sums[f"{m} {cond}"] = np.array([a50[:n].sum(), a70[:n].sum()])
     return {"n": n, "sums": sums}
 
 
-def _min_bandwidth_chunk(values, scene: SceneChunk, n: int, schemes) -> dict:
-    keep = keep_mask(values, scene) if scene.n_cavs > 1 else None
+def _min_bandwidth_chunk(s: Settings, scene: SceneChunk, n: int, schemes, allocator) -> dict:
+    mb = s.view("min_bandwidth")
+    keep = keep_mask(s.view("judger"), scene) if scene.n_cavs > 1 else None
     out = {}
     for scheme in schemes:
-        if scene.n_cavs == 1 or scheme == "No Fusion":
+        spec = SCHEMES[scheme]
+        if scene.n_cavs == 1 or not spec.fuses:
             out[scheme] = np.zeros(n)
             continue
-        w = allocation.min_bandwidth_hz(
+        w = allocator.min_bandwidth_hz(
             scheme,
             gain_linear=_links(scene),
-            weights=scene.score_norm if scheme in ("C-AOL", "SmartCooper") else None,
-            keep=keep if scheme == "SmartCooper" else None,
-            alpha_target=values["alpha_target"],
+            weights=scene.score_norm if spec.weighted else None,
+            keep=keep if spec.uses_judger else None,
+            alpha_target=mb.alpha_target,
             on_infeasible="inf",
-            **_radio(values),
+            tx_power_mw=mb.tx_power_mw,
+            frame_bits=mb.frame_bits,
+            frame_interval_s=mb.frame_interval_s,
+            noise_psd_dbm_hz=mb.noise_psd_dbm_hz,
+            noise_figure_db=mb.noise_figure_db,
+            solver=mb.solver,
         )
         out[scheme] = np.asarray(w, np.float64)[:n]
     return out
@@ -396,17 +428,28 @@ def _min_bandwidth_chunk(values, scene: SceneChunk, n: int, schemes) -> dict:
 class Runner:
     """Runs a :class:`~scjax.sweep.config.Plan`; ``tick(n)`` reports finished tasks.
 
-    The scheme comparison, Table I and the minimum bandwidth are computed as tasks of one
-    (setting, scene size, chunk) each (:class:`ChunkKey`, :func:`chunk_task`) on
-    ``executor`` (serial by default), checkpointed in ``checkpoints`` when given; the
-    runner reduces them (bootstrap, means, quantiles) in the keys' order, so where the
-    tasks ran changes no number.
+    Args:
+        plan: the resolved sweep.
+        tick: called with the number of chunks finished (progress).
+        allocator: the allocation stage, an object with :func:`~scjax.allocation.allocate`
+            and :func:`~scjax.allocation.min_bandwidth_hz` (default: :mod:`scjax.allocation`).
+        load_table: AP table by name (default: :func:`scjax.ap_table.load`).
+        executor: where the tasks run (:mod:`scjax.sweep.executor`; default: serial).
+        checkpoints: where finished tasks are saved, and reused when it resumes
+            (:class:`~scjax.sweep.checkpoint.Checkpoints`; default: none).
+
+    The point-level methods (:meth:`scheme_point`, :meth:`min_bandwidth_point`,
+    :meth:`table1_point`, :meth:`allocations`, :meth:`scenes`) take a point of the plan
+    (key values) or its :class:`~scjax.sweep.keys.Settings`.
     """
 
     def __init__(self, plan: Plan, tick: Callable[[int], None] | None = None, *,
+                 allocator=None, load_table: Callable[[str], Any] | None = None,
                  executor: Executor | None = None, checkpoints: Checkpoints | None = None):
         self.plan = plan
         self.tick = tick or (lambda n: None)
+        self.allocator = allocation if allocator is None else allocator
+        self.load_table = ap_table.load if load_table is None else load_table
         self.executor = executor
         self.checkpoints = checkpoints
         self.tables: dict[str, Any] = {}
@@ -417,7 +460,7 @@ class Runner:
     # -- shared pieces ---------------------------------------------------------------
     def table(self, name: str):
         if name not in self.tables:
-            self.tables[name] = ap_table.load(name)
+            self.tables[name] = self.load_table(name)
         return self.tables[name]
 
     def table_sha256(self, name: str) -> str:
@@ -428,37 +471,40 @@ class Runner:
     def load_tables(self) -> None:
         """Load every AP table the plan names (fails before any computation)."""
         for study in self.plan.studies:
-            if study.kind in ("schemes", "table1"):
+            if "ap_table" in PRODUCT_STAGES[study.kind]:
                 for p in study.points:
-                    self.table(p["ap_table"])
+                    self.table(as_settings(p).ap_table)
 
     @staticmethod
-    def chunk_size(values: dict) -> int:
+    def chunk_size(point: Point) -> int:
         """Geometries per chunk at a setting: ``chunk``, or less when the setting's scene
         streams (its geometries split over the scene mix) are shorter. A function of the
         setting alone, so a product gives the same numbers in any sweep; Table I's scenes
         use it too, so they share the scheme comparison's shapes (and compiled kernels)."""
-        return min([values["chunk"]] + [g for _, g in scene_split(values["geometries"],
-                                                                  values["n_cavs"])])
+        s = as_settings(point).view("sampling")
+        return min([s.chunk_size] + [g for _, g in scene_split(s.n_geometries, s.n_cavs)])
 
-    def scenes(self, values: dict, n_cavs: int, n_geometries: int) -> Iterator[tuple[SceneChunk, int]]:
+    def scenes(self, point: Point, n_cavs: int, n_geometries: int
+               ) -> Iterator[tuple[SceneChunk, int]]:
         """``(chunk, n_valid)`` for ``n_geometries`` scenes of ``n_cavs`` CAVs."""
-        size = self.chunk_size(values)
+        s = as_settings(point)
+        size = self.chunk_size(s)
+        scene_settings = s.view(*SCENE_STAGES)
         for i in range(math.ceil(n_geometries / size)):
-            yield scene_chunk(self._run_id, values, n_cavs, i, size), min(size, n_geometries - i * size)
+            chunk = scene_chunk(self._run_id, scene_settings, n_cavs, i, size)
+            yield chunk, min(size, n_geometries - i * size)
 
     # -- tasks -----------------------------------------------------------------------
-    def point_tasks(self, kind: str, values: dict, options: tuple) -> list[ChunkKey]:
+    def point_tasks(self, kind: str, point: Point, options: tuple) -> list[ChunkKey]:
         """The tasks of one setting of a product, in reduction order."""
-        size = self.chunk_size(values)
-        setting = tuple(sorted(values.items()))
+        s = as_settings(point)
+        size = self.chunk_size(s)
         if kind == "table1":
-            split = [(max(options), values["geometries"])]
+            split = [(max(options), s.n_geometries)]
         else:
-            split = scene_split(values["geometries"], values["n_cavs"])
-        sha = "" if kind == "min_bandwidth" else self.table_sha256(values["ap_table"])
-        return [ChunkKey(kind, setting, n_cavs, i, size, min(size, n_geom - i * size), options,
-                         sha)
+            split = scene_split(s.n_geometries, s.n_cavs)
+        sha = self.table_sha256(s.ap_table) if "ap_table" in PRODUCT_STAGES[kind] else ""
+        return [ChunkKey(kind, s, n_cavs, i, size, min(size, n_geom - i * size), options, sha)
                 for n_cavs, n_geom in split for i in range(math.ceil(n_geom / size))]
 
     def tasks(self) -> list[ChunkKey]:
@@ -466,14 +512,14 @@ class Runner:
         out = []
         for study in self.plan.studies:
             if study.kind in _TASK_OPTIONS:
-                opts = _TASK_OPTIONS[study.kind](study)
-                for values in study.points:
-                    out += self.point_tasks(study.kind, values, opts)
+                options = _TASK_OPTIONS[study.kind](study)
+                for point in study.points:
+                    out += self.point_tasks(study.kind, point, options)
         return out
 
     def work(self) -> ChunkWork:
-        """The task function (picklable: it carries the loaded AP tables to the workers)."""
-        return ChunkWork(self._run_id, dict(self.tables))
+        """The task function (it carries the loaded AP tables and the allocator)."""
+        return ChunkWork(self._run_id, dict(self.tables), self.allocator)
 
     def prefetch(self, keys: list[ChunkKey]) -> None:
         """Run the tasks not yet done, all at once (an executor keeps its workers busy)."""
@@ -488,16 +534,22 @@ class Runner:
         self.prefetch(keys)
         return [self._done.pop(k) for k in keys]
 
+    def allocate(self, point: Point, scheme: str, scene: SceneChunk, keep: np.ndarray | None
+                 ) -> dict[str, np.ndarray]:
+        """One scheme's allocation over a chunk (:func:`allocate` with this runner's allocator)."""
+        return allocate(self.allocator, point, scheme, scene, keep)
+
     def total_chunks(self) -> int:
         total = 0
         for study in self.plan.studies:
             for p in study.points:
-                size = self.chunk_size(p)
+                s = as_settings(p)
+                size = self.chunk_size(s)
                 if study.kind == "table1":
-                    total += math.ceil(p["geometries"] / size)
+                    total += math.ceil(s.n_geometries / size)
                 elif study.kind in ("schemes", "min_bandwidth"):
                     total += sum(math.ceil(g / size)
-                                 for _, g in scene_split(p["geometries"], p["n_cavs"]))
+                                 for _, g in scene_split(s.n_geometries, s.n_cavs))
         return total
 
     def run(self) -> Results:
@@ -517,27 +569,36 @@ class Runner:
         return out
 
     # -- products --------------------------------------------------------------------
-    def allocations(self, values: dict, schemes: tuple[str, ...] = SCHEMES
+    def allocations(self, point: Point, schemes=SCHEMES
                     ) -> Iterator[tuple[SceneChunk, int, dict[str, dict]]]:
         """``(chunk, n_valid, {scheme: allocation})`` over the setting's scene mix (the
-        judger's mask for SmartCooper; nothing fused in 1-CAV scenes)."""
-        for n_cavs, n_geom in scene_split(values["geometries"], values["n_cavs"]):
-            for scene, n in self.scenes(values, n_cavs, n_geom):
-                keep = keep_mask(values, scene) if n_cavs > 1 else None
-                yield scene, n, {s: (_nothing_fused(scene) if n_cavs == 1
-                                     else allocate(values, s, scene, keep)) for s in schemes}
+        judger's mask for a scheme that uses it; nothing fused in 1-CAV scenes).
+        ``schemes``: scheme names (default: all of :data:`scjax.allocation.SCHEMES`)."""
+        s = as_settings(point)
+        judge = s.view("judger")
+        for n_cavs, n_geom in scene_split(s.n_geometries, s.n_cavs):
+            for scene, n in self.scenes(s, n_cavs, n_geom):
+                keep = keep_mask(judge, scene) if n_cavs > 1 else None
+                yield scene, n, {name: (_nothing_fused(scene) if n_cavs == 1
+                                        else self.allocate(s, name, scene, keep))
+                                 for name in schemes}
 
-    def scheme_point(self, values: dict, schemes: tuple[str, ...] = SCHEMES) -> list[dict]:
+    def scheme_point(self, point: Point, schemes=SCHEMES) -> list[dict]:
         """The schemes at one setting: one row each (AP, interval, link statistics)."""
-        chunks = self.compute(self.point_tasks("schemes", values, schemes))
-        stats = {s: _LinkStats() for s in schemes}
+        s = as_settings(point)
+        schemes = tuple(schemes)
+        chunks = self.compute(self.point_tasks("schemes", s, schemes))
+        stats = {name: _LinkStats() for name in schemes}
         for chunk in chunks:
-            for s in schemes:
-                stats[s].add(chunk[s])
-        a50 = np.stack([np.concatenate([c[s]["ap50"] for c in chunks]) for s in schemes], axis=1)
-        a70 = np.stack([np.concatenate([c[s]["ap70"] for c in chunks]) for s in schemes], axis=1)
-        low, high = bootstrap_mean_ci(a50, n_resamples=values["bootstrap"], level=values["ci"],
-                                      seed=values["seed"])
+            for name in schemes:
+                stats[name].add(chunk[name])
+        a50 = np.stack([np.concatenate([c[name]["ap50"] for c in chunks]) for name in schemes],
+                       axis=1)
+        a70 = np.stack([np.concatenate([c[name]["ap70"] for c in chunks]) for name in schemes],
+                       axis=1)
+        boot = s.view("bootstrap")
+        low, high = bootstrap_mean_ci(a50, n_resamples=boot.bootstrap_resamples,
+                                      level=boot.ci_level, seed=boot.seed)
         rows = []
         for j, scheme in enumerate(schemes):
             rows.append(dict(scheme=scheme, ap50=float(a50[:, j].mean()),
@@ -556,11 +617,11 @@ class Runner:
                 "bandwidth_used_mhz"]
         return frame[cols]
 
-    def table1_point(self, values: dict, cavs: tuple[int, ...]) -> list[dict]:
+    def table1_point(self, point: Point, cavs: tuple[int, ...]) -> list[dict]:
         """Table I at one setting: the nearest n-1 collaborators of max(cavs)-CAV scenes."""
         sums = {(n, c): np.zeros(2) for n in cavs for c in ("ideal", "non-ideal")}
         count = 0
-        for chunk in self.compute(self.point_tasks("table1", values, cavs)):
+        for chunk in self.compute(self.point_tasks("table1", point, tuple(cavs))):
             for (m, cond), total in sums.items():
                 total += chunk["sums"][f"{m} {cond}"]
             count += chunk["n"]
@@ -579,15 +640,17 @@ class Runner:
         cols = [*(KEYS[k].column for k in study.varying), "n_cavs", "condition", "ap50", "ap70"]
         return frame[cols].reset_index(drop=True)
 
-    def min_bandwidth_point(self, values: dict, schemes: tuple[str, ...]) -> list[dict]:
+    def min_bandwidth_point(self, point: Point, schemes) -> list[dict]:
         """Each scheme's least total bandwidth giving every fused link alpha >= alpha_target,
         per geometry, summarised by the ``min_bandwidth_quantile`` over geometries."""
-        chunks = self.compute(self.point_tasks("min_bandwidth", values, schemes))
-        q = values["min_bandwidth_quantile"]
+        s = as_settings(point)
+        schemes = tuple(schemes)
+        chunks = self.compute(self.point_tasks("min_bandwidth", s, schemes))
+        q = s.view("min_bandwidth").min_bandwidth_quantile
         rows = []
-        for s in schemes:
-            w = np.concatenate([c[s] for c in chunks])
-            rows.append(dict(scheme=s, min_bandwidth_mhz=quantile_over_geometries(w, q) / 1e6,
+        for name in schemes:
+            w = np.concatenate([c[name] for c in chunks])
+            rows.append(dict(scheme=name, min_bandwidth_mhz=quantile_over_geometries(w, q) / 1e6,
                              infeasible_fraction=float(np.mean(~np.isfinite(w)))))
         return rows
 
@@ -610,15 +673,16 @@ class Runner:
             for k in study.varying:
                 c.insert(0, KEYS[k].column, _column_value(k, values[k]))
             curves.append(c)
-        first = study.points[0]
+        first = as_settings(study.points[0])
+        judge = first.view("judger")
         scatter = []
-        for n_cavs, n_geom in scene_split(first["geometries"], first["n_cavs"]):
+        for n_cavs, n_geom in scene_split(first.n_geometries, first.n_cavs):
             if n_cavs == 1:
                 continue
             scene, n = next(self.scenes(first, n_cavs, n_geom))
             n = min(n, _SCATTER_PER_SCENE)
             here = scene.present[:n]
-            keep = keep_mask(first, scene)[:n]
+            keep = keep_mask(judge, scene)[:n]
             scatter.append(pd.DataFrame(dict(
                 distance_m=scene.distance_m[:n][here], score_norm=scene.score_norm[:n][here],
                 n_cavs=n_cavs, kept=keep[here])))
@@ -626,15 +690,15 @@ class Runner:
         return pd.concat(curves, ignore_index=True), scat
 
 
-def score_curve(values: dict, max_distance: float | None, n_distances: int) -> pd.DataFrame:
+def score_curve(point: Point, max_distance: float | None, n_distances: int) -> pd.DataFrame:
     """Closed-form Eq. 5 score vs collaborator distance, in m^2 and normalised."""
-    d_single, d_max = values["d_single"], values["d_max"]
-    hi = max_distance if max_distance is not None else 1.1 * (d_single + d_max)
+    s = as_settings(point).view("score_curve")
+    hi = max_distance if max_distance is not None else 1.1 * (s.d_single_m + s.d_max_m)
     dist = np.linspace(0.0, hi, n_distances)
-    radii = dict(d_single_m=d_single, d_max_m=d_max)
+    radii = dict(d_single_m=s.d_single_m, d_max_m=s.d_max_m)
     exact = np.asarray(coverage.exact_scores_m2(dist, **radii))
     # "peer" normalises by the best collaborator of a scene, which a curve does not have.
-    norm_kind = "disk" if values["normalisation"] == "peer" else values["normalisation"]
+    norm_kind = "disk" if s.normalisation == "peer" else s.normalisation
     norm = np.asarray(judger.normalised_score(exact, normalisation=norm_kind, **radii))
     return pd.DataFrame(dict(distance_m=dist, score_m2=exact, score_norm=norm))
 
