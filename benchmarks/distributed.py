@@ -10,8 +10,9 @@ loads it from the persistent compilation cache where one is enabled):
 * ``serial``: the sweep in one process; every task timed (compute time per task, and the
   size of its result as dask ships it);
 * ``dask``: the same sweep on ``--workers`` local worker processes (cluster start, run and
-  close timed), then ``--noop`` empty tasks carrying a result of the median size, whose
-  mean round trip is the per-task overhead of the executor on this machine.
+  close timed), then ``--noop`` empty tasks that ship and return as many bytes as a sweep
+  task (its function with the AP tables, its median result): their time x workers / count
+  is the per-task overhead of the executor on this machine.
 
 Both write their outputs; the benchmark checks they are byte-identical. From the numbers a
 user projects the run time on N workers (one process per core)::
@@ -78,12 +79,25 @@ class _Timed:
         return result
 
 
-def _noop(payload_bytes: int):
-    return b"\0" * payload_bytes
+class _Noop:
+    """An empty task shipped and answered with a sweep task's sizes (its function, carrying
+    the AP tables, and its result)."""
+
+    def __init__(self, fn_bytes: int, result_bytes: int):
+        self.blob, self.result_bytes = b"\0" * fn_bytes, result_bytes
+
+    def __call__(self, _key):
+        return b"\0" * self.result_bytes
+
+
+def _cloudpickle():
+    import cloudpickle
+
+    return cloudpickle
 
 
 def child(mode: str, out: str, sweep: str | None, overrides: list[str], workers: int,
-          n_noop: int, payload: int) -> dict:
+          n_noop: int, payload: tuple[int, int]) -> dict:
     from scjax.sweep import config, outputs, pipeline
     from scjax.sweep.executor import DaskExecutor
 
@@ -108,6 +122,7 @@ def child(mode: str, out: str, sweep: str | None, overrides: list[str], workers:
                    task_median_s=statistics.median(times),
                    task_total_s=sum(times),
                    result_median_bytes=int(statistics.median(b for _, b in log)),
+                   work_bytes=len(_cloudpickle().dumps(real(), protocol=5)),
                    geometries_per_task=sorted({k.n_valid for k in runner.tasks()}))
     else:
         ex = DaskExecutor(workers=workers)
@@ -118,9 +133,10 @@ def child(mode: str, out: str, sweep: str | None, overrides: list[str], workers:
         rec["run_s"] = time.perf_counter() - t1
         rec["tasks"] = len(runner.tasks())
         t2 = time.perf_counter()
-        list(ex.map(_noop, [payload] * n_noop, ordered=False))  # warm the path
+        noop = _Noop(*payload)
+        list(ex.map(noop, range(n_noop), ordered=False))  # warm the path
         t2 = time.perf_counter()
-        list(ex.map(_noop, [payload] * n_noop, ordered=False))
+        list(ex.map(noop, range(n_noop), ordered=False))
         rec["noop_s"] = time.perf_counter() - t2
         rec["noop_tasks"] = n_noop
         t3 = time.perf_counter()
@@ -149,7 +165,7 @@ def main(argv: list[str]) -> None:
     p.add_argument("--noop", type=int, default=200, help="empty tasks for the overhead")
     p.add_argument("--child", default=None, help=argparse.SUPPRESS)
     p.add_argument("--out", default=None, help=argparse.SUPPRESS)
-    p.add_argument("--payload", type=int, default=0, help=argparse.SUPPRESS)
+    p.add_argument("--payload", type=int, nargs=2, default=(0, 0), help=argparse.SUPPRESS)
     p.add_argument("overrides", nargs="*")
     args = p.parse_args(argv)
     if args.child:
@@ -161,11 +177,11 @@ def main(argv: list[str]) -> None:
         else _default_sweep()
     recs = {}
     with tempfile.TemporaryDirectory() as tmp:
-        payload = 0
+        payload = (0, 0)
         for mode in ("serial", "dask"):
             cmd = [sys.executable, __file__, "--child", mode, "--out", f"{tmp}/{mode}",
                    "--workers", str(args.workers), "--noop", str(args.noop),
-                   "--payload", str(payload)]
+                   "--payload", *map(str, payload)]
             if sweep:
                 cmd += ["--sweep", sweep]
             proc = subprocess.run(cmd + list(overrides), capture_output=True, text=True,
@@ -174,7 +190,7 @@ def main(argv: list[str]) -> None:
             if proc.returncode or not line:
                 sys.exit(f"{mode} run failed:\n{proc.stderr[-3000:]}")
             recs[mode] = json.loads(line[-1][7:])
-            payload = recs["serial"]["result_median_bytes"]
+            payload = (recs["serial"]["work_bytes"], recs["serial"]["result_median_bytes"])
         same = _same_dirs(Path(tmp) / "serial", Path(tmp) / "dask")
     s, d = recs["serial"], recs["dask"]
     n = args.workers
@@ -198,8 +214,9 @@ def main(argv: list[str]) -> None:
           f"reduce and score figure ~ run - sum = {s['run_s'] - s['task_total_s']:.1f} s; "
           f"result {s['result_median_bytes'] / 1e3:.0f} kB")
     per_worker = d["noop_s"] * n / d["noop_tasks"]
-    print(f"  overhead of the dask executor: {d['noop_tasks']} empty tasks carrying "
-          f"{s['result_median_bytes'] / 1e3:.0f} kB each in {d['noop_s']:.2f} s on {n} workers "
+    print(f"  overhead of the dask executor: {d['noop_tasks']} empty tasks shipping "
+          f"{s['work_bytes'] / 1e3:.0f} kB (the task function with the AP tables) and answering "
+          f"{s['result_median_bytes'] / 1e3:.0f} kB in {d['noop_s']:.2f} s on {n} workers "
           f"= {1e3 * per_worker:.1f} ms per task per worker")
     print(f"  projection T(N) ~ start + compile + ceil({s['tasks']} / N) x ({t:.3f} + "
           f"{per_worker:.3f}) s + reduce; the overhead is {100 * per_worker / t:.1f}% of a task")
