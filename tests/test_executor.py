@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from scjax.errors import InputError
+from scjax.errors import InputError, ScjaxError
 from scjax.sweep import checkpoint, executor
 from scjax.sweep.checkpoint import Checkpoints, run_tasks
 
@@ -169,6 +169,27 @@ def test_worker_killed_mid_run_changes_no_result(pickle_here, fresh_local2):
     serial = _serial()
     assert sorted(out) == sorted(KEYS) and all(_same(serial[k], out[k]) for k in KEYS)
     seen |= _pids(ex)  # the nanny's replacement worker is checked at teardown too
+
+
+def _suicide(key):
+    if key == KEYS[0]:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return _toy(key)
+
+
+def test_a_task_that_kills_its_workers_is_one_scjax_error(pickle_here):
+    dask = pytest.importorskip("dask")
+    pytest.importorskip("distributed")
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        ex = executor.DaskExecutor(workers=1)
+    pids = _pids(ex)
+    try:
+        with pytest.raises(ScjaxError, match=r"^dask: task \d+ of 20 could not finish \(KilledWorker: every worker"):
+            list(ex.map(_suicide, KEYS))
+        pids |= _pids(ex)
+    finally:
+        ex.close()
+    _assert_gone(pids)
 
 
 def test_checkpoints_with_dask_equal_serial(pickle_here, local2, tmp_path):

@@ -30,7 +30,7 @@ import warnings
 from collections.abc import Callable, Hashable, Iterable, Iterator
 from typing import Any
 
-from scjax.errors import InputError
+from scjax.errors import InputError, ScjaxError
 
 __all__ = [
     "EXECUTORS",
@@ -54,7 +54,8 @@ class Executor:
 
     ``map`` yields ``(key, result)`` pairs, in the order of ``keys`` when ``ordered`` (the
     default), else as the tasks finish, and calls ``progress(key)`` once per finished task,
-    just before its pair is yielded. An exception raised by a task is raised by ``map``.
+    just before its pair is yielded. An exception raised by a task is raised by ``map``;
+    a task the executor itself could not finish raises :class:`~scjax.errors.ScjaxError`.
     Use as a context manager (``close`` releases what the executor started).
     """
 
@@ -168,10 +169,19 @@ class DaskExecutor(Executor):
         index = {f.key: i for i, f in enumerate(futures)}
         done: dict[int, Any] = {}
         nxt = 0
+        lost = {distributed.KilledWorker: "every worker that ran it died",
+                distributed.comm.core.CommClosedError: "the connection to the scheduler closed",
+                distributed.client.FutureCancelledError: "the cluster cancelled it"}
         try:
             for fut in distributed.as_completed(futures, loop=self.client.loop):
                 i = index[fut.key]
-                result = fut.result()  # a task's exception is raised here
+                try:
+                    result = fut.result()  # a task's own exception is raised here as it is
+                except tuple(lost) as exc:
+                    why = next(v for k, v in lost.items() if isinstance(exc, k))
+                    raise ScjaxError(f"dask: task {i} of {len(keys)} could not finish "
+                                     f"({type(exc).__name__}: {why}; see the workers' logs)"
+                                     ) from None
                 fut.release()
                 futures[i] = None
                 if not ordered:
