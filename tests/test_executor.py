@@ -327,5 +327,14 @@ def test_a_fresh_run_removes_what_a_killed_run_left(tmp_path):
     assert not d.exists()
 
 
+def test_clearing_removes_only_checkpoint_files(tmp_path):
+    d = tmp_path / "ck"
+    ck = Checkpoints(d, {"seed": 0})
+    ck.save(KEYS[0], _toy(KEYS[0]))
+    (d / "notes.txt").write_text("the user's")
+    ck.clear()
+    assert sorted(p.name for p in d.iterdir()) == ["notes.txt"]
+
+
 def test_checkpoint_dir_is_beside_out(tmp_path):
     assert checkpoint.checkpoint_dir(tmp_path / "runs" / "a") == tmp_path / "runs" / ".a.checkpoints"

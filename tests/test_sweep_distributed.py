@@ -14,13 +14,12 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
 import pytest
 
-from scjax.sweep import checkpoint, config, outputs, pipeline
+from scjax.sweep import checkpoint, cli, config, outputs, pipeline
 from scjax.sweep.checkpoint import Checkpoints
 from scjax.sweep.executor import DaskExecutor, SerialExecutor
 
@@ -29,22 +28,6 @@ from scjax.sweep.executor import DaskExecutor, SerialExecutor
 SMALL = ["power=4,8", "geometries=160", "chunk=10", "coverage_samples=64", "bootstrap=50"]
 #: The same in 8 tasks: what the dask workers run.
 POINT = ["power=4,8", "geometries=40", "chunk=10", "coverage_samples=64", "bootstrap=50"]
-
-_DRIVER = textwrap.dedent("""
-    import sys
-    from scjax.sweep import checkpoint, config, outputs, pipeline
-    from scjax.sweep.executor import make_executor
-
-    out, resume = sys.argv[1], sys.argv[2] == "resume"
-    plan = config.resolve(None, sys.argv[3:], out)
-    ck = checkpoint.Checkpoints(checkpoint.checkpoint_dir(plan.out), resume=resume)
-    with make_executor() as ex:
-        results = pipeline.Runner(plan, executor=ex, checkpoints=ck).run()
-    with outputs.staged_directory(plan.out) as stage:
-        outputs.render(plan, results, stage)
-    ck.clear()
-""")
-
 
 def sweep(out: Path, executor=None, checkpoints=None, tick=None, overrides=SMALL) -> Path:
     """What ``python -m scjax.sweep OVERRIDES --out out`` does, on the given executor."""
@@ -60,16 +43,19 @@ def files(d: Path) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in sorted(d.iterdir())}
 
 
+def cli_sweep(out: Path, *args: str) -> Path:
+    assert cli.main([*args, "--out", str(out), "--quiet"]) == 0
+    return out
+
+
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> dict[str, bytes]:
-    out = sweep(tmp_path_factory.mktemp("serial") / "out", SerialExecutor())
-    return files(out)
+    return files(cli_sweep(tmp_path_factory.mktemp("serial") / "out", *SMALL))
 
 
 @pytest.fixture(scope="module")
 def point_reference(tmp_path_factory) -> dict[str, bytes]:
-    out = sweep(tmp_path_factory.mktemp("serial") / "out", SerialExecutor(), overrides=POINT)
-    return files(out)
+    return files(cli_sweep(tmp_path_factory.mktemp("serial") / "out", *POINT))
 
 
 def test_one_task_per_setting_scene_size_and_chunk():
@@ -108,7 +94,7 @@ def test_two_dask_workers_write_the_same_bytes_and_survive_a_killed_worker(point
     killed = {}
     try:
         out = sweep(tmp_path / "dask", ex, overrides=POINT)
-        assert files(out) == point_reference
+        assert files(out) == point_reference  # the command's own files, marker included
 
         def kill_one(_n):  # after the first finished task: SIGKILL a worker holding tasks
             if killed:
@@ -128,13 +114,21 @@ def test_two_dask_workers_write_the_same_bytes_and_survive_a_killed_worker(point
     assert os.getpid() not in pids and not _gone(pids)
 
 
+def test_command_line_workers_2_writes_the_serial_bytes(point_reference, tmp_path):
+    pytest.importorskip("distributed")
+    out = cli_sweep(tmp_path / "o", *POINT, "--workers", "2")
+    assert files(out) == point_reference
+    assert not checkpoint.checkpoint_dir(out).exists()  # a finished run removes them
+
+
 def test_sigkill_then_resume_writes_the_same_bytes(reference, tmp_path):
     out = tmp_path / "out"
     ckdir = checkpoint.checkpoint_dir(out)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH", "")]))
-    proc = subprocess.Popen([sys.executable, "-c", _DRIVER, str(out), "fresh", *SMALL],
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen([sys.executable, "-m", "scjax.sweep", *SMALL, "--out", str(out),
+                             "--quiet"], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 300
         while time.monotonic() < deadline and proc.poll() is None:
@@ -150,12 +144,12 @@ def test_sigkill_then_resume_writes_the_same_bytes(reference, tmp_path):
             proc.wait(30)
     assert not out.exists()  # killed before writing anything
     done = len(list(ckdir.glob("*.npz")))
-    lines = []
-    ck = Checkpoints(ckdir, resume=True, report=lines.append)
-    n = len(pipeline.Runner(config.resolve(None, SMALL, str(out))).tasks())
-    sweep(out, SerialExecutor(), ck)
-    ck.clear()
-    assert lines == [f"resumed {done} of {n} chunks"] and 5 <= done < n
+    res = subprocess.run([sys.executable, "-m", "scjax.sweep", *SMALL, "--out", str(out),
+                          "--quiet", "--resume"], env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert f"scjax.sweep: resumed {done} of 32 chunks" in res.stderr.splitlines()
+    assert 5 <= done < 32
     assert files(out) == reference
     assert not ckdir.exists()
 
@@ -178,3 +172,14 @@ def test_resume_after_a_changed_setting_reuses_only_identical_chunks(reference, 
     sweep(out, SerialExecutor(), Checkpoints(ckdir, resume=True, report=lines.append))
     assert lines == [f"resumed {reused} of 32 chunks"]
     assert files(out) == reference
+
+
+def test_a_point_is_reduced_as_its_last_task_finishes(tmp_path):
+    """The serial executor holds one point's per-geometry results at a time, not the sweep's."""
+    plan = config.resolve(None, SMALL, str(tmp_path / "o"))
+    runner = pipeline.Runner(plan)
+    held = []
+    runner.tick = lambda _n: held.append(len(runner._done))
+    res = runner.run()
+    assert len(held) == 32 and max(held) == 15  # 16 tasks per point, the 16th reduces it
+    assert len(res.results) == 2 * 5 and not runner._done and not runner._rows

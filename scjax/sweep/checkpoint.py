@@ -9,7 +9,8 @@ process dies. A run with ``resume`` loads the checkpoints of its own configurati
 says ``resumed K of N chunks`` on stderr); a file of another configuration can never
 match, since its name differs, and a file that does not hold what its name says (a hash
 collision, a disk error) is recomputed. A run without ``resume`` starts afresh and removes
-what an earlier run left; a finished run removes its checkpoints.
+what an earlier run left; a finished run removes its checkpoints (only files named as this
+module names them are ever removed).
 
 Format: one ``.npz`` (``numpy.load(..., allow_pickle=False)``: loading a checkpoint never
 runs code) holding the result's arrays and a JSON description of the rest. A result is a
@@ -27,7 +28,7 @@ import io
 import json
 import math
 import os
-import shutil
+import re
 import sys
 import tempfile
 import zipfile
@@ -38,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from scjax.errors import OutputError
 from scjax.sweep.executor import Executor, Progress, SerialExecutor
 
 __all__ = [
@@ -50,6 +52,9 @@ __all__ = [
 
 _FORMAT = "scjax-checkpoint/1"
 _SUFFIX = ".npz"
+_NAME_CHARS = 40  # hex digits of a checkpoint's name
+#: The files this module writes: checkpoints and the temporary files of unfinished saves.
+_OURS = re.compile(rf"[0-9a-f]{{{_NAME_CHARS}}}\.npz|\.[0-9a-f]{{{_NAME_CHARS}}}\.[^/]*\.tmp")
 
 
 def checkpoint_dir(out: Path) -> Path:
@@ -124,7 +129,7 @@ class Checkpoints:
 
     def path(self, key: Hashable) -> Path:
         """The file of the task ``key`` under this configuration."""
-        name = hashlib.sha256(f"{self.digest}\0{_canonical(key)}".encode()).hexdigest()[:40]
+        name = hashlib.sha256(f"{self.digest}\0{_canonical(key)}".encode()).hexdigest()[:_NAME_CHARS]
         return self.directory / f"{name}{_SUFFIX}"
 
     def load(self, key: Hashable) -> tuple[bool, Any]:
@@ -144,7 +149,11 @@ class Checkpoints:
         return True, result
 
     def save(self, key: Hashable, result: Any) -> None:
-        """Write ``result`` atomically (temporary file, fsync, ``os.replace``)."""
+        """Write ``result`` atomically (temporary file, fsync, ``os.replace``).
+
+        Raises:
+            OutputError: the file could not be written (names it and the reason).
+        """
         arrays: dict[str, np.ndarray] = {}
         tree = _flatten(result, arrays)
         head = {"format": _FORMAT, "config": self.digest, "key": _canonical(key), "tree": tree}
@@ -152,23 +161,38 @@ class Checkpoints:
         buf = io.BytesIO()
         np.savez(buf, **arrays)
         final = self.path(key)
-        self.directory.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{final.stem}.", suffix=".tmp", dir=self.directory)
+        tmp = None
         try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{final.stem}.", suffix=".tmp",
+                                       dir=self.directory)
             with os.fdopen(fd, "wb") as fh:
                 fh.write(buf.getbuffer())
                 fh.flush()
                 os.fsync(fh.fileno())
             os.replace(tmp, final)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
+        except BaseException as exc:
+            if tmp is not None:
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)
+            if isinstance(exc, OSError):  # disk full, permission: one line naming the file
+                raise OutputError(f"cannot write {final}: {exc.strerror or exc}") from None
             raise
         _fsync_dir(self.directory)
 
     def clear(self) -> None:
-        """Remove the checkpoint directory and everything in it."""
-        shutil.rmtree(self.directory, ignore_errors=True)
+        """Remove the checkpoint files (and the directory, once empty). Only files named as
+        this module names them are removed: whatever else is there stays, with its folder."""
+        try:
+            names = os.listdir(self.directory)
+        except OSError:
+            return
+        for name in names:
+            if _OURS.fullmatch(name):
+                with contextlib.suppress(OSError):
+                    os.unlink(self.directory / name)
+        with contextlib.suppress(OSError):
+            os.rmdir(self.directory)
 
 
 def run_tasks(fn: Callable[[Any], Any], keys: Iterable[Hashable], *,

@@ -18,7 +18,7 @@ import time
 
 from scjax._cache import enable_cache
 from scjax.errors import InputError, OutputError, ScjaxError, TableError
-from scjax.sweep import config, files, keys
+from scjax.sweep import config, executor, files, keys
 
 _PROG = "python -m scjax.sweep"
 
@@ -49,7 +49,9 @@ examples:
   python -m scjax.sweep power=4,8,12
   python -m scjax.sweep bandwidth=100,150,200 geometries=2000
   python -m scjax.sweep --sweep thresholds --out runs/thresholds
-  python -m scjax.sweep --sweep min_bandwidth min_bandwidth_quantile=0.5"""
+  python -m scjax.sweep --sweep min_bandwidth min_bandwidth_quantile=0.5
+  python -m scjax.sweep --sweep thresholds --workers 2           # 2 local worker processes
+  python -m scjax.sweep --sweep thresholds --scheduler tcp://HOST:8786 --resume"""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -93,6 +95,19 @@ def build_parser() -> argparse.ArgumentParser:
                         "starts without compiling)")
     p.add_argument("--quiet", action="store_true",
                    help="print no table on stdout (the summary line still goes to stderr)")
+    p.add_argument("--executor", choices=executor.EXECUTORS, default=None,
+                   help="where the tasks (one setting x scene size x chunk each) run: serial "
+                        "(this process; the default) or dask (dask.distributed, pip install "
+                        "'scjax[distributed]'); --scheduler or --workers imply dask")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="address of a running dask scheduler, e.g. tcp://HOST:8786 (started "
+                        "with `dask scheduler`, and `dask worker ADDRESS` on each machine)")
+    p.add_argument("--workers", metavar="N", type=int, default=None,
+                   help="start a local dask cluster of N worker processes on 127.0.0.1 "
+                        "(--executor dask alone: one per CPU)")
+    p.add_argument("--resume", action="store_true",
+                   help="reuse the chunks that a killed run into the same --out finished (kept "
+                        "in .OUT.checkpoints/ beside it); without it a run starts afresh")
     p.add_argument("overrides", nargs="*", metavar="key=value",
                    help="settings: key=value or key=a,b,c (see the keys below)")
     return p
@@ -106,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         plan = config.resolve(args.sweep, args.overrides, args.out)
         if not args.no_cache:
             enable_cache()
-        return _run(plan, quiet=args.quiet, force=args.force)
+        return _run(plan, args)
     except (InputError, TableError, OutputError) as exc:
         _fail(exc)
         return 2
@@ -132,26 +147,36 @@ def _fail(exc: Exception | str) -> None:
 _WORD_CHARS = 200
 
 
-def _run(plan: config.Plan, *, quiet: bool, force: bool = False) -> int:
+def _run(plan: config.Plan, args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from scjax.sweep import outputs, pipeline
+    from scjax.sweep import checkpoint, outputs, pipeline
 
     t0 = time.perf_counter()
     # Whose directory --out is, before any work (checked again when the files move in).
     files.check_owner(plan.out, outputs.planned_outputs(s.kind for s in plan.studies),
-                      force=force)
+                      force=args.force)
     outputs.remove_stale_stages(plan.out)  # what killed runs left (again before the commit)
-    runner = pipeline.Runner(plan)
-    runner.load_tables()  # a bad table fails here, before any work
-    with tqdm(total=runner.total_chunks(), desc=f"sweep {plan.name}", unit="chunk",
-              disable=not sys.stderr.isatty(), file=sys.stderr, leave=False) as bar:
-        runner.tick = bar.update
-        results = runner.run()
-    with outputs.staged_directory(plan.out, force=force) as stage:
+    # Finished chunks are kept beside --out while the tasks run: a process that dies then
+    # (SIGKILL, or a signal: see __main__) leaves them for --resume. However the computing
+    # ends in this process (done, an error, KeyboardInterrupt), they are removed.
+    ck = checkpoint.Checkpoints(checkpoint.checkpoint_dir(plan.out), resume=args.resume)
+    try:
+        with executor.make_executor(args.executor, scheduler=args.scheduler,
+                                    workers=args.workers,
+                                    compilation_cache=not args.no_cache) as ex:
+            runner = pipeline.Runner(plan, executor=ex, checkpoints=ck)
+            runner.load_tables()  # a bad table fails here, before any work
+            with tqdm(total=runner.total_chunks(), desc=f"sweep {plan.name}", unit="task",
+                      disable=not sys.stderr.isatty(), file=sys.stderr, leave=False) as bar:
+                runner.tick = bar.update
+                results = runner.run()
+    finally:
+        ck.clear()
+    with outputs.staged_directory(plan.out, force=args.force) as stage:
         printed = outputs.render(plan, results, stage)
         names = sorted(p.name for p in stage.iterdir() if not p.name.startswith("."))
-    if not quiet and "table2" in printed:
+    if not args.quiet and "table2" in printed:
         _print_table(printed["table2"])
     n_settings = sum(len(s.points) for s in plan.studies)
     print(f"scjax.sweep: sweep '{plan.name}', {n_settings} settings in "

@@ -210,11 +210,12 @@ class DaskExecutor(Executor):
 
 
 def make_executor(executor: str | None = None, *, scheduler: str | None = None,
-                  workers: int | None = None) -> Executor:
+                  workers: int | None = None, compilation_cache: bool = True) -> Executor:
     """The executor the command line asks for.
 
     ``--scheduler`` or ``--workers`` alone imply ``--executor dask``; with
-    ``--executor serial`` they are an error, as are both together.
+    ``--executor serial`` they are an error, as are both together. ``compilation_cache``:
+    the dask workers turn on the persistent compilation cache (``--no-cache``: they don't).
     """
     if executor is None:
         executor = "dask" if scheduler is not None or workers is not None else "serial"
@@ -228,7 +229,7 @@ def make_executor(executor: str | None = None, *, scheduler: str | None = None,
         return SerialExecutor()
     if scheduler is not None and not scheduler.strip():
         raise InputError("--scheduler=: empty address")
-    return DaskExecutor(scheduler=scheduler, workers=workers)
+    return DaskExecutor(scheduler=scheduler, workers=workers, compilation_cache=compilation_cache)
 
 
 def _import_distributed():

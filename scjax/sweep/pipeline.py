@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import math
 import pickle
 import uuid
@@ -305,6 +306,9 @@ _TASK_OPTIONS: dict[str, Callable[[Study], tuple]] = {
     "table1": lambda study: tuple(study.options["cavs"]),
     "min_bandwidth": lambda study: tuple(study.options["schemes"]),
 }
+#: The Runner method that reduces one point of each task product.
+_POINT_METHOD = {"schemes": "scheme_point", "table1": "table1_point",
+                 "min_bandwidth": "min_bandwidth_point"}
 
 #: This process's scene cache: the chunks of one run (the first _CACHE_BYTES of them).
 _SCENES: dict[str, Any] = {"run": None, "chunks": {}, "bytes": 0}
@@ -454,7 +458,8 @@ class Runner:
         self.checkpoints = checkpoints
         self.tables: dict[str, Any] = {}
         self._run_id = uuid.uuid4().hex  # names this run's scene cache in every process
-        self._done: dict[ChunkKey, dict] = {}
+        self._done: dict[ChunkKey, dict] = {}  # task results not yet reduced
+        self._rows: dict[tuple, list[dict]] = {}  # points reduced as their tasks finished
         self._table_sha: dict[str, str] = {}
 
     # -- shared pieces ---------------------------------------------------------------
@@ -534,6 +539,36 @@ class Runner:
         self.prefetch(keys)
         return [self._done.pop(k) for k in keys]
 
+    def run_tasks(self) -> None:
+        """Every task of the plan at once (an executor keeps all its workers busy), each
+        point reduced as soon as its last task is in: the per-geometry results of the
+        finished points are not kept (the serial executor holds one point's at a time)."""
+        points, owners = [], {}
+        for study in self.plan.studies:
+            if study.kind in _TASK_OPTIONS:
+                options = _TASK_OPTIONS[study.kind](study)
+                for point in study.points:
+                    s = as_settings(point)
+                    keys = self.point_tasks(study.kind, s, options)
+                    for k in keys:
+                        owners.setdefault(k, []).append(len(points))
+                    points.append([study.kind, s, options, len(set(keys))])
+        todo = [k for k in owners if k not in self._done]
+        finished = run_tasks(self.work(), todo, executor=self.executor,
+                             checkpoints=self.checkpoints, progress=lambda _key: self.tick(1))
+        done = ((k, self._done[k]) for k in owners if k in self._done)
+        for key, result in itertools.chain(list(done), finished):
+            self._done[key] = result
+            for j in owners[key]:
+                points[j][3] -= 1
+                if points[j][3] == 0:
+                    kind, s, options, _ = points[j]
+                    rows = getattr(self, _POINT_METHOD[kind])(s, options)
+                    self._rows[(kind, s, options)] = rows
+
+    def _reduced(self, kind: str, s: Settings, options: tuple) -> list[dict] | None:
+        return self._rows.pop((kind, s, options), None)
+
     def allocate(self, point: Point, scheme: str, scene: SceneChunk, keep: np.ndarray | None
                  ) -> dict[str, np.ndarray]:
         """One scheme's allocation over a chunk (:func:`allocate` with this runner's allocator)."""
@@ -554,7 +589,7 @@ class Runner:
 
     def run(self) -> Results:
         self.load_tables()
-        self.prefetch(self.tasks())
+        self.run_tasks()
         out = Results()
         for study in self.plan.studies:
             if study.kind == "schemes":
@@ -587,6 +622,8 @@ class Runner:
         """The schemes at one setting: one row each (AP, interval, link statistics)."""
         s = as_settings(point)
         schemes = tuple(schemes)
+        if (rows := self._reduced("schemes", s, schemes)) is not None:
+            return rows
         chunks = self.compute(self.point_tasks("schemes", s, schemes))
         stats = {name: _LinkStats() for name in schemes}
         for chunk in chunks:
@@ -619,9 +656,12 @@ class Runner:
 
     def table1_point(self, point: Point, cavs: tuple[int, ...]) -> list[dict]:
         """Table I at one setting: the nearest n-1 collaborators of max(cavs)-CAV scenes."""
+        s, cavs = as_settings(point), tuple(cavs)
+        if (rows := self._reduced("table1", s, cavs)) is not None:
+            return rows
         sums = {(n, c): np.zeros(2) for n in cavs for c in ("ideal", "non-ideal")}
         count = 0
-        for chunk in self.compute(self.point_tasks("table1", point, tuple(cavs))):
+        for chunk in self.compute(self.point_tasks("table1", s, cavs)):
             for (m, cond), total in sums.items():
                 total += chunk["sums"][f"{m} {cond}"]
             count += chunk["n"]
@@ -645,6 +685,8 @@ class Runner:
         per geometry, summarised by the ``min_bandwidth_quantile`` over geometries."""
         s = as_settings(point)
         schemes = tuple(schemes)
+        if (rows := self._reduced("min_bandwidth", s, schemes)) is not None:
+            return rows
         chunks = self.compute(self.point_tasks("min_bandwidth", s, schemes))
         q = s.view("min_bandwidth").min_bandwidth_quantile
         rows = []
