@@ -3,8 +3,8 @@
     python benchmarks/distributed.py [--workers 2] [--sweep NAME] [override ...]
 
 Default: the regime sweep (``--sweep regimes``) when this scjax ships it, else a grid of 24
-settings of the scheme comparison (power 2/4/8/12 mW x bandwidth 10-400 MHz, 4000
-geometries each). Each mode runs in a fresh process (so each compiles what it needs, or
+settings of the scheme comparison (power 2/4/8/12 mW x bandwidth 10-400 MHz, the default
+10,000 geometries each; README's second row adds ``geometries=65536``). Each mode runs in a fresh process (so each compiles what it needs, or
 loads it from the persistent compilation cache where one is enabled):
 
 * ``serial``: the sweep in one process; every task timed (compute time per task, and the
@@ -63,7 +63,7 @@ def _default_sweep() -> tuple[str | None, list[str]]:
 
     if "regimes" in config.known_sweeps():
         return "regimes", []
-    return "point", ["power=2,4,8,12", "bandwidth=10,20,50,100,200,400", "geometries=4000"]
+    return "point", ["power=2,4,8,12", "bandwidth=10,20,50,100,200,400"]
 
 
 class _Timed:
