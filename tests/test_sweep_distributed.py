@@ -183,3 +183,44 @@ def test_a_point_is_reduced_as_its_last_task_finishes(tmp_path):
     res = runner.run()
     assert len(held) == 32 and max(held) == 15  # 16 tasks per point, the 16th reduces it
     assert len(res.results) == 2 * 5 and not runner._done and not runner._rows
+
+
+def test_sigterm_with_local_workers_leaves_no_process_and_resumes(reference, tmp_path):
+    """SIGTERM to ``python -m scjax.sweep --workers 2`` mid-sweep: exit 143 with one line, no
+    worker process left, the finished chunks kept; ``--resume`` (serial) then writes the
+    bytes of an uninterrupted run."""
+    pytest.importorskip("distributed")
+    import psutil
+
+    out = tmp_path / "out"
+    ckdir = checkpoint.checkpoint_dir(out)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH", "")]))
+    cmd = [sys.executable, "-m", "scjax.sweep", *SMALL, "--out", str(out), "--quiet"]
+    proc = subprocess.Popen([*cmd, "--workers", "2"], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    kids: set[int] = set()
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None:
+            kids |= {p.pid for p in psutil.Process(proc.pid).children(recursive=True)}
+            if len(list(ckdir.glob("*.npz"))) >= 3:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.stderr.read()[-2000:]
+        os.kill(proc.pid, signal.SIGTERM)
+        err = proc.communicate(timeout=60)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(30)
+    assert proc.returncode == 143
+    assert err.strip().splitlines() == ["python -m scjax.sweep: interrupted; nothing written"]
+    assert len(kids) >= 2 and not _gone(kids)
+    done = len(list(ckdir.glob("*.npz")))
+    assert 3 <= done < 32 and not out.exists()
+    res = subprocess.run([*cmd, "--resume"], env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert f"scjax.sweep: resumed {done} of 32 chunks" in res.stderr.splitlines()
+    assert files(out) == reference and not ckdir.exists()

@@ -26,6 +26,7 @@ and ``--workers`` and checks them.
 from __future__ import annotations
 
 import os
+import sys
 import warnings
 from collections.abc import Callable, Hashable, Iterable, Iterator
 from typing import Any
@@ -44,6 +45,7 @@ __all__ = [
 EXECUTORS = ("serial", "dask")
 
 _INSTALL = "pip install 'scjax[distributed]'"
+_QUIET_TRACKER = "ignore:resource_tracker:UserWarning"
 _CONNECT_TIMEOUT_S = 30
 
 Progress = Callable[[Hashable], None]
@@ -129,6 +131,13 @@ class DaskExecutor(Executor):
         if scheduler is None:
             n = workers if workers is not None else (os.cpu_count() or 1)
             import logging
+
+            # A process ended by a signal (os._exit) leaves the cluster's semaphores to
+            # multiprocessing's resource tracker, which unlinks them and would print a
+            # warning after the command's one line; the tracker takes its -W options from
+            # sys.warnoptions when it starts.
+            if _QUIET_TRACKER not in sys.warnoptions:
+                sys.warnoptions.append(_QUIET_TRACKER)
 
             self.cluster = distributed.LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
