@@ -121,11 +121,20 @@ class Checkpoints:
     def __init__(self, directory: Path, config: Any = None, *, resume: bool = False,
                  report: Callable[[str], None] | None = None):
         self.directory = Path(directory)
+        self.out: Path | None = None  # the output directory they serve (for messages)
         self.digest = config_digest(config)
         self.resume = resume
         self.report = report or _stderr
         if not resume:
             self.clear()
+
+    @classmethod
+    def for_out(cls, out: Path, config: Any = None, *, resume: bool = False,
+                report: Callable[[str], None] | None = None) -> Checkpoints:
+        """The checkpoints of the output directory ``out`` (in :func:`checkpoint_dir`)."""
+        ck = cls(checkpoint_dir(out), config, resume=resume, report=report)
+        ck.out = Path(out)
+        return ck
 
     def path(self, key: Hashable) -> Path:
         """The file of the task ``key`` under this configuration."""
@@ -176,7 +185,8 @@ class Checkpoints:
                 with contextlib.suppress(OSError):
                     os.unlink(tmp)
             if isinstance(exc, OSError):  # disk full, permission: one line naming the file
-                raise OutputError(f"cannot write {final}: {exc.strerror or exc}") from None
+                what = f"{self.out}'s checkpoint {final}" if self.out is not None else final
+                raise OutputError(f"cannot write {what}: {exc.strerror or exc}") from None
             raise
         _fsync_dir(self.directory)
 

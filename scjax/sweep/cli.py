@@ -160,7 +160,7 @@ def _run(plan: config.Plan, args: argparse.Namespace) -> int:
     # Finished chunks are kept beside --out while the tasks run: a process that dies then
     # (SIGKILL, or a signal: see __main__) leaves them for --resume. However the computing
     # ends in this process (done, an error, KeyboardInterrupt), they are removed.
-    ck = checkpoint.Checkpoints(checkpoint.checkpoint_dir(plan.out), resume=args.resume)
+    ck = checkpoint.Checkpoints.for_out(plan.out, resume=args.resume)
     try:
         with executor.make_executor(args.executor, scheduler=args.scheduler,
                                     workers=args.workers,
