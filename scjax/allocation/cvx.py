@@ -3,11 +3,11 @@
 Every program is written per geometry over its ``n`` transmitting collaborators, in units
 of the total bandwidth W (shares ``beta = b / W``, spectral SNR ``sigma = s / W``) so that
 Clarabel sees numbers of order one. The rate ``beta ln(1 + sigma / beta)`` is the concave
-``-rel_entr(beta, beta + sigma)`` (DESIGN.md, "Convex formulation"); weights and SNRs are
-``cp.Parameter``s and the weighted objective goes through an epigraph variable
-``t <= -rel_entr(...)``, which keeps the program DPP. Each program is built once per
-``(kind, n)``, checked with ``is_dcp(dpp=True)``, cached, and re-solved by setting the
-parameters' values.
+``-rel_entr(beta, beta + sigma)`` (docs/design.md, "Allocation", convex formulation);
+weights and SNRs are ``cp.Parameter``s and the weighted objective goes through an
+epigraph variable ``t <= -rel_entr(...)``, which keeps the program DPP. Each program is
+built once per ``(kind, n)``, checked with ``is_dcp(dpp=True)``, cached, and re-solved
+by setting the parameters' values.
 
 Programs (``beta``, ``q`` variables; the rest parameters):
 
@@ -34,6 +34,9 @@ import cvxpy as cp
 import numpy as np
 
 from scjax.errors import InfeasibleError, SolverError
+
+__all__ = ["CLARABEL_SETTINGS", "joint_shares", "maxmin_shares", "minbw_maxmin",
+           "minbw_proportional", "program", "weighted_shares"]
 
 #: Clarabel settings of the reference solves (tighter than its 1e-8 defaults so that the
 #: allocations, not just the objective, are resolved to ~1e-6 of W).

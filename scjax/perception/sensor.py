@@ -7,8 +7,15 @@ to every pixel against the rotated boxes of its nearest vehicles). Camera-like e
 with range r: the detection probability falls and the radial (depth) error grows as
 ``(r / d_single)^2``, the tangential error linearly; a vehicle is only detected when
 enough of it is visible (five sample points ray-cast against the other boxes); false
-evidence appears at random places on the lanes, more of it far away. A collaborator also
-carries a localisation error (a rigid offset of its whole raster). Nothing beyond
+evidence appears at random places on the lanes, more of it far away. A collaborator may
+also carry a localisation error (``pose_sigma_m``, ``pose_yaw_sigma_deg``, default none):
+its pose estimate is off by a Gaussian offset per axis and a Gaussian heading error, so
+everything it reports lands in the ego frame rotated about its true position and shifted,
+as OpenCOOD's ``loc_err`` setting warps a collaborator's point cloud with a noisy pose
+(``opencood/data_utils/datasets/basedataset.py``, ``add_loc_noise``: ``xyz_std`` per axis
+in metres, ``ryp_std`` on the yaw in degrees; its standard robustness setting is 0.2 m and
+0.2 degrees). OpenCOOD re-seeds before every draw, so all its collaborators share one
+offset; here every collaborator and frame draws its own. Nothing beyond
 ``d_single_m`` is drawn. Parameters are readings chosen for a camera BEV, not measured
 values; each is a field of :class:`SensorConfig`.
 """
@@ -45,8 +52,8 @@ class SensorConfig:
     confidence_near: float = 0.95
     confidence_far: float = 0.55
     false_per_frame: float = 0.6
-    pose_sigma_m: float = 0.1
-    pose_yaw_sigma_deg: float = 0.2
+    pose_sigma_m: float = 0.0  # localisation error of a collaborator, sd per axis
+    pose_yaw_sigma_deg: float = 0.0  # its heading error, sd
     edge_softness_m: float = 0.3
 
     def __post_init__(self):
@@ -86,6 +93,25 @@ def soft_box(p, c, yaw, half_l, half_w, softness):
     )
 
 
+def localisation_error(k_pose, k_yaw, xy, heading, agent, is_collaborator, cfg: SensorConfig):
+    """The scene as a CAV with a noisy pose estimate places it in the ego frame.
+
+    The CAV believes it stands ``dxy`` (Gaussian, sd ``pose_sigma_m`` per axis) away from
+    where it is and is turned by ``dth`` (Gaussian, sd ``pose_yaw_sigma_deg``), so
+    everything it reports is rotated by ``dth`` about its true position and shifted by
+    ``dxy``: a rigid motion. xy ``[V, 2]``, heading ``[V]``; ``is_collaborator`` 0 (the
+    ego, no error) or 1. Returns (xy ``[V, 2]``, heading ``[V]``) as reported.
+    """
+    s_true = xy[agent]
+    dth = is_collaborator * jnp.deg2rad(cfg.pose_yaw_sigma_deg) * jax.random.normal(k_yaw)
+    dxy = is_collaborator * cfg.pose_sigma_m * jax.random.normal(k_pose, (2,))
+    cs, sn = jnp.cos(dth), jnp.sin(dth)
+    rel = xy - s_true
+    xy_b = s_true + dxy + jnp.stack([cs * rel[:, 0] - sn * rel[:, 1],
+                                     sn * rel[:, 0] + cs * rel[:, 1]], axis=-1)
+    return xy_b, heading + dth
+
+
 def _render_one(key, xy, heading, agent, is_collaborator, scene_cfg: SceneConfig,
                 cfg: SensorConfig):
     """Raster [H, W, 2] of one CAV (vehicle index ``agent``) for one scene (xy [V, 2])."""
@@ -94,15 +120,7 @@ def _render_one(key, xy, heading, agent, is_collaborator, scene_cfg: SceneConfig
     d_single = scene_cfg.d_single_m
     n_v = xy.shape[0]
 
-    # Localisation error of a collaborator: rigid offset of everything it reports.
-    s_true = xy[agent]
-    dth = is_collaborator * jnp.deg2rad(cfg.pose_yaw_sigma_deg) * jax.random.normal(k_yaw)
-    dxy = is_collaborator * cfg.pose_sigma_m * jax.random.normal(k_pose, (2,))
-    cs, sn = jnp.cos(dth), jnp.sin(dth)
-    rel = xy - s_true
-    xy_b = s_true + dxy + jnp.stack([cs * rel[:, 0] - sn * rel[:, 1],
-                                     sn * rel[:, 0] + cs * rel[:, 1]], axis=-1)
-    head_b = heading + dth
+    xy_b, head_b = localisation_error(k_pose, k_yaw, xy, heading, agent, is_collaborator, cfg)
     s = xy_b[agent]
 
     dist = jnp.linalg.norm(xy_b - s, axis=-1)

@@ -4,9 +4,16 @@ Per setting (docs/design.md data flow)::
 
     sample geometries (3- and 4-CAV scenes)  -> link gains [G, K]
     -> coverage scores (Monte Carlo or exact) -> normalised scores -> judger keep mask
-    -> allocation per scheme (weights = normalised scores for the weighted schemes)
-    -> alpha, latency, fused -> AP table -> AP per geometry
-    -> mean AP, 95% paired bootstrap interval over geometries, link statistics
+    -> allocation per scheme (weights = normalised scores for the weighted schemes;
+       C-AOL's and SmartCooper's rule from the ``allocation`` key)  -> capacities [G, K]
+    -> delivery (scjax.delivery: budget, bits sent, transmit time, age at fusion, fused;
+       the ``age``, ``late`` and ``adjuster`` keys) -> AP table -> AP per geometry
+    -> mean AP, 95% paired bootstrap intervals over geometries (of each scheme's mean and
+       of the paired contrasts of scjax.sweep.regimes), link statistics
+
+Timing is decided in one place, :func:`scjax.delivery.deliver`, for every scheme (a
+scheme that does not compress sends its raw frame); the codec's ``alpha_used`` curve and,
+for ``adjuster=rd``, the single-link table come from the setting's AP table.
 
 Settings. Each point of the plan (canonical key values, as recorded in config.json) is
 converted once into :class:`~scjax.sweep.keys.Settings` (SI units); a stage reads only
@@ -29,13 +36,6 @@ across settings, keyed by the settings of the scene stages
 Collaborators. :class:`Runner` takes the allocation stage (an object with ``allocate`` and
 ``min_bandwidth_hz``, default :mod:`scjax.allocation`) and the AP-table loader (default
 :func:`scjax.ap_table.load`) as arguments, so a test can hand it stand-ins.
-
-Tasks. The scheme comparison, Table I and the minimum bandwidth are computed as tasks of
-one (setting, scene size, chunk) each (:class:`ChunkKey`, :func:`chunk_task`): a pure
-function of the key, run on any :class:`~scjax.sweep.executor.Executor` (serial, or dask
-workers) and checkpointed as it finishes (:mod:`scjax.sweep.checkpoint`). The runner
-reduces the results (bootstrap, means, quantiles) in the keys' order, so where and in
-which order the tasks ran changes no number.
 """
 
 from __future__ import annotations
@@ -50,11 +50,13 @@ from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from scjax import allocation, ap_table, channel, coverage, geometry, judger
-from scjax.allocation import SCHEMES
+from scjax import allocation, ap_table, channel, coverage, delivery, geometry, judger
+from scjax.allocation import MIN_BANDWIDTH_READINGS, SCHEMES, allocation_reading
+from scjax.sweep import regimes
 from scjax.sweep.checkpoint import Checkpoints, run_tasks
 from scjax.sweep.config import PRODUCT_STAGES, Plan, Study
 from scjax.sweep.executor import Executor
@@ -120,7 +122,7 @@ def scene_split(n_geometries: int, mix: tuple[int, ...]) -> list[tuple[int, int]
 def highway_config(s) -> geometry.HighwayConfig:
     """The highway of the scene stage's settings ``s``."""
     return geometry.HighwayConfig(vehicles_per_lane=s.vehicles_per_lane,
-                                  com_range_m=s.collaborator_range_m)
+                                  collaborator_range_m=s.collaborator_range_m)
 
 
 def channel_config(s) -> channel.ChannelConfig:
@@ -163,7 +165,7 @@ def compute_scene_chunk(s, n_cavs: int, chunk_index: int, size: int) -> SceneChu
         score = coverage.exact_scores_m2(dist, **radii)
     else:
         score, _ = coverage.coverage_scores(k_cov, geo.ego_xy_m, geo.cav_xy_m,
-                                            n_samples=s.coverage_samples, **radii)
+                                            coverage_samples=s.coverage_samples, **radii)
     score = np.where(present, np.asarray(score), 0.0).astype(dist.dtype)
     norm = np.asarray(judger.normalised_score(score, normalisation=s.normalisation, **radii))
     return SceneChunk(n_cavs, dist, present, gain, score, np.where(present, norm, 0.0))
@@ -184,89 +186,90 @@ def _links(scene: SceneChunk) -> np.ndarray:
     return np.where(scene.present, scene.gain_linear, 0.0).astype(scene.gain_linear.dtype)
 
 
-def predict(table, scene: SceneChunk, fused, alpha, latency_s, *, clamp_latency: bool
+def predict(table, scene: SceneChunk, fused, alpha, age_s, *, clamp_latency: bool
             ) -> tuple[np.ndarray, np.ndarray]:
-    """Per-geometry ``(ap50, ap70)`` from the AP table (no collaborator fused: the ego alone)."""
-    ap50, ap70 = table.predict(fused=fused, alpha=alpha, latency_ms=np.asarray(latency_s) * 1e3,
+    """Per-geometry ``(ap50, ap70)`` from the AP table (no collaborator fused: the ego alone).
+
+    ``fused``, ``alpha`` (the budget) and ``age_s`` (data age at fusion) are a delivery's
+    (:func:`scjax.delivery.deliver`)."""
+    ap50, ap70 = table.predict(fused=fused, alpha=alpha, latency_ms=np.asarray(age_s) * 1e3,
                                distance_m=scene.distance_m, clamp_latency=clamp_latency)
     return np.asarray(ap50, np.float64), np.asarray(ap70, np.float64)
 
 
+def codec_of(table) -> delivery.Codec:
+    """The codec of an AP table: its ``alpha_used`` curve (the fraction of the raw bits the
+    codec sent at each budget when the table was measured, ``APTable.alpha_used_curve``);
+    a table that offers none is taken to send its whole budget."""
+    curve = getattr(table, "alpha_used_curve", None)
+    return delivery.Codec.identity() if curve is None else delivery.Codec.from_arrays(*curve)
+
+
+#: IoU of the AP the ``rd`` adjuster maximises (Table II's AP@0.7).
+RD_METRIC = "ap70"
+
+
+def link_table_of(table) -> delivery.LinkTable:
+    """The AP table's single-link prediction (one fused collaborator) on its own grid of
+    distance-bin centres, budgets and ages: what the ``rd`` adjuster maximises."""
+    cells = table.cells
+    grid = dict(distance_m=cells.distance_m, alpha=cells.alpha, age_ms=cells.latency_ms)
+    col = 1 if RD_METRIC == "ap70" else 0
+
+    def one_link(d, a, t):
+        flat = [np.reshape(x, (-1, 1)) for x in (d, a, t)]
+        out = table.predict(fused=np.ones(flat[0].shape, bool), alpha=flat[1], latency_ms=flat[2],
+                            distance_m=flat[0])
+        return np.asarray(out[col]).reshape(np.shape(d))
+
+    alone = table.predict(fused=np.zeros((1, 1), bool), alpha=np.zeros((1, 1)),
+                          latency_ms=np.zeros((1, 1)), distance_m=grid["distance_m"][:1, None])
+    return delivery.LinkTable.from_callable(one_link, ap_alone=float(alone[col][0]), **grid)
+
+
 def _link_sums(res: dict, present: np.ndarray, n: int) -> dict:
     """One chunk's sums of the link statistics (its first ``n`` geometries)."""
-    f = res["fused"][:n]
+    f, t = res["fused"][:n], res["transmits"][:n]
     return dict(alpha=float(np.sum(res["alpha"][:n], where=f)),
-                latency_s=float(np.sum(res["latency_s"][:n], where=f)),
+                age_s=float(np.sum(res["age_s"][:n], where=f)),
+                transmit_s=float(np.sum(res["transmit_time_s"][:n], where=t)),
+                bits=float(np.sum(res["bits_sent"][:n], where=t)),
                 bandwidth_hz=float(np.sum(res["bandwidth_hz"][:n])),
-                fused=int(f.sum()), links=int(present[:n].sum()), geometries=n)
+                fused=int(f.sum()), sent=int(t.sum()), late=int(res["late"][:n].sum()),
+                links=int(present[:n].sum()), geometries=n)
 
 
 class _LinkStats:
     """Running sums of the link statistics of one scheme at one setting."""
 
     def __init__(self):
-        self.alpha = self.latency_s = self.bandwidth_hz = 0.0
-        self.fused = self.links = self.geometries = 0
+        self.alpha = self.age_s = self.transmit_s = self.bits = self.bandwidth_hz = 0.0
+        self.fused = self.sent = self.late = self.links = self.geometries = 0
+
+    FIELDS = ("alpha", "age_s", "transmit_s", "bits", "bandwidth_hz", "fused", "sent", "late",
+              "links", "geometries")
 
     def add(self, sums: dict) -> None:
         """Add one chunk's :func:`_link_sums` (chunks in order: float sums are not associative)."""
-        self.alpha += sums["alpha"]
-        self.latency_s += sums["latency_s"]
-        self.bandwidth_hz += sums["bandwidth_hz"]
-        self.fused += sums["fused"]
-        self.links += sums["links"]
-        self.geometries += sums["geometries"]
+        for name in self.FIELDS:
+            setattr(self, name, getattr(self, name) + sums[name])
 
     def row(self) -> dict:
         nan = float("nan")
         return dict(
             mean_alpha=self.alpha / self.fused if self.fused else nan,
-            mean_latency_ms=1e3 * self.latency_s / self.fused if self.fused else nan,
+            mean_bits_sent_mbit=self.bits / self.sent / 1e6 if self.sent else nan,
+            mean_transmit_ms=1e3 * self.transmit_s / self.sent if self.sent else nan,
+            late_fraction=self.late / self.sent if self.sent else nan,
+            mean_age_ms=1e3 * self.age_s / self.fused if self.fused else nan,
             fused_fraction=self.fused / self.links if self.links else nan,
             bandwidth_used_mhz=self.bandwidth_hz / self.geometries / 1e6,
         )
 
 
-@dataclasses.dataclass
-class Results:
-    """Everything a sweep computed (frames are ``None`` for products the sweep lacks)."""
-
-    results: pd.DataFrame | None = None
-    table1: pd.DataFrame | None = None
-    min_bandwidth: pd.DataFrame | None = None
-    score_distance: pd.DataFrame | None = None
-    score_scatter: pd.DataFrame | None = None
-    tables: dict[str, Any] = dataclasses.field(default_factory=dict)
-
-
-def allocate(allocator, point: Point, scheme: str, scene: SceneChunk, keep: np.ndarray | None
-             ) -> dict[str, np.ndarray]:
-    """One scheme's allocation over a chunk by ``allocator`` (weights = normalised scores for
-    a weighted scheme, the judger's mask for one that uses the judger)."""
-    s = as_settings(point).view("allocation")
-    spec = SCHEMES[scheme]
-    res = allocator.allocate(
-        scheme,
-        gain_linear=_links(scene),
-        weights=scene.score_norm if spec.weighted else None,
-        keep=keep if spec.uses_judger else None,
-        tx_power_mw=s.tx_power_mw,
-        bandwidth_hz=s.bandwidth_hz,
-        n_subchannels=s.n_subchannels,
-        frame_bits=s.frame_bits,
-        frame_interval_s=s.frame_interval_s,
-        noise_psd_dbm_hz=s.noise_psd_dbm_hz,
-        noise_figure_db=s.noise_figure_db,
-        joint_power=s.joint_power,
-        solver=s.solver,
-    )
-    fused = np.asarray(res.fused) & scene.present
-    return dict(
-        fused=fused,
-        alpha=np.asarray(res.alpha),
-        latency_s=np.asarray(res.latency_s),
-        bandwidth_hz=np.asarray(res.bandwidth_hz),
-    )
+#: The link statistics of results.csv, in order (see scjax.sweep.outputs.STATISTICS).
+LINK_COLUMNS = ("mean_alpha", "mean_bits_sent_mbit", "mean_transmit_ms", "late_fraction",
+                "mean_age_ms", "fused_fraction", "bandwidth_used_mhz")
 
 
 # --- Tasks: one (setting, scene size, chunk) each -------------------------------------
@@ -340,93 +343,39 @@ def table_sha256(table) -> str:
 
 @dataclasses.dataclass(frozen=True)
 class ChunkWork:
-    """The task function ``work(key) -> chunk_task(key, ...)``. Picklable (with
-    cloudpickle, as dask ships it): it carries the run's AP tables, by name, and its
-    allocation stage, so a worker needs no table files of its own."""
+    """The task function ``work(key)``. Picklable (with cloudpickle, as dask ships it): it
+    carries the run's AP tables, by name, and its allocation stage, so a worker needs no
+    table files of its own; each process runs the tasks on a :class:`Runner` of its own
+    for the run (its codecs, single-link tables and scene chunks cached there)."""
 
     run_id: str
     tables: dict
     allocator: Any = allocation
 
     def __call__(self, key: ChunkKey) -> dict:
-        table = self.tables.get(key.settings.ap_table)
-        return chunk_task(key, table, allocator=self.allocator, run_id=self.run_id)
+        if _STAGE.get("run") != self.run_id:
+            runner = Runner(None, allocator=self.allocator, load_table=self.tables.__getitem__)
+            runner._run_id = self.run_id
+            _STAGE.update(run=self.run_id, runner=runner)
+        return _STAGE["runner"].chunk_task(key)
 
 
-def chunk_task(key: ChunkKey, table=None, *, allocator=allocation, run_id: str = "") -> dict:
-    """One task's result (reduced by :class:`Runner` in the keys' order):
-
-    * ``schemes``: ``{scheme: {ap50, ap70: [n_valid] per-geometry AP, and the chunk's link
-      statistic sums alpha, latency_s, bandwidth_hz, fused, links, geometries}}``;
-    * ``table1``: ``{"n": n_valid, "sums": {"M CONDITION": [sum AP@0.5, sum AP@0.7]}}``;
-    * ``min_bandwidth``: ``{scheme: [n_valid] least total bandwidth, Hz (inf: infeasible)}``.
-    """
-    s = key.settings
-    scene = scene_chunk(run_id, s.view(*SCENE_STAGES), key.n_cavs, key.chunk_index, key.size)
-    if key.kind == "schemes":
-        return _schemes_chunk(s, scene, key.n_valid, key.options, table, allocator)
-    if key.kind == "table1":
-        return _table1_chunk(s, scene, key.n_valid, key.options, table, allocator)
-    if key.kind == "min_bandwidth":
-        return _min_bandwidth_chunk(s, scene, key.n_valid, key.options, allocator)
-    raise ValueError(f"chunk_task: unknown kind {key.kind!r}")
+#: This process's Runner for the tasks of one run.
+_STAGE: dict[str, Any] = {}
 
 
-def _schemes_chunk(s: Settings, scene: SceneChunk, n: int, schemes, table, allocator) -> dict:
-    keep = keep_mask(s.view("judger"), scene) if scene.n_cavs > 1 else None
-    out = {}
-    for scheme in schemes:
-        res = (_nothing_fused(scene) if scene.n_cavs == 1
-               else allocate(allocator, s, scheme, scene, keep))
-        a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["latency_s"],
-                           clamp_latency=s.clamp_latency)
-        out[scheme] = dict(ap50=a50[:n], ap70=a70[:n], **_link_sums(res, scene.present, n))
-    return out
+@dataclasses.dataclass
+class Results:
+    """Everything a sweep computed (frames are ``None`` for products the sweep lacks)."""
 
-
-def _table1_chunk(s: Settings, scene: SceneChunk, n: int, cavs, table, allocator) -> dict:
-    sums = {}
-    for m in cavs:
-        sub = scene.nearest(m - 1)
-        for cond in ("ideal", "non-ideal"):
-            if m == 1:
-                res = _nothing_fused(sub)
-            elif cond == "ideal":  # every one of the nearest m-1 fused, alpha 1, no delay
-                shape = sub.distance_m.shape
-                res = dict(fused=sub.present, alpha=np.ones(shape), latency_s=np.zeros(shape))
-            else:
-                res = allocate(allocator, s, "C-AOL", sub, None)
-            a50, a70 = predict(table, sub, res["fused"], res["alpha"], res["latency_s"],
-                               clamp_latency=s.clamp_latency)
-            sums[f"{m} {cond}"] = np.array([a50[:n].sum(), a70[:n].sum()])
-    return {"n": n, "sums": sums}
-
-
-def _min_bandwidth_chunk(s: Settings, scene: SceneChunk, n: int, schemes, allocator) -> dict:
-    mb = s.view("min_bandwidth")
-    keep = keep_mask(s.view("judger"), scene) if scene.n_cavs > 1 else None
-    out = {}
-    for scheme in schemes:
-        spec = SCHEMES[scheme]
-        if scene.n_cavs == 1 or not spec.fuses:
-            out[scheme] = np.zeros(n)
-            continue
-        w = allocator.min_bandwidth_hz(
-            scheme,
-            gain_linear=_links(scene),
-            weights=scene.score_norm if spec.weighted else None,
-            keep=keep if spec.uses_judger else None,
-            alpha_target=mb.alpha_target,
-            on_infeasible="inf",
-            tx_power_mw=mb.tx_power_mw,
-            frame_bits=mb.frame_bits,
-            frame_interval_s=mb.frame_interval_s,
-            noise_psd_dbm_hz=mb.noise_psd_dbm_hz,
-            noise_figure_db=mb.noise_figure_db,
-            solver=mb.solver,
-        )
-        out[scheme] = np.asarray(w, np.float64)[:n]
-    return out
+    results: pd.DataFrame | None = None
+    contrasts: pd.DataFrame | None = None
+    regimes: pd.DataFrame | None = None
+    table1: pd.DataFrame | None = None
+    min_bandwidth: pd.DataFrame | None = None
+    score_distance: pd.DataFrame | None = None
+    score_scatter: pd.DataFrame | None = None
+    tables: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
 class Runner:
@@ -459,8 +408,10 @@ class Runner:
         self.tables: dict[str, Any] = {}
         self._run_id = uuid.uuid4().hex  # names this run's scene cache in every process
         self._done: dict[ChunkKey, dict] = {}  # task results not yet reduced
-        self._rows: dict[tuple, list[dict]] = {}  # points reduced as their tasks finished
+        self._rows: dict[tuple, Any] = {}  # points reduced as their tasks finished
         self._table_sha: dict[str, str] = {}
+        self._codecs: dict[str, delivery.Codec] = {}
+        self._link_tables: dict[str, delivery.LinkTable] = {}
 
     # -- shared pieces ---------------------------------------------------------------
     def table(self, name: str):
@@ -526,6 +477,79 @@ class Runner:
         """The task function (it carries the loaded AP tables and the allocator)."""
         return ChunkWork(self._run_id, dict(self.tables), self.allocator)
 
+    def chunk_task(self, key: ChunkKey) -> dict:
+        """One task's result (reduced by the point methods in the keys' order):
+
+        * ``schemes``: ``{scheme: {ap50, ap70: [n_valid] per-geometry AP, and the chunk's
+          link-statistic sums (:func:`_link_sums`)}}``;
+        * ``table1``: ``{"n": n_valid, "sums": {"M CONDITION": [sum AP@0.5, sum AP@0.7]}}``;
+        * ``min_bandwidth``: ``{"READING SCHEME": [n_valid] least total bandwidth, Hz}``.
+        """
+        s = key.settings
+        scene = scene_chunk(self._run_id, s.view(*SCENE_STAGES), key.n_cavs, key.chunk_index,
+                            key.size)
+        chunk = {"schemes": self._schemes_chunk, "table1": self._table1_chunk,
+                 "min_bandwidth": self._min_bandwidth_chunk}[key.kind]
+        return chunk(s, scene, key.n_valid, key.options)
+
+    def _schemes_chunk(self, s: Settings, scene: SceneChunk, n: int, schemes) -> dict:
+        table = self.table(s.ap_table)
+        keep = keep_mask(s.view("judger"), scene) if scene.n_cavs > 1 else None
+        out = {}
+        for name in schemes:
+            res = (_nothing_fused(scene) if scene.n_cavs == 1
+                   else self.delivered(s, name, scene, keep))
+            a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["age_s"],
+                               clamp_latency=s.clamp_latency)
+            out[name] = dict(ap50=a50[:n], ap70=a70[:n], **_link_sums(res, scene.present, n))
+        return out
+
+    def _table1_chunk(self, s: Settings, scene: SceneChunk, n: int, cavs) -> dict:
+        table = self.table(s.ap_table)
+        sums = {}
+        for m in cavs:
+            sub = scene.nearest(m - 1)
+            for cond in ("ideal", "non-ideal"):
+                if m == 1:
+                    res = _nothing_fused(sub)
+                elif cond == "ideal":  # every one of the nearest m-1 fused, alpha 1, no delay
+                    shape = sub.distance_m.shape
+                    res = dict(fused=sub.present, alpha=np.ones(shape), age_s=np.zeros(shape))
+                else:
+                    res = self.delivered(s, "C-AOL", sub, None)
+                a50, a70 = predict(table, sub, res["fused"], res["alpha"], res["age_s"],
+                                   clamp_latency=s.clamp_latency)
+                sums[f"{m} {cond}"] = np.array([a50[:n].sum(), a70[:n].sum()])
+        return {"n": n, "sums": sums}
+
+    def _min_bandwidth_chunk(self, s: Settings, scene: SceneChunk, n: int, schemes) -> dict:
+        mb = s.view("min_bandwidth")
+        keep = keep_mask(s.view("judger"), scene) if scene.n_cavs > 1 else None
+        out = {}
+        for name in schemes:
+            spec = self.scheme(s, name)
+            for reading in MIN_BANDWIDTH_READINGS:
+                if scene.n_cavs == 1 or not spec.fuses:
+                    out[f"{reading} {name}"] = np.zeros(n)
+                    continue
+                w = self.allocator.min_bandwidth_hz(
+                    spec,
+                    gain_linear=_links(scene),
+                    weights=scene.score_norm if spec.weighted else None,
+                    keep=keep if spec.uses_judger else None,
+                    alpha_target=mb.alpha_target,
+                    on_infeasible="inf",
+                    reading=reading,
+                    tx_power_mw=mb.tx_power_mw,
+                    frame_bits=mb.frame_bits,
+                    frame_interval_s=mb.frame_interval_s,
+                    noise_psd_dbm_hz=mb.noise_psd_dbm_hz,
+                    noise_figure_db=mb.noise_figure_db,
+                    solver=mb.solver,
+                )
+                out[f"{reading} {name}"] = np.asarray(w, np.float64)[:n]
+        return out
+
     def prefetch(self, keys: list[ChunkKey]) -> None:
         """Run the tasks not yet done, all at once (an executor keeps its workers busy)."""
         todo = [k for k in dict.fromkeys(keys) if k not in self._done]
@@ -569,10 +593,72 @@ class Runner:
     def _reduced(self, kind: str, s: Settings, options: tuple) -> list[dict] | None:
         return self._rows.pop((kind, s, options), None)
 
+    def codec(self, name: str) -> delivery.Codec:
+        if name not in self._codecs:
+            self._codecs[name] = codec_of(self.table(name))
+        return self._codecs[name]
+
+    def link_table(self, name: str) -> delivery.LinkTable:
+        if name not in self._link_tables:
+            self._link_tables[name] = link_table_of(self.table(name))
+        return self._link_tables[name]
+
+    @staticmethod
+    def scheme(point: Point, scheme: str) -> allocation.Scheme:
+        """The description of ``scheme`` under the setting's allocation reading."""
+        reading = allocation_reading(as_settings(point).view("allocation").allocation)
+        return SCHEMES[scheme].under(reading)
+
     def allocate(self, point: Point, scheme: str, scene: SceneChunk, keep: np.ndarray | None
                  ) -> dict[str, np.ndarray]:
-        """One scheme's allocation over a chunk (:func:`allocate` with this runner's allocator)."""
-        return allocate(self.allocator, point, scheme, scene, keep)
+        """One scheme's allocation over a chunk (weights = normalised scores for a weighted
+        scheme, the judger's mask for one that uses the judger): ``transmits``,
+        ``capacity_bps`` and ``bandwidth_hz``, ``[c, K]``."""
+        s = as_settings(point).view("allocation")
+        spec = self.scheme(point, scheme)
+        res = self.allocator.allocate(
+            spec,
+            gain_linear=_links(scene),
+            weights=scene.score_norm if spec.weighted else None,
+            keep=keep if spec.uses_judger else None,
+            tx_power_mw=s.tx_power_mw,
+            bandwidth_hz=s.bandwidth_hz,
+            n_subchannels=s.n_subchannels,
+            frame_bits=s.frame_bits,
+            frame_interval_s=s.frame_interval_s,
+            noise_psd_dbm_hz=s.noise_psd_dbm_hz,
+            noise_figure_db=s.noise_figure_db,
+            joint_power=s.joint_power,
+            solver=s.solver,
+        )
+        return dict(
+            transmits=np.asarray(res.fused) & scene.present,
+            capacity_bps=np.asarray(res.capacity_bps),
+            bandwidth_hz=np.asarray(res.bandwidth_hz),
+        )
+
+    def deliver(self, point: Point, scheme: str, scene: SceneChunk, alloc: dict) -> dict:
+        """The delivery of an allocation (:func:`scjax.delivery.deliver`), ``[c, K]`` each:
+        ``fused``, ``alpha``, ``bits_sent``, ``transmit_time_s``, ``age_s``, ``late``,
+        plus the allocation's ``transmits`` and ``bandwidth_hz``."""
+        s = as_settings(point)
+        d = s.view("delivery")
+        timing = delivery.Timing.from_names(age=d.age, late=d.late, adjuster=d.adjuster,
+                                            frame_bits=d.frame_bits,
+                                            frame_interval_s=d.frame_interval_s)
+        if not SCHEMES[scheme].compresses:
+            timing = timing.uncompressed()
+        table = self.link_table(s.ap_table) if timing.adjuster.needs_link_table else None
+        out = delivery.deliver(jnp.asarray(alloc["capacity_bps"]), jnp.asarray(alloc["transmits"]),
+                               timing=timing, codec=self.codec(s.ap_table),
+                               distance_m=jnp.asarray(scene.distance_m), link_table=table)
+        res = {f.name: np.asarray(getattr(out, f.name)) for f in dataclasses.fields(out)}
+        return res | dict(transmits=alloc["transmits"], bandwidth_hz=alloc["bandwidth_hz"])
+
+    def delivered(self, point: Point, scheme: str, scene: SceneChunk, keep: np.ndarray | None
+                  ) -> dict:
+        """Allocation, then delivery, of one scheme over a chunk."""
+        return self.deliver(point, scheme, scene, self.allocate(point, scheme, scene, keep))
 
     def total_chunks(self) -> int:
         total = 0
@@ -593,21 +679,25 @@ class Runner:
         out = Results()
         for study in self.plan.studies:
             if study.kind == "schemes":
-                out.results = self.run_schemes(study)
+                out.results, out.contrasts = self.run_schemes(study)
             elif study.kind == "table1":
                 out.table1 = self.run_table1(study)
             elif study.kind == "min_bandwidth":
                 out.min_bandwidth = self.run_min_bandwidth(study)
             elif study.kind == "score_distance":
                 out.score_distance, out.score_scatter = self.run_score_distance(study)
+        schemes = self.plan.study("schemes")
+        if schemes is not None and is_complete_grid(schemes):
+            out.regimes = regimes.regime_frame(out.contrasts, out.min_bandwidth)
         out.tables = dict(self.tables)
         return out
 
     # -- products --------------------------------------------------------------------
     def allocations(self, point: Point, schemes=SCHEMES
                     ) -> Iterator[tuple[SceneChunk, int, dict[str, dict]]]:
-        """``(chunk, n_valid, {scheme: allocation})`` over the setting's scene mix (the
-        judger's mask for a scheme that uses it; nothing fused in 1-CAV scenes).
+        """``(chunk, n_valid, {scheme: delivery})`` over the setting's scene mix (the
+        judger's mask for a scheme that uses it; nothing fused in 1-CAV scenes): each
+        scheme's allocation followed by its delivery (:meth:`delivered`).
         ``schemes``: scheme names (default: all of :data:`scjax.allocation.SCHEMES`)."""
         s = as_settings(point)
         judge = s.view("judger")
@@ -615,15 +705,17 @@ class Runner:
             for scene, n in self.scenes(s, n_cavs, n_geom):
                 keep = keep_mask(judge, scene) if n_cavs > 1 else None
                 yield scene, n, {name: (_nothing_fused(scene) if n_cavs == 1
-                                        else self.allocate(s, name, scene, keep))
+                                        else self.delivered(s, name, scene, keep))
                                  for name in schemes}
 
-    def scheme_point(self, point: Point, schemes=SCHEMES) -> list[dict]:
-        """The schemes at one setting: one row each (AP, interval, link statistics)."""
+    def scheme_point(self, point: Point, schemes=SCHEMES) -> tuple[list[dict], list[dict]]:
+        """The schemes at one setting: one row each (AP, interval, link statistics), and one
+        row per paired contrast and metric (:data:`scjax.sweep.regimes.CONTRASTS`: mean
+        difference and its bootstrap interval, the same resamples as the schemes')."""
         s = as_settings(point)
         schemes = tuple(schemes)
-        if (rows := self._reduced("schemes", s, schemes)) is not None:
-            return rows
+        if (done := self._reduced("schemes", s, schemes)) is not None:
+            return done
         chunks = self.compute(self.point_tasks("schemes", s, schemes))
         stats = {name: _LinkStats() for name in schemes}
         for chunk in chunks:
@@ -633,26 +725,38 @@ class Runner:
                        axis=1)
         a70 = np.stack([np.concatenate([c[name]["ap70"] for c in chunks]) for name in schemes],
                        axis=1)
+        diffs = regimes.contrast_columns({"ap50": a50, "ap70": a70}, schemes)
         boot = s.view("bootstrap")
-        low, high = bootstrap_mean_ci(a50, n_resamples=boot.bootstrap_resamples,
-                                      level=boot.ci_level, seed=boot.seed)
+        low, high = bootstrap_mean_ci(np.column_stack([a50, *diffs.values()]),
+                                      bootstrap_resamples=boot.bootstrap_resamples,
+                                      ci_level=boot.ci_level, seed=boot.seed)
         rows = []
         for j, scheme in enumerate(schemes):
             rows.append(dict(scheme=scheme, ap50=float(a50[:, j].mean()),
                              ap70=float(a70[:, j].mean()), ap50_ci_low=float(low[j]),
                              ap50_ci_high=float(high[j]), **stats[scheme].row()))
-        return rows
+        contrasts = []
+        for j, (name, d) in enumerate(diffs.items(), start=len(schemes)):
+            contrast, metric = name.split(":")
+            contrasts.append(dict(contrast=contrast, metric=metric, difference=float(d.mean()),
+                                  ci_low=float(low[j]), ci_high=float(high[j])))
+        return rows, contrasts
 
-    def run_schemes(self, study: Study) -> pd.DataFrame:
-        rows = []
+    def run_schemes(self, study: Study) -> tuple[pd.DataFrame, pd.DataFrame]:
+        """results.csv's frame, and the paired contrasts of every setting."""
+        rows, contrasts = [], []
         for values in study.points:
-            for row in self.scheme_point(values):
-                rows.append(_key_columns(study, values) | row)
+            key_cols = _key_columns(study, values)
+            point_rows, point_contrasts = self.scheme_point(values)
+            rows += [key_cols | row for row in point_rows]
+            contrasts += [key_cols | row for row in point_contrasts]
         frame = pd.DataFrame(rows)
-        cols = ["scheme", *(KEYS[k].column for k in study.columns), "ap50", "ap70", "ap50_ci_low",
-                "ap50_ci_high", "mean_alpha", "mean_latency_ms", "fused_fraction",
-                "bandwidth_used_mhz"]
-        return frame[cols]
+        key_names = [KEYS[k].column for k in study.columns]
+        cols = ["scheme", *key_names, "ap50", "ap70", "ap50_ci_low", "ap50_ci_high",
+                *LINK_COLUMNS]
+        cframe = pd.DataFrame(contrasts, columns=["contrast", "metric", *key_names,
+                                                  "difference", "ci_low", "ci_high"])
+        return frame[cols], cframe
 
     def table1_point(self, point: Point, cavs: tuple[int, ...]) -> list[dict]:
         """Table I at one setting: the nearest n-1 collaborators of max(cavs)-CAV scenes."""
@@ -682,18 +786,30 @@ class Runner:
 
     def min_bandwidth_point(self, point: Point, schemes) -> list[dict]:
         """Each scheme's least total bandwidth giving every fused link alpha >= alpha_target,
-        per geometry, summarised by the ``min_bandwidth_quantile`` over geometries."""
+        per geometry, under both readings (:data:`scjax.allocation.MIN_BANDWIDTH_READINGS`),
+        summarised over the geometries where every fused link can reach the target: the
+        ``min_bandwidth_quantile`` (default the median), the quartiles, the infeasible
+        share; SmartCooper's rows carry its reduction against C-AOL on the geometries where
+        both are feasible (the same quantile of each)."""
         s = as_settings(point)
         schemes = tuple(schemes)
         if (rows := self._reduced("min_bandwidth", s, schemes)) is not None:
             return rows
+        mb = s.view("min_bandwidth")
         chunks = self.compute(self.point_tasks("min_bandwidth", s, schemes))
-        q = s.view("min_bandwidth").min_bandwidth_quantile
+        need = {(r, name): [c[f"{r} {name}"] for c in chunks]
+                for r in MIN_BANDWIDTH_READINGS for name in schemes}
+        q = mb.min_bandwidth_quantile
         rows = []
-        for name in schemes:
-            w = np.concatenate([c[name] for c in chunks])
-            rows.append(dict(scheme=name, min_bandwidth_mhz=quantile_over_geometries(w, q) / 1e6,
-                             infeasible_fraction=float(np.mean(~np.isfinite(w)))))
+        for reading in MIN_BANDWIDTH_READINGS:
+            for name in schemes:
+                w = np.concatenate(need[reading, name])
+                rows.append(dict(scheme=name, reading=reading, **_need_summary(w, q),
+                                 reduction_vs_caol_pct=float("nan")))
+            if "SmartCooper" in schemes and "C-AOL" in schemes:
+                rows[-len(schemes) + schemes.index("SmartCooper")]["reduction_vs_caol_pct"] = (
+                    paired_reduction_pct(np.concatenate(need[reading, "SmartCooper"]),
+                                         np.concatenate(need[reading, "C-AOL"]), q))
         return rows
 
     def run_min_bandwidth(self, study: Study) -> pd.DataFrame:
@@ -702,8 +818,9 @@ class Runner:
             for row in self.min_bandwidth_point(values, study.options["schemes"]):
                 rows.append(_key_columns(study, values) | row)
         frame = pd.DataFrame(rows)
-        cols = ["scheme", *(KEYS[k].column for k in study.columns), "min_bandwidth_mhz",
-                "infeasible_fraction"]
+        cols = ["scheme", *(KEYS[k].column for k in study.columns), "reading",
+                "min_bandwidth_mhz", "q25_mhz", "q75_mhz", "infeasible_fraction",
+                "reduction_vs_caol_pct"]
         return frame[cols]
 
     def run_score_distance(self, study: Study) -> tuple[pd.DataFrame, pd.DataFrame | None]:
@@ -745,10 +862,41 @@ def score_curve(point: Point, max_distance: float | None, n_distances: int) -> p
     return pd.DataFrame(dict(distance_m=dist, score_m2=exact, score_norm=norm))
 
 
+def _need_summary(w_hz: np.ndarray, q: float) -> dict:
+    """The statistics of per-geometry minimum bandwidths (Hz; ``inf``: infeasible) over the
+    feasible geometries, in MHz (NaN when none is feasible)."""
+    finite = w_hz[np.isfinite(w_hz)]
+    stat = (lambda p: quantile_over_geometries(finite, p) / 1e6) if finite.size else (
+        lambda p: float("nan"))
+    return dict(min_bandwidth_mhz=stat(q), q25_mhz=stat(0.25), q75_mhz=stat(0.75),
+                infeasible_fraction=float(np.mean(~np.isfinite(w_hz))) if w_hz.size else 0.0)
+
+
+def paired_reduction_pct(better_hz: np.ndarray, base_hz: np.ndarray, q: float) -> float:
+    """``100 (1 - Q(better) / Q(base))`` with Q the ``q``-quantile over the geometries where
+    both are finite (NaN when there are none or the base's is 0)."""
+    both = np.isfinite(better_hz) & np.isfinite(base_hz)
+    if not both.any():
+        return float("nan")
+    b = quantile_over_geometries(base_hz[both], q)
+    return float(100.0 * (1.0 - quantile_over_geometries(better_hz[both], q) / b)) if b > 0 \
+        else float("nan")
+
+
 def _nothing_fused(scene: SceneChunk) -> dict:
     shape = scene.distance_m.shape
-    return dict(fused=np.zeros(shape, bool), alpha=np.zeros(shape), latency_s=np.zeros(shape),
-                bandwidth_hz=np.zeros(shape))
+    zeros, no = np.zeros(shape), np.zeros(shape, bool)
+    return dict(fused=no, transmits=no, late=no, alpha=zeros, age_s=zeros, bits_sent=zeros,
+                transmit_time_s=zeros, bandwidth_hz=zeros)
+
+
+def is_complete_grid(study: Study) -> bool:
+    """The study's points are the full product of two or more powers, two or more
+    bandwidths and its other varying keys: a regime map (scjax.sweep.regimes) of it has
+    every cell."""
+    cols = ("power", "bandwidth", *study.varying)
+    distinct = [len({format_value(p[k]) for p in study.points}) for k in cols]
+    return distinct[0] > 1 and distinct[1] > 1 and len(study.points) == math.prod(distinct)
 
 
 def _column_value(key: str, value):
