@@ -41,7 +41,11 @@ Collaborators. :class:`Runner` takes the allocation stage (an object with ``allo
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import itertools
 import math
+import pickle
+import uuid
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
@@ -53,7 +57,9 @@ import pandas as pd
 from scjax import allocation, ap_table, channel, coverage, delivery, geometry, judger
 from scjax.allocation import MIN_BANDWIDTH_READINGS, SCHEMES, allocation_reading
 from scjax.sweep import regimes
+from scjax.sweep.checkpoint import Checkpoints, run_tasks
 from scjax.sweep.config import PRODUCT_STAGES, Plan, Study
+from scjax.sweep.executor import Executor
 from scjax.sweep.keys import KEYS, SCENE_STAGES, Settings, as_settings, format_value
 from scjax.sweep.stats import bootstrap_mean_ci, quantile_over_geometries
 
@@ -221,6 +227,18 @@ def link_table_of(table) -> delivery.LinkTable:
     return delivery.LinkTable.from_callable(one_link, ap_alone=float(alone[col][0]), **grid)
 
 
+def _link_sums(res: dict, present: np.ndarray, n: int) -> dict:
+    """One chunk's sums of the link statistics (its first ``n`` geometries)."""
+    f, t = res["fused"][:n], res["transmits"][:n]
+    return dict(alpha=float(np.sum(res["alpha"][:n], where=f)),
+                age_s=float(np.sum(res["age_s"][:n], where=f)),
+                transmit_s=float(np.sum(res["transmit_time_s"][:n], where=t)),
+                bits=float(np.sum(res["bits_sent"][:n], where=t)),
+                bandwidth_hz=float(np.sum(res["bandwidth_hz"][:n])),
+                fused=int(f.sum()), sent=int(t.sum()), late=int(res["late"][:n].sum()),
+                links=int(present[:n].sum()), geometries=n)
+
+
 class _LinkStats:
     """Running sums of the link statistics of one scheme at one setting."""
 
@@ -228,18 +246,13 @@ class _LinkStats:
         self.alpha = self.age_s = self.transmit_s = self.bits = self.bandwidth_hz = 0.0
         self.fused = self.sent = self.late = self.links = self.geometries = 0
 
-    def add(self, res: dict, present: np.ndarray, n: int) -> None:
-        f, t = res["fused"][:n], res["transmits"][:n]
-        self.alpha += float(np.sum(res["alpha"][:n], where=f))
-        self.age_s += float(np.sum(res["age_s"][:n], where=f))
-        self.transmit_s += float(np.sum(res["transmit_time_s"][:n], where=t))
-        self.bits += float(np.sum(res["bits_sent"][:n], where=t))
-        self.bandwidth_hz += float(np.sum(res["bandwidth_hz"][:n]))
-        self.fused += int(f.sum())
-        self.sent += int(t.sum())
-        self.late += int(res["late"][:n].sum())
-        self.links += int(present[:n].sum())
-        self.geometries += n
+    FIELDS = ("alpha", "age_s", "transmit_s", "bits", "bandwidth_hz", "fused", "sent", "late",
+              "links", "geometries")
+
+    def add(self, sums: dict) -> None:
+        """Add one chunk's :func:`_link_sums` (chunks in order: float sums are not associative)."""
+        for name in self.FIELDS:
+            setattr(self, name, getattr(self, name) + sums[name])
 
     def row(self) -> dict:
         nan = float("nan")
@@ -259,6 +272,98 @@ LINK_COLUMNS = ("mean_alpha", "mean_bits_sent_mbit", "mean_transmit_ms", "late_f
                 "mean_age_ms", "fused_fraction", "bandwidth_used_mhz")
 
 
+# --- Tasks: one (setting, scene size, chunk) each -------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ChunkKey:
+    """One task: a product's numbers over one chunk of scenes at one setting.
+
+    Everything the result depends on is here (the AP table by :func:`table_sha256`), so the
+    result is a pure function of the key, and the checkpoints are keyed by it.
+
+    Attributes:
+        kind: ``schemes`` | ``table1`` | ``min_bandwidth``.
+        settings: the setting.
+        n_cavs: CAVs per scene of the chunk, ego included.
+        chunk_index: the chunk's index in its scene stream (its PRNG key, :func:`scene_key`).
+        size: geometries drawn (every chunk of a setting has one shape).
+        n_valid: geometries that count (the last chunk of a stream is cut).
+        options: the schemes (``schemes``, ``min_bandwidth``) or CAV counts (``table1``).
+        table_sha256: :func:`table_sha256` of the AP table ("" where the product reads none).
+    """
+
+    kind: str
+    settings: Settings
+    n_cavs: int
+    chunk_index: int
+    size: int
+    n_valid: int
+    options: tuple
+    table_sha256: str = ""
+
+
+#: The products computed as tasks, and their task options from a study.
+_TASK_OPTIONS: dict[str, Callable[[Study], tuple]] = {
+    "schemes": lambda study: tuple(SCHEMES),
+    "table1": lambda study: tuple(study.options["cavs"]),
+    "min_bandwidth": lambda study: tuple(study.options["schemes"]),
+}
+#: The Runner method that reduces one point of each task product.
+_POINT_METHOD = {"schemes": "scheme_point", "table1": "table1_point",
+                 "min_bandwidth": "min_bandwidth_point"}
+
+#: This process's scene cache: the chunks of one run (the first _CACHE_BYTES of them).
+_SCENES: dict[str, Any] = {"run": None, "chunks": {}, "bytes": 0}
+
+
+def scene_chunk(run_id: str, s, n_cavs: int, chunk_index: int, size: int) -> SceneChunk:
+    """:func:`compute_scene_chunk`, cached in this process across the settings of the run
+    ``run_id``, keyed by the scene stages' settings ``s = Settings.view(*SCENE_STAGES)``."""
+    if _SCENES["run"] != run_id:
+        _SCENES.update(run=run_id, chunks={}, bytes=0)
+    sig = (n_cavs, chunk_index, size, s)
+    chunk = _SCENES["chunks"].get(sig)
+    if chunk is None:
+        chunk = compute_scene_chunk(s, n_cavs, chunk_index, size)
+        if _SCENES["bytes"] + chunk.nbytes <= _CACHE_BYTES:
+            _SCENES["chunks"][sig] = chunk
+            _SCENES["bytes"] += chunk.nbytes
+    return chunk
+
+
+def table_sha256(table) -> str:
+    """sha256 of the table's whole state as loaded (cells, fitted rule, provenance, path); a
+    table that cannot be pickled gets a fresh random token, which no checkpoint matches."""
+    try:
+        return hashlib.sha256(pickle.dumps(table, protocol=5)).hexdigest()
+    except (pickle.PicklingError, TypeError, AttributeError):
+        return f"unpicklable-{uuid.uuid4().hex}"
+
+
+@dataclasses.dataclass(frozen=True)
+class ChunkWork:
+    """The task function ``work(key)``. Picklable (with cloudpickle, as dask ships it): it
+    carries the run's AP tables, by name, and its allocation stage, so a worker needs no
+    table files of its own; each process runs the tasks on a :class:`Runner` of its own
+    for the run (its codecs, single-link tables and scene chunks cached there)."""
+
+    run_id: str
+    tables: dict
+    allocator: Any = allocation
+
+    def __call__(self, key: ChunkKey) -> dict:
+        if _STAGE.get("run") != self.run_id:
+            runner = Runner(None, allocator=self.allocator, load_table=self.tables.__getitem__)
+            runner._run_id = self.run_id
+            _STAGE.update(run=self.run_id, runner=runner)
+        return _STAGE["runner"].chunk_task(key)
+
+
+#: This process's Runner for the tasks of one run.
+_STAGE: dict[str, Any] = {}
+
+
 @dataclasses.dataclass
 class Results:
     """Everything a sweep computed (frames are ``None`` for products the sweep lacks)."""
@@ -274,7 +379,7 @@ class Results:
 
 
 class Runner:
-    """Runs a :class:`~scjax.sweep.config.Plan`; ``tick(n)`` reports finished chunks.
+    """Runs a :class:`~scjax.sweep.config.Plan`; ``tick(n)`` reports finished tasks.
 
     Args:
         plan: the resolved sweep.
@@ -282,6 +387,9 @@ class Runner:
         allocator: the allocation stage, an object with :func:`~scjax.allocation.allocate`
             and :func:`~scjax.allocation.min_bandwidth_hz` (default: :mod:`scjax.allocation`).
         load_table: AP table by name (default: :func:`scjax.ap_table.load`).
+        executor: where the tasks run (:mod:`scjax.sweep.executor`; default: serial).
+        checkpoints: where finished tasks are saved, and reused when it resumes
+            (:class:`~scjax.sweep.checkpoint.Checkpoints`; default: none).
 
     The point-level methods (:meth:`scheme_point`, :meth:`min_bandwidth_point`,
     :meth:`table1_point`, :meth:`allocations`, :meth:`scenes`) take a point of the plan
@@ -289,15 +397,20 @@ class Runner:
     """
 
     def __init__(self, plan: Plan, tick: Callable[[int], None] | None = None, *,
-                 allocator=None, load_table: Callable[[str], Any] | None = None):
+                 allocator=None, load_table: Callable[[str], Any] | None = None,
+                 executor: Executor | None = None, checkpoints: Checkpoints | None = None):
         self.plan = plan
         self.tick = tick or (lambda n: None)
         self.allocator = allocation if allocator is None else allocator
         self.load_table = ap_table.load if load_table is None else load_table
-        self._cache: dict[tuple, SceneChunk] = {}
-        self._cache_bytes = 0
+        self.executor = executor
+        self.checkpoints = checkpoints
         self.tables: dict[str, Any] = {}
         self._conventions: dict[tuple[str, str], Any] = {}
+        self._run_id = uuid.uuid4().hex  # names this run's scene cache in every process
+        self._done: dict[ChunkKey, dict] = {}  # task results not yet reduced
+        self._rows: dict[tuple, Any] = {}  # points reduced as their tasks finished
+        self._table_sha: dict[str, str] = {}
         self._codecs: dict[str, delivery.Codec] = {}
         self._link_tables: dict[tuple, delivery.LinkTable] = {}
 
@@ -316,6 +429,11 @@ class Runner:
         if key not in self._conventions:
             self._conventions[key] = base.with_convention(ap_convention)
         return self._conventions[key]
+
+    def table_sha256(self, name: str) -> str:
+        if name not in self._table_sha:
+            self._table_sha[name] = table_sha256(self.table(name))
+        return self._table_sha[name]
 
     def load_tables(self) -> None:
         """Load every AP table the plan names (fails before any computation)."""
@@ -341,14 +459,151 @@ class Runner:
         size = self.chunk_size(s)
         scene_settings = s.view(*SCENE_STAGES)
         for i in range(math.ceil(n_geometries / size)):
-            sig = (n_cavs, i, size, scene_settings)
-            chunk = self._cache.get(sig)
-            if chunk is None:
-                chunk = compute_scene_chunk(scene_settings, n_cavs, i, size)
-                if self._cache_bytes + chunk.nbytes <= _CACHE_BYTES:
-                    self._cache[sig] = chunk
-                    self._cache_bytes += chunk.nbytes
+            chunk = scene_chunk(self._run_id, scene_settings, n_cavs, i, size)
             yield chunk, min(size, n_geometries - i * size)
+
+    # -- tasks -----------------------------------------------------------------------
+    def point_tasks(self, kind: str, point: Point, options: tuple) -> list[ChunkKey]:
+        """The tasks of one setting of a product, in reduction order."""
+        s = as_settings(point)
+        size = self.chunk_size(s)
+        if kind == "table1":
+            split = [(max(options), s.n_geometries)]
+        else:
+            split = scene_split(s.n_geometries, s.n_cavs)
+        sha = self.table_sha256(s.ap_table) if "ap_table" in PRODUCT_STAGES[kind] else ""
+        return [ChunkKey(kind, s, n_cavs, i, size, min(size, n_geom - i * size), options, sha)
+                for n_cavs, n_geom in split for i in range(math.ceil(n_geom / size))]
+
+    def tasks(self) -> list[ChunkKey]:
+        """Every task of the plan, in the order the products reduce them."""
+        out = []
+        for study in self.plan.studies:
+            if study.kind in _TASK_OPTIONS:
+                options = _TASK_OPTIONS[study.kind](study)
+                for point in study.points:
+                    out += self.point_tasks(study.kind, point, options)
+        return out
+
+    def work(self) -> ChunkWork:
+        """The task function (it carries the loaded AP tables and the allocator)."""
+        return ChunkWork(self._run_id, dict(self.tables), self.allocator)
+
+    def chunk_task(self, key: ChunkKey) -> dict:
+        """One task's result (reduced by the point methods in the keys' order):
+
+        * ``schemes``: ``{scheme: {ap50, ap70: [n_valid] per-geometry AP, and the chunk's
+          link-statistic sums (:func:`_link_sums`)}}``;
+        * ``table1``: ``{"n": n_valid, "sums": {"M CONDITION": [sum AP@0.5, sum AP@0.7]}}``;
+        * ``min_bandwidth``: ``{"READING SCHEME": [n_valid] least total bandwidth, Hz}``.
+        """
+        s = key.settings
+        scene = scene_chunk(self._run_id, s.view(*SCENE_STAGES), key.n_cavs, key.chunk_index,
+                            key.size)
+        chunk = {"schemes": self._schemes_chunk, "table1": self._table1_chunk,
+                 "min_bandwidth": self._min_bandwidth_chunk}[key.kind]
+        return chunk(s, scene, key.n_valid, key.options)
+
+    def _schemes_chunk(self, s: Settings, scene: SceneChunk, n: int, schemes) -> dict:
+        table = self.table(s.ap_table, s.ap_convention)
+        keep = keep_mask(s.view("judger"), scene) if scene.n_cavs > 1 else None
+        out = {}
+        for name in schemes:
+            res = (_nothing_fused(scene) if scene.n_cavs == 1
+                   else self.delivered(s, name, scene, keep))
+            a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["age_s"],
+                               clamp_latency=s.clamp_latency)
+            out[name] = dict(ap50=a50[:n], ap70=a70[:n], **_link_sums(res, scene.present, n))
+        return out
+
+    def _table1_chunk(self, s: Settings, scene: SceneChunk, n: int, cavs) -> dict:
+        table = self.table(s.ap_table, s.ap_convention)
+        sums = {}
+        for m in cavs:
+            sub = scene.nearest(m - 1)
+            for cond in ("ideal", "non-ideal"):
+                if m == 1:
+                    res = _nothing_fused(sub)
+                elif cond == "ideal":  # every one of the nearest m-1 fused, alpha 1, no delay
+                    shape = sub.distance_m.shape
+                    res = dict(fused=sub.present, alpha=np.ones(shape), age_s=np.zeros(shape))
+                else:
+                    res = self.delivered(s, "C-AOL", sub, None)
+                a50, a70 = predict(table, sub, res["fused"], res["alpha"], res["age_s"],
+                                   clamp_latency=s.clamp_latency)
+                sums[f"{m} {cond}"] = np.array([a50[:n].sum(), a70[:n].sum()])
+        return {"n": n, "sums": sums}
+
+    def _min_bandwidth_chunk(self, s: Settings, scene: SceneChunk, n: int, schemes) -> dict:
+        mb = s.view("min_bandwidth")
+        keep = keep_mask(s.view("judger"), scene) if scene.n_cavs > 1 else None
+        out = {}
+        for name in schemes:
+            spec = self.scheme(s, name)
+            for reading in MIN_BANDWIDTH_READINGS:
+                if scene.n_cavs == 1 or not spec.fuses:
+                    out[f"{reading} {name}"] = np.zeros(n)
+                    continue
+                w = self.allocator.min_bandwidth_hz(
+                    spec,
+                    gain_linear=_links(scene),
+                    weights=scene.score_norm if spec.weighted else None,
+                    keep=keep if spec.uses_judger else None,
+                    alpha_target=mb.alpha_target,
+                    on_infeasible="inf",
+                    reading=reading,
+                    tx_power_mw=mb.tx_power_mw,
+                    frame_bits=mb.frame_bits,
+                    frame_interval_s=mb.frame_interval_s,
+                    noise_psd_dbm_hz=mb.noise_psd_dbm_hz,
+                    noise_figure_db=mb.noise_figure_db,
+                    solver=mb.solver,
+                )
+                out[f"{reading} {name}"] = np.asarray(w, np.float64)[:n]
+        return out
+
+    def prefetch(self, keys: list[ChunkKey]) -> None:
+        """Run the tasks not yet done, all at once (an executor keeps its workers busy)."""
+        todo = [k for k in dict.fromkeys(keys) if k not in self._done]
+        if todo:
+            self._done.update(run_tasks(self.work(), todo, executor=self.executor,
+                                        checkpoints=self.checkpoints,
+                                        progress=lambda _key: self.tick(1)))
+
+    def compute(self, keys: list[ChunkKey]) -> list[dict]:
+        """The tasks' results in the keys' order (each result is handed out once)."""
+        self.prefetch(keys)
+        return [self._done.pop(k) for k in keys]
+
+    def run_tasks(self) -> None:
+        """Every task of the plan at once (an executor keeps all its workers busy), each
+        point reduced as soon as its last task is in: the per-geometry results of the
+        finished points are not kept (the serial executor holds one point's at a time)."""
+        points, owners = [], {}
+        for study in self.plan.studies:
+            if study.kind in _TASK_OPTIONS:
+                options = _TASK_OPTIONS[study.kind](study)
+                for point in study.points:
+                    s = as_settings(point)
+                    keys = self.point_tasks(study.kind, s, options)
+                    for k in keys:
+                        owners.setdefault(k, []).append(len(points))
+                    points.append([study.kind, s, options, len(set(keys))])
+        todo = [k for k in owners if k not in self._done]
+        finished = run_tasks(self.work(), todo, executor=self.executor,
+                             checkpoints=self.checkpoints, progress=lambda _key: self.tick(1))
+        done = ((k, self._done[k]) for k in owners if k in self._done)
+        for key, result in itertools.chain(list(done), finished):
+            self._done[key] = result
+            for j in owners[key]:
+                points[j][3] -= 1
+                if points[j][3] == 0:
+                    kind, s, options, _ = points[j]
+                    rows = getattr(self, _POINT_METHOD[kind])(s, options)
+                    self._rows[(kind, s, options)] = rows
+
+    def _reduced(self, kind: str, s: Settings, options: tuple) -> list[dict] | None:
+        return self._rows.pop((kind, s, options), None)
 
     def codec(self, name: str) -> delivery.Codec:
         if name not in self._codecs:
@@ -432,6 +687,7 @@ class Runner:
 
     def run(self) -> Results:
         self.load_tables()
+        self.run_tasks()
         out = Results()
         for study in self.plan.studies:
             if study.kind == "schemes":
@@ -470,20 +726,17 @@ class Runner:
         difference and its bootstrap interval, the same resamples as the schemes')."""
         s = as_settings(point)
         schemes = tuple(schemes)
-        table = self.table(s.ap_table, s.ap_convention)
-        ap50 = {name: [] for name in schemes}
-        ap70 = {name: [] for name in schemes}
+        if (done := self._reduced("schemes", s, schemes)) is not None:
+            return done
+        chunks = self.compute(self.point_tasks("schemes", s, schemes))
         stats = {name: _LinkStats() for name in schemes}
-        for scene, n, allocs in self.allocations(s, schemes):
-            for scheme, res in allocs.items():
-                a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["age_s"],
-                                   clamp_latency=s.clamp_latency)
-                ap50[scheme].append(a50[:n])
-                ap70[scheme].append(a70[:n])
-                stats[scheme].add(res, scene.present, n)
-            self.tick(1)
-        a50 = np.stack([np.concatenate(ap50[name]) for name in schemes], axis=1)
-        a70 = np.stack([np.concatenate(ap70[name]) for name in schemes], axis=1)
+        for chunk in chunks:
+            for name in schemes:
+                stats[name].add(chunk[name])
+        a50 = np.stack([np.concatenate([c[name]["ap50"] for c in chunks]) for name in schemes],
+                       axis=1)
+        a70 = np.stack([np.concatenate([c[name]["ap70"] for c in chunks]) for name in schemes],
+                       axis=1)
         diffs = regimes.contrast_columns({"ap50": a50, "ap70": a70}, schemes)
         boot = s.view("bootstrap")
         low, high = bootstrap_mean_ci(np.column_stack([a50, *diffs.values()]),
@@ -519,27 +772,15 @@ class Runner:
 
     def table1_point(self, point: Point, cavs: tuple[int, ...]) -> list[dict]:
         """Table I at one setting: the nearest n-1 collaborators of max(cavs)-CAV scenes."""
-        s = as_settings(point)
-        table = self.table(s.ap_table, s.ap_convention)
-        scene_n = max(cavs)
+        s, cavs = as_settings(point), tuple(cavs)
+        if (rows := self._reduced("table1", s, cavs)) is not None:
+            return rows
         sums = {(n, c): np.zeros(2) for n in cavs for c in ("ideal", "non-ideal")}
         count = 0
-        for scene, n in self.scenes(s, scene_n, s.n_geometries):
-            for m in cavs:
-                sub = scene.nearest(m - 1)
-                for cond in ("ideal", "non-ideal"):
-                    if m == 1:
-                        res = _nothing_fused(sub)
-                    elif cond == "ideal":  # every one of the nearest m-1 fused, alpha 1, no delay
-                        shape = sub.distance_m.shape
-                        res = dict(fused=sub.present, alpha=np.ones(shape), age_s=np.zeros(shape))
-                    else:
-                        res = self.delivered(s, "C-AOL", sub, None)
-                    a50, a70 = predict(table, sub, res["fused"], res["alpha"], res["age_s"],
-                                       clamp_latency=s.clamp_latency)
-                    sums[(m, cond)] += (a50[:n].sum(), a70[:n].sum())
-            count += n
-            self.tick(1)
+        for chunk in self.compute(self.point_tasks("table1", s, cavs)):
+            for (m, cond), total in sums.items():
+                total += chunk["sums"][f"{m} {cond}"]
+            count += chunk["n"]
         rows = []
         for (m, cond), (s50, s70) in sums.items():
             rows.append(dict(n_cavs=m, condition=cond, ap50=s50 / count, ap70=s70 / count))
@@ -563,34 +804,13 @@ class Runner:
         share; SmartCooper's rows carry its reduction against C-AOL on the geometries where
         both are feasible (the same quantile of each)."""
         s = as_settings(point)
-        judge, mb = s.view("judger"), s.view("min_bandwidth")
-        need = {(r, name): [] for r in MIN_BANDWIDTH_READINGS for name in schemes}
-        for n_cavs, n_geom in scene_split(s.n_geometries, s.n_cavs):
-            for scene, n in self.scenes(s, n_cavs, n_geom):
-                keep = keep_mask(judge, scene) if n_cavs > 1 else None
-                for name in schemes:
-                    spec = self.scheme(s, name)
-                    for reading in MIN_BANDWIDTH_READINGS:
-                        if n_cavs == 1 or not spec.fuses:
-                            need[reading, name].append(np.zeros(n))
-                            continue
-                        w = self.allocator.min_bandwidth_hz(
-                            spec,
-                            gain_linear=_links(scene),
-                            weights=scene.score_norm if spec.weighted else None,
-                            keep=keep if spec.uses_judger else None,
-                            alpha_target=mb.alpha_target,
-                            on_infeasible="inf",
-                            reading=reading,
-                            tx_power_mw=mb.tx_power_mw,
-                            frame_bits=mb.frame_bits,
-                            frame_interval_s=mb.frame_interval_s,
-                            noise_psd_dbm_hz=mb.noise_psd_dbm_hz,
-                            noise_figure_db=mb.noise_figure_db,
-                            solver=mb.solver,
-                        )
-                        need[reading, name].append(np.asarray(w, np.float64)[:n])
-                self.tick(1)
+        schemes = tuple(schemes)
+        if (rows := self._reduced("min_bandwidth", s, schemes)) is not None:
+            return rows
+        mb = s.view("min_bandwidth")
+        chunks = self.compute(self.point_tasks("min_bandwidth", s, schemes))
+        need = {(r, name): [c[f"{r} {name}"] for c in chunks]
+                for r in MIN_BANDWIDTH_READINGS for name in schemes}
         q = mb.min_bandwidth_quantile
         rows = []
         for reading in MIN_BANDWIDTH_READINGS:

@@ -1,0 +1,226 @@
+"""The real sweep on other executors and across a crash: the output files are byte-identical
+to a serial, uninterrupted run.
+
+* serial == a local dask cluster of 2 worker processes (127.0.0.1), every product;
+* a run killed with SIGKILL part-way, then resumed from its checkpoints;
+* a worker killed with SIGKILL mid-sweep (dask reruns its tasks).
+
+Worker processes are checked gone by process id at the end of each dask test.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from scjax.sweep import checkpoint, cli, config, outputs, pipeline
+from scjax.sweep.checkpoint import Checkpoints
+from scjax.sweep.executor import DaskExecutor, SerialExecutor
+
+#: The scheme comparison at two powers in 32 tasks (8 chunks per scene stream). A sweep of
+#: one product keeps the tests short: each new process compiles the kernels it runs.
+SMALL = ["power=4,8", "geometries=160", "chunk=10", "coverage_samples=64", "bootstrap=50"]
+#: The same in 8 tasks: what the dask workers run.
+POINT = ["power=4,8", "geometries=40", "chunk=10", "coverage_samples=64", "bootstrap=50"]
+
+def sweep(out: Path, executor=None, checkpoints=None, tick=None, overrides=SMALL) -> Path:
+    """What ``python -m scjax.sweep OVERRIDES --out out`` does, on the given executor."""
+    plan = config.resolve(None, overrides, str(out))
+    runner = pipeline.Runner(plan, tick=tick, executor=executor, checkpoints=checkpoints)
+    results = runner.run()
+    with outputs.staged_directory(plan.out) as stage:
+        outputs.render(plan, results, stage)
+    return out
+
+
+def files(d: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(d.iterdir())}
+
+
+def cli_sweep(out: Path, *args: str) -> Path:
+    assert cli.main([*args, "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> dict[str, bytes]:
+    return files(cli_sweep(tmp_path_factory.mktemp("serial") / "out", *SMALL))
+
+
+@pytest.fixture(scope="module")
+def point_reference(tmp_path_factory) -> dict[str, bytes]:
+    return files(cli_sweep(tmp_path_factory.mktemp("serial") / "out", *POINT))
+
+
+def test_one_task_per_setting_scene_size_and_chunk():
+    plan = config.resolve(None, SMALL, "unused")
+    keys = pipeline.Runner(plan).tasks()
+    assert len(keys) == pipeline.Runner(plan).total_chunks() == 2 * 2 * 8
+    assert len(set(keys)) == len(keys)
+    assert {(k.n_cavs, k.chunk_index, k.size, k.n_valid) for k in keys} == {
+        (n, i, 10, 10) for n in (3, 4) for i in range(8)}
+
+
+def _running(pid: int) -> bool:
+    """The process exists and is not a zombie (psutil comes with dask.distributed)."""
+    import psutil
+
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
+def _gone(pids: set[int], timeout_s: float = 30.0) -> set[int]:
+    deadline = time.monotonic() + timeout_s
+    alive = set(pids)
+    while alive and time.monotonic() < deadline:
+        alive = {p for p in alive if _running(p)}
+        time.sleep(0.2)
+    return alive
+
+
+def test_two_dask_workers_write_the_same_bytes_and_survive_a_killed_worker(point_reference,
+                                                                          tmp_path):
+    pytest.importorskip("distributed")
+    ex = DaskExecutor(workers=2)
+    pids = set(ex.worker_pids().values())
+    killed = {}
+    try:
+        out = sweep(tmp_path / "dask", ex, overrides=POINT)
+        assert files(out) == point_reference  # the command's own files, marker included
+
+        def kill_one(_n):  # after the first finished task: SIGKILL a worker holding tasks
+            if killed:
+                return
+            busy = [w for w, ks in ex.client.processing().items() if ks]
+            if busy:
+                pid = ex.worker_pids()[busy[0]]
+                killed.update(pid=pid, tasks=len(ex.client.processing()[busy[0]]))
+                os.kill(pid, signal.SIGKILL)
+
+        out = sweep(tmp_path / "killed", ex, tick=kill_one, overrides=POINT)
+        assert killed and killed["tasks"] >= 1
+        assert files(out) == point_reference
+        pids |= set(ex.worker_pids().values())  # the replacement worker
+    finally:
+        ex.close()
+    assert os.getpid() not in pids and not _gone(pids)
+
+
+def test_command_line_workers_2_writes_the_serial_bytes(point_reference, tmp_path):
+    pytest.importorskip("distributed")
+    out = cli_sweep(tmp_path / "o", *POINT, "--workers", "2")
+    assert files(out) == point_reference
+    assert not checkpoint.checkpoint_dir(out).exists()  # a finished run removes them
+
+
+def test_sigkill_then_resume_writes_the_same_bytes(reference, tmp_path):
+    out = tmp_path / "out"
+    ckdir = checkpoint.checkpoint_dir(out)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, "-m", "scjax.sweep", *SMALL, "--out", str(out),
+                             "--quiet"], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None:
+            if len(list(ckdir.glob("*.npz"))) >= 5:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(30)
+    assert not out.exists()  # killed before writing anything
+    done = len(list(ckdir.glob("*.npz")))
+    res = subprocess.run([sys.executable, "-m", "scjax.sweep", *SMALL, "--out", str(out),
+                          "--quiet", "--resume"], env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert f"scjax.sweep: resumed {done} of 32 chunks" in res.stderr.splitlines()
+    assert 5 <= done < 32
+    assert files(out) == reference
+    assert not ckdir.exists()
+
+
+@pytest.mark.parametrize("earlier, reused", [
+    (["seed=1"], 0),  # another seed: other scenes, no chunk is this run's
+    (["power=4,12"], 16),  # the power=4 chunks are this run's own; power=12 is stale
+])
+def test_resume_after_a_changed_setting_reuses_only_identical_chunks(reference, tmp_path,
+                                                                     earlier, reused):
+    out = tmp_path / "out"
+    ckdir = checkpoint.checkpoint_dir(out)
+    names = {a.split("=")[0] for a in earlier}
+    plan = config.resolve(None, [a for a in SMALL if a.split("=")[0] not in names] + earlier,
+                          str(out))
+    runner = pipeline.Runner(plan, checkpoints=Checkpoints(ckdir))
+    runner.load_tables()
+    runner.prefetch(runner.tasks())  # an earlier run, killed before writing its outputs
+    lines = []
+    sweep(out, SerialExecutor(), Checkpoints(ckdir, resume=True, report=lines.append))
+    assert lines == [f"resumed {reused} of 32 chunks"]
+    assert files(out) == reference
+
+
+def test_a_point_is_reduced_as_its_last_task_finishes(tmp_path):
+    """The serial executor holds one point's per-geometry results at a time, not the sweep's."""
+    plan = config.resolve(None, SMALL, str(tmp_path / "o"))
+    runner = pipeline.Runner(plan)
+    held = []
+    runner.tick = lambda _n: held.append(len(runner._done))
+    res = runner.run()
+    assert len(held) == 32 and max(held) == 15  # 16 tasks per point, the 16th reduces it
+    assert len(res.results) == 2 * 5 and not runner._done and not runner._rows
+
+
+def test_sigterm_with_local_workers_leaves_no_process_and_resumes(reference, tmp_path):
+    """SIGTERM to ``python -m scjax.sweep --workers 2`` mid-sweep: exit 143 with one line, no
+    worker process left, the finished chunks kept; ``--resume`` (serial) then writes the
+    bytes of an uninterrupted run."""
+    pytest.importorskip("distributed")
+    import psutil
+
+    out = tmp_path / "out"
+    ckdir = checkpoint.checkpoint_dir(out)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH", "")]))
+    cmd = [sys.executable, "-m", "scjax.sweep", *SMALL, "--out", str(out), "--quiet"]
+    proc = subprocess.Popen([*cmd, "--workers", "2"], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    kids: set[int] = set()
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None:
+            kids |= {p.pid for p in psutil.Process(proc.pid).children(recursive=True)}
+            if len(list(ckdir.glob("*.npz"))) >= 3:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.stderr.read()[-2000:]
+        os.kill(proc.pid, signal.SIGTERM)
+        err = proc.communicate(timeout=60)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(30)
+    assert proc.returncode == 143
+    assert err.strip().splitlines() == ["python -m scjax.sweep: interrupted; nothing written"]
+    assert len(kids) >= 2 and not _gone(kids)
+    done = len(list(ckdir.glob("*.npz")))
+    assert 3 <= done < 32 and not out.exists()
+    res = subprocess.run([*cmd, "--resume"], env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert f"scjax.sweep: resumed {done} of 32 chunks" in res.stderr.splitlines()
+    assert files(out) == reference and not ckdir.exists()
