@@ -1,9 +1,7 @@
 """Channel: TR 37.885 terms against closed forms, SciPy distributions and shapely."""
 
-import contextlib
 import dataclasses
 import functools
-import logging
 import math
 
 import jax
@@ -11,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import shapely
+from compile_log import compiles
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats
@@ -465,28 +464,6 @@ def test_channel_config_validation():
 # --- Host (NumPy) path: the JAX path's results, no XLA program --------------------------
 
 
-@contextlib.contextmanager
-def _compiles():
-    """The XLA programs compiled inside the block, read from JAX's compile log."""
-    seen = []
-
-    class _Collect(logging.Handler):
-        def emit(self, record):
-            if record.getMessage().startswith("Compiling"):
-                seen.append(record.getMessage())
-
-    log, handler = logging.getLogger("jax"), _Collect()
-    level = log.level
-    log.setLevel(logging.WARNING)
-    log.addHandler(handler)
-    try:
-        with jax.log_compiles(True):
-            yield seen
-    finally:
-        log.removeHandler(handler)
-        log.setLevel(level)
-
-
 def _gains(shape, seed):
     rng = np.random.default_rng(seed)
     return (10 ** rng.uniform(-12, -6, shape)).astype(np.float32)
@@ -530,7 +507,7 @@ def test_host_deterministic_terms_equal_jax_within_1ulp_of_each_step():
 
 def test_host_path_compiles_nothing():
     d, gain = np.linspace(5.0, 300.0, 53), _gains((53, 3), 2)  # shapes of their own
-    with _compiles() as seen:
+    with compiles() as seen:
         channel.path_loss_db(d)
         channel.los_probability(d)
         channel.nlosv_loss_mean_db(d)
@@ -540,6 +517,6 @@ def test_host_path_compiles_nothing():
                                             bandwidth_hz=150e6, n_subchannels=3)
     assert seen == []
     assert s.shape == c.shape == (53, 3)
-    with _compiles() as seen:  # the counter does see the JAX path compile
+    with compiles() as seen:  # the counter does see the JAX path compile
         channel.path_loss_db(jnp.asarray(d))
     assert len(seen) > 0

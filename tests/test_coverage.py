@@ -1,8 +1,6 @@
 """Eq. 5 coverage-union score: closed form vs shapely and quadrature; Monte Carlo vs exact."""
 
-import contextlib
 import functools
-import logging
 import math
 
 import jax
@@ -10,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import shapely
+from compile_log import compiles
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import integrate
@@ -201,32 +200,10 @@ def test_bad_positions_and_distances():
 # --- Host (NumPy) path: same results as the JAX path, no XLA program -------------------
 
 
-@contextlib.contextmanager
-def _compiles():
-    """The XLA programs compiled inside the block, read from JAX's compile log."""
-    seen = []
-
-    class _Collect(logging.Handler):
-        def emit(self, record):
-            if record.getMessage().startswith("Compiling"):
-                seen.append(record.getMessage())
-
-    log, handler = logging.getLogger("jax"), _Collect()
-    level = log.level
-    log.setLevel(logging.WARNING)
-    log.addHandler(handler)
-    try:
-        with jax.log_compiles(True):
-            yield seen
-    finally:
-        log.removeHandler(handler)
-        log.setLevel(level)
-
-
 def test_host_path_compiles_nothing():
     # Shapes no other test uses, so a JAX evaluation would have to compile here.
     d = np.linspace(0.0, 120.0, 131)
-    with _compiles() as seen:
+    with compiles() as seen:
         score = coverage.exact_scores_m2(d)
         lens = coverage.lens_area_m2(30.0, 60.0, d)
         peak = coverage.peak_score_m2(d_single_m=33.0, d_max_m=71.0, n_grid=1031)
@@ -234,7 +211,7 @@ def test_host_path_compiles_nothing():
     assert isinstance(score, np.ndarray) and isinstance(lens, np.ndarray)
     assert score.dtype == lens.dtype == jnp.result_type(float)
     assert peak[0] > 0
-    with _compiles() as seen:  # the counter does see the JAX path compile
+    with compiles() as seen:  # the counter does see the JAX path compile
         coverage.exact_scores_m2(jnp.asarray(d[:-2]))
     assert len(seen) > 0
 

@@ -1,11 +1,10 @@
 """Highway sampler: layout invariants, reproducibility, collaborator choice, uniformity."""
 
-import contextlib
-import logging
 
 import jax
 import numpy as np
 import pytest
+from compile_log import compiles
 from scipy import stats
 
 from scjax import geometry, units
@@ -134,28 +133,6 @@ def test_bad_n_geometries_and_config():
 _DERIVED = ("ego_xy_m", "cav_xy_m", "cav_distance_m", "cav_speed_mps", "cav_heading_rad")
 
 
-@contextlib.contextmanager
-def _compiles():
-    """The XLA programs compiled inside the block, read from JAX's compile log."""
-    seen = []
-
-    class _Collect(logging.Handler):
-        def emit(self, record):
-            if record.getMessage().startswith("Compiling"):
-                seen.append(record.getMessage())
-
-    log, handler = logging.getLogger("jax"), _Collect()
-    level = log.level
-    log.setLevel(logging.WARNING)
-    log.addHandler(handler)
-    try:
-        with jax.log_compiles(True):
-            yield seen
-    finally:
-        log.removeHandler(handler)
-        log.setLevel(level)
-
-
 def test_post_processing_host_equals_traced_bitwise(geo):
     traced = jax.jit(lambda g: {name: getattr(g, name) for name in _DERIVED})(geo)
     for name in _DERIVED:
@@ -168,12 +145,12 @@ def test_post_processing_host_equals_traced_bitwise(geo):
 
 def test_post_processing_compiles_nothing():
     geo = geometry.sample_highway(jax.random.key(8), 37, n_cavs=4)  # a shape of its own
-    with _compiles() as seen:
+    with compiles() as seen:
         values = [getattr(geo, name) for name in _DERIVED]
         two = geo.prefix(2)
         d2 = two.cav_distance_m
     assert seen == []
     assert values[2].shape == (37, 3) and d2.shape == (37, 2)
-    with _compiles() as seen:  # the counter does see a JAX evaluation compile
+    with compiles() as seen:  # the counter does see a JAX evaluation compile
         jax.numpy.linalg.norm(geo.vehicle_xy_m[:, :3], axis=-1)
     assert len(seen) > 0

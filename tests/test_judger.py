@@ -1,13 +1,11 @@
 """Judger: normalisations and the Sec. V-C drop rule."""
 
-import contextlib
-import logging
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from compile_log import compiles
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -121,28 +119,6 @@ def test_bad_scores_and_radii():
 # --- Host (NumPy) path: the JAX path's bits, no XLA program ---------------------------
 
 
-@contextlib.contextmanager
-def _compiles():
-    """The XLA programs compiled inside the block, read from JAX's compile log."""
-    seen = []
-
-    class _Collect(logging.Handler):
-        def emit(self, record):
-            if record.getMessage().startswith("Compiling"):
-                seen.append(record.getMessage())
-
-    log, handler = logging.getLogger("jax"), _Collect()
-    level = log.level
-    log.setLevel(logging.WARNING)
-    log.addHandler(handler)
-    try:
-        with jax.log_compiles(True):
-            yield seen
-    finally:
-        log.removeHandler(handler)
-        log.setLevel(level)
-
-
 def _scene(shape, seed):
     rng = np.random.default_rng(seed)
     dist = rng.uniform(0.0, 110.0, shape).astype(np.float32)
@@ -177,12 +153,12 @@ def test_host_path_float64_input_rounds_like_jax():
 
 def test_host_path_compiles_nothing():
     score, dist = _scene((43, 3), 3)  # shapes no other test uses
-    with _compiles() as seen:
+    with compiles() as seen:
         for normalisation in ("disk", "peak", "peer"):
             norm = judger.normalised_score(score, normalisation=normalisation)
         keep = judger.judge(score_norm=norm, distance_m=dist, n_cavs=4)
     assert seen == []
     assert keep.dtype == bool and keep.shape == (43, 3)
-    with _compiles() as seen:  # the counter does see the JAX path compile
+    with compiles() as seen:  # the counter does see the JAX path compile
         judger.judge(score_norm=jnp.asarray(norm), distance_m=jnp.asarray(dist), n_cavs=4)
     assert len(seen) > 0

@@ -159,7 +159,7 @@ def test_every_numeric_key_has_a_documented_range():
         assert KEYS[name].range.text() in help_text, name
     # Keys without a range are names, switches and the scene mix, never numbers.
     assert set(KEYS) - set(NUMERIC) == {"n_cavs", "normalisation", "coverage", "ap_table",
-                                        "clamp_latency", "fading", "blockage", "joint_power",
+                                        "ap_convention", "clamp_latency", "fading", "blockage", "joint_power",
                                         "solver", "age", "late", "adjuster", "allocation"}
 
 

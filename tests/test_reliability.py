@@ -277,7 +277,9 @@ def test_a_directory_or_fifo_as_sweep_is_no_such_sweep(tmp_path, stand_ins, caps
 
 # --- signals, killed runs, resource limits (child processes, real pipeline) -------------
 
-CHILD_ARGS = ["power=4,8", *TINY]
+#: --no-cache: the child compiles for real (a warm cache would let it finish before a signal
+#: sent seconds in, and a cache entry written past RLIMIT_FSIZE would print a warning).
+CHILD_ARGS = ["power=4,8", *TINY, "--no-cache"]
 #: For the checks of the writing stage: the least work that still writes every file.
 WRITE_ARGS = ["power=4,8", "n_cavs=1", "geometries=10", "coverage_samples=32", "bootstrap=10"]
 
@@ -386,7 +388,7 @@ def test_a_full_disk_is_one_line_and_writes_nothing(tmp_path):
     def limit():
         resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
 
-    proc = _child(tmp_path, "SIGINT", "none", args=WRITE_ARGS, preexec_fn=limit)
+    proc = _child(tmp_path, "SIGINT", "none", args=[*WRITE_ARGS, "--no-cache"], preexec_fn=limit)
     assert proc.returncode == 2, proc.stderr[-2000:]
     line = proc.stderr.strip().splitlines()
     assert len(line) == 1 and line[0].startswith(ONE_LINE_PREFIX + "cannot write ")
@@ -414,3 +416,11 @@ def test_a_read_only_directory_is_refused_before_any_work(tmp_path, stand_ins, c
     finally:
         for d in (ro, marked):
             d.chmod(0o755)
+
+
+def test_a_collaborator_range_beyond_the_table_is_refused_before_any_work(tmp_path, capsys):
+    # The default table's cells reach 105 m: a collaborator drawn farther has no AP cell.
+    out = tmp_path / "o"
+    assert _main("power=8", "collaborator_range=200", "--out", str(out)) == 2
+    _one_line(capsys.readouterr().err, "collaborator_range=200 (m)", "105 m")
+    assert not out.exists()

@@ -49,7 +49,7 @@ MARKER = ".scjax-output"
 STAGE_SUFFIX_LEN = len(".") + len(".partial-") + 8
 #: A sweep file larger than this is not a sweep file (the shipped ones are < 1 kB).
 MAX_SWEEP_BYTES = 1 << 20
-_MESSAGE_CHARS = 80
+_MESSAGE_CHARS = 120  # a deep temporary path fits, a 300-character name is cut
 
 
 def short(text: str, limit: int = _MESSAGE_CHARS) -> str:

@@ -56,6 +56,7 @@ import pandas as pd
 
 from scjax import allocation, ap_table, channel, coverage, delivery, geometry, judger
 from scjax.allocation import MIN_BANDWIDTH_READINGS, SCHEMES, allocation_reading
+from scjax.errors import InputError
 from scjax.sweep import regimes
 from scjax.sweep.checkpoint import Checkpoints, run_tasks
 from scjax.sweep.config import PRODUCT_STAGES, Plan, Study
@@ -441,7 +442,12 @@ class Runner:
             if "ap_table" in PRODUCT_STAGES[study.kind]:
                 for p in study.points:
                     s = as_settings(p)
-                    self.table(s.ap_table, s.ap_convention)
+                    table = self.table(s.ap_table, s.ap_convention)
+                    hi = getattr(table, "distance_range_m", (0.0, math.inf))[1]
+                    if s.collaborator_range_m > hi:
+                        raise InputError(
+                            f"collaborator_range={s.collaborator_range_m:g} (m): beyond the AP "
+                            f"table {s.ap_table!r}, whose cells reach {hi:g} m")
 
     @staticmethod
     def chunk_size(point: Point) -> int:
