@@ -46,9 +46,7 @@ def measure_fresh(root: Path, seed: int, n_configs: int, n_scenes: int) -> pd.Da
 
     table = ap_table.load(root)
     prov = table.provenance
-    setup = pipeline.Setup()
-    if setup.as_dict() != prov["setup"]:
-        raise SystemExit("the default Setup differs from the table's recorded setup")
+    setup = pipeline.Setup.from_dict(prov["setup"])  # the table's own (pose noise included)
     if nn.sha256_file(root / prov["weights_file"]) != prov["model_sha256"]:
         raise SystemExit("weights.npz does not match provenance model_sha256")
     params = nn.load_params(root / prov["weights_file"])

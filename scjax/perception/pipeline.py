@@ -42,9 +42,15 @@ class Setup:
                      codec=codec.CodecConfig, fusion=fusion.FusionConfig)
         out = {}
         for name in fields:
-            kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d[name].items()}
+            renamed = _RENAMED.get(name, {})
+            kw = {renamed.get(k, k): tuple(v) if isinstance(v, list) else v
+                  for k, v in d[name].items()}
             out[name] = kinds[name](**kw)
         return cls(**out)
+
+
+#: Fields renamed since a shipped table recorded its setup: old name -> new name.
+_RENAMED = {"highway": {"com_range_m": "collaborator_range_m"}}
 
 
 def quantise8(x):
