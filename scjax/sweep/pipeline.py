@@ -551,20 +551,8 @@ class Runner:
                     out[f"{reading} {name}"] = np.zeros(n)
                     continue
                 w = self.allocator.min_bandwidth_hz(
-                    spec,
-                    gain_linear=_links(scene),
-                    weights=scene.score_norm if spec.weighted else None,
-                    keep=keep if spec.uses_judger else None,
-                    alpha_target=mb.alpha_target,
-                    on_infeasible="inf",
-                    reading=reading,
-                    tx_power_mw=mb.tx_power_mw,
-                    frame_bits=mb.frame_bits,
-                    frame_interval_s=mb.frame_interval_s,
-                    noise_psd_dbm_hz=mb.noise_psd_dbm_hz,
-                    noise_figure_db=mb.noise_figure_db,
-                    solver=mb.solver,
-                )
+                    spec, **_link_arguments(spec, scene, keep, mb),
+                    alpha_target=mb.alpha_target, on_infeasible="inf", reading=reading)
                 out[f"{reading} {name}"] = np.asarray(w, np.float64)[:n]
         return out
 
@@ -635,20 +623,8 @@ class Runner:
         s = as_settings(point).view("allocation")
         spec = self.scheme(point, scheme)
         res = self.allocator.allocate(
-            spec,
-            gain_linear=_links(scene),
-            weights=scene.score_norm if spec.weighted else None,
-            keep=keep if spec.uses_judger else None,
-            tx_power_mw=s.tx_power_mw,
-            bandwidth_hz=s.bandwidth_hz,
-            n_subchannels=s.n_subchannels,
-            frame_bits=s.frame_bits,
-            frame_interval_s=s.frame_interval_s,
-            noise_psd_dbm_hz=s.noise_psd_dbm_hz,
-            noise_figure_db=s.noise_figure_db,
-            joint_power=s.joint_power,
-            solver=s.solver,
-        )
+            spec, **_link_arguments(spec, scene, keep, s), bandwidth_hz=s.bandwidth_hz,
+            n_subchannels=s.n_subchannels, joint_power=s.joint_power)
         return dict(
             transmits=np.asarray(res.fused) & scene.present,
             capacity_bps=np.asarray(res.capacity_bps),
@@ -899,6 +875,23 @@ def paired_reduction_pct(better_hz: np.ndarray, base_hz: np.ndarray, q: float) -
     b = quantile_over_geometries(base_hz[both], q)
     return float(100.0 * (1.0 - quantile_over_geometries(better_hz[both], q) / b)) if b > 0 \
         else float("nan")
+
+
+def _link_arguments(spec, scene: SceneChunk, keep, s) -> dict:
+    """The link inputs :func:`~scjax.allocation.allocate` and
+    :func:`~scjax.allocation.min_bandwidth_hz` share: the gains (absent slots silenced), the
+    scheme's weights and judger mask, and the radio settings of ``s`` under their names."""
+    return dict(
+        gain_linear=_links(scene),
+        weights=scene.score_norm if spec.weighted else None,
+        keep=keep if spec.uses_judger else None,
+        tx_power_mw=s.tx_power_mw,
+        frame_bits=s.frame_bits,
+        frame_interval_s=s.frame_interval_s,
+        noise_psd_dbm_hz=s.noise_psd_dbm_hz,
+        noise_figure_db=s.noise_figure_db,
+        solver=s.solver,
+    )
 
 
 def _nothing_fused(scene: SceneChunk) -> dict:
