@@ -56,14 +56,18 @@ CONVENTIONS = ("opencood", "global")
 
 def box_corners(boxes):
     """Corners [..., 4, 2] (counter-clockwise) of boxes [..., 5] (x, y, l, w, yaw)."""
-    b = np.asarray(boxes, float)
-    c, s = np.cos(b[..., 4]), np.sin(b[..., 4])
+    return _corners(np.asarray(boxes, float), np)
+
+
+def _corners(b, xp):
+    """Corners of boxes ``b`` [..., 5] with the array module ``xp`` (NumPy or jax.numpy)."""
+    c, s = xp.cos(b[..., 4]), xp.sin(b[..., 4])
     hl, hw = 0.5 * b[..., 2], 0.5 * b[..., 3]
-    lx = np.stack([hl, -hl, -hl, hl], axis=-1)
-    ly = np.stack([hw, hw, -hw, -hw], axis=-1)
+    lx = xp.stack([hl, -hl, -hl, hl], axis=-1)
+    ly = xp.stack([hw, hw, -hw, -hw], axis=-1)
     x = b[..., 0, None] + c[..., None] * lx - s[..., None] * ly
     y = b[..., 1, None] + s[..., None] * lx + c[..., None] * ly
-    return np.stack([x, y], axis=-1)
+    return xp.stack([x, y], axis=-1)
 
 
 def _poly_area(px, py, n):
@@ -133,13 +137,7 @@ def rotated_iou(a, b):
 
 def _corners_jax(b):
     """Corners [..., 4, 2] (counter-clockwise) of boxes [..., 5], JAX."""
-    c, s = jnp.cos(b[..., 4]), jnp.sin(b[..., 4])
-    hl, hw = 0.5 * b[..., 2], 0.5 * b[..., 3]
-    lx = jnp.stack([hl, -hl, -hl, hl], axis=-1)
-    ly = jnp.stack([hw, hw, -hw, -hw], axis=-1)
-    x = b[..., 0, None] + c[..., None] * lx - s[..., None] * ly
-    y = b[..., 1, None] + s[..., None] * lx + c[..., None] * ly
-    return jnp.stack([x, y], axis=-1)
+    return _corners(b, jnp)
 
 
 #: Distance (m) below which an edge counts as lying on the other box's edge line.
