@@ -151,3 +151,27 @@ def test_measure_group_is_reproducible_and_dropped_cells_shared():
     drop = rows[rows.alpha == 0.0]
     assert (drop.delivered == 0).all() and drop.ap50_global_se.nunique() == 1
     assert (rows[rows.alpha == 1.0].delivered == 1).all()
+
+
+def test_top_up_continues_the_same_scene_stream():
+    """A group topped up past its standard-error target is the group measured with more
+    scenes from the start (the same chunks of the same key stream); without a target it
+    keeps its count, and a target it meets adds nothing."""
+    import jax
+
+    from scjax.perception import codec, fusion
+
+    pf = fusion.init(jax.random.PRNGKey(0))
+    pc = codec.init(jax.random.PRNGKey(1))
+    args = (pf, pc, [0.0, 1.0], [0.0, 100.0])
+    key = jax.random.PRNGKey(4)
+    grown = pd.DataFrame(cells.measure_group(key, cells.CellGroup.probe(1, 8, 0, 50), *args,
+                                             chunk=8, n_boot=5, se_target=-1.0, top_up=4,
+                                             max_scenes=12))
+    direct = pd.DataFrame(cells.measure_group(key, cells.CellGroup.probe(1, 12, 0, 50), *args,
+                                              chunk=8, n_boot=5))
+    assert (grown.n_scenes == 12).all()
+    pd.testing.assert_frame_equal(grown, direct)
+    kept = pd.DataFrame(cells.measure_group(key, cells.CellGroup.probe(1, 8, 0, 50), *args,
+                                            chunk=8, n_boot=5, se_target=1.0, top_up=4))
+    assert (kept.n_scenes == 8).all() and not kept.equals(grown)

@@ -65,11 +65,16 @@ class BuildPlan:
     codec_steps: int = 1500
     fusion_steps: int = 1200
     batch: int = 32
-    # Scenes per probe / uniform cell group. 480 kept every cell's SE below 0.01 in both
-    # conventions but, with the eleven-age latency grid (1540 probe cells), made the build
-    # far longer than its 45-minute budget on a shared 2-core CPU; at 320 the declared
-    # (opencood) convention's SE stays near 0.006 and the global one's reaches ~0.011.
+    # Scenes per probe / uniform cell group to start with; a group whose cells' standard
+    # error (any AP column, either convention) exceeds se_target after them is topped up by
+    # top_up scenes at a time, up to max_cell_scenes (the same key stream continued, so the
+    # first n_cell_scenes are unchanged). 320 scenes put 183 of 1776 cells at SE 0.010 to
+    # 0.012 (the n = 4 probes and the uniform groups); measuring every group at 480 made
+    # the build longer than its 45-minute budget on a 2-core CPU.
     n_cell_scenes: int = 320
+    se_target: float | None = 0.01
+    top_up: int = 160
+    max_cell_scenes: int = 640
     n_baseline_scenes: int = 640
     n_values: tuple = (1, 2, 3, 4)
     distance_edges_m: tuple = (0.0, 21.0, 42.0, 63.0, 84.0, 105.0)  # the sampler pool: d_max + d_single
@@ -83,7 +88,7 @@ class BuildPlan:
 
 
 QUICK = BuildPlan(n_train_scenes=64, codec_steps=25, fusion_steps=40, batch=16,
-                  n_cell_scenes=32, n_baseline_scenes=32, n_values=(1, 2),
+                  n_cell_scenes=32, se_target=None, n_baseline_scenes=32, n_values=(1, 2),
                   distance_edges_m=(0.0, 52.5, 105.0), n_alpha_rungs=2,
                   latency_ms=(0.0, 100.0, 300.0), n_validation_configs=8, n_validation_scenes=32,
                   n_boot=30, chunk=32)
@@ -229,12 +234,17 @@ def build(out_dir, *, quick: bool = False, seed: int = 0, plan: BuildPlan | None
         t_g = time.perf_counter()
         new = measure_group(jax.random.fold_in(group_keys[g.role], gi), g, pf, pc, alphas,
                             plan.latency_ms, setup=setup, chunk=plan.chunk, n_boot=plan.n_boot,
-                            convention=convention)
+                            convention=convention, se_target=plan.se_target,
+                            top_up=plan.top_up,
+                            max_scenes=max(plan.max_cell_scenes, g.n_scenes))
         rows += new
-        _log(f"{_summary(new, g)} [{len(new)} cells, {time.perf_counter() - t_g:.0f} s]")
+        _log(f"{_summary(new, g)} [{len(new)} cells, {new[0]['n_scenes']} scenes, "
+             f"{time.perf_counter() - t_g:.0f} s]")
     timings["measure_cells_s"] = time.perf_counter() - t0
     frame = pd.DataFrame(rows)
-    n_scenes = int(sum(g.n_scenes for g in cell_groups(plan)))
+    # scenes measured: every group's first row carries its count (top-ups included)
+    n_scenes = int(frame.groupby(["role", "n_collaborators", "distance_lo_m"], dropna=False)
+                   ["n_scenes"].first().sum())
 
     prov = provenance.build_provenance(
         frame=frame, plan=plan, setup=setup, seed=seed, quick=quick, commit=commit,

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from scjax.perception import codec, pipeline
+from scjax.perception import codec, fusion, pipeline
 from scjax.perception.pipeline import Setup
 
 __all__ = ["ROLES", "CellGroup", "measure_group"]
@@ -71,9 +71,32 @@ class CellGroup:
         return cls("uniform", n, n_scenes, None, tuple(range(n)))
 
 
+@jax.jit
+def _fused_input(ego, cols, delivered, ai):
+    """The fusion net's input [S, H, W, 5] of one cell, built inside one program.
+
+    ego ``[S, H, W, 2]``; cols: per slot, a clean raster ``[S, H, W, 2]`` or a degraded
+    slot's rasters at every budget ``[A, S, H, W, 2]``; delivered: per slot, ``None``
+    (clean) or ``[A, S]`` bool; ai: the budget's index (traced, so every budget shares the
+    program)."""
+    pick = [c if c.ndim == 4 else jax.lax.dynamic_index_in_dim(c, ai, keepdims=False)
+            for c in cols]
+    masks = [jnp.ones(ego.shape[0], bool) if d is None
+             else jax.lax.dynamic_index_in_dim(d, ai, keepdims=False) for d in delivered]
+    col = jnp.stack(pick, axis=1) if pick else jnp.zeros((ego.shape[0], 0) + ego.shape[1:],
+                                                          ego.dtype)
+    mask = jnp.stack(masks, axis=1) if masks else jnp.zeros((ego.shape[0], 0), bool)
+    return fusion.pool_inputs(ego, col, mask)
+
+
+def _max_se(summary: dict) -> float:
+    return max(v for k, v in summary.items() if k.endswith("_se"))
+
+
 def measure_group(key, group: CellGroup, p_fusion, p_codec, alphas, latencies_ms, *,
                   setup: Setup = Setup(), chunk: int = 320, n_boot: int = 100,
-                  convention: str = "opencood") -> list[dict]:
+                  convention: str = "opencood", se_target: float | None = None,
+                  top_up: int = 160, max_scenes: int | None = None) -> list[dict]:
     """Every (latency, alpha) cell of ``group`` (a group without degraded slots has one
     cell, clean, at alpha 1 and age 0).
 
@@ -84,6 +107,11 @@ def measure_group(key, group: CellGroup, p_fusion, p_codec, alphas, latencies_ms
         group: the cells' scenes and roles; alphas ``[A]`` budgets; latencies_ms ``[L]``.
         chunk: scenes rendered at once; the keys are drawn per chunk, so the result depends
             on it (a build records it in its plan).
+        se_target: when set, after the group's ``n_scenes`` the group is topped up by
+            ``top_up`` more scenes at a time (the next chunks of the same key stream, so
+            the first scenes are unchanged) while any cell's standard error (any AP
+            column, either convention) exceeds it, up to ``max_scenes`` (default
+            ``2 * n_scenes``). Each row's ``n_scenes`` is the count measured.
 
     Returns:
         rows (dicts) in latency-major, then alpha order, with the table's columns.
@@ -101,8 +129,8 @@ def measure_group(key, group: CellGroup, p_fusion, p_codec, alphas, latencies_ms
     dists = []
     src = {c: set() for c in acc}  # the latency index whose detections each cell used
     k_d, k_s, k_e, k_c = jax.random.split(key, 4)
-    for ci, i in enumerate(range(0, group.n_scenes, chunk)):
-        s = min(chunk, group.n_scenes - i)
+
+    def measure_chunk(ci, s):
         kd, ks, ke = (jax.random.fold_in(k, ci) for k in (k_d, k_s, k_e))
         kc = jax.random.split(jax.random.fold_in(k_c, ci), max(group.n, 1))
         tgt = np.full((s, group.n), np.nan)
@@ -119,54 +147,68 @@ def measure_group(key, group: CellGroup, p_fusion, p_codec, alphas, latencies_ms
             coded = {}
             for j in deg:
                 r = pipeline.render_collaborator(kc[j], sb, j, lat / 1000.0, setup)
-                coded[j] = codec.rate_controlled(p_codec, r, alphas, cfg=setup.codec)
+                rec, dl, us = codec.rate_controlled(p_codec, r, alphas, cfg=setup.codec)
+                coded[j] = rec, dl, np.asarray(dl), np.asarray(us)
+            cols = tuple(coded[j][0] if j in coded else slots[j] for j in range(group.n))
+            masks = tuple(coded[j][1] if j in coded else None for j in range(group.n))
             for ai in range(n_a):
-                delivered = {j: np.asarray(coded[j][1][ai]) for j in deg}
-                used = {j: np.asarray(coded[j][2][ai]) for j in deg}
                 if deg:
-                    used_acc[li, ai] += sum(u.sum() for u in used.values()) / len(deg)
-                    deliv_acc[li, ai] += sum(v.sum() for v in delivered.values()) / len(deg)
-                none_sent = bool(deg) and not any(v.any() for v in delivered.values())
+                    used_acc[li, ai] += sum(coded[j][3][ai].sum() for j in deg) / len(deg)
+                    deliv_acc[li, ai] += sum(coded[j][2][ai].sum() for j in deg) / len(deg)
+                none_sent = bool(deg) and not any(coded[j][2][ai].any() for j in deg)
                 if none_sent and ai in dropped_flags:
                     res, src_li = dropped_flags[ai]
                     src[li, ai].add(src_li)
                 else:
-                    cols, masks = [], []
-                    for j in range(group.n):
-                        if j in coded:
-                            cols.append(coded[j][0][ai])
-                            masks.append(jnp.asarray(delivered[j]))
-                        else:
-                            cols.append(slots[j])
-                            masks.append(jnp.ones(s, bool))
-                    col = (jnp.stack(cols, axis=1) if cols
-                           else jnp.zeros((s, 0) + ego.shape[1:], ego.dtype))
-                    mask = jnp.stack(masks, axis=1) if masks else jnp.zeros((s, 0), bool)
-                    res = pipeline.detect_and_match(p_fusion, ego, col, mask, sb.gt_boxes,
-                                                    sb.gt_mask, setup=setup)
+                    x = _fused_input(ego, cols, masks, ai)
+                    res = pipeline.detect_pooled(p_fusion, x, sb.gt_boxes, sb.gt_mask,
+                                                 setup=setup)
                     if none_sent:
                         dropped_flags[ai] = res, li
                     src[li, ai].add(li)
                 for lst, v in zip(acc[li, ai], res, strict=True):
                     lst.append(v)
+
+    def summarise():
+        out = {}
+        for li in range(n_l):
+            for ai in range(n_a):
+                tps, scs, ngs = acc[li, ai]
+                (first,) = src[li, ai] if len(src[li, ai]) == 1 else (li,)
+                if first != li:  # the very flags of an earlier age: the same AP and resamples
+                    out[li, ai] = out[first, ai]
+                else:
+                    out[li, ai] = pipeline.ap_summary(
+                        np.concatenate(tps, 1), np.concatenate(scs), np.concatenate(ngs),
+                        n_boot=n_boot, convention=convention)
+        return out
+
+    n_done, ci = 0, 0
+    while n_done < group.n_scenes:
+        s = min(chunk, group.n_scenes - n_done)
+        measure_chunk(ci, s)
+        n_done, ci = n_done + s, ci + 1
+    summaries = summarise()
+    limit = 2 * group.n_scenes if max_scenes is None else max_scenes
+    while (se_target is not None and n_done < limit
+           and max(_max_se(v) for v in summaries.values()) > se_target):
+        s = min(top_up, limit - n_done)
+        measure_chunk(ci, s)
+        n_done, ci = n_done + s, ci + 1
+        summaries = summarise()
+
     dist = np.concatenate(dists)
     d_mean = float(dist.mean()) if dist.size else float("nan")
     d_lo, d_hi = group.distance_m if group.distance_m is not None else (np.nan, np.nan)
-    rows, summaries = [], {}
+    rows = []
     for li, lat in enumerate(latencies_ms):
         for ai, a in enumerate(alphas):
-            tps, scs, ngs = acc[li, ai]
-            tp, sc, ng = np.concatenate(tps, 1), np.concatenate(scs), np.concatenate(ngs)
-            (first,) = src[li, ai] if len(src[li, ai]) == 1 else (li,)
-            if first != li:  # the very flags of an earlier age: the same AP and resamples
-                summ = summaries[first, ai]
-            else:
-                summ = pipeline.ap_summary(tp, sc, ng, n_boot=n_boot, convention=convention)
-            summaries[li, ai] = summ
+            ng = np.concatenate(acc[li, ai][2])
             rows.append(dict(
                 role=group.role, n_collaborators=group.n, distance_lo_m=d_lo,
                 distance_hi_m=d_hi, distance_mean_m=d_mean, alpha=float(a),
-                alpha_used=float(used_acc[li, ai] / group.n_scenes) if deg else 1.0,
-                delivered=float(deliv_acc[li, ai] / group.n_scenes) if deg else 1.0,
-                latency_ms=float(lat), n_scenes=group.n_scenes, n_gt=int(ng.sum()), **summ))
+                alpha_used=float(used_acc[li, ai] / n_done) if deg else 1.0,
+                delivered=float(deliv_acc[li, ai] / n_done) if deg else 1.0,
+                latency_ms=float(lat), n_scenes=n_done, n_gt=int(ng.sum()),
+                **summaries[li, ai]))
     return rows

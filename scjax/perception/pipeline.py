@@ -115,11 +115,17 @@ def detect_and_match(p_fusion, ego, collab, mask, gt_boxes, gt_mask, *, setup: S
 
     Returns (tp [T, S, D] bool for IoU 0.3 / 0.5 / 0.7 (rotated IoU), scores [S, D], n_gt [S]).
     """
+    return detect_pooled(p_fusion, fusion.pool_inputs(ego, collab, mask), gt_boxes, gt_mask,
+                         setup=setup, chunk=chunk)
+
+
+def detect_pooled(p_fusion, x, gt_boxes, gt_mask, *, setup: Setup = Setup(), chunk: int = 256):
+    """As :func:`detect_and_match` on the pooled fusion input x ``[S, H, W, 5]``
+    (:func:`fusion.pool_inputs`), ``chunk`` scenes at a time."""
     tps, scs = [], []
-    for i in range(0, ego.shape[0], chunk):
-        sl = slice(i, i + chunk)
-        x = fusion.pool_inputs(ego[sl], collab[sl], mask[sl])
-        boxes, score = fusion.detect(p_fusion, x, scene_cfg=setup.scene,
+    for i in range(0, x.shape[0], chunk):
+        sl = slice(i, i + chunk) if x.shape[0] > chunk else slice(None)
+        boxes, score = fusion.detect(p_fusion, x[sl], scene_cfg=setup.scene,
                                      score_floor=setup.fusion.score_floor)
         tp, exact = evaluate.match_frames(boxes, score, gt_boxes[sl], gt_mask[sl])
         if not bool(exact):  # a crowd: more boxes within reach than candidates, take them all
