@@ -358,8 +358,8 @@ class Delivery:
         transmit_time_s: ``bits_sent / C``, s.
         age_s: data age at fusion under the age reading, s.
         late: the frame took longer than one interval (``t > T``).
-        fused: the ego fuses the frame (the link transmits, and it is on time or the late
-            reading fuses late frames).
+        fused: the ego fuses the frame (the link transmits, its budget fits one of the
+            codec's rungs, and it is on time or the late reading fuses late frames).
     """
 
     alpha: jax.Array
@@ -414,7 +414,8 @@ def deliver(
     sent = codec.sent_fraction(alpha)
     r = sent / q  # t / T; exactly 1 where fill's budget is sent in full
     late = on & (r > 1.0)
-    fused = on & (~late | timing.late.fuses_late)
+    # a budget below the codec's lowest rung sends nothing: the ego has nothing to fuse
+    fused = on & (sent > 0) & (~late | timing.late.fuses_late)
     zero = jnp.zeros_like(c)
     return Delivery(
         alpha=jnp.where(on, alpha, zero),

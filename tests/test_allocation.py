@@ -661,3 +661,34 @@ def test_allocation_readings_change_only_the_schemes_that_follow_them():
                                                                                "SmartCooper"}
     with pytest.raises(InputError, match="allocation must be one of"):
         schemes_module.allocation_reading("fair")
+
+
+@pytest.mark.parametrize("scale", [1e-9, 1e-13, 1e-18, 1e-25, 1e-35])
+def test_weak_links_give_finite_optimal_shares(scale):
+    """Links so weak that the price iteration's ``phi ~ sigma^2`` underflows in float32
+    (below ~1e-19) take the low-SNR limit of the KKT conditions (kkt, "Low SNR"): float32
+    shares stay finite and match the float64 nested-brentq reference to 1e-4, TWD's
+    price iteration returns its centralised optimum, and every scheme's allocation is
+    finite."""
+    rng = np.random.default_rng(11)
+    sig = scale * rng.uniform(0.1, 1.0, (8, 3))
+    w = rng.uniform(0.2, 1.0, (8, 3))
+    act = np.ones(sig.shape, bool)
+    s32, w32 = jnp.asarray(sig, jnp.float32), jnp.asarray(w, jnp.float32)
+    bw = np.asarray(kkt.weighted_shares(s32, w32, jnp.asarray(act), n_steps=NS))
+    bt, _, gap = (np.asarray(a) for a in twd.dual_decomposition(
+        s32, jnp.asarray(act), twd.default_tolerance(jnp.float32), 100))
+    for g in range(sig.shape[0]):
+        wn = w[g] / w[g].max()
+        # the reference: nested brentq in float64 while its own phi ~ sigma^2 is
+        # representable; below, the low-SNR limit sigma sqrt(w), exact to O(sigma)
+        ref = (_weighted_ref(sig[g], wn) if scale >= 1e-25
+               else sig[g] * np.sqrt(wn) / (sig[g] * np.sqrt(wn)).sum())
+        np.testing.assert_allclose(bw[g], ref, rtol=1e-4)
+        np.testing.assert_allclose(bt[g], sig[g] / sig[g].sum(), rtol=1e-4)
+    assert np.all(np.isfinite(gap)) and np.all(gap >= 0)
+    for name in SCHEMES:
+        res = allocate(name, gain_linear=(sig * 1e-9).astype(np.float32), tx_power_mw=1.0,
+                       bandwidth_hz=1.0, weights=w.astype(np.float32),
+                       noise_psd_dbm_hz=-90.0, noise_figure_db=0.0)
+        assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(res)), name

@@ -424,3 +424,25 @@ def test_a_collaborator_range_beyond_the_table_is_refused_before_any_work(tmp_pa
     assert _main("power=8", "collaborator_range=200", "--out", str(out)) == 2
     _one_line(capsys.readouterr().err, "collaborator_range=200 (m)", "105 m")
     assert not out.exists()
+
+
+#: Every radio key at the end of its range that weakens (or strengthens) the links most.
+RADIO_CORNERS = {
+    "weakest": ("power=0.001", "bandwidth=10000", "noise_psd=-100", "noise_figure=30",
+                "antenna_gain=-30", "frame=1000000", "frame_interval=0.01"),
+    "strongest": ("power=10000", "bandwidth=0.001", "noise_psd=-200", "noise_figure=0",
+                  "antenna_gain=30", "frame=0.000001", "frame_interval=100000"),
+}
+
+
+@pytest.mark.parametrize("corner", sorted(RADIO_CORNERS))
+def test_the_corners_of_the_radio_ranges_run(corner, tmp_path):
+    """The real kernels at the stacked ends of the documented ranges: exit 0 and every
+    scheme's AP finite and within [0, 1] (the weakest corner's spectral SNRs, ~1e-30,
+    underflowed the allocation kernels' float32 price iteration before the low-SNR limit
+    of kkt)."""
+    out = tmp_path / "out"
+    assert _main("--sweep", "point", *RADIO_CORNERS[corner], "geometries=40",
+                 "--out", str(out)) == 0
+    res = pd.read_csv(out / "results.csv")
+    assert len(res) == 5 and res.ap50.between(0, 1).all() and res.ap70.between(0, 1).all()

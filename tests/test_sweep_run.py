@@ -274,3 +274,21 @@ def test_rd_never_predicts_less_than_fill_on_the_shipped_table():
             assert np.all(value["rd"] >= value["fill"] - 1e-6), (age, late)
             if age == "continuous":  # the raw frame at alpha* = 1 is not always worth its age
                 assert np.any(value["rd"] > value["fill"] + 1e-3)
+
+
+def test_balanced_chunks_pad_little():
+    """Streams longer than one chunk split into equal chunks: the padding is below one
+    geometry per chunk (the old rule padded 100,000 geometries by 31%), no chunk exceeds
+    the bound, and a stream that fits is one chunk of its own length."""
+    import math
+
+    from scjax.sweep.pipeline import balanced_chunk
+
+    for n in (1, 7, 5000, 16_384, 16_385, 50_000, 500_000, 999_999, 5_000_000):
+        for bound in (1, 1000, 4096, 16_384):
+            size = balanced_chunk(n, bound)
+            chunks = math.ceil(n / size)
+            assert size <= bound and chunks == math.ceil(n / bound)
+            assert chunks * size - n < chunks
+    assert balanced_chunk(5000, 16_384) == 5000
+    assert balanced_chunk(50_000, 16_384) == 12_500

@@ -171,6 +171,14 @@ def rate_nats(beta, sigma):
     return jnp.where(beta > 0, safe * jnp.log1p(sigma / safe), 0.0)
 
 
+def low_snr(dtype) -> float:
+    """Below this total spectral SNR (``n max_k sigma_k``, in units of W) the solvers use
+    the low-SNR limit of their KKT conditions instead of iterating: there ``phi(u) = u^2/2``
+    to a relative ``u/3`` (below the dtype's resolution), while the iteration's
+    ``phi ~ sigma^2`` underflows (float32 near ``sigma = 1e-19``)."""
+    return 1e-8 if jnp.dtype(dtype) == jnp.float32 else 1e-16
+
+
 def u_max(dtype) -> float:
     """Largest ``u = ln(1+x)`` the solvers use: beyond it ``beta = sigma / expm1(u)`` is
     below every tolerance, and ``expm1`` stays finite."""

@@ -43,6 +43,12 @@ bracket, a ``u_k`` at most halves in one step and stays below a cap (weighted:
 :func:`u_max`, beyond which a share is below every tolerance; max-min: where ``expm1``
 would overflow).
 
+Low SNR. When every link's SNR is tiny (``n max_k sigma_k`` below :func:`low_snr`),
+``phi(u) = u^2 / 2`` to below the dtype's resolution and the weighted KKT conditions solve
+in closed form: ``u_k = sqrt(2 mu / w_k)``, so ``beta_k`` is proportional to
+``sigma_k sqrt(w_k)``. That limit is returned there (the iteration's ``phi ~ sigma^2``
+would underflow: float32 near ``sigma = 1e-19``).
+
 Both return shares rescaled to sum exactly to 1 (the constraint is active at the
 optimum), so ``sum_k b_k <= W`` holds to rounding.
 """
@@ -56,6 +62,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from scjax.allocation._common import (
+    low_snr,
     phi_inverse_u,
     phi_u,
     psi_inverse_u,
@@ -63,6 +70,7 @@ from scjax.allocation._common import (
 )
 
 __all__ = [
+    "is_low_snr",
     "masked_max",
     "masked_min",
     "maxmin_one",
@@ -188,7 +196,15 @@ def weighted_one(sigma, weights, active, n_steps: int):
         return (jnp.where(active, f - m, 0.0), slope, -m, beta, -beta * (1.0 + x) / x)
 
     _, u = _arrow_newton(residual, hi, jnp.where(active, u0, 1.0), lo, hi, active, n_steps, cap)
-    return _normalise(jnp.where(active, sg / jnp.expm1(u), 0.0))
+    newton = _normalise(jnp.where(active, sg / jnp.expm1(u), 0.0))
+    limit = _normalise(jnp.where(active, sg * jnp.sqrt(wn), 0.0))
+    return jnp.where(is_low_snr(sg, active), limit, newton)
+
+
+def is_low_snr(sigma, active):
+    """``n max_k sigma_k < low_snr(dtype)`` (see "Low SNR" in the module docstring)."""
+    n = _sum(active).astype(sigma.dtype)
+    return n * masked_max(sigma, active, empty=0.0, axis=0) < low_snr(sigma.dtype)
 
 
 def maxmin_one(sigma, active, n_steps: int):

@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 
 from scjax.allocation._common import one_minus_exp_neg, phi_inverse_u, phi_u, rate_nats, u_max
-from scjax.allocation.kkt import masked_max
+from scjax.allocation.kkt import is_low_snr, masked_max
 
 __all__ = ["DEFAULT_MAX_ITERATIONS", "centralised_shares", "default_tolerance",
            "dual_decomposition", "dual_decomposition_one"]
@@ -110,7 +110,13 @@ def dual_decomposition_one(sigma, active, tol, max_iterations):
     mu = jnp.exp(t)
     dual = jnp.sum(jnp.where(active, rate_nats(demand, sg) - mu * demand, 0.0)) + mu
     gap = jnp.where(any_active, jnp.maximum(dual - got, 0.0) / jnp.where(got > 0, got, 1.0), 0.0)
-    return beta, it, gap
+    # Low SNR (kkt, "Low SNR"): every demand is proportional to s_k at any price, and the
+    # prices themselves (~ s^2) underflow; the first round of reports already fixes the
+    # shares, and they are the optimum to round-off.
+    low = is_low_snr(sg, active) & any_active
+    s_act = jnp.where(active, sg, 0.0)
+    beta = jnp.where(low, s_act / jnp.where(low, jnp.sum(s_act), 1.0), beta)
+    return beta, jnp.where(low, it0, it), jnp.where(low, 0.0, gap).astype(gap.dtype)
 
 
 @jax.jit

@@ -114,6 +114,12 @@ class SceneChunk:
 SLOTS = geometry.MAX_CAVS - 1
 
 
+def balanced_chunk(n: int, max_chunk: int) -> int:
+    """The chunk size that streams ``n`` geometries in the fewest chunks of at most
+    ``max_chunk`` with the least padding: ``ceil(n / ceil(n / max_chunk))``."""
+    return max(1, math.ceil(n / max(1, math.ceil(n / max_chunk))))
+
+
 def scene_split(n_geometries: int, mix: tuple[int, ...]) -> list[tuple[int, int]]:
     """``[(n_cavs, geometries)]``: equal shares of the mix, the remainder to the first ones."""
     q, r = divmod(n_geometries, len(mix))
@@ -451,12 +457,16 @@ class Runner:
 
     @staticmethod
     def chunk_size(point: Point) -> int:
-        """Geometries per chunk at a setting: ``chunk``, or less when the setting's scene
-        streams (its geometries split over the scene mix) are shorter. A function of the
-        setting alone, so a product gives the same numbers in any sweep; Table I's scenes
-        use it too, so they share the scheme comparison's shapes (and compiled kernels)."""
+        """Geometries per chunk at a setting: the longest scene stream (the setting's
+        geometries split over the scene mix) when it fits in ``chunk``, else that stream
+        split into equal chunks of at most ``chunk`` (the fewest that fit), so the padding
+        of the last chunk is below one geometry per chunk instead of up to a whole chunk. A
+        function of the setting alone, so a product gives the same numbers in any sweep;
+        Table I's scenes use it too, so they share the scheme comparison's shapes (and
+        compiled kernels)."""
         s = as_settings(point).view("sampling")
-        return min([s.chunk_size] + [g for _, g in scene_split(s.n_geometries, s.n_cavs)])
+        return balanced_chunk(max(g for _, g in scene_split(s.n_geometries, s.n_cavs)),
+                              s.chunk_size)
 
     def scenes(self, point: Point, n_cavs: int, n_geometries: int
                ) -> Iterator[tuple[SceneChunk, int]]:

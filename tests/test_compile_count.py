@@ -1,0 +1,48 @@
+"""The XLA programs the default sweep compiles: one per distinct computation, and as many
+for six settings as for one (shapes are fixed across settings and scene sizes).
+
+Each count comes from a fresh interpreter (the jit caches are per process) run with
+``--no-cache`` (so every program is compiled, not loaded) and JAX's compile log
+(``JAX_LOG_COMPILES``: one "Compiling" record per program).
+"""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Programs the default sweep compiles (documented in docs/design.md, "Invariants"):
+#: the allocation kernel of TWF, TWD and the two judger schemes' shared one, and its x64
+#: variant for the minimum-bandwidth search (4); min_bandwidth_units (3 readings of the
+#: schemes' rules); the scene stage's sampler, link gain, coverage scores and blockage
+#: draw (4); delivery (2); the host transfer and PRNG bookkeeping (6, from JAX itself).
+DEFAULT_SWEEP_PROGRAMS = 21
+
+
+def _programs(tmp_path, *overrides):
+    env = dict(os.environ, JAX_LOG_COMPILES="1", JAX_PLATFORMS="cpu")
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [sys.executable, "-m", "scjax.sweep", "geometries=400", *overrides, "--no-cache",
+         "--out", str(out)], cwd=tmp_path, env=env, capture_output=True, text=True,
+        timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return sorted(line.split("Compiling ", 1)[1].split(" ")[0]
+                  for line in proc.stderr.splitlines() if "Compiling " in line)
+
+
+def test_default_sweep_compiles_at_most_the_documented_programs(tmp_path):
+    programs = _programs(tmp_path)
+    assert len(programs) <= DEFAULT_SWEEP_PROGRAMS, programs
+    # no single-operation program from a jnp call outside a jit
+    assert not [p for p in programs if p.startswith(("jit(_where", "jit(sum", "jit(arccos"))]
+
+
+def test_more_settings_compile_no_more_programs(tmp_path):
+    one = _programs(tmp_path / "one", "--sweep", "point", "power=8")
+    six = _programs(tmp_path / "six", "--sweep", "point", "power=2,4,6,8,10,12",
+                    "bandwidth=100,200")
+    assert six == one, (one, six)
