@@ -184,9 +184,10 @@ def test_streaming_uses_one_chunk_shape(tmp_path, doubles, monkeypatch):
     plan = config.resolve(None, ["power=4,8", "geometries=250", "chunk=30", "coverage_samples=64",
                                  "bootstrap=20"], str(tmp_path / "o"))
     res = pipeline.Runner(plan).run()
-    assert {s for _, _, s in sizes} == {30}
-    # 125 scenes per scene size -> 5 chunks each, computed once and reused by the 2nd power.
-    assert sorted(sizes) == sorted((n, i, 30) for n in (3, 4) for i in range(5))
+    # 125 scenes per scene size -> 5 equal chunks of 25 (at most chunk=30; no padding),
+    # computed once and reused by the 2nd power.
+    assert {s for _, _, s in sizes} == {25}
+    assert sorted(sizes) == sorted((n, i, 25) for n in (3, 4) for i in range(5))
     assert len(res.results) == 10
 
 
