@@ -143,35 +143,36 @@ def bench_stream(cache_dir: str, n_geometries: int) -> None:
 
 def _baseline_inputs(n_geometries: int):
     """Per-geometry inputs of the point setting at 8 mW / 200 MHz, drawn by scjax's scene
-    stage (not timed): ``(values, scenes)`` with one (chunk, keep) per scene size."""
+    stage (not timed): ``(settings, scenes)`` with one (chunk, keep) per scene size."""
     import jax
 
     jax.config.update("jax_enable_x64", True)
     from scjax.sweep import config, pipeline
+    from scjax.sweep.keys import SCENE_STAGES
 
     plan = config.resolve("point", ["power=8", "bandwidth=200",
                                     f"geometries={n_geometries}"], None)
-    values = plan.study("schemes").points[0]
+    s = pipeline.as_settings(plan.study("schemes").points[0])
     scenes = []
-    for n_cavs, n in pipeline.scene_split(values["geometries"], values["n_cavs"]):
-        chunk = pipeline.compute_scene_chunk(values, n_cavs, 0, n)
-        scenes.append((chunk, pipeline.keep_mask(values, chunk)))
-    return values, scenes
+    for n_cavs, n in pipeline.scene_split(s.n_geometries, s.n_cavs):
+        chunk = pipeline.compute_scene_chunk(s.view(*SCENE_STAGES), n_cavs, 0, n)
+        scenes.append((chunk, pipeline.keep_mask(s, chunk)))
+    return s, scenes
 
 
-def _loop(values, scenes, table) -> tuple[dict, int]:
-    """The plain per-geometry loop: cvxpy/Clarabel allocations, Eq. 2, the AP lookup."""
+def _loop(s, scenes, table) -> tuple[dict, int]:
+    """The plain per-geometry loop: cvxpy/Clarabel allocations, Eq. 1-2 and the default
+    delivery readings (fill adjuster through the table's codec curve, whole-frame ages,
+    late frames fused stale) in NumPy, then the AP lookup."""
     import numpy as np
 
     from scjax import units
     from scjax.allocation import cvx
 
-    w_hz = values["bandwidth"] * 1e6
-    p_mw = values["power"]
-    v_bits = values["frame"] * 1e6
-    t_s = values["frame_interval"] * 1e-3
-    rho = float(units.noise_psd_mw_hz(values["noise_psd"], values["noise_figure"]))
-    ap = {s: [] for s in ("No Fusion", "TWD", "TWF", "C-AOL", "SmartCooper")}
+    w_hz, p_mw, v_bits, t_s = s.bandwidth_hz, s.tx_power_mw, s.frame_bits, s.frame_interval_s
+    rho = float(units.noise_psd_mw_hz(s.noise_psd_dbm_hz, s.noise_figure_db))
+    codec_alpha, codec_used = table.alpha_used_curve
+    ap = {name: [] for name in ("No Fusion", "TWD", "TWF", "C-AOL", "SmartCooper")}
     count = 0
     for chunk, keep in scenes:
         for g in range(chunk.distance_m.shape[0]):
@@ -190,25 +191,27 @@ def _loop(values, scenes, table) -> tuple[dict, int]:
                     beta = np.zeros_like(sigma)
                 elif scheme == "TWF":
                     beta = cvx.maxmin_shares(sigma[None], active[None])[0]
-                else:
-                    w = np.ones_like(sigma) if scheme == "TWD" else score
-                    beta = cvx.weighted_shares(sigma[None], w[None], active[None])[0]
+                elif scheme == "TWD":
+                    beta = cvx.weighted_shares(sigma[None], np.ones_like(sigma)[None],
+                                               active[None])[0]
+                else:  # allocation=equal (the default): Eq. 1's equal split
+                    beta = np.where(active, 1.0 / active.sum(), 0.0)
                 safe = np.where(beta > 0, beta, 1.0)
                 cap = np.where(beta > 0, w_hz * safe * np.log1p(sigma / safe) / np.log(2), 0.0)
-                fused = active & (beta > 0) & (cap > 0)
-                c = np.where(fused, cap, 1.0)
-                if scheme == "TWD":
-                    alpha = np.where(fused, 1.0, 0.0)
-                    lat = np.where(fused, v_bits / c, 0.0)
-                else:
-                    alpha = np.where(fused, np.clip(cap * t_s / v_bits, 0.0, 1.0), 0.0)
-                    lat = np.where(fused, alpha * v_bits / c, 0.0)
-                a50, _ = table.predict(fused=fused[None], alpha=alpha[None],
-                                       latency_ms=lat[None] * 1e3, distance_m=dist[None],
-                                       clamp_latency=values["clamp_latency"])
+                on = active & (beta > 0) & (cap > 0)
+                q = np.where(on, cap * t_s / v_bits, 1.0)
+                alpha = np.ones_like(q) if scheme == "TWD" else np.minimum(q, 1.0)
+                sent = (alpha if scheme == "TWD"
+                        else np.minimum(np.interp(alpha, codec_alpha, codec_used), alpha))
+                r = sent / q
+                fused = on & (sent > 0)
+                age_ms = np.where(fused, np.maximum(np.ceil(r) - 1.0, 0.0) * t_s * 1e3, 0.0)
+                a50, _ = table.predict(fused=fused[None], alpha=np.where(fused, alpha, 0.0)[None],
+                                       latency_ms=age_ms[None], distance_m=dist[None],
+                                       clamp_latency=s.clamp_latency)
                 ap[scheme].append(float(a50[0]))
             count += 1
-    return {s: float(np.mean(v)) for s, v in ap.items()}, count
+    return {name: float(np.mean(v)) for name, v in ap.items()}, count
 
 
 def bench_baseline(n_baseline: int, n_scjax: int) -> None:
@@ -220,7 +223,7 @@ def _bench_baseline(n_baseline: int, n_scjax: int, tmp: str) -> None:
     from scjax import ap_table
 
     values, scenes = _baseline_inputs(n_baseline)
-    table = ap_table.load(values["ap_table"])
+    table = ap_table.load(values.ap_table)
     from scjax.allocation import cvx
 
     for k in range(1, 5):  # build the DPP programs before timing (a user would, too)
