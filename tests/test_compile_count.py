@@ -13,11 +13,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Programs the default sweep compiles (documented in docs/design.md, "Invariants"):
-#: the allocation kernel of TWF, TWD and the two judger schemes' shared one, and its x64
-#: variant for the minimum-bandwidth search (4); min_bandwidth_units (3 readings of the
-#: schemes' rules); the scene stage's sampler, link gain, coverage scores and blockage
-#: draw (4); delivery (2); the host transfer and PRNG bookkeeping (6, from JAX itself).
+#: Programs the default sweep compiles (documented in docs/design.md, "Invariants"): 13 of
+#: the project's kernels (the allocation kernel of TWF, of TWD, the one C-AOL and
+#: SmartCooper share and its float64 variant for the minimum-bandwidth search;
+#: min_bandwidth_units for its three rules; the scene stage's sampler, link gain, coverage
+#: scores and blockage draw; delivery twice) and 8 of JAX's own (staging of host values,
+#: dtype conversion, PRNG seeding, splitting and folding).
 DEFAULT_SWEEP_PROGRAMS = 21
 
 

@@ -114,8 +114,7 @@ def dual_decomposition_one(sigma, active, tol, max_iterations):
     # prices themselves (~ s^2) underflow; the first round of reports already fixes the
     # shares, and they are the optimum to round-off.
     low = is_low_snr(sg, active) & any_active
-    s_act = jnp.where(active, sg, 0.0)
-    beta = jnp.where(low, s_act / jnp.where(low, jnp.sum(s_act), 1.0), beta)
+    beta = jnp.where(low, centralised_shares(sg, active), beta)
     return beta, jnp.where(low, it0, it), jnp.where(low, 0.0, gap).astype(gap.dtype)
 
 

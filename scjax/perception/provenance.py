@@ -43,7 +43,8 @@ def build_provenance(*, frame, plan, setup, seed, quick, commit, model_sha, alph
         join_rule=join_rule, seed=seed, model_sha256=model_sha, n_scenes=n_scenes,
         n_scenes_per_cell=plan.n_cell_scenes, n_scenes_per_baseline=plan.n_baseline_scenes,
         se_target=plan.se_target,
-        n_scenes_per_cell_max=int(frame["n_scenes"].max()) if len(frame) else 0,
+        n_scenes_per_cell_max=int(frame.loc[frame["role"] != "baseline", "n_scenes"].max()
+                                  if (frame["role"] != "baseline").any() else 0),
         code_version=f"scjax {scjax.__version__} (git {commit or 'unknown'})",
         date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         quick=bool(quick), plan=dataclasses.asdict(plan), setup=setup.as_dict(),
