@@ -215,8 +215,12 @@ def test_missing_dask_is_one_line_with_the_install_command(monkeypatch):
 
 
 @pytest.mark.parametrize("kwargs, needle", [
-    (dict(executor="threads"), "--executor=threads"),
+    (dict(executor="processes"), "--executor=processes"),
     (dict(executor="serial", workers=2), "--workers=2"),
+    (dict(executor="threads", workers=2), "--workers=2"),
+    (dict(executor="serial", threads=2), "--threads=2"),
+    (dict(executor="threads", threads=0), "--threads=0"),
+    (dict(executor="threads", threads=True), "--threads=True"),
     (dict(executor="serial", scheduler="tcp://127.0.0.1:1"), "--scheduler=tcp://127.0.0.1:1"),
 ])
 def test_make_executor_rejects_bad_flags(kwargs, needle):
@@ -235,9 +239,77 @@ def test_make_executor_rejects_bad_dask_flags(kwargs, needle):
         executor.make_executor(**kwargs)
 
 
-def test_make_executor_default_is_serial():
-    assert isinstance(executor.make_executor(), executor.SerialExecutor)
+def test_make_executor_default_is_threads():
+    with executor.make_executor() as ex:
+        assert isinstance(ex, executor.ThreadExecutor)
+        assert ex.threads == executor.default_threads() >= 1
+    with executor.make_executor("threads", threads=3) as ex:
+        assert ex.threads == 3
     assert isinstance(executor.make_executor("serial"), executor.SerialExecutor)
+
+
+# --- threads ----------------------------------------------------------------------------
+
+
+def _jittery_toy(key):
+    """The toy result after a sleep that depends on the key, so threads finish out of order."""
+    time.sleep(0.002 * ((key[1] * 7) % 5))
+    return _toy(key)
+
+
+@pytest.mark.parametrize("ordered", [True, False])
+def test_threads_equal_serial(ordered):
+    serial = _serial()
+    seen = []
+    with executor.ThreadExecutor(3) as ex:
+        out = list(ex.map(_jittery_toy, KEYS, ordered=ordered, progress=seen.append))
+    keys = [k for k, _ in out]
+    assert sorted(keys) == sorted(KEYS) and len(keys) == len(KEYS)
+    assert seen == keys  # progress once per task, just before its pair
+    if ordered:
+        assert keys == KEYS
+    assert all(_same(serial[k], r) for k, r in out)
+
+
+def test_threads_run_tasks_at_once():
+    with executor.ThreadExecutor(2) as ex:
+        t0 = time.perf_counter()
+        list(ex.map(_slow_toy, KEYS[:4]))
+        elapsed = time.perf_counter() - t0
+    assert elapsed < 0.9  # 4 tasks of 0.25 s on 2 threads: 0.5 s (serial: 1.0 s)
+
+
+def test_threads_raise_a_task_error_and_start_nothing_more():
+    started = []
+
+    def fn(key):
+        started.append(key)
+        if key == KEYS[2]:
+            raise ValueError("task 2 failed")
+        time.sleep(0.01)
+        return _toy(key)
+
+    with executor.ThreadExecutor(2) as ex:
+        with pytest.raises(ValueError, match="task 2 failed"):
+            list(ex.map(fn, KEYS))
+    assert len(started) <= 2 + 2 * 2  # the running ones and the window, never all 20
+    assert KEYS[-1] not in started
+
+
+def test_threads_abandoned_generator_stops_cleanly():
+    started = []
+
+    def fn(key):
+        started.append(key)
+        return _toy(key)
+
+    with executor.ThreadExecutor(2) as ex:
+        it = ex.map(fn, KEYS)
+        next(it)
+        it.close()
+        n = len(started)
+        time.sleep(0.05)
+        assert len(started) == n < len(KEYS)
 
 
 # --- checkpoints ------------------------------------------------------------------------

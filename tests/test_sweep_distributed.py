@@ -1,7 +1,8 @@
 """The real sweep on other executors and across a crash: the output files are byte-identical
 to a serial, uninterrupted run.
 
-* serial == a local dask cluster of 2 worker processes (127.0.0.1), every product;
+* serial == threads (the command line's default) == a local dask cluster of 2 worker
+  processes (127.0.0.1), every product;
 * a run killed with SIGKILL part-way, then resumed from its checkpoints;
 * a worker killed with SIGKILL mid-sweep (dask reruns its tasks).
 
@@ -50,12 +51,20 @@ def cli_sweep(out: Path, *args: str) -> Path:
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> dict[str, bytes]:
-    return files(cli_sweep(tmp_path_factory.mktemp("serial") / "out", *SMALL))
+    return files(cli_sweep(tmp_path_factory.mktemp("serial") / "out", *SMALL,
+                           "--executor", "serial"))
 
 
 @pytest.fixture(scope="module")
 def point_reference(tmp_path_factory) -> dict[str, bytes]:
-    return files(cli_sweep(tmp_path_factory.mktemp("serial") / "out", *POINT))
+    return files(cli_sweep(tmp_path_factory.mktemp("serial") / "out", *POINT,
+                           "--executor", "serial"))
+
+
+@pytest.mark.parametrize("args", [(), ("--threads", "3")])
+def test_threads_write_the_serial_bytes(reference, tmp_path, args):
+    out = cli_sweep(tmp_path / "o", *SMALL, *args)  # the default executor: threads
+    assert files(out) == reference
 
 
 def test_one_task_per_setting_scene_size_and_chunk():

@@ -96,9 +96,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true",
                    help="print no table on stdout (the summary line still goes to stderr)")
     p.add_argument("--executor", choices=executor.EXECUTORS, default=None,
-                   help="where the tasks (one setting x scene size x chunk each) run: serial "
-                        "(this process; the default) or dask (dask.distributed, pip install "
-                        "'scjax[distributed]'); --scheduler or --workers imply dask")
+                   help="where the tasks (one setting x scene size x chunk each) run: threads "
+                        "(a pool of threads in this process, one per CPU: the default), serial "
+                        "(one after the other in this process) or dask (dask.distributed, pip "
+                        "install 'scjax[distributed]'); --scheduler or --workers imply dask. "
+                        "Every executor writes the same bytes")
+    p.add_argument("--threads", metavar="N", type=int, default=None,
+                   help="threads of --executor threads (default: one per CPU, at most 8)")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="address of a running dask scheduler, e.g. tcp://HOST:8786 (started "
                         "with `dask scheduler`, and `dask worker ADDRESS` on each machine)")
@@ -163,7 +167,7 @@ def _run(plan: config.Plan, args: argparse.Namespace) -> int:
     ck = checkpoint.Checkpoints.for_out(plan.out, resume=args.resume)
     try:
         with executor.make_executor(args.executor, scheduler=args.scheduler,
-                                    workers=args.workers,
+                                    workers=args.workers, threads=args.threads,
                                     compilation_cache=not args.no_cache) as ex:
             runner = pipeline.Runner(plan, executor=ex, checkpoints=ck)
             runner.load_tables()  # a bad table fails here, before any work

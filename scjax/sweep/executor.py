@@ -9,6 +9,11 @@ executor and a dask cluster give the same bytes on machines of one CPU type (XLA
 other instructions, hence other rounding, on another CPU).
 
 * :class:`SerialExecutor`: the tasks one after the other in this process.
+* :class:`ThreadExecutor` (the command line's default): the tasks on a pool of threads in
+  this process, one per CPU. A task's time is spent in compiled XLA programs and NumPy
+  array operations, which release Python's lock, so the threads keep every core busy;
+  the compiled kernels, AP tables and scene chunks are shared, and a kernel two threads
+  ask for at once is compiled once.
 * :class:`DaskExecutor`: ``dask.distributed``. ``scheduler=ADDRESS`` connects to a running
   scheduler (``dask scheduler`` and ``dask worker ADDRESS`` on other machines, or a
   cluster manager such as dask-jobqueue or dask-kubernetes); ``workers=N`` starts a local
@@ -25,6 +30,8 @@ and ``--workers`` and checks them.
 
 from __future__ import annotations
 
+import collections
+import concurrent.futures
 import os
 import sys
 import warnings
@@ -38,11 +45,17 @@ __all__ = [
     "DaskExecutor",
     "Executor",
     "SerialExecutor",
+    "ThreadExecutor",
+    "default_threads",
     "make_executor",
 ]
 
 #: The executor names ``--executor`` accepts.
-EXECUTORS = ("serial", "dask")
+EXECUTORS = ("serial", "threads", "dask")
+
+#: At most this many threads by default (a task's host work holds Python's lock a little;
+#: beyond a few cores a dask cluster of processes scales further).
+_MAX_DEFAULT_THREADS = 8
 
 _INSTALL = "pip install 'scjax[distributed]'"
 _QUIET_TRACKER = "ignore:resource_tracker:UserWarning"
@@ -92,6 +105,80 @@ class SerialExecutor(Executor):
             if progress is not None:
                 progress(key)
             yield key, result
+
+
+def default_threads() -> int:
+    """Threads of :class:`ThreadExecutor` by default: the CPUs this process may use, at most
+    8."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on Linux
+        n = os.cpu_count() or 1
+    return max(1, min(n, _MAX_DEFAULT_THREADS))
+
+
+class ThreadExecutor(Executor):
+    """Tasks on ``threads`` threads of this process (default: :func:`default_threads`).
+
+    At most ``2 * threads`` tasks are started ahead of the one the caller waits for, so
+    the results held at once stay bounded. A task's exception is raised by ``map`` once
+    the tasks already running have finished; the tasks not yet started are dropped.
+
+    Raises:
+        InputError: ``threads`` is not an integer >= 1.
+    """
+
+    name = "threads"
+
+    def __init__(self, threads: int | None = None):
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int)
+                                    or threads < 1):
+            raise InputError(f"--threads={threads!r}: must be an integer >= 1")
+        self.threads = default_threads() if threads is None else threads
+        self._pool = concurrent.futures.ThreadPoolExecutor(self.threads,
+                                                           thread_name_prefix="scjax-task")
+
+    def describe(self) -> str:
+        return f"threads, {self.threads} in this process"
+
+    def map(self, fn, keys, *, ordered=True, progress=None):
+        keys = iter(keys)
+        window = 2 * self.threads
+        pending: collections.deque = collections.deque()  # (key, future), submission order
+
+        def refill() -> None:
+            while len(pending) < window:
+                key = next(keys, _END)
+                if key is _END:
+                    return
+                pending.append((key, self._pool.submit(fn, key)))
+
+        try:
+            refill()
+            while pending:
+                if ordered:
+                    key, fut = pending.popleft()
+                else:
+                    concurrent.futures.wait([f for _, f in pending],
+                                            return_when=concurrent.futures.FIRST_COMPLETED)
+                    i = next(i for i, (_, f) in enumerate(pending) if f.done())
+                    key, fut = pending[i]
+                    del pending[i]
+                result = fut.result()
+                refill()
+                if progress is not None:
+                    progress(key)
+                yield key, result
+        finally:  # an error, an interrupt or an abandoned generator: start nothing more
+            for _, fut in pending:
+                fut.cancel()
+            concurrent.futures.wait([f for _, f in pending])
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+_END = object()
 
 
 class DaskExecutor(Executor):
@@ -219,23 +306,27 @@ class DaskExecutor(Executor):
 
 
 def make_executor(executor: str | None = None, *, scheduler: str | None = None,
-                  workers: int | None = None, compilation_cache: bool = True) -> Executor:
-    """The executor the command line asks for.
+                  workers: int | None = None, threads: int | None = None,
+                  compilation_cache: bool = True) -> Executor:
+    """The executor the command line asks for (default: ``threads``).
 
     ``--scheduler`` or ``--workers`` alone imply ``--executor dask``; with
-    ``--executor serial`` they are an error, as are both together. ``compilation_cache``:
-    the dask workers turn on the persistent compilation cache (``--no-cache``: they don't).
+    ``--executor serial`` or ``threads`` they are an error, as are both together.
+    ``--threads`` goes with ``threads`` alone. ``compilation_cache``: the dask workers turn
+    on the persistent compilation cache (``--no-cache``: they don't).
     """
     if executor is None:
-        executor = "dask" if scheduler is not None or workers is not None else "serial"
+        executor = "dask" if scheduler is not None or workers is not None else "threads"
     if executor not in EXECUTORS:
         raise InputError(f"--executor={executor}: unknown executor (known: {', '.join(EXECUTORS)})")
-    if executor == "serial":
+    if threads is not None and executor != "threads":
+        raise InputError(f"--threads={threads}: needs --executor threads")
+    if executor in ("serial", "threads"):
         if scheduler is not None:
             raise InputError(f"--scheduler={scheduler}: needs --executor dask")
         if workers is not None:
             raise InputError(f"--workers={workers}: needs --executor dask")
-        return SerialExecutor()
+        return SerialExecutor() if executor == "serial" else ThreadExecutor(threads)
     if scheduler is not None and not scheduler.strip():
         raise InputError("--scheduler=: empty address")
     return DaskExecutor(scheduler=scheduler, workers=workers, compilation_cache=compilation_cache)
