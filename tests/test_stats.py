@@ -37,8 +37,9 @@ def _naive_means(x, n_resamples, seed, tile):
 
 @pytest.mark.parametrize(("n", "n_resamples", "tile"), [
     (3_000, 90, stats.TILE_GEOMETRIES),   # one tile, several blocks (43 resamples each)
-    (1_000, 37, 256),                     # tiles of 256 + a short last tile of 232
-    (70_000, 5, stats.TILE_GEOMETRIES),   # a full uint16 tile + a short one of 4,464
+    (1_000, 37, 256),                     # raw-word tiles of 256 + a short last one of 232
+    (70_000, 21, stats.TILE_GEOMETRIES),  # 4 raw-word tiles + a short one of 4,464, 3 blocks
+    (1_000, 9, 300),                      # tiles that are no power of two: integers()
 ])
 def test_counts_times_x_equals_the_naive_bootstrap_on_the_same_draws(n, n_resamples, tile):
     x = np.random.default_rng(n).normal(size=(n, 3)) + np.array([0.0, 5.0, -2.0])
@@ -112,3 +113,29 @@ def test_memory_beside_the_samples_is_bounded():
     finally:
         tracemalloc.stop()
     assert peak < 3 * 2**20
+
+
+def test_raw_uint16_draws_are_uniform_and_advance_the_stream():
+    from scipy import stats as sps
+
+    rng = _rng(21)
+    a, b = stats._raw_uint16(rng, 400_001), stats._raw_uint16(rng, 7)
+    assert a.dtype == np.uint16 and a.shape == (400_001,) and b.shape == (7,)
+    # uniform over the 2**16 values: the high and the low byte each uniform over 256, and
+    # the value itself over 1,024 bins of 64
+    for part in (a >> 8, a & 0xFF, a >> 6):
+        assert sps.chisquare(np.bincount(part, minlength=int(part.max()) + 1)).pvalue > 1e-4
+    # the four quarters of one word are independent: neighbours uncorrelated
+    f = a[:400_000].astype(float).reshape(-1, 4)
+    assert abs(np.corrcoef(f[:, 0], f[:, 1])[0, 1]) < 4 / np.sqrt(len(f))
+    # the next call starts on a fresh word: not the tail of the last one
+    c = _rng(21)
+    words = c.bit_generator.random_raw(100_001).view(np.uint16)
+    assert np.array_equal(a, words[:400_001])
+    assert np.array_equal(b, _rng_after(21, 100_001).bit_generator.random_raw(2).view(np.uint16)[:7])
+
+
+def _rng_after(seed, words):
+    rng = _rng(seed)
+    rng.bit_generator.random_raw(words)
+    return rng

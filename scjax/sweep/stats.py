@@ -14,13 +14,16 @@ formed; resamples are processed in blocks, many per matrix product, and memory s
   resample at a time, and counts them with one ``bincount`` (row offsets keep the rows
   apart).
 * Above it, the geometries are split into tiles of :data:`TILE_GEOMETRIES` (the last one
-  shorter) so that the counting stays in cache: a resample's number of draws in each tile
-  is drawn first, ``multinomial(G, tile_sizes / G)``, then that many uniform draws inside
-  each tile. Conditioned on the tile totals, the draws inside a tile are iid uniform over
-  it, so the counts have exactly the distribution of ``G`` iid uniform draws over all
-  geometries (the multinomial's aggregation property): the same bootstrap, other random
-  numbers. Tiles of ``2**16`` take their draws as full-range ``uint16`` (exactly uniform,
-  no rejection step).
+  shorter) so that the counting stays in cache: every resample's number of draws in each
+  tile is drawn first, ``multinomial(G, tile_sizes / G)`` for all resamples at once, then,
+  tile by tile, each resample's uniform draws inside the tile (the tile's rows of ``x``
+  stay in cache while all the resamples use them). Conditioned on the tile totals, the
+  draws inside a tile are iid uniform over it, so the counts have exactly the
+  distribution of ``G`` iid uniform draws over all geometries (the multinomial's
+  aggregation property): the same bootstrap, other random numbers. A tile of ``2**j``
+  geometries reads its draws straight from the bit generator's raw 64-bit output, four
+  ``uint16`` per word shifted right by ``16 - j`` (exactly uniform, no rejection step, a
+  tenth of the cost of ``integers``); the shorter last tile draws with ``integers``.
 
 Either way a rerun with the same seed draws the same numbers in the same order and gives
 the same bytes.
@@ -34,9 +37,10 @@ __all__ = ["TILE_GEOMETRIES", "bootstrap_mean_ci", "quantile_over_geometries"]
 
 _BOOTSTRAP_STREAM = 0xB007  # separates the bootstrap's random stream from the JAX draws
 
-#: Geometries per counting tile (``2**16``: ``uint16`` draws; a tile's counts, 512 KiB,
-#: stay in cache).
-TILE_GEOMETRIES = 1 << 16
+#: Geometries per counting tile (``2**14``: its counts, 128 KiB, and its rows of a
+#: ten-column ``x``, 1.3 MiB, stay in cache; 1M geometries x 1,000 resamples: 10.2 s with
+#: tiles of 2**16, 4.9 s with 2**14, 4.6 s with 2**13).
+TILE_GEOMETRIES = 1 << 14
 #: Cells of one block of counts (``[m, G]`` or ``[m, tile]``): 2**17 float64, 1 MiB, so
 #: the counting stays in cache (measured at 2k-1M geometries: 2**15 to 2**17 best below
 #: 100k, 2**17 and above at 1M).
@@ -64,17 +68,25 @@ def _resample_draws(n: int, n_resamples: int, rng, tile: int = TILE_GEOMETRIES):
         return
     starts = np.arange(0, n, tile)
     sizes = np.minimum(tile, n - starts)
-    p = sizes / n
-    for b0 in range(0, n_resamples, k):
-        m = min(k, n_resamples - b0)
-        totals = rng.multinomial(n, p, size=m)  # [m, n_tiles] draws landing in each tile
-        for t, (start, size) in enumerate(zip(starts.tolist(), sizes.tolist(), strict=True)):
-            if size == 1 << 16:
-                draws = [rng.integers(0, 1 << 16, size=c, dtype=np.uint16)
-                         for c in totals[:, t].tolist()]
+    # first every resample's number of draws landing in each tile, [B, n_tiles]; then tile
+    # by tile, every resample's draws inside it (so the tile's rows of x stay in cache)
+    totals = rng.multinomial(n, sizes / n, size=n_resamples)
+    for t, (start, size) in enumerate(zip(starts.tolist(), sizes.tolist(), strict=True)):
+        shift = 17 - size.bit_length()  # a power of two 2**j <= 2**16: raw words >> (16 - j)
+        raw = size & (size - 1) == 0 and shift >= 0
+        for b0 in range(0, n_resamples, k):
+            counts = totals[b0 : b0 + k, t].tolist()
+            if raw:
+                draws = [_raw_uint16(rng, c) >> np.uint16(shift) for c in counts]
             else:
-                draws = [rng.integers(0, size, size=c) for c in totals[:, t].tolist()]
-            yield b0, m, start, size, draws
+                draws = [rng.integers(0, size, size=c) for c in counts]
+            yield b0, len(counts), start, size, draws
+
+
+def _raw_uint16(rng, n: int) -> np.ndarray:
+    """``n`` iid uniform draws over 0 .. 2**16 - 1: the generator's raw 64-bit words, each
+    read as four ``uint16`` (the words' bits are uniform, so each quarter is)."""
+    return rng.bit_generator.random_raw(-(-n // 4)).view(np.uint16)[:n]
 
 
 def _resample_means(x, n_resamples: int, seed: int, tile: int = TILE_GEOMETRIES):
