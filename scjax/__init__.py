@@ -5,12 +5,13 @@ with vectorised kernels over thousands of highway geometries. The core kernels a
 imported here; ``scjax.allocation``, ``scjax.ap_table``, ``scjax.perception`` (training
 stack) and ``scjax.sweep`` are imported on demand (cvxpy only when the cvxpy solver is
 asked for, matplotlib only when a figure is drawn). ``scjax.enable_cache()`` keeps the
-compiled XLA programs on disk across runs (:mod:`scjax._cache`).
+compiled XLA programs on disk across runs and ``scjax.fast_compile()`` compiles them
+faster on the CPU (:mod:`scjax._cache`).
 """
 
 import importlib
 
-from scjax._cache import enable_cache
+from scjax._cache import enable_cache, fast_compile
 from scjax.errors import InfeasibleError, InputError, ScjaxError, SolverError, TableError
 
 # The kernels (and with them JAX) load on first use, so that `python -m scjax.sweep` sets
@@ -40,6 +41,7 @@ __all__ = [
     "compression",
     "coverage",
     "enable_cache",
+    "fast_compile",
     "geometry",
     "judger",
     "units",

@@ -150,3 +150,34 @@ def test_help_imports_neither_cvxpy_nor_matplotlib(module):
                 if ln.startswith("import time:")]
     assert "scjax.sweep.cli" in imported  # the trace is read at all
     assert not [m for m in imported if m.split(".")[0] == module]
+
+
+# --- fast_compile ---------------------------------------------------------------------
+
+_FAST = r"""
+import json, os, sys
+import scjax
+first = scjax.fast_compile()
+again = scjax.fast_compile()  # the flag is there now: nothing added twice
+import jax, jax.numpy as jnp
+jax.jit(lambda x: x + 1)(1.0)
+late = scjax.fast_compile()   # the backend has started: too late, nothing changed
+print(json.dumps({"first": first, "again": again, "late": late,
+                  "flags": os.environ.get("XLA_FLAGS", "")}))
+"""
+
+
+@pytest.mark.parametrize("user_flags, added", [
+    ("", True),
+    ("--xla_cpu_enable_fast_math=false", True),
+    ("--xla_backend_optimization_level=2", False),  # the user's level wins
+])
+def test_fast_compile_sets_the_flag_once_and_never_overrides_the_user(user_flags, added):
+    env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu", XLA_FLAGS=user_flags)
+    proc = subprocess.run([sys.executable, "-c", _FAST], env=env, cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["first"] is added and out["again"] is False and out["late"] is False
+    expected = f"{user_flags} {_cache.FAST_COMPILE_FLAG}".strip() if added else user_flags
+    assert out["flags"] == expected

@@ -47,3 +47,20 @@ def test_more_settings_compile_no_more_programs(tmp_path):
     six = _programs(tmp_path / "six", "--sweep", "point", "power=2,4,6,8,10,12",
                     "bandwidth=100,200")
     assert six == one, (one, six)
+
+
+def test_fast_compile_changes_no_byte(tmp_path):
+    """The command line compiles at XLA's backend optimisation level 1 (scjax.fast_compile);
+    at the default level 2, set by the user, the outputs are the same bytes."""
+    def run(out, flags):
+        env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=flags)
+        proc = subprocess.run(
+            [sys.executable, "-m", "scjax.sweep", "--sweep", "point", "geometries=400",
+             "power=4,8", "--no-cache", "--out", str(out)], cwd=tmp_path, env=env,
+            capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        return {p.name: p.read_bytes() for p in sorted(out.iterdir())}
+
+    fast = run(tmp_path / "fast", "")
+    default = run(tmp_path / "default", "--xla_backend_optimization_level=2")
+    assert fast == default

@@ -16,7 +16,7 @@ import os
 import sys
 import time
 
-from scjax._cache import enable_cache
+from scjax._cache import enable_cache, fast_compile
 from scjax.errors import InputError, OutputError, ScjaxError, TableError
 from scjax.sweep import config, executor, files, keys
 
@@ -122,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.out is not None and not args.out.strip():
             raise InputError("--out=: empty value (name a directory; --out . is the current one)")
+        fast_compile()  # before JAX's backend starts (it reads XLA_FLAGS once)
         plan = config.resolve(args.sweep, args.overrides, args.out)
         if not args.no_cache:
             enable_cache()
