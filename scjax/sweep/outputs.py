@@ -183,10 +183,13 @@ def write_parquet(path: Path, frame: pd.DataFrame) -> None:
 
 
 def save_figure(fig, stem: Path) -> list[str]:
-    """Write ``stem.png`` and ``stem.pdf`` without dates in their metadata."""
+    """Write ``stem.png`` and ``stem.pdf`` without dates in their metadata. The layout is
+    computed once, for the PNG, and the PDF keeps it (figure-relative positions: the same
+    page, and half the layout work, the larger part of drawing these figures)."""
     png, pdf = stem.with_suffix(".png"), stem.with_suffix(".pdf")
     with _writing(png):
         fig.savefig(png, dpi=150, metadata={"Software": None})
+    fig.set_layout_engine("none")
     with _writing(pdf):
         fig.savefig(pdf, metadata={"CreationDate": None, "ModDate": None, "Producer": None,
                                    "Creator": None})
