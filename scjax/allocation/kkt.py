@@ -71,6 +71,7 @@ from scjax.allocation._common import (
 
 __all__ = [
     "is_low_snr",
+    "link_sum",
     "masked_max",
     "masked_min",
     "maxmin_one",
@@ -95,18 +96,36 @@ def newton_steps(dtype, rule: str = "weighted") -> int:
     return 7 if rule == "weighted" else 5
 
 
-def _sum(x):
-    return jnp.sum(x, axis=0)
+def _rows(op, x):
+    """``op`` folded over the leading (link) axis, row by row: K is small and static, so
+    the fold stays elementwise and XLA fuses it with the arithmetic around it (a reduce
+    would end the fusion: one loop per reduction per Newton step)."""
+    out = x[0]
+    for k in range(1, x.shape[0]):
+        out = op(out, x[k])
+    return out
+
+
+def link_sum(x):
+    """Sum over the leading (link) axis (a count for a bool mask, as ``jnp.sum``)."""
+    return _rows(jnp.add, x.astype(jnp.int32) if x.dtype == bool else x)
+
 
 
 def masked_max(x, mask, empty=1.0, axis=None):
     """Max of ``x`` over ``mask`` (``empty`` when the mask is all False) along ``axis``."""
-    return jnp.where(jnp.any(mask, axis), jnp.max(jnp.where(mask, x, -jnp.inf), axis), empty)
+    if axis != 0:
+        return jnp.where(jnp.any(mask, axis), jnp.max(jnp.where(mask, x, -jnp.inf), axis), empty)
+    return jnp.where(_rows(jnp.logical_or, mask), _rows(jnp.maximum, jnp.where(mask, x, -jnp.inf)),
+                     empty)
 
 
 def masked_min(x, mask, empty=1.0, axis=None):
     """Min of ``x`` over ``mask`` (``empty`` when the mask is all False) along ``axis``."""
-    return jnp.where(jnp.any(mask, axis), jnp.min(jnp.where(mask, x, jnp.inf), axis), empty)
+    if axis != 0:
+        return jnp.where(jnp.any(mask, axis), jnp.min(jnp.where(mask, x, jnp.inf), axis), empty)
+    return jnp.where(_rows(jnp.logical_or, mask), _rows(jnp.minimum, jnp.where(mask, x, jnp.inf)),
+                     empty)
 
 
 def _phi_and_slope(u):
@@ -146,10 +165,10 @@ def _arrow_newton(residual, t0, u0, lo, hi, active, n_steps, u_cap):
     def body(_, carry):
         t, u = carry
         r, d, c, beta, dbeta = residual(t, u)
-        total = _sum(beta)
+        total = link_sum(beta)
         g = jnp.log(total)
         a = jnp.where(active, dbeta / (total * d), 0.0)  # d ln(sum beta) / d r_k
-        dt = (_sum(a * r) - g) / _sum(-a * c)
+        dt = (link_sum(a * r) - g) / link_sum(-a * c)
         tn = jnp.clip(t + dt, lo, hi)
         un = u - (r + c * (tn - t)) / d
         un = jnp.where(active, jnp.clip(un, 0.5 * u, u_cap), 1.0)
@@ -167,13 +186,13 @@ def _prepare(sigma, weights, active):
 
 
 def _normalise(beta):
-    total = _sum(beta)
+    total = link_sum(beta)
     return jnp.where(total > 0, beta / jnp.where(total > 0, total, 1.0), 0.0)
 
 
 def weighted_bracket(sigma, w_norm, active):
     """``ln mu`` bracket: best link alone takes all of W / every link takes <= W/n."""
-    n = _sum(active).astype(sigma.dtype)
+    n = link_sum(active).astype(sigma.dtype)
     lo = masked_max(w_norm * phi_u(jnp.log1p(sigma)), active, axis=0)
     hi = masked_max(w_norm * phi_u(jnp.log1p(n * sigma)), active, axis=0)
     return jnp.log(lo), jnp.log(hi)
@@ -203,7 +222,7 @@ def weighted_one(sigma, weights, active, n_steps: int):
 
 def is_low_snr(sigma, active):
     """``n max_k sigma_k < low_snr(dtype)`` (see "Low SNR" in the module docstring)."""
-    n = _sum(active).astype(sigma.dtype)
+    n = link_sum(active).astype(sigma.dtype)
     return n * masked_max(sigma, active, empty=0.0, axis=0) < low_snr(sigma.dtype)
 
 
@@ -212,7 +231,7 @@ def maxmin_one(sigma, active, n_steps: int):
     ``[K, G]``."""
     active = active & (sigma > 0)
     sg = jnp.where(active, sigma, 1.0)
-    n = _sum(active).astype(sg.dtype)
+    n = link_sum(active).astype(sg.dtype)
     nn = jnp.maximum(n, 1.0)
     lo = jnp.log(masked_min(jnp.log1p(nn * sg) / nn, active, axis=0))
     hi = jnp.log(masked_min(jnp.log1p(sg), active, axis=0))

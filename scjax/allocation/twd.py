@@ -36,13 +36,11 @@ rate of ``W log2(1 + S / W)``. The tests also check it against Clarabel.
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 
 from scjax.allocation._common import one_minus_exp_neg, phi_inverse_u, phi_u, rate_nats, u_max
-from scjax.allocation.kkt import is_low_snr, masked_max
+from scjax.allocation.kkt import is_low_snr, link_sum, masked_max
 
 __all__ = ["DEFAULT_MAX_ITERATIONS", "centralised_shares", "default_tolerance",
            "dual_decomposition", "dual_decomposition_one"]
@@ -68,53 +66,60 @@ def _responses(t, sigma, active):
 
 
 def dual_decomposition_one(sigma, active, tol, max_iterations):
-    """One geometry: ``(beta [K], iterations, gap)``; shares in units of W."""
+    """One geometry, ``[K]`` arrays: ``(beta [K], iterations, gap)``; shares in units of W.
+    ``[K, G]`` arrays solve G geometries at once (every reduction is over the leading, link
+    axis, and each geometry stops at its own iteration), giving ``[K, G]``, ``[G]``, ``[G]``."""
     active = active & (sigma > 0)
     sg = jnp.where(active, sigma, 1.0)
-    n = jnp.sum(active).astype(sg.dtype)
+    n = link_sum(active).astype(sg.dtype)
     any_active = n > 0
     # One round of local reports: the price at which each CAV alone would take all of W,
     # and W/n; the ego keeps the largest of each, which brackets the clearing price.
-    lo = jnp.log(masked_max(phi_u(jnp.log1p(sg)), active))
-    hi = jnp.log(masked_max(phi_u(jnp.log1p(n * sg)), active))
+    lo = jnp.log(masked_max(phi_u(jnp.log1p(sg)), active, axis=0))
+    hi = jnp.log(masked_max(phi_u(jnp.log1p(n * sg)), active, axis=0))
 
     def broadcast(t):
         beta, dbeta = _responses(t, sg, active)
-        total = jnp.where(any_active, jnp.sum(beta), 1.0)
-        return beta, jnp.log(total), jnp.sum(dbeta) / total
+        total = jnp.where(any_active, link_sum(beta), 1.0)
+        return beta, jnp.log(total), link_sum(dbeta) / total
 
     beta0, f0, df0 = broadcast(hi)
     it0 = jnp.where(any_active, 1, 0).astype(jnp.int32)
 
-    def not_done(c):
+    def running(c):  # per geometry
         t, lo, hi, beta, f, df, it = c
         return (it < max_iterations) & (jnp.abs(f) > tol)
 
     def step(c):
         t, lo, hi, beta, f, df, it = c
-        lo = jnp.where(f > 0, t, lo)  # demand above W: the price must rise
-        hi = jnp.where(f > 0, hi, t)
+        lo_n = jnp.where(f > 0, t, lo)  # demand above W: the price must rise
+        hi_n = jnp.where(f > 0, hi, t)
         tn = t - f / jnp.where(df != 0, df, -1.0)
-        tn = jnp.where((tn >= lo) & (tn <= hi) & jnp.isfinite(tn), tn, 0.5 * (lo + hi))
-        beta, f, df = broadcast(tn)
-        return tn, lo, hi, beta, f, df, it + 1
+        tn = jnp.where((tn >= lo_n) & (tn <= hi_n) & jnp.isfinite(tn), tn, 0.5 * (lo_n + hi_n))
+        beta_n, f_n, df_n = broadcast(tn)
+        go = running(c)  # a geometry that has stopped keeps its state
+        return tuple(jnp.where(go, new, old) for new, old in zip(
+            (tn, lo_n, hi_n, beta_n, f_n, df_n, it + 1), c, strict=True))
 
     carry = (hi, lo, hi, beta0, f0, df0, it0)
-    t, _, _, demand, _, _, it = jax.lax.while_loop(not_done, step, carry)
+    t, _, _, demand, _, _, it = jax.lax.while_loop(lambda c: jnp.any(running(c)), step, carry)
     # Last message: every CAV scales its demand by W / total demand (feasible, fills W).
-    total = jnp.sum(demand)
+    total = link_sum(demand)
     beta = jnp.where(total > 0, demand / jnp.where(total > 0, total, 1.0), 0.0)
-    got = jnp.sum(jnp.where(active, rate_nats(beta, sg), 0.0))
+    got = link_sum(jnp.where(active, rate_nats(beta, sg), 0.0))
     # Certificate: the dual function at the final price bounds the optimum from above,
     # g(mu) = sum_k [rho_k(beta_k(mu)) - mu beta_k(mu)] + mu >= f*, in nats per Hz of W.
     mu = jnp.exp(t)
-    dual = jnp.sum(jnp.where(active, rate_nats(demand, sg) - mu * demand, 0.0)) + mu
+    dual = link_sum(jnp.where(active, rate_nats(demand, sg) - mu * demand, 0.0)) + mu
     gap = jnp.where(any_active, jnp.maximum(dual - got, 0.0) / jnp.where(got > 0, got, 1.0), 0.0)
     # Low SNR (kkt, "Low SNR"): every demand is proportional to s_k at any price, and the
     # prices themselves (~ s^2) underflow; the first round of reports already fixes the
-    # shares, and they are the optimum to round-off.
+    # shares, and they are the optimum to round-off (centralised_shares, on this layout).
     low = is_low_snr(sg, active) & any_active
-    beta = jnp.where(low, centralised_shares(sg, active), beta)
+    s = jnp.where(active, sg, 0.0)
+    s_total = link_sum(s)
+    central = jnp.where(s_total > 0, s / jnp.where(s_total > 0, s_total, 1.0), 0.0)
+    beta = jnp.where(low, central, beta)
     return beta, jnp.where(low, it0, it), jnp.where(low, 0.0, gap).astype(gap.dtype)
 
 
@@ -124,10 +129,11 @@ def dual_decomposition(sigma, active, tol, max_iterations):
 
     ``sigma`` spectral SNR over the total bandwidth (``s_k / W``), ``tol`` the stopping
     tolerance on ``|ln(demand / W)|`` (see :func:`default_tolerance`), ``max_iterations``
-    the most price broadcasts (pass a small number to inspect intermediate iterates).
+    the most price broadcasts (pass a small number to inspect intermediate iterates). The
+    geometries run side by side on the ``[K, G]`` layout (kkt's: XLA vectorises along G).
     """
-    fn = functools.partial(dual_decomposition_one, tol=tol, max_iterations=max_iterations)
-    return jax.vmap(fn)(sigma, active)
+    beta, it, gap = dual_decomposition_one(sigma.T, active.T, tol, max_iterations)
+    return beta.T, it, gap
 
 
 @jax.jit
