@@ -139,3 +139,24 @@ def _rng_after(seed, words):
     rng = _rng(seed)
     rng.bit_generator.random_raw(words)
     return rng
+
+
+@pytest.mark.parametrize(("n", "tile", "pieces"), [
+    (3_000, stats.TILE_GEOMETRIES, [1, 999, 2_000]),        # one tile: all at the end
+    (1_000, 256, [100, 156, 1, 600, 143]),                  # tiles filled across pieces
+    (70_000, stats.TILE_GEOMETRIES, [16_130] * 4 + [5_480]),  # a sweep's chunks
+])
+def test_streamed_rows_give_the_bytes_of_all_at_once(n, tile, pieces):
+    x = np.random.default_rng(n).normal(size=(n, 4))
+    whole = stats._resample_means(x, 21, seed=3, tile=tile)
+    acc = stats.ResampleMeans(n, 4, 21, seed=3, tile=tile)
+    edges = np.cumsum([0, *pieces])
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        acc.add(x[a:b].copy())
+    assert acc.means().tobytes() == whole.tobytes()
+    short = stats.ResampleMeans(n, 4, 21, seed=3, tile=tile)
+    short.add(x[:-1])
+    with pytest.raises(ValueError, match="expected"):
+        short.means()
+    with pytest.raises(ValueError, match="expected"):
+        short.add(x[:2])

@@ -62,7 +62,7 @@ from scjax.sweep.checkpoint import Checkpoints, run_tasks
 from scjax.sweep.config import PRODUCT_STAGES, Plan, Study
 from scjax.sweep.executor import Executor
 from scjax.sweep.keys import KEYS, SCENE_STAGES, Settings, as_settings, format_value
-from scjax.sweep.stats import bootstrap_mean_ci, quantile_over_geometries
+from scjax.sweep.stats import ResampleMeans, percentile_interval, quantile_over_geometries
 
 _CACHE_BYTES = 256 << 20
 _DROP_STREAM = 0xD209  # the host-side stream that picks the slots a scene size leaves empty
@@ -246,6 +246,54 @@ def _link_sums(res: dict, present: np.ndarray, n: int) -> dict:
                 links=int(present[:n].sum()), geometries=n)
 
 
+class _SchemeReduction:
+    """One setting's scheme comparison, reduced chunk by chunk in the keys' order: the
+    link statistics, the per-geometry AP (kept for the means) and the bootstrap, whose
+    resampling of each tile of geometries runs as soon as the tile's chunks are in
+    (:class:`~scjax.sweep.stats.ResampleMeans`), while later chunks are still computed.
+    The bytes are those of reducing every chunk at the end."""
+
+    def __init__(self, s: Settings, schemes: tuple[str, ...], keys: list[ChunkKey]):
+        self.s, self.schemes, self.keys = s, schemes, keys
+        self.n_fed = 0
+        self.stats = {name: _LinkStats() for name in schemes}
+        self.ap: dict[str, list[np.ndarray]] = {"ap50": [], "ap70": []}
+        one = np.zeros((1, len(schemes)))
+        n_contrasts = len(regimes.contrast_columns({"ap50": one, "ap70": one}, schemes))
+        boot = s.view("bootstrap")
+        self.boot = ResampleMeans(sum(k.n_valid for k in keys), len(schemes) + n_contrasts,
+                                  boot.bootstrap_resamples, boot.seed)
+
+    def add(self, chunk: dict) -> None:
+        """The next chunk's task result (in key order)."""
+        for name in self.schemes:
+            self.stats[name].add(chunk[name])
+        ap = {m: np.stack([chunk[name][m] for name in self.schemes], axis=1)
+              for m in ("ap50", "ap70")}
+        diffs = regimes.contrast_columns(ap, self.schemes)
+        self.boot.add(np.column_stack([ap["ap50"], *diffs.values()]))
+        for m in ap:
+            self.ap[m].append(ap[m])
+        self.n_fed += 1
+
+    def rows(self) -> tuple[list[dict], list[dict]]:
+        """The setting's rows of results.csv and contrasts.csv (every chunk added)."""
+        a50, a70 = (np.concatenate(self.ap[m]) for m in ("ap50", "ap70"))
+        diffs = regimes.contrast_columns({"ap50": a50, "ap70": a70}, self.schemes)
+        low, high = percentile_interval(self.boot.means(), self.s.view("bootstrap").ci_level)
+        rows = []
+        for j, scheme in enumerate(self.schemes):
+            rows.append(dict(scheme=scheme, ap50=float(a50[:, j].mean()),
+                             ap70=float(a70[:, j].mean()), ap50_ci_low=float(low[j]),
+                             ap50_ci_high=float(high[j]), **self.stats[scheme].row()))
+        contrasts = []
+        for j, (name, d) in enumerate(diffs.items(), start=len(self.schemes)):
+            contrast, metric = name.split(":")
+            contrasts.append(dict(contrast=contrast, metric=metric, difference=float(d.mean()),
+                                  ci_low=float(low[j]), ci_high=float(high[j])))
+        return rows, contrasts
+
+
 class _LinkStats:
     """Running sums of the link statistics of one scheme at one setting."""
 
@@ -416,6 +464,7 @@ class Runner:
         self._conventions: dict[tuple[str, str], Any] = {}
         self._run_id = uuid.uuid4().hex  # names this run's scene cache in every process
         self._done: dict[ChunkKey, dict] = {}  # task results not yet reduced
+        self._streams: dict[tuple, _SchemeReduction] = {}  # comparisons reduced as they run
         self._rows: dict[tuple, Any] = {}  # points reduced as their tasks finished
         self._table_sha: dict[str, str] = {}
         self._codecs: dict[str, delivery.Codec] = {}
@@ -593,12 +642,25 @@ class Runner:
                     for k in keys:
                         owners.setdefault(k, []).append(len(points))
                     points.append([study.kind, s, options, len(set(keys))])
+        # A scheme comparison whose tasks are its own is reduced as its chunks arrive, in
+        # key order (its bootstrap overlaps the tasks still running).
+        streams: dict[ChunkKey, tuple[_SchemeReduction, list[ChunkKey]]] = {}
+        for kind, s, options, _ in points:
+            keys = self.point_tasks(kind, s, options) if kind == "schemes" else []
+            if keys and all(len(owners[k]) == 1 for k in keys) \
+                    and (s, options) not in self._streams:
+                red = self._streams[(s, options)] = _SchemeReduction(s, options, keys)
+                streams.update((k, (red, keys)) for k in keys)
         todo = [k for k in owners if k not in self._done]
         finished = run_tasks(self.work(), todo, executor=self.executor,
                              checkpoints=self.checkpoints, progress=lambda _key: self.tick(1))
         done = ((k, self._done[k]) for k in owners if k in self._done)
         for key, result in itertools.chain(list(done), finished):
             self._done[key] = result
+            if key in streams:
+                red, keys = streams[key]
+                while red.n_fed < len(keys) and keys[red.n_fed] in self._done:
+                    red.add(self._done.pop(keys[red.n_fed]))
             for j in owners[key]:
                 points[j][3] -= 1
                 if points[j][3] == 0:
@@ -720,31 +782,11 @@ class Runner:
         schemes = tuple(schemes)
         if (done := self._reduced("schemes", s, schemes)) is not None:
             return done
-        chunks = self.compute(self.point_tasks("schemes", s, schemes))
-        stats = {name: _LinkStats() for name in schemes}
-        for chunk in chunks:
-            for name in schemes:
-                stats[name].add(chunk[name])
-        a50 = np.stack([np.concatenate([c[name]["ap50"] for c in chunks]) for name in schemes],
-                       axis=1)
-        a70 = np.stack([np.concatenate([c[name]["ap70"] for c in chunks]) for name in schemes],
-                       axis=1)
-        diffs = regimes.contrast_columns({"ap50": a50, "ap70": a70}, schemes)
-        boot = s.view("bootstrap")
-        low, high = bootstrap_mean_ci(np.column_stack([a50, *diffs.values()]),
-                                      bootstrap_resamples=boot.bootstrap_resamples,
-                                      ci_level=boot.ci_level, seed=boot.seed)
-        rows = []
-        for j, scheme in enumerate(schemes):
-            rows.append(dict(scheme=scheme, ap50=float(a50[:, j].mean()),
-                             ap70=float(a70[:, j].mean()), ap50_ci_low=float(low[j]),
-                             ap50_ci_high=float(high[j]), **stats[scheme].row()))
-        contrasts = []
-        for j, (name, d) in enumerate(diffs.items(), start=len(schemes)):
-            contrast, metric = name.split(":")
-            contrasts.append(dict(contrast=contrast, metric=metric, difference=float(d.mean()),
-                                  ci_low=float(low[j]), ci_high=float(high[j])))
-        return rows, contrasts
+        keys = self.point_tasks("schemes", s, schemes)
+        reduction = self._streams.pop((s, schemes), None) or _SchemeReduction(s, schemes, keys)
+        for chunk in self.compute(keys[reduction.n_fed:]):
+            reduction.add(chunk)
+        return reduction.rows()
 
     def run_schemes(self, study: Study) -> tuple[pd.DataFrame, pd.DataFrame]:
         """results.csv's frame, and the paired contrasts of every setting."""

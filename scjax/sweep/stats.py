@@ -33,7 +33,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["TILE_GEOMETRIES", "bootstrap_mean_ci", "quantile_over_geometries"]
+__all__ = ["TILE_GEOMETRIES", "ResampleMeans", "bootstrap_mean_ci", "percentile_interval",
+           "quantile_over_geometries"]
 
 _BOOTSTRAP_STREAM = 0xB007  # separates the bootstrap's random stream from the JAX draws
 
@@ -89,23 +90,82 @@ def _raw_uint16(rng, n: int) -> np.ndarray:
     return rng.bit_generator.random_raw(-(-n // 4)).view(np.uint16)[:n]
 
 
+class ResampleMeans:
+    """The bootstrap's resample means of ``x [G, S]``, fed its rows in order, a chunk at a
+    time (:meth:`add`), so that it runs while the rest of ``x`` is still being computed.
+
+    Above one tile (:data:`TILE_GEOMETRIES`) each tile is counted and multiplied as soon
+    as its rows are in (the draws are taken tile by tile, :func:`_resample_draws`), and
+    only the rows of the tile being filled are held; up to one tile nothing can start
+    before the last row (every draw ranges over all G). Either way :meth:`means` returns
+    the same bytes as feeding all of ``x`` at once.
+
+    Args:
+        n: rows G in all. n_columns: S. n_resamples: B. seed: the bootstrap's seed.
+    """
+
+    def __init__(self, n: int, n_columns: int, n_resamples: int, seed: int,
+                 tile: int = TILE_GEOMETRIES):
+        self.n, self.tile = n, tile
+        rng = np.random.default_rng(np.random.SeedSequence([seed, _BOOTSTRAP_STREAM]))
+        self._draws = _resample_draws(n, n_resamples, rng, tile)
+        self._next = next(self._draws, None)
+        self._sums = np.zeros((n_resamples, n_columns))
+        self._counts = np.empty(_block_resamples(n, n_resamples, tile) * min(n, tile))
+        self._rows = np.empty((0, n_columns))  # fed, not yet used: from row self._start
+        self._start = 0
+        self._fed = 0
+
+    def add(self, rows) -> None:
+        """The next rows of ``x``, ``[m, S]`` (float64; used as given, not copied: leave
+        them unchanged)."""
+        rows = np.asarray(rows, np.float64)
+        if self._fed + len(rows) > self.n:
+            raise ValueError(f"{self._fed + len(rows)} rows fed, {self.n} expected")
+        self._rows = np.concatenate([self._rows, rows]) if len(self._rows) else rows
+        self._fed += len(rows)
+        if self.n > self.tile:
+            self._use(whole_tiles=True)
+
+    def means(self) -> np.ndarray:
+        """``[B, S]`` means over the resamples (every row fed)."""
+        if self._fed != self.n:
+            raise ValueError(f"{self._fed} rows fed, {self.n} expected")
+        self._use(whole_tiles=False)
+        return self._sums / self.n
+
+    def _use(self, whole_tiles: bool) -> None:
+        """Count and multiply the draws whose rows are all in."""
+        while self._next is not None:
+            b0, m, start, size, draws = self._next
+            if start != self._start:  # the next tile: the last one's rows are done with
+                self._rows = self._rows[start - self._start:]
+                self._start = start
+            if whole_tiles and len(self._rows) < size:
+                return
+            c = self._counts[: m * size].reshape(m, size)
+            if isinstance(draws, np.ndarray):  # one tile: [m, n] in one bincount
+                if m > 1:
+                    draws += (np.arange(m, dtype=draws.dtype) * size)[:, None]
+                c[...] = np.bincount(draws.ravel(), minlength=m * size).reshape(m, size)
+            else:
+                for r, d in enumerate(draws):
+                    c[r] = np.bincount(d, minlength=size)
+            self._sums[b0 : b0 + m] += c @ self._rows[:size]
+            self._next = next(self._draws, None)
+
+
 def _resample_means(x, n_resamples: int, seed: int, tile: int = TILE_GEOMETRIES):
     """``[B, S]`` means of ``x [G, S]`` (float64) over the bootstrap resamples."""
-    n, s = x.shape
-    rng = np.random.default_rng(np.random.SeedSequence([seed, _BOOTSTRAP_STREAM]))
-    sums = np.zeros((n_resamples, s))
-    counts = np.empty(_block_resamples(n, n_resamples, tile) * min(n, tile))
-    for b0, m, start, size, draws in _resample_draws(n, n_resamples, rng, tile):
-        c = counts[: m * size].reshape(m, size)
-        if isinstance(draws, np.ndarray):  # one tile: [m, n] in one bincount
-            if m > 1:
-                draws += (np.arange(m, dtype=draws.dtype) * n)[:, None]
-            c[...] = np.bincount(draws.ravel(), minlength=m * n).reshape(m, n)
-        else:
-            for r, d in enumerate(draws):
-                c[r] = np.bincount(d, minlength=size)
-        sums[b0 : b0 + m] += c @ x[start : start + size]
-    return sums / n
+    acc = ResampleMeans(x.shape[0], x.shape[1], n_resamples, seed, tile)
+    acc.add(x)
+    return acc.means()
+
+
+def percentile_interval(means, ci_level: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(low, high)`` ``[S]``: the percentile interval of resample means ``[B, S]``."""
+    tail = (1.0 - ci_level) / 2.0
+    return np.quantile(means, tail, axis=0), np.quantile(means, 1.0 - tail, axis=0)
 
 
 def bootstrap_mean_ci(samples, *, bootstrap_resamples: int, ci_level: float, seed: int):
@@ -123,9 +183,8 @@ def bootstrap_mean_ci(samples, *, bootstrap_resamples: int, ci_level: float, see
     x = np.asarray(samples, dtype=np.float64)
     if x.ndim == 1:
         x = x[:, None]
-    means = _resample_means(np.ascontiguousarray(x), bootstrap_resamples, seed)
-    tail = (1.0 - ci_level) / 2.0
-    return np.quantile(means, tail, axis=0), np.quantile(means, 1.0 - tail, axis=0)
+    return percentile_interval(_resample_means(np.ascontiguousarray(x), bootstrap_resamples,
+                                               seed), ci_level)
 
 
 def quantile_over_geometries(values, q: float) -> float:
