@@ -87,6 +87,8 @@ for argv in json.loads(sys.argv[1]):
     out["calls"].append(call)
 out["maxrss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 print("BENCH " + json.dumps(out))
+from scjax.sweep.__main__ import leave
+leave(0)  # as python -m scjax.sweep leaves: no interpreter teardown
 """
 
 

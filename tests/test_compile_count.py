@@ -13,13 +13,15 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Programs the default sweep compiles (documented in docs/design.md, "Invariants"): 13 of
+#: Programs the default sweep compiles (documented in docs/design.md, "Invariants"): 14 of
 #: the project's kernels (the allocation kernel of TWF, of TWD, the one C-AOL and
 #: SmartCooper share and its float64 variant for the minimum-bandwidth search;
-#: min_bandwidth_units for its three rules; the scene stage's sampler, link gain, coverage
-#: scores and blockage draw; delivery twice) and 8 of JAX's own (staging of host values,
-#: dtype conversion, PRNG seeding, splitting and folding).
-DEFAULT_SWEEP_PROGRAMS = 21
+#: min_bandwidth_units for its three rules; the scene stage's keys, sampler, link gain,
+#: coverage scores and blockage draw; delivery twice) and 2 of JAX's own (staging of host
+#: values). The CLI runs its tasks on threads: a kernel two threads meet first is compiled
+#: once (one jit), which is why the chunk keys are one program rather than JAX's per-
+#: operation ones.
+DEFAULT_SWEEP_PROGRAMS = 16
 
 
 def _programs(tmp_path, *overrides):

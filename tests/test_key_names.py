@@ -67,8 +67,8 @@ CONSUMERS = {
     "adjuster": (delivery.Timing.from_names,),
     "solver": (allocation.allocate, allocation.min_bandwidth_hz),
     "alpha_target": (allocation.min_bandwidth_hz,),
-    "bootstrap_resamples": (stats.bootstrap_mean_ci,),
-    "ci_level": (stats.bootstrap_mean_ci,),
+    "bootstrap_resamples": (stats.bootstrap_mean_ci, stats.ResampleMeans),
+    "ci_level": (stats.bootstrap_mean_ci, stats.percentile_interval),
     "seed": (stats.bootstrap_mean_ci,),
 }
 

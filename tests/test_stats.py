@@ -149,12 +149,12 @@ def _rng_after(seed, words):
 def test_streamed_rows_give_the_bytes_of_all_at_once(n, tile, pieces):
     x = np.random.default_rng(n).normal(size=(n, 4))
     whole = stats._resample_means(x, 21, seed=3, tile=tile)
-    acc = stats.ResampleMeans(n, 4, 21, seed=3, tile=tile)
+    acc = stats.ResampleMeans(n, 4, bootstrap_resamples=21, seed=3, tile=tile)
     edges = np.cumsum([0, *pieces])
     for a, b in zip(edges[:-1], edges[1:], strict=True):
         acc.add(x[a:b].copy())
     assert acc.means().tobytes() == whole.tobytes()
-    short = stats.ResampleMeans(n, 4, 21, seed=3, tile=tile)
+    short = stats.ResampleMeans(n, 4, bootstrap_resamples=21, seed=3, tile=tile)
     short.add(x[:-1])
     with pytest.raises(ValueError, match="expected"):
         short.means()

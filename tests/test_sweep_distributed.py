@@ -183,15 +183,22 @@ def test_resume_after_a_changed_setting_reuses_only_identical_chunks(reference, 
     assert files(out) == reference
 
 
-def test_a_point_is_reduced_as_its_last_task_finishes(tmp_path):
-    """The serial executor holds one point's per-geometry results at a time, not the sweep's."""
+def test_a_point_is_reduced_as_its_tasks_finish(tmp_path):
+    """A scheme comparison takes each task's result into its reduction as it arrives (in
+    key order): no task result waits in the runner, and each point is reduced by its
+    16th task."""
     plan = config.resolve(None, SMALL, str(tmp_path / "o"))
     runner = pipeline.Runner(plan)
-    held = []
-    runner.tick = lambda _n: held.append(len(runner._done))
+    held, fed = [], []
+    runner.tick = lambda _n: (held.append(len(runner._done)),
+                              fed.append(sorted(r.n_fed for r in runner._streams.values())))
     res = runner.run()
-    assert len(held) == 32 and max(held) == 15  # 16 tasks per point, the 16th reduces it
+    assert len(held) == 32 and max(held) == 0
+    # ticks come as a task finishes, just before it is fed: the first point has taken 15
+    # chunks at the 16th tick, and is reduced (and gone) by the 17th
+    assert fed[0] == [0, 0] and fed[15] == [0, 15] and fed[16] == [0] and fed[31] == [15]
     assert len(res.results) == 2 * 5 and not runner._done and not runner._rows
+    assert not runner._streams
 
 
 def test_sigterm_with_local_workers_leaves_no_process_and_resumes(reference, tmp_path):

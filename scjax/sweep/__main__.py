@@ -13,6 +13,10 @@ and leaves with :func:`os._exit`, so no teardown runs. A signal the parent set t
 
 The handlers are installed before the command line module (and with it JAX) is imported;
 the import of the packages ``scjax`` and ``scjax.sweep`` themselves comes first.
+
+Exit. The process leaves with :func:`leave` (its streams flushed, then :func:`os._exit`):
+Python's teardown of JAX and the other libraries adds half a second to every run and
+nothing to its outputs.
 """
 
 import os
@@ -67,8 +71,21 @@ def install_signal_handlers() -> None:
         signal.signal(sig, lambda *_: None)  # the wakeup fd carries the signal
 
 
+def leave(status: int) -> None:
+    """End the process with ``status`` once its output is flushed, without Python's
+    teardown: unloading JAX, XLA's thread pools, pandas and matplotlib takes 0.4-0.6 s on a
+    2-core machine (measured) and does nothing for a run whose files are written, whose
+    executor is closed and whose threads have finished."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (BrokenPipeError, ValueError):  # a reader that went away; a closed stream
+            pass
+    os._exit(status)
+
+
 if __name__ == "__main__":
     install_signal_handlers()
     from scjax.sweep.cli import main
 
-    sys.exit(main())
+    leave(main())

@@ -147,6 +147,15 @@ def scene_key(seed: int, n_cavs: int, chunk_index: int):
     return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), n_cavs), chunk_index)
 
 
+@jax.jit
+def _stage_keys(seed, n_cavs, chunk_index):
+    """The chunk's keys of its geometries, channel and coverage: ``split(scene_key, 3)``,
+    in one compiled program (not one small program per operation, which two threads
+    meeting it first would each compile)."""
+    k_geo, k_chan, k_cov = jax.random.split(scene_key(seed, n_cavs, chunk_index), 3)
+    return k_geo, k_chan, k_cov
+
+
 def compute_scene_chunk(s, n_cavs: int, chunk_index: int, size: int) -> SceneChunk:
     """Geometries, link gains and coverage scores of one chunk (no setting-dependent stage).
 
@@ -157,8 +166,7 @@ def compute_scene_chunk(s, n_cavs: int, chunk_index: int, size: int) -> SceneChu
     exactly as a direct draw of ``n_cavs - 1``; the removed vehicles stay on the road
     (they may still block a line of sight, as any other vehicle).
     """
-    key = scene_key(s.seed, n_cavs, chunk_index)
-    k_geo, k_chan, k_cov = jax.random.split(key, 3)
+    k_geo, k_chan, k_cov = _stage_keys(s.seed, n_cavs, chunk_index)
     geo = geometry.sample_highway(k_geo, size, n_cavs=SLOTS + 1, config=highway_config(s))
     dist = np.asarray(geo.cav_distance_m)
     in_range = np.asarray(geo.cav_in_range)
@@ -262,7 +270,7 @@ class _SchemeReduction:
         n_contrasts = len(regimes.contrast_columns({"ap50": one, "ap70": one}, schemes))
         boot = s.view("bootstrap")
         self.boot = ResampleMeans(sum(k.n_valid for k in keys), len(schemes) + n_contrasts,
-                                  boot.bootstrap_resamples, boot.seed)
+                                  bootstrap_resamples=boot.bootstrap_resamples, seed=boot.seed)
 
     def add(self, chunk: dict) -> None:
         """The next chunk's task result (in key order)."""
@@ -280,7 +288,8 @@ class _SchemeReduction:
         """The setting's rows of results.csv and contrasts.csv (every chunk added)."""
         a50, a70 = (np.concatenate(self.ap[m]) for m in ("ap50", "ap70"))
         diffs = regimes.contrast_columns({"ap50": a50, "ap70": a70}, self.schemes)
-        low, high = percentile_interval(self.boot.means(), self.s.view("bootstrap").ci_level)
+        boot = self.s.view("bootstrap")
+        low, high = percentile_interval(self.boot.means(), ci_level=boot.ci_level)
         rows = []
         for j, scheme in enumerate(self.schemes):
             rows.append(dict(scheme=scheme, ap50=float(a50[:, j].mean()),

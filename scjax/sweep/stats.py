@@ -101,17 +101,18 @@ class ResampleMeans:
     the same bytes as feeding all of ``x`` at once.
 
     Args:
-        n: rows G in all. n_columns: S. n_resamples: B. seed: the bootstrap's seed.
+        n: rows G in all. n_columns: S. bootstrap_resamples: B. seed: the bootstrap's seed.
     """
 
-    def __init__(self, n: int, n_columns: int, n_resamples: int, seed: int,
+    def __init__(self, n: int, n_columns: int, *, bootstrap_resamples: int, seed: int,
                  tile: int = TILE_GEOMETRIES):
         self.n, self.tile = n, tile
+        b = bootstrap_resamples
         rng = np.random.default_rng(np.random.SeedSequence([seed, _BOOTSTRAP_STREAM]))
-        self._draws = _resample_draws(n, n_resamples, rng, tile)
+        self._draws = _resample_draws(n, b, rng, tile)
         self._next = next(self._draws, None)
-        self._sums = np.zeros((n_resamples, n_columns))
-        self._counts = np.empty(_block_resamples(n, n_resamples, tile) * min(n, tile))
+        self._sums = np.zeros((b, n_columns))
+        self._counts = np.empty(_block_resamples(n, b, tile) * min(n, tile))
         self._rows = np.empty((0, n_columns))  # fed, not yet used: from row self._start
         self._start = 0
         self._fed = 0
@@ -157,12 +158,13 @@ class ResampleMeans:
 
 def _resample_means(x, n_resamples: int, seed: int, tile: int = TILE_GEOMETRIES):
     """``[B, S]`` means of ``x [G, S]`` (float64) over the bootstrap resamples."""
-    acc = ResampleMeans(x.shape[0], x.shape[1], n_resamples, seed, tile)
+    acc = ResampleMeans(x.shape[0], x.shape[1], bootstrap_resamples=n_resamples, seed=seed,
+                        tile=tile)
     acc.add(x)
     return acc.means()
 
 
-def percentile_interval(means, ci_level: float) -> tuple[np.ndarray, np.ndarray]:
+def percentile_interval(means, *, ci_level: float) -> tuple[np.ndarray, np.ndarray]:
     """``(low, high)`` ``[S]``: the percentile interval of resample means ``[B, S]``."""
     tail = (1.0 - ci_level) / 2.0
     return np.quantile(means, tail, axis=0), np.quantile(means, 1.0 - tail, axis=0)
@@ -184,7 +186,7 @@ def bootstrap_mean_ci(samples, *, bootstrap_resamples: int, ci_level: float, see
     if x.ndim == 1:
         x = x[:, None]
     return percentile_interval(_resample_means(np.ascontiguousarray(x), bootstrap_resamples,
-                                               seed), ci_level)
+                                               seed), ci_level=ci_level)
 
 
 def quantile_over_geometries(values, q: float) -> float:
