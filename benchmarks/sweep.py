@@ -7,7 +7,8 @@ plain NumPy + cvxpy loop that scjax replaces.
 
 Every run is a fresh interpreter started by this script (``python -c``), which enables the
 persistent compilation cache in a directory of its own (``SCJAX_CACHE_DIR``, a new
-temporary directory) and calls the command line's ``main``:
+temporary directory), calls the command line's ``main`` and leaves as ``python -m
+scjax.sweep`` does (``os._exit`` once flushed):
 
 * **cold**: the default sweep with that cache directory empty; **warm**: the same again,
   the cache now filled. Each prints the wall time of the whole process (interpreter start
@@ -16,7 +17,8 @@ temporary directory) and calls the command line's ``main``:
   the rest (compute, host work, I/O), the number of XLA programs compiled or loaded (the
   "Finished XLA compilation" records of ``jax_log_compiles``) and the cache hits.
 * **stream** (``--geometries N``): the scheme comparison at one setting (8 mW, 200 MHz) of
-  N geometries, warm cache: wall time, peak resident memory (``ru_maxrss``).
+  N geometries, twice: compiling its chunk shapes, then loading them from the cache: wall
+  time, peak resident memory (``ru_maxrss``).
 * **baseline**: one Table II setting (8 mW, 200 MHz, the five schemes) the way one would
   write it without scjax: a loop over ``--baseline-geometries`` geometries (default 500)
   that, per geometry, solves each scheme's allocation with cvxpy/Clarabel (the DPP
@@ -135,9 +137,12 @@ def bench_default(cache_dir: str) -> None:
 def bench_stream(cache_dir: str, n_geometries: int) -> None:
     out = os.path.join(cache_dir, "..", "out_stream")
     argv = ["--sweep", "point", f"geometries={n_geometries}", "power=8", "bandwidth=200",
-            "--out", out, "--quiet"]
-    res, wall = _child([argv], cache_dir)
-    print(_describe(f"one setting, {n_geometries} geometries", res, wall), flush=True)
+            "--out", out, "--quiet", "--force"]
+    # its chunk shapes are not the default sweep's: the first run compiles them
+    for state in ("its programs compiled", "its programs loaded"):
+        res, wall = _child([argv], cache_dir)
+        print(_describe(f"one setting, {n_geometries} geometries, {state}", res, wall),
+              flush=True)
 
 
 # --- the loop without scjax -------------------------------------------------------------

@@ -18,9 +18,9 @@ ROOT = Path(__file__).resolve().parents[1]
 #: SmartCooper share and its float64 variant for the minimum-bandwidth search;
 #: min_bandwidth_units for its three rules; the scene stage's keys, sampler, link gain,
 #: coverage scores and blockage draw; delivery twice) and 2 of JAX's own (staging of host
-#: values). The CLI runs its tasks on threads: a kernel two threads meet first is compiled
-#: once (one jit), which is why the chunk keys are one program rather than JAX's per-
-#: operation ones.
+#: values). Counted on the serial executor: on threads a kernel two threads meet first is
+#: compiled once (one jit; hence the chunk keys are one program rather than JAX's
+#: per-operation ones), but JAX's own staging programs can, rarely, be compiled twice.
 DEFAULT_SWEEP_PROGRAMS = 16
 
 
@@ -30,7 +30,8 @@ def _programs(tmp_path, *overrides):
     out = tmp_path / "out"
     proc = subprocess.run(
         [sys.executable, "-m", "scjax.sweep", "geometries=400", *overrides, "--no-cache",
-         "--out", str(out)], cwd=tmp_path, env=env, capture_output=True, text=True,
+         "--executor", "serial", "--out", str(out)], cwd=tmp_path, env=env,
+        capture_output=True, text=True,
         timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     return sorted(line.split("Compiling ", 1)[1].split(" ")[0]
