@@ -80,10 +80,15 @@ class Interpolator:
             for g, x in zip(self.grids, (distance_m, alpha, latency_ms), strict=True))
         flat = (i_d * n_a + i_a) * n_l + i_l
         wts = [(1.0 - w, w) for w in (w_d, w_a, w_l)]
-        out = 0.0
+        # in place, into two buffers (the same values as out = out + w * corner_value:
+        # a temporary of this size per operation costs more than the arithmetic)
+        out = np.zeros(flat.shape + self.corners.shape[-1:])
+        part = np.empty_like(out)
         for corner in range(8):
             w = wts[0][corner & 1] * wts[1][(corner >> 1) & 1] * wts[2][(corner >> 2) & 1]
-            out = out + w[..., None] * np.take(self.corners[corner], flat, axis=0)
+            np.take(self.corners[corner], flat, axis=0, out=part, mode="clip")  # in range
+            part *= w[..., None]
+            out += part
         return out.reshape(flat.shape + self.lead)
 
 
