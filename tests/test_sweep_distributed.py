@@ -67,6 +67,17 @@ def test_threads_write_the_serial_bytes(reference, tmp_path, args):
     assert files(out) == reference
 
 
+def test_threads_write_the_serial_bytes_when_the_bootstrap_goes_by_tiles(tmp_path):
+    """Above one tile (stats.TILE_GEOMETRIES) a comparison's bootstrap runs tile by tile as
+    its chunks arrive; on threads they arrive out of order, and the bytes stay serial's."""
+    from scjax.sweep import stats
+
+    big = ["--sweep", "point", f"geometries={3 * stats.TILE_GEOMETRIES}", "chunk=3000",
+           "coverage_samples=32", "bootstrap=20"]
+    serial = files(cli_sweep(tmp_path / "serial", *big, "--executor", "serial"))
+    assert files(cli_sweep(tmp_path / "threads", *big, "--threads", "3")) == serial
+
+
 def test_one_task_per_setting_scene_size_and_chunk():
     plan = config.resolve(None, SMALL, "unused")
     keys = pipeline.Runner(plan).tasks()
