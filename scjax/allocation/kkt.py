@@ -111,21 +111,21 @@ def link_sum(x):
     return _rows(jnp.add, x.astype(jnp.int32) if x.dtype == bool else x)
 
 
+def _fold(op, reduce, x, axis):
+    """``reduce(x, axis)``; along the leading axis by :func:`_rows` (fused) instead."""
+    return _rows(op, x) if axis == 0 else reduce(x, axis)
+
 
 def masked_max(x, mask, empty=1.0, axis=None):
     """Max of ``x`` over ``mask`` (``empty`` when the mask is all False) along ``axis``."""
-    if axis != 0:
-        return jnp.where(jnp.any(mask, axis), jnp.max(jnp.where(mask, x, -jnp.inf), axis), empty)
-    return jnp.where(_rows(jnp.logical_or, mask), _rows(jnp.maximum, jnp.where(mask, x, -jnp.inf)),
-                     empty)
+    return jnp.where(_fold(jnp.logical_or, jnp.any, mask, axis),
+                     _fold(jnp.maximum, jnp.max, jnp.where(mask, x, -jnp.inf), axis), empty)
 
 
 def masked_min(x, mask, empty=1.0, axis=None):
     """Min of ``x`` over ``mask`` (``empty`` when the mask is all False) along ``axis``."""
-    if axis != 0:
-        return jnp.where(jnp.any(mask, axis), jnp.min(jnp.where(mask, x, jnp.inf), axis), empty)
-    return jnp.where(_rows(jnp.logical_or, mask), _rows(jnp.minimum, jnp.where(mask, x, jnp.inf)),
-                     empty)
+    return jnp.where(_fold(jnp.logical_or, jnp.any, mask, axis),
+                     _fold(jnp.minimum, jnp.min, jnp.where(mask, x, jnp.inf), axis), empty)
 
 
 def _phi_and_slope(u):

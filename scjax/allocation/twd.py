@@ -114,12 +114,9 @@ def dual_decomposition_one(sigma, active, tol, max_iterations):
     gap = jnp.where(any_active, jnp.maximum(dual - got, 0.0) / jnp.where(got > 0, got, 1.0), 0.0)
     # Low SNR (kkt, "Low SNR"): every demand is proportional to s_k at any price, and the
     # prices themselves (~ s^2) underflow; the first round of reports already fixes the
-    # shares, and they are the optimum to round-off (centralised_shares, on this layout).
+    # shares, and they are the optimum to round-off (centralised_shares, links last).
     low = is_low_snr(sg, active) & any_active
-    s = jnp.where(active, sg, 0.0)
-    s_total = link_sum(s)
-    central = jnp.where(s_total > 0, s / jnp.where(s_total > 0, s_total, 1.0), 0.0)
-    beta = jnp.where(low, central, beta)
+    beta = jnp.where(low, centralised_shares(sg.T, active.T).T, beta)
     return beta, jnp.where(low, it0, it), jnp.where(low, 0.0, gap).astype(gap.dtype)
 
 

@@ -280,9 +280,14 @@ class _SchemeReduction:
               for m in ("ap50", "ap70")}
         diffs = regimes.contrast_columns(ap, self.schemes)
         self.boot.add(np.column_stack([ap["ap50"], *diffs.values()]))
-        for m in ap:
-            self.ap[m].append(ap[m])
+        for m in ap:  # the contrasts are not kept: rows() takes them again from these
+            self.ap[m].append(ap[m])  # (a few ms at 1M geometries, 48 MB less held)
         self.n_fed += 1
+
+    def feed(self, done: dict) -> None:
+        """Take from ``done`` (task results by key) the next chunks that are in, in order."""
+        while self.n_fed < len(self.keys) and self.keys[self.n_fed] in done:
+            self.add(done.pop(self.keys[self.n_fed]))
 
     def rows(self) -> tuple[list[dict], list[dict]]:
         """The setting's rows of results.csv and contrasts.csv (every chunk added)."""
@@ -653,13 +658,13 @@ class Runner:
                     points.append([study.kind, s, options, len(set(keys))])
         # A scheme comparison whose tasks are its own is reduced as its chunks arrive, in
         # key order (its bootstrap overlaps the tasks still running).
-        streams: dict[ChunkKey, tuple[_SchemeReduction, list[ChunkKey]]] = {}
+        streams: dict[ChunkKey, _SchemeReduction] = {}
         for kind, s, options, _ in points:
             keys = self.point_tasks(kind, s, options) if kind == "schemes" else []
             if keys and all(len(owners[k]) == 1 for k in keys) \
                     and (s, options) not in self._streams:
                 red = self._streams[(s, options)] = _SchemeReduction(s, options, keys)
-                streams.update((k, (red, keys)) for k in keys)
+                streams.update(dict.fromkeys(keys, red))
         todo = [k for k in owners if k not in self._done]
         finished = run_tasks(self.work(), todo, executor=self.executor,
                              checkpoints=self.checkpoints, progress=lambda _key: self.tick(1))
@@ -667,9 +672,7 @@ class Runner:
         for key, result in itertools.chain(list(done), finished):
             self._done[key] = result
             if key in streams:
-                red, keys = streams[key]
-                while red.n_fed < len(keys) and keys[red.n_fed] in self._done:
-                    red.add(self._done.pop(keys[red.n_fed]))
+                streams[key].feed(self._done)
             for j in owners[key]:
                 points[j][3] -= 1
                 if points[j][3] == 0:
