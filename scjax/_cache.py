@@ -12,15 +12,25 @@ Where the cache lives, first match wins: the ``path`` argument; the ``SCJAX_CACH
 environment variable; ``$XDG_CACHE_HOME/scjax/jax``; ``~/.cache/scjax/jax`` (the XDG base
 directory specification's default). JAX's cache is trusted code: don't point it at a
 directory that others can write to.
+
+Several processes share one cache (dask workers, two sweeps at once), and a process can
+be stopped mid-write. JAX's own file cache writes an entry in place, so a process that
+reads it meanwhile, or any process after a writer was killed, finds a truncated entry:
+JAX then warns on stderr and compiles again, and because the damaged file stays, it warns
+again on every later run. :class:`AtomicFileCache` replaces it (same directory, same file
+names and contents): an entry is written to a temporary file and renamed into place, so
+readers see it whole or not at all, and an entry that does not decompress is deleted and
+read as a miss, so the next compile writes it again.
 """
 
 from __future__ import annotations
 
 import os
 import sys
+import tempfile
 from pathlib import Path
 
-__all__ = ["cache_dir", "enable_cache", "fast_compile"]
+__all__ = ["AtomicFileCache", "cache_dir", "enable_cache", "fast_compile"]
 
 #: Environment variable that overrides the cache directory.
 ENV_VAR = "SCJAX_CACHE_DIR"
@@ -87,8 +97,77 @@ def enable_cache(path: str | os.PathLike | None = None) -> Path | None:
     # -1: no minimum entry size and no filesystem-dependent override of it (0 would let
     # JAX substitute its own minimum).
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    _install(_cc, target)
     _enabled = target
     return target
+
+
+#: What JAX appends to a cache key to name its file (``jax/_src/lru_cache.py``).
+ENTRY_SUFFIX = "-cache"
+
+
+class AtomicFileCache:
+    """JAX's persistent cache on disk, each entry written whole or not at all.
+
+    The same layout as JAX's own file cache (one ``<key>-cache`` file per program, JAX's
+    compressed bytes), so a cache directory works with either. :meth:`put` writes to a
+    temporary file in the directory and renames it over the entry (``os.replace`` is
+    atomic on POSIX and Windows); :meth:`get` returns ``None`` for an entry that is
+    missing, unreadable or does not decompress, and deletes a damaged one.
+
+    Args:
+        path: the cache directory (exists).
+        decompress: JAX's ``decompress_executable``; an entry it rejects is damaged.
+    """
+
+    def __init__(self, path: Path, decompress):
+        self._path = Path(path)
+        self._decompress = decompress
+
+    def _entry(self, key: str) -> Path:
+        if not key:
+            raise ValueError("key cannot be empty")
+        return self._path / f"{key}{ENTRY_SUFFIX}"
+
+    def get(self, key: str) -> bytes | None:
+        entry = self._entry(key)
+        try:
+            value = entry.read_bytes()
+        except OSError:
+            return None
+        try:
+            self._decompress(value)
+        except Exception:  # zlib.error, zstd.ZstdError, ...: truncated or garbled
+            entry.unlink(missing_ok=True)
+            return None
+        return value
+
+    def put(self, key: str, value: bytes) -> None:
+        entry = self._entry(key)
+        if entry.exists():
+            return
+        fd, tmp = tempfile.mkstemp(dir=self._path, prefix=f".{key}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(value)
+            os.replace(tmp, entry)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+
+def _install(cc, target: Path) -> bool:
+    """Make :class:`AtomicFileCache` JAX's cache for this process; False (JAX's own cache
+    stays) where this JAX does not have the internals it goes through."""
+    mutex = getattr(cc, "_cache_initialized_mutex", None)
+    decompress = getattr(cc, "decompress_executable", None)
+    if mutex is None or decompress is None or not hasattr(cc, "_cache"):
+        return False
+    cache = AtomicFileCache(target, decompress)  # JAX calls get/put and reads _path only
+    with mutex:
+        cc._cache = cache
+        cc._cache_initialized = True
+    return True
 
 
 #: The XLA flag :func:`fast_compile` sets (LLVM's optimisation level of XLA's CPU backend).

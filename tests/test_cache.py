@@ -72,6 +72,77 @@ def test_second_fresh_process_loads_from_cache_and_results_are_identical(tmp_pat
     assert cold["bytes"] == warm["bytes"] == plain["bytes"]
 
 
+def test_a_truncated_entry_is_a_silent_miss_and_is_written_again(tmp_path):
+    """A writer killed mid-write (or a reader racing a writer) leaves a truncated entry:
+    the next run compiles again without a warning, rewrites the entry whole, and the run
+    after that loads it."""
+    cache = tmp_path / "cache"
+    env = {_cache.ENV_VAR: str(cache)}
+    cold, _ = _run("on", env, tmp_path)
+    whole = {p.name: p.read_bytes() for p in cache.iterdir()}
+    assert whole and all(name.endswith(_cache.ENTRY_SUFFIX) for name in whole)
+    for name, data in whole.items():
+        (cache / name).write_bytes(data[: len(data) // 2])
+    healed, err = _run("on", env, tmp_path)
+    assert "persistent compilation cache" not in err, err
+    assert healed["hits"] == 0 and healed["bytes"] == cold["bytes"]
+    # Rewritten whole (the same program decompresses to the same executable).
+    from jax._src import compilation_cache as cc
+    for name, data in whole.items():
+        assert len(cc.decompress_executable((cache / name).read_bytes())) == len(
+            cc.decompress_executable(data))
+    warm, err = _run("on", env, tmp_path)
+    assert warm["hits"] >= 1 and "persistent compilation cache" not in err
+    assert sorted(p.name for p in cache.iterdir()) == sorted(whole)  # no temporary left
+
+
+def _codec():
+    from jax._src import compilation_cache as cc
+    return cc.compress_executable, cc.decompress_executable
+
+
+def test_atomic_cache_put_is_whole_or_nothing(tmp_path, monkeypatch):
+    compress, decompress = _codec()
+    store = _cache.AtomicFileCache(tmp_path, decompress)
+    value = compress(b"executable" * 1000)
+    entry = tmp_path / f"k{_cache.ENTRY_SUFFIX}"
+    real_replace = os.replace
+
+    def check_then_replace(src, dst):
+        assert not entry.exists()                       # nobody could read a partial entry
+        assert Path(src).read_bytes() == value          # the temporary is complete
+        real_replace(src, dst)
+
+    monkeypatch.setattr(_cache.os, "replace", check_then_replace)
+    store.put("k", value)
+    assert store.get("k") == value
+    store.put("k", compress(b"other"))                  # an entry is never overwritten
+    assert store.get("k") == value
+
+    def failing_replace(src, dst):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(_cache.os, "replace", failing_replace)
+    with pytest.raises(OSError):
+        store.put("j", value)                           # JAX catches this and warns
+    assert sorted(p.name for p in tmp_path.iterdir()) == [entry.name]  # no temp, no "j"
+
+
+def test_atomic_cache_get_drops_a_damaged_entry(tmp_path):
+    compress, decompress = _codec()
+    store = _cache.AtomicFileCache(tmp_path, decompress)
+    assert store.get("missing") is None
+    good = compress(b"x" * 5000)
+    (tmp_path / f"bad{_cache.ENTRY_SUFFIX}").write_bytes(good[:-7])
+    (tmp_path / f"junk{_cache.ENTRY_SUFFIX}").write_bytes(b"not compressed at all")
+    assert store.get("bad") is None and store.get("junk") is None
+    assert list(tmp_path.iterdir()) == []
+    store.put("bad", good)
+    assert store.get("bad") == good
+    with pytest.raises(ValueError, match="key"):
+        store.get("")
+
+
 def test_xdg_cache_home_is_the_default_location(tmp_path):
     xdg = tmp_path / "xdg"
     out, _ = _run("on", {"XDG_CACHE_HOME": str(xdg)}, tmp_path)
