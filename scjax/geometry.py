@@ -213,7 +213,7 @@ def _one_scene(key, n_collab, config: HighwayConfig):
 
     # Hard-core uniform positions per lane (exact spacing transform).
     free = config.road_length_m - m * spacing
-    u = jnp.sort(jax.random.uniform(k_pos, (n_lanes, m)) * free, axis=1)
+    u = sort_last_axis(jax.random.uniform(k_pos, (n_lanes, m)) * free)
     x = u + jnp.arange(m) * spacing + 0.5 * spacing - 0.5 * config.road_length_m
     y = jnp.broadcast_to(lane_centres_m(config)[:, None], (n_lanes, m))
     heading = jnp.where(y < 0, 0.0, jnp.pi)
@@ -224,10 +224,14 @@ def _one_scene(key, n_collab, config: HighwayConfig):
     ego_flat = ego_lane * m + ego_slot
     x, y, heading = x.reshape(-1), y.reshape(-1), heading.reshape(-1)
     x = x - x[ego_flat]
-    # Put the ego at index 0 (swap with whoever was there).
-    perm = jnp.arange(n_lanes * m)
-    perm = perm.at[0].set(ego_flat).at[ego_flat].set(0)
-    x, y, heading = x[perm], y[perm], heading[perm]
+    # Put the ego at index 0 (swap with whoever was there): two scalar reads and a select,
+    # the values of a gather through the swap permutation without gathering every vehicle.
+    slot = jnp.arange(n_lanes * m)
+
+    def swap(a):
+        return jnp.where(slot == 0, a[ego_flat], jnp.where(slot == ego_flat, a[0], a))
+
+    x, y, heading = swap(x), swap(y), swap(heading)
     speed = jax.random.uniform(k_speed, x.shape) * config.speed_max_kmh * units.KMH_TO_MPS
     xy = jnp.stack([x, y], axis=-1)
 
@@ -239,5 +243,57 @@ def _one_scene(key, n_collab, config: HighwayConfig):
     # the n_collab smallest priorities in ascending order, ties to the lower index: what
     # argsort(priority)[:n_collab] gives, without sorting all the vehicles (~12x faster)
     chosen = jax.lax.top_k(-priority, n_collab)[1]
-    chosen = chosen[jnp.argsort(dist[chosen])]
+    chosen = chosen[stable_argsort_small(dist[chosen])]
     return xy, heading, speed, chosen.astype(jnp.int32), in_range[chosen]
+
+
+#: Longest axis :func:`sort_last_axis` sorts with a comparator network (Batcher's has
+#: 191 comparators at 32); longer ones go to ``jnp.sort``.
+NETWORK_MAX = 32
+
+
+@functools.lru_cache(maxsize=None)
+def batcher_network(n: int) -> tuple[tuple[int, int], ...]:
+    """Batcher's odd-even merge sort for ``n`` keys: compare-exchange pairs ``(i, j)``, i < j,
+    in order. Built for the next power of two and pruned of every pair with ``j >= n``:
+    padded with +inf those keys never move, so the pruned pairs would do nothing."""
+    size = 1 << max(n - 1, 0).bit_length()
+    pairs = []
+    p = 1
+    while p < size:
+        k = p
+        while k >= 1:
+            for j in range(k % p, size - k, 2 * k):
+                for i in range(min(k, size - j - k)):
+                    if (i + j) // (2 * p) == (i + j + k) // (2 * p):
+                        pairs.append((i + j, i + j + k))
+            k //= 2
+        p *= 2
+    return tuple((a, b) for a, b in pairs if b < n)
+
+
+def sort_last_axis(u):
+    """``jnp.sort(u, axis=-1)``, the same values, by a comparator network of ``minimum`` /
+    ``maximum`` (elementwise: XLA's CPU sort takes ~4x longer on the sampler's 12-key
+    lanes). NaN-free input (the sampler's uniforms): a network orders any other floats as
+    the sort does. Axes longer than :data:`NETWORK_MAX` use ``jnp.sort``."""
+    n = u.shape[-1]
+    if n > NETWORK_MAX:
+        return jnp.sort(u, axis=-1)
+    keys = [u[..., i] for i in range(n)]
+    for a, b in batcher_network(n):
+        keys[a], keys[b] = jnp.minimum(keys[a], keys[b]), jnp.maximum(keys[a], keys[b])
+    return jnp.stack(keys, axis=-1)
+
+
+def stable_argsort_small(d):
+    """``jnp.argsort(d)`` (stable: ties keep their order) of a short last axis, by ranks:
+    key i goes to position ``#{j : d_j < d_i or (d_j == d_i and j < i)}``. Elementwise
+    comparisons instead of XLA's sort, for the few collaborators of a scene."""
+    n = d.shape[-1]
+    i = jnp.arange(n)
+    before = (d[..., None, :] < d[..., :, None]) | (
+        (d[..., None, :] == d[..., :, None]) & (i[None, :] < i[:, None]))
+    rank = jnp.sum(before, axis=-1)                             # [..., n]: where key i goes
+    return jnp.sum(jnp.where(rank[..., None, :] == i[:, None], i, 0), axis=-1).astype(
+        jnp.int32)

@@ -154,3 +154,85 @@ def test_post_processing_compiles_nothing():
     with compiles() as seen:  # the counter does see a JAX evaluation compile
         jax.numpy.linalg.norm(geo.vehicle_xy_m[:, :3], axis=-1)
     assert len(seen) > 0
+
+
+# --- the sampler's sort and argsort, elementwise ---------------------------------------
+
+@pytest.mark.parametrize("n", range(1, 17))
+def test_batcher_network_sorts_every_binary_input(n):
+    """The 0-1 principle: a comparator network sorts every input iff it sorts every one of
+    the 2**n inputs of zeros and ones."""
+    bits = (np.arange(2**n)[:, None] >> np.arange(n)) & 1
+    keys = [bits[:, i].copy() for i in range(n)]
+    for a, b in geometry.batcher_network(n):
+        assert 0 <= a < b < n
+        keys[a], keys[b] = np.minimum(keys[a], keys[b]), np.maximum(keys[a], keys[b])
+    np.testing.assert_array_equal(np.stack(keys, axis=1), np.sort(bits, axis=1))
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 12, 13, 31, 32, 33, 40])
+def test_sort_last_axis_equals_sort_bitwise(n):
+    rng = np.random.default_rng(n)
+    u = rng.random((64, 3, n)).astype(np.float32)
+    u[:, 0, : n // 2] = 0.25                                  # ties
+    u[:, 1] = -np.abs(u[:, 1])                                # negatives, -0.0 free
+    ref = np.sort(u, axis=-1)
+    for impl in (geometry.sort_last_axis, jax.jit(geometry.sort_last_axis)):
+        got = np.asarray(impl(jax.numpy.asarray(u)))
+        assert got.dtype == ref.dtype
+        np.testing.assert_array_equal(got, ref)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 6])
+def test_stable_argsort_small_equals_a_stable_argsort(n):
+    rng = np.random.default_rng(10 + n)
+    d = rng.integers(0, 3, size=(500, n)).astype(np.float32)  # many ties
+    ref = np.argsort(d, axis=-1, kind="stable")
+    got = np.asarray(jax.jit(geometry.stable_argsort_small)(d))
+    np.testing.assert_array_equal(got, ref)
+    d = rng.random((500, n)).astype(np.float32)
+    np.testing.assert_array_equal(np.asarray(geometry.stable_argsort_small(d)),
+                                  np.argsort(d, axis=-1, kind="stable"))
+
+
+def _reference_scene(key, n_collab, config):
+    """The sampler written with XLA's sort, argsort and a gather through the swap
+    permutation: the straightforward formulation the sampler must reproduce bit for bit."""
+    jnp = jax.numpy
+    n_lanes, m = 2 * config.n_lanes_per_direction, config.vehicles_per_lane
+    spacing = config.vehicle_length_m + config.min_gap_m
+    k_pos, k_ego, k_speed, k_pick = jax.random.split(key, 4)
+    free = config.road_length_m - m * spacing
+    u = jnp.sort(jax.random.uniform(k_pos, (n_lanes, m)) * free, axis=1)
+    x = u + jnp.arange(m) * spacing + 0.5 * spacing - 0.5 * config.road_length_m
+    y = jnp.broadcast_to(geometry.lane_centres_m(config)[:, None], (n_lanes, m))
+    heading = jnp.where(y < 0, 0.0, jnp.pi)
+    ego_lane = jax.random.randint(k_ego, (), 0, n_lanes)
+    ego_flat = ego_lane * m + jnp.argmin(jnp.abs(x[ego_lane]))
+    x, y, heading = x.reshape(-1), y.reshape(-1), heading.reshape(-1)
+    x = x - x[ego_flat]
+    perm = jnp.arange(n_lanes * m).at[0].set(ego_flat).at[ego_flat].set(0)
+    x, y, heading = x[perm], y[perm], heading[perm]
+    speed = jax.random.uniform(k_speed, x.shape) * config.speed_max_kmh * units.KMH_TO_MPS
+    xy = jnp.stack([x, y], axis=-1)
+    dist = jnp.linalg.norm(xy - xy[0], axis=-1)
+    in_range = (dist <= config.collaborator_range_m) & (jnp.arange(x.shape[0]) > 0)
+    priority = jax.random.uniform(k_pick, x.shape) + jnp.where(in_range, 0.0, 2.0)
+    chosen = jnp.argsort(priority.at[0].set(jnp.inf))[:n_collab]
+    chosen = chosen[jnp.argsort(dist[chosen])]
+    return xy, heading, speed, chosen.astype(jnp.int32), in_range[chosen]
+
+
+@pytest.mark.parametrize("config", [geometry.HighwayConfig(),
+                                    geometry.HighwayConfig(vehicles_per_lane=5,
+                                                           n_lanes_per_direction=2)])
+def test_sampler_equals_the_straightforward_formulation_bitwise(config):
+    key = jax.random.PRNGKey(7)
+    geo = geometry.sample_highway(key, 256, n_cavs=5, config=config)
+    keys = jax.random.split(key, 256)
+    ref = jax.jit(jax.vmap(lambda k: _reference_scene(k, 4, config)))(keys)
+    got = (geo.vehicle_xy_m, geo.vehicle_heading_rad, geo.vehicle_speed_mps, geo.cav_index,
+           geo.cav_in_range)
+    for name, a, b in zip(("xy", "heading", "speed", "index", "in_range"), got, ref,
+                          strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), name)
