@@ -298,8 +298,11 @@ def fading_power(key, shape, *, k_factor_db=None, dtype=None):
 
 def to_box_frame(points, centre, heading_rad):
     """Points ``[..., 2]`` expressed in the frame of a box at ``centre`` ``[2]`` with heading."""
-    cs, sn = jnp.cos(heading_rad), jnp.sin(heading_rad)
-    d = points - centre
+    return _rotate_into(points - centre, jnp.cos(heading_rad), jnp.sin(heading_rad))
+
+
+def _rotate_into(d, cs, sn):
+    """Offsets ``d [..., 2]`` from a box centre in the box's frame (cos, sin of its heading)."""
     return jnp.stack([cs * d[..., 0] + sn * d[..., 1], -sn * d[..., 0] + cs * d[..., 1]], axis=-1)
 
 
@@ -311,18 +314,35 @@ def segment_hits_box(p0, p1, centre, heading_rad, length_m, width_m):
     box per call: batch boxes with ``jax.vmap``. Shared by the blockage test here and the
     ray casting of the perception sensor model.
     """
-    a = to_box_frame(p0, centre, heading_rad)
-    b = to_box_frame(p1, centre, heading_rad)
-    d = b - a
-    half = jnp.array([0.5 * length_m, 0.5 * width_m])
-    flat = jnp.abs(d) < 1e-9  # segment parallel to a slab: inside it or never
-    safe = jnp.where(flat, 1e-9, d)
-    t1 = (-half - a) / safe
-    t2 = (half - a) / safe
-    lo = jnp.where(flat, jnp.where(jnp.abs(a) <= half, -jnp.inf, jnp.inf), jnp.minimum(t1, t2))
-    hi = jnp.where(flat, jnp.where(jnp.abs(a) <= half, jnp.inf, -jnp.inf), jnp.maximum(t1, t2))
-    t_in = jnp.maximum(jnp.maximum(lo[..., 0], lo[..., 1]), 0.0)
-    t_out = jnp.minimum(jnp.minimum(hi[..., 0], hi[..., 1]), 1.0)
+    cs, sn = jnp.cos(heading_rad), jnp.sin(heading_rad)
+    return _slab_clip(_rotate_into(p0 - centre, cs, sn), _rotate_into(p1 - centre, cs, sn),
+                      length_m, width_m)
+
+
+def _slab_clip(a, b, length_m, width_m):
+    """Liang-Barsky: whether the segment ``a -> b`` (box frame, ``[..., 2]``) meets the box
+    ``|x| <= length_m / 2, |y| <= width_m / 2``."""
+    return _slab_clip_xy(a[..., 0], a[..., 1], b[..., 0], b[..., 1], length_m, width_m)
+
+
+def _slab_clip_xy(ax, ay, bx, by, length_m, width_m):
+    """:func:`_slab_clip` on separate coordinates (broadcasting arrays)."""
+
+    def slab(a, b, half):  # the segment's parameter interval inside |coordinate| <= half
+        d = b - a
+        flat = jnp.abs(d) < 1e-9  # segment parallel to the slab: inside it or never
+        safe = jnp.where(flat, 1e-9, d)
+        t1 = (-half - a) / safe
+        t2 = (half - a) / safe
+        inside = jnp.abs(a) <= half
+        lo = jnp.where(flat, jnp.where(inside, -jnp.inf, jnp.inf), jnp.minimum(t1, t2))
+        hi = jnp.where(flat, jnp.where(inside, jnp.inf, -jnp.inf), jnp.maximum(t1, t2))
+        return lo, hi
+
+    lo_x, hi_x = slab(ax, bx, 0.5 * length_m)
+    lo_y, hi_y = slab(ay, by, 0.5 * width_m)
+    t_in = jnp.maximum(jnp.maximum(lo_x, lo_y), 0.0)
+    t_out = jnp.minimum(jnp.minimum(hi_x, hi_y), 1.0)
     return t_in <= t_out
 
 
@@ -335,23 +355,23 @@ def line_of_sight_blocked(geometry):
 
 
 def _blocked(geometry):
-    def one_geometry(vxy, vhead, cav_idx):
-        ego = vxy[0]
-        n_veh = vxy.shape[0]
+    # [G, K, V]: every link against every vehicle's box, on separate x and y planes (a
+    # trailing axis of 2 keeps XLA from vectorising the clip: 4x slower).
+    vxy, vhead = geometry.vehicle_xy_m, geometry.vehicle_heading_rad        # [G, V, 2], [G, V]
+    cs, sn = jnp.cos(vhead)[:, None, :], jnp.sin(vhead)[:, None, :]          # [G, 1, V]
+    cx, cy = vxy[:, None, :, 0], vxy[:, None, :, 1]                          # [G, 1, V]
+    tgt = jnp.take_along_axis(vxy, geometry.cav_index[..., None], axis=1)    # [G, K, 2]
 
-        def one_link(k_idx):
-            tgt = vxy[k_idx]
-            hits = jax.vmap(segment_hits_box, in_axes=(None, None, 0, 0, None, None))(
-                ego, tgt, vxy, vhead, geometry.vehicle_length_m, geometry.vehicle_width_m
-            )
-            others = (jnp.arange(n_veh) != 0) & (jnp.arange(n_veh) != k_idx)
-            return jnp.any(hits & others)
+    def frame(px, py):  # offsets from each box centre, rotated into the box's frame
+        dx, dy = px - cx, py - cy
+        return cs * dx + sn * dy, -sn * dx + cs * dy
 
-        return jax.vmap(one_link)(cav_idx)
-
-    return jax.vmap(one_geometry)(
-        geometry.vehicle_xy_m, geometry.vehicle_heading_rad, geometry.cav_index
-    )
+    ax, ay = frame(vxy[:, None, 0:1, 0], vxy[:, None, 0:1, 1])              # ego  [G, 1, V]
+    bx, by = frame(tgt[:, :, None, 0], tgt[:, :, None, 1])                  # link [G, K, V]
+    hits = _slab_clip_xy(ax, ay, bx, by, geometry.vehicle_length_m, geometry.vehicle_width_m)
+    vehicle = jnp.arange(vxy.shape[1])
+    others = (vehicle != 0) & (vehicle != geometry.cav_index[..., None])     # [G, K, V]
+    return jnp.any(hits & others, axis=-1)
 
 
 # --- Composition ------------------------------------------------------------------------

@@ -372,6 +372,29 @@ def test_line_of_sight_blocked_matches_shapely():
     assert 0 < got.mean() < 1
 
 
+def test_line_of_sight_blocked_equals_segment_hits_box_per_link():
+    """The [G, K, V] blockage kernel and the one-box ``segment_hits_box`` (which the sensor
+    model's ray casting shares) decide every link alike, at any heading."""
+    import dataclasses
+
+    geo = geometry.sample_highway(jax.random.key(5), 300, n_cavs=5)
+    rng = np.random.default_rng(5)
+    geo = dataclasses.replace(geo, vehicle_heading_rad=jax.numpy.asarray(
+        rng.uniform(-math.pi, math.pi, np.shape(geo.vehicle_heading_rad)), np.float32))
+    got = np.asarray(channel.line_of_sight_blocked(geo))
+    xy, hd = np.asarray(geo.vehicle_xy_m), np.asarray(geo.vehicle_heading_rad)
+    idx = np.asarray(geo.cav_index)
+    per_box = jax.jit(jax.vmap(channel.segment_hits_box, in_axes=(None, None, 0, 0, None, None)))
+    ref = np.zeros_like(got)
+    for g in range(xy.shape[0]):
+        for k in range(idx.shape[1]):
+            hits = np.array(per_box(xy[g, 0], xy[g, idx[g, k]], xy[g], hd[g], 4.5, 1.9))
+            hits[[0, idx[g, k]]] = False
+            ref[g, k] = hits.any()
+    np.testing.assert_array_equal(got, ref)
+    assert 0.05 < got.mean() < 0.95
+
+
 def test_link_gain_deterministic_part_is_path_loss(x64):
     cfg = channel.ChannelConfig(
         shadowing_sigma_db=0.0, fading="none", blockage="los", antenna_gain_dbi=3.0
