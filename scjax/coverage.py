@@ -177,7 +177,10 @@ def _score_one(ego, cav, shift, base, d_single_m, d_max_m):
     angle-sum identity so the lattice's cos/sin are computed once for every pair."""
     dtype = base.dtype
     n_replicates = shift.shape[0]
-    rad = d_single_m * jnp.sqrt(jnp.mod(base[None, :, 0] + shift[:, 0:1], 1.0))  # [R, n]
+    # (base + shift) mod 1 for both in [0, 1): one subtraction where the sum reaches 1, the
+    # same bits as jnp.mod (exact there, Sterbenz) without its remainder and sign fix-ups.
+    wrapped = base[None, :, 0] + shift[:, 0:1]
+    rad = d_single_m * jnp.sqrt(jnp.where(wrapped >= 1.0, wrapped - 1.0, wrapped))  # [R, n]
     cos_b, sin_b = jnp.cos(2 * jnp.pi * base[:, 1]), jnp.sin(2 * jnp.pi * base[:, 1])  # [n]
     cos_s, sin_s = (
         jnp.cos(2 * jnp.pi * shift[:, 1:2]),

@@ -249,3 +249,19 @@ def test_peak_score_matches_jax_grid_search():
     dev = np.asarray(coverage.exact_scores_m2(jnp.asarray(grid)))
     assert value == pytest.approx(float(dev.max()), abs=8 * EPS32 * math.pi * R_M**2)
     assert abs(where - grid[int(np.argmax(dev))]) <= 2 * (R_S + R_M) / 4096
+
+
+def test_lattice_wrap_is_mod_one_bitwise():
+    """The RQMC kernel wraps ``base + shift`` (both in [0, 1)) by one subtraction; it must
+    give jnp.mod's bits, ties at exactly 1 and the largest floats below 1 included."""
+    import jax.numpy as jnp
+
+    rng = np.random.default_rng(3)
+    below_one = np.nextafter(np.float32(1), np.float32(0))
+    edge = np.array([0.0, 0.5, 0.25, 0.75, below_one, 1e-8, 0.3, 0.7], np.float32)
+    a = np.concatenate([rng.random(200_000, dtype=np.float32), edge, edge[::-1]])
+    b = np.concatenate([rng.random(200_000, dtype=np.float32), edge[::-1], edge])
+    s = jnp.asarray(a) + jnp.asarray(b)
+    got = jnp.where(s >= 1.0, s - 1.0, s)
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(jnp.mod(s, 1.0)))
+    assert np.asarray(s >= 1.0).mean() > 0.4
