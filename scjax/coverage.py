@@ -169,6 +169,13 @@ def coverage_scores(
     )
 
 
+def wrap_unit(x):
+    """``x mod 1`` for ``x`` in [0, 2) (a lattice point plus a shift, both in [0, 1)): one
+    subtraction where x reaches 1, the same bits as ``jnp.mod`` (x - 1 is exact there, by
+    Sterbenz's lemma) without its remainder and sign fix-ups."""
+    return jnp.where(x >= 1.0, x - 1.0, x)
+
+
 def _score_one(ego, cav, shift, base, d_single_m, d_max_m):
     """RQMC estimate for one collaborator: ``ego, cav`` ``[2]``, ``shift`` ``[R, 2]``,
     ``base`` ``[n, 2]`` lattice. Replicate r is the lattice shifted by ``shift[r]``
@@ -177,10 +184,7 @@ def _score_one(ego, cav, shift, base, d_single_m, d_max_m):
     angle-sum identity so the lattice's cos/sin are computed once for every pair."""
     dtype = base.dtype
     n_replicates = shift.shape[0]
-    # (base + shift) mod 1 for both in [0, 1): one subtraction where the sum reaches 1, the
-    # same bits as jnp.mod (exact there, Sterbenz) without its remainder and sign fix-ups.
-    wrapped = base[None, :, 0] + shift[:, 0:1]
-    rad = d_single_m * jnp.sqrt(jnp.where(wrapped >= 1.0, wrapped - 1.0, wrapped))  # [R, n]
+    rad = d_single_m * jnp.sqrt(wrap_unit(base[None, :, 0] + shift[:, 0:1]))  # [R, n]
     cos_b, sin_b = jnp.cos(2 * jnp.pi * base[:, 1]), jnp.sin(2 * jnp.pi * base[:, 1])  # [n]
     cos_s, sin_s = (
         jnp.cos(2 * jnp.pi * shift[:, 1:2]),

@@ -262,6 +262,6 @@ def test_lattice_wrap_is_mod_one_bitwise():
     a = np.concatenate([rng.random(200_000, dtype=np.float32), edge, edge[::-1]])
     b = np.concatenate([rng.random(200_000, dtype=np.float32), edge[::-1], edge])
     s = jnp.asarray(a) + jnp.asarray(b)
-    got = jnp.where(s >= 1.0, s - 1.0, s)
+    got = jax.jit(coverage.wrap_unit)(s)
     np.testing.assert_array_equal(np.asarray(got), np.asarray(jnp.mod(s, 1.0)))
     assert np.asarray(s >= 1.0).mean() > 0.4
