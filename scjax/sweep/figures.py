@@ -83,11 +83,21 @@ def min_bandwidth_figure(frame: pd.DataFrame, *, statistic: str, title_extra: st
         vals = part.min_bandwidth_mhz
         if np.isfinite(vals).any() and (vals > 0).any():
             ax.set_yscale("log")
+            _plain_log_labels(ax.yaxis)
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
     axes[0].set_ylabel(f"minimum bandwidth (MHz), {statistic}")
     fig.suptitle(head + (f"\n{title_extra}" if title_extra else ""), fontsize=9)
     return fig
+
+
+def _plain_log_labels(axis) -> None:
+    """Label a log axis in plain numbers ("200", "2000": MHz read as they are, instead of
+    matplotlib's "2 x 10^2"), with matplotlib's own choice of which ticks get a label."""
+    from matplotlib.ticker import LogFormatter
+
+    axis.set_major_formatter(LogFormatter())
+    axis.set_minor_formatter(LogFormatter(labelOnlyBase=False, minor_thresholds=(2, 0.5)))
 
 
 def score_distance_figure(curve: pd.DataFrame, scatter: pd.DataFrame | None, *, d_single_m: float,
