@@ -153,9 +153,8 @@ _WORD_CHARS = 200
 
 
 def _run(plan: config.Plan, args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from scjax.sweep import checkpoint, outputs, pipeline
+    from scjax.sweep.figure_process import FigureProcess
 
     t0 = time.perf_counter()
     # Whose directory --out is, before any work (checked again when the files move in).
@@ -166,6 +165,21 @@ def _run(plan: config.Plan, args: argparse.Namespace) -> int:
     # (SIGKILL, or a signal: see __main__) leaves them for --resume. However the computing
     # ends in this process (done, an error, KeyboardInterrupt), they are removed.
     ck = checkpoint.Checkpoints.for_out(plan.out, resume=args.resume)
+    # The figures' process imports matplotlib on a core the tracing leaves idle.
+    painter = FigureProcess.start() if pipeline.draws_figures(plan) else None
+    try:
+        _compute_and_write(plan, args, ck, painter, t0)
+    finally:
+        if painter is not None:
+            painter.close()
+    return 0
+
+
+def _compute_and_write(plan, args, ck, painter, t0) -> None:
+    from tqdm import tqdm
+
+    from scjax.sweep import outputs, pipeline
+
     try:
         with executor.make_executor(args.executor, scheduler=args.scheduler,
                                     workers=args.workers, threads=args.threads,
@@ -179,7 +193,7 @@ def _run(plan: config.Plan, args: argparse.Namespace) -> int:
     finally:
         ck.clear()
     with outputs.staged_directory(plan.out, force=args.force) as stage:
-        printed = outputs.render(plan, results, stage)
+        printed = outputs.render(plan, results, stage, figure_process=painter)
         names = sorted(p.name for p in stage.iterdir() if not p.name.startswith("."))
     if not args.quiet and "table2" in printed:
         _print_table(printed["table2"])
@@ -187,7 +201,6 @@ def _run(plan: config.Plan, args: argparse.Namespace) -> int:
     print(f"scjax.sweep: sweep '{plan.name}', {n_settings} settings in "
           f"{time.perf_counter() - t0:.1f} s -> {plan.out}/ ({', '.join(names)})",
           file=sys.stderr)
-    return 0
 
 
 def _print_table(text: str) -> None:

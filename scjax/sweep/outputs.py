@@ -256,10 +256,18 @@ def _meta(plan, results, values) -> dict:
     return dict(values, ap_sha256=sha or "unknown")
 
 
-def render(plan, results, stage: Path) -> dict[str, str]:
-    """Write every product of ``results`` into ``stage``; returns printable texts by name."""
-    from scjax.sweep import figures, tables
+def render(plan, results, stage: Path, figure_process=None) -> dict[str, str]:
+    """Write every product of ``results`` into ``stage``; returns printable texts by name.
 
+    ``figure_process``: a started :class:`scjax.sweep.figure_process.FigureProcess` that
+    draws the figures while the tables are written (None: drawn here, one after the
+    other; the files are the same bytes either way)."""
+    from scjax.sweep import tables
+    from scjax.sweep.figure_process import draw
+
+    jobs = figure_jobs(plan, results, stage)
+    if figure_process is not None:
+        figure_process.submit(jobs)
     printed = {}
     if results.results is not None:
         study = plan.study("schemes")
@@ -273,19 +281,37 @@ def render(plan, results, stage: Path) -> dict[str, str]:
     if results.contrasts is not None:
         write_csv(stage / "contrasts.csv", results.contrasts)
     if results.regimes is not None:
-        from scjax.sweep import regimes
-
         write_csv(stage / "regimes.csv", results.regimes)
-        save_figure(regimes.regime_figure(results.regimes), stage / "regimes")
     if results.table1 is not None:
         study = plan.study("table1")
         write_csv(stage / "table1.csv", results.table1)
         meta = _meta(plan, results, study.points[0]) | {"scene": max(study.options["cavs"])}
         write_text(stage / "table1.md", tables.table1_markdown(results.table1, study.varying, meta))
     if results.min_bandwidth is not None:
+        write_csv(stage / "min_bandwidth.csv", results.min_bandwidth)
+    if results.score_distance is not None:
+        write_csv(stage / "score_distance.csv", results.score_distance)
+    if figure_process is not None:
+        figure_process.finish()
+    else:
+        for job in jobs:
+            draw(job)
+    write_json(stage / "config.json", config_record(plan, results))
+    return printed
+
+
+def figure_jobs(plan, results, stage: Path) -> list:
+    """The figures of ``results``, as :class:`~scjax.sweep.figure_process.FigureJob` (the
+    function that builds each, its arguments and its files' stem in ``stage``)."""
+    from scjax.sweep.figure_process import FigureJob
+
+    jobs = []
+    if results.regimes is not None:
+        jobs.append(FigureJob("scjax.sweep.regimes:regime_figure", (results.regimes,), {},
+                              stage / "regimes"))
+    if results.min_bandwidth is not None:
         study = plan.study("min_bandwidth")
         frame = results.min_bandwidth
-        write_csv(stage / "min_bandwidth.csv", frame)
         q = study.points[0]["min_bandwidth_quantile"]
         stat = ("median" if q == 0.5 else f"{100 * q:g}th percentile" if q < 1 else "maximum"
                 ) + " over feasible geometries"
@@ -296,21 +322,21 @@ def render(plan, results, stage: Path) -> dict[str, str]:
                 frame = frame[frame[col] == val]
             extra = ", ".join(f"{c}={format_value(v)}" for c, v in first.items())
         if frame.power_mw.nunique() > 1:
-            fig = figures.min_bandwidth_figure(frame, statistic=stat, title_extra=extra)
-            save_figure(fig, stage / "min_bandwidth")
+            jobs.append(FigureJob("scjax.sweep.figures:min_bandwidth_figure", (frame,),
+                                  dict(statistic=stat, title_extra=extra),
+                                  stage / "min_bandwidth"))
     if results.score_distance is not None:
         study = plan.study("score_distance")
-        write_csv(stage / "score_distance.csv", results.score_distance)
         v = study.points[0]
         from scjax.coverage import peak_score_m2
 
-        fig = figures.score_distance_figure(
-            results.score_distance.iloc[: study.options["n_distances"]], results.score_scatter, d_single_m=v["d_single"], d_max_m=v["d_max"],
-            distance_factor=v["distance_factor"],
-            thresholds={3: v["threshold_3cav"], 4: v["threshold_4cav"]},
-            normalisation=v["normalisation"],
-            peak_distance_m=peak_score_m2(d_single_m=v["d_single"], d_max_m=v["d_max"])[1],
-        )
-        save_figure(fig, stage / "score_distance")
-    write_json(stage / "config.json", config_record(plan, results))
-    return printed
+        jobs.append(FigureJob(
+            "scjax.sweep.figures:score_distance_figure",
+            (results.score_distance.iloc[: study.options["n_distances"]], results.score_scatter),
+            dict(d_single_m=v["d_single"], d_max_m=v["d_max"],
+                 distance_factor=v["distance_factor"],
+                 thresholds={3: v["threshold_3cav"], 4: v["threshold_4cav"]},
+                 normalisation=v["normalisation"],
+                 peak_distance_m=peak_score_m2(d_single_m=v["d_single"], d_max_m=v["d_max"])[1]),
+            stage / "score_distance"))
+    return jobs

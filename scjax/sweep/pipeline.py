@@ -965,6 +965,14 @@ def _nothing_fused(scene: SceneChunk) -> dict:
                 transmit_time_s=zeros, bandwidth_hz=zeros)
 
 
+def draws_figures(plan) -> bool:
+    """Whether ``plan``'s results include a figure (the minimum-bandwidth figure, the
+    score-distance figure, or the regime map of a complete grid of scheme comparisons)."""
+    schemes = plan.study("schemes")
+    return (plan.study("min_bandwidth") is not None or plan.study("score_distance") is not None
+            or (schemes is not None and is_complete_grid(schemes)))
+
+
 def is_complete_grid(study: Study) -> bool:
     """The study's points are the full product of two or more powers, two or more
     bandwidths and its other varying keys: a regime map (scjax.sweep.regimes) of it has

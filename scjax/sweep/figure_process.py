@@ -1,0 +1,190 @@
+"""The sweep's figures, drawn by a second Python process while this one computes.
+
+matplotlib holds Python's lock while it draws, and its first figure of a process also
+pays for the import and for building its font and text caches: about 1.8 s of a warm
+default sweep, on one core, after the computing is done. :meth:`FigureProcess.start`
+launches a helper interpreter when the run starts; it imports matplotlib and draws a small
+figure of the same kinds of elements (to PNG and PDF, thrown away) on the core the
+compilation and tracing leave idle, then waits. :func:`scjax.sweep.outputs.render` hands it
+the figures (:class:`FigureJob`: the function that builds one, its arguments and the stem
+of its files in the staging folder) and writes the tables meanwhile.
+
+The helper draws with the very functions the command would call (``scjax.sweep.figures``,
+``scjax.sweep.regimes`` and :func:`scjax.sweep.outputs.save_figure`), so the files are the
+same bytes. When it cannot be started, dies, times out or reports an error, the figures it
+did not finish are drawn in this process, as without it (an error then surfaces from
+there, with its usual message). It ends with its parent: it exits after one batch of
+figures, on end of input, and on Linux the kernel kills it when the parent dies (SIGKILL
+included).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import io
+import os
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+__all__ = ["FigureJob", "FigureProcess", "draw", "serve"]
+
+#: Seconds the command waits for the helper's figures before drawing them itself.
+TIMEOUT_S = 60.0
+#: The helper's scheduling priority, relative to the command's: its imports and warm-up
+#: (about 1.5 s of CPU) take what the compiling and computing leave idle.
+NICENESS = 10
+
+_BOOT = ("import sys; sys.path.insert(0, sys.argv[1]); "
+         "from scjax.sweep.figure_process import serve; serve(int(sys.argv[2]))")
+
+
+@dataclasses.dataclass(frozen=True)
+class FigureJob:
+    """One figure: ``target`` ("module:function") builds it from ``args``/``kwargs`` and
+    :func:`scjax.sweep.outputs.save_figure` writes ``stem.png`` and ``stem.pdf``."""
+
+    target: str
+    args: tuple
+    kwargs: dict
+    stem: Path
+
+
+def draw(job: FigureJob) -> list[str]:
+    """Build and save one figure in this process; the names of the files written."""
+    from scjax.sweep.outputs import save_figure
+
+    module, name = job.target.split(":")
+    fig = getattr(importlib.import_module(module), name)(*job.args, **job.kwargs)
+    return save_figure(fig, Path(job.stem))
+
+
+class FigureProcess:
+    """The helper process (see the module docstring); use :meth:`start`."""
+
+    def __init__(self, proc: subprocess.Popen):
+        self._proc = proc
+        self._sent: list[FigureJob] = []
+
+    @classmethod
+    def start(cls) -> FigureProcess | None:
+        """Launch the helper; None where no interpreter can be started (then the figures
+        are drawn in this process)."""
+        root = str(Path(__file__).resolve().parents[2])  # the folder that holds scjax/
+        if not sys.executable:
+            return None
+        try:
+            proc = subprocess.Popen([sys.executable, "-c", _BOOT, root, str(os.getpid())],
+                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                    stderr=subprocess.DEVNULL, close_fds=True)
+        except OSError:
+            return None
+        return cls(proc)
+
+    def submit(self, jobs: list[FigureJob]) -> None:
+        """Hand the helper its figures (it starts at once); :meth:`finish` collects them."""
+        self._sent = list(jobs)
+        try:
+            pickle.dump(self._sent, self._proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+        except (OSError, ValueError, pickle.PicklingError):
+            self._sent = []  # nothing reached it: finish draws them all here
+        finally:
+            try:
+                self._proc.stdin.close()  # end of input: the helper starts drawing
+            except OSError:
+                pass
+            self._proc.stdin = None  # communicate() then only reads the reply
+
+    def finish(self) -> list[str]:
+        """Wait for the helper; draw here whatever it did not. The files' names."""
+        reply = None
+        if self._sent:
+            try:
+                out, _ = self._proc.communicate(timeout=TIMEOUT_S)
+                reply = pickle.loads(out) if out else None
+            except (subprocess.TimeoutExpired, OSError, ValueError, EOFError,
+                    pickle.UnpicklingError):
+                reply = None
+        self.close()
+        done = reply.get("files") if isinstance(reply, dict) and reply.get("ok") else None
+        if done is not None:
+            return list(done)
+        return [name for job in self._sent for name in draw(job)]
+
+    def close(self) -> None:
+        """End the helper if it still runs (idempotent)."""
+        if self._proc.poll() is None:
+            self._proc.kill()
+        self._proc.wait()
+        for stream in (self._proc.stdin, self._proc.stdout):
+            if stream is not None and not stream.closed:
+                stream.close()
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Linux: ask the kernel to kill this process when its parent ends; elsewhere the
+    closed input ends it."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            import signal
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # the parent ended before the request took hold
+        os._exit(0)
+
+
+def _warm_up() -> None:
+    """Draw, to memory, a figure with the elements of the sweep's figures (log axis,
+    legend, titles, annotations, scatter, shading) as PNG and PDF: matplotlib's imports,
+    fonts and text caches, built before the real figures arrive."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(4.0, 2.0), layout="constrained")
+    left, right = fig.subplots(1, 2)
+    left.plot([1, 2, 3], [200, 300, 2000], marker="o", label="SmartCooper (21% infeasible)")
+    left.set_yscale("log")
+    left.annotate("-25%", (1, 200), textcoords="offset points", xytext=(0, 8), fontsize=8)
+    left.legend(fontsize=7)
+    left.set_title("reading = least: sum of per-link minima", fontsize=9)
+    right.scatter([1, 2, 3], [0.1, 0.5, 0.9], s=4, lw=0)
+    right.fill_between([1, 3], 0, 0.4, alpha=0.1, lw=0)
+    right.hlines(0.4, 1, 3, linestyles="--")
+    fig.suptitle("Minimum required bandwidth (MHz)", fontsize=9)
+    fig.savefig(io.BytesIO(), format="png", dpi=150)
+    fig.set_layout_engine("none")
+    fig.savefig(io.BytesIO(), format="pdf")
+
+
+def serve(parent_pid: int) -> None:
+    """The helper's main: warm up, read one batch of :class:`FigureJob`, draw them, reply
+    ``{"ok": True, "files": [...]}`` (or ``{"ok": False, "error": ...}``) and exit."""
+    _die_with_parent(parent_pid)
+    try:  # idle cycles only: the parent's compiling and computing come first
+        os.nice(NICENESS)
+    except (AttributeError, OSError):
+        pass
+    try:
+        _warm_up()
+        import scjax.sweep.figures  # noqa: F401  (the modules the jobs name, imported early)
+        import scjax.sweep.outputs  # noqa: F401
+    except Exception:  # drawing fails here as it would there: the parent draws them itself
+        pass
+    try:
+        jobs = pickle.load(sys.stdin.buffer)
+    except (EOFError, OSError, pickle.UnpicklingError):
+        os._exit(0)  # the parent went away or sent nothing
+    try:
+        reply = {"ok": True, "files": [name for job in jobs for name in draw(job)]}
+    except BaseException as exc:  # noqa: BLE001 (reported, and the parent draws again)
+        reply = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+    try:
+        sys.stdout.buffer.write(pickle.dumps(reply))
+        sys.stdout.flush()
+    finally:
+        os._exit(0)

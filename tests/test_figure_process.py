@@ -1,0 +1,135 @@
+"""The figures' helper process: the same bytes as drawing here, a fallback for every way it
+can fail, and no process left behind."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from scjax.sweep import cli, figure_process
+from scjax.sweep.figure_process import FigureJob, FigureProcess
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = ["--sweep", "default", "geometries=60", "coverage_samples=64", "bootstrap=50", "power=4,8"]
+#: A figure any matplotlib can build: the Figure class itself, 1 x 1 inch.
+PLAIN = ("matplotlib.figure:Figure", (), {"figsize": (1.0, 1.0)})
+
+
+def _job(tmp_path, name="plain"):
+    return FigureJob(*PLAIN, stem=tmp_path / name)
+
+
+def _helper(code: str) -> FigureProcess:
+    """A FigureProcess around a stand-in helper running ``code``."""
+    return FigureProcess(subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
+                                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL))
+
+
+def _counting_draw(monkeypatch) -> list[str]:
+    calls: list[str] = []
+    real = figure_process.draw
+
+    def draw(job):
+        calls.append(job.target)
+        return real(job)
+
+    monkeypatch.setattr(figure_process, "draw", draw)
+    return calls
+
+
+def test_the_helper_draws_the_bytes_this_process_would(tmp_path, monkeypatch):
+    calls = _counting_draw(monkeypatch)
+    assert cli.main([*SMALL, "--out", str(tmp_path / "helper"), "--quiet"]) == 0
+    assert calls == []  # every figure came from the helper
+    monkeypatch.setattr(FigureProcess, "start", classmethod(lambda cls: None))
+    assert cli.main([*SMALL, "--out", str(tmp_path / "here"), "--quiet"]) == 0
+    assert sorted(calls) == ["scjax.sweep.figures:min_bandwidth_figure",
+                             "scjax.sweep.figures:score_distance_figure",
+                             "scjax.sweep.regimes:regime_figure"]
+    helper = {p.name: p.read_bytes() for p in (tmp_path / "helper").iterdir()}
+    here = {p.name: p.read_bytes() for p in (tmp_path / "here").iterdir()}
+    assert {"min_bandwidth.png", "score_distance.pdf", "regimes.png"} <= set(helper)
+    assert helper == here
+
+
+def test_a_real_helper_returns_the_files_and_exits(tmp_path):
+    helper = FigureProcess.start()
+    assert helper is not None
+    helper.submit([_job(tmp_path, "a"), _job(tmp_path, "b")])
+    assert helper.finish() == ["a.png", "a.pdf", "b.png", "b.pdf"]
+    assert helper._proc.returncode == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.pdf", "a.png", "b.pdf", "b.png"]
+
+
+@pytest.mark.parametrize("code", [
+    "import sys; sys.exit(3)",                                   # dies at once
+    "import sys; sys.stdin.buffer.read(); sys.stdout.write('x')",  # replies garbage
+    "import pickle, sys; sys.stdin.buffer.read(); "
+    "sys.stdout.buffer.write(pickle.dumps({'ok': False, 'error': 'E'}))",  # reports failure
+])
+def test_a_failed_helper_leaves_the_figures_to_this_process(tmp_path, monkeypatch, code):
+    calls = _counting_draw(monkeypatch)
+    helper = _helper(code)
+    helper.submit([_job(tmp_path)])
+    assert helper.finish() == ["plain.png", "plain.pdf"]
+    assert calls == [PLAIN[0]] and helper._proc.poll() is not None
+    assert (tmp_path / "plain.png").stat().st_size > 0
+
+
+def test_a_stuck_helper_is_killed_after_the_timeout(tmp_path, monkeypatch):
+    monkeypatch.setattr(figure_process, "TIMEOUT_S", 1.0)
+    helper = _helper("import time; time.sleep(120)")
+    t0 = time.monotonic()
+    helper.submit([_job(tmp_path)])
+    assert helper.finish() == ["plain.png", "plain.pdf"]
+    assert time.monotonic() - t0 < 30 and helper._proc.poll() is not None
+
+
+def test_an_error_in_a_figure_surfaces_from_this_process(tmp_path):
+    helper = FigureProcess.start()
+    bad = FigureJob("scjax.sweep.figures:min_bandwidth_figure", ("not a frame",),
+                    {"statistic": "median"}, tmp_path / "bad")
+    helper.submit([bad])
+    with pytest.raises(AttributeError):  # drawn again here, it fails with its own error
+        helper.finish()
+    assert helper._proc.poll() is not None
+
+
+def test_nothing_submitted_close_ends_the_helper():
+    helper = FigureProcess.start()
+    helper.close()
+    helper.close()  # idempotent
+    assert helper._proc.poll() is not None
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_the_helper_dies_with_a_killed_parent():
+    psutil = pytest.importorskip("psutil")
+    parent = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; sys.path.insert(0, sys.argv[1]); "
+         "from scjax.sweep.figure_process import FigureProcess; "
+         "h = FigureProcess.start(); print(h._proc.pid, flush=True); time.sleep(120)",
+         str(ROOT)], stdout=subprocess.PIPE, text=True)
+    try:
+        child = int(parent.stdout.readline())
+        assert psutil.pid_exists(child)
+    finally:
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait(30)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        try:
+            if psutil.Process(child).status() == psutil.STATUS_ZOMBIE:
+                break
+        except psutil.NoSuchProcess:
+            break
+        time.sleep(0.1)
+    else:
+        os.kill(child, signal.SIGKILL)
+        pytest.fail(f"the helper {child} outlived its killed parent")
