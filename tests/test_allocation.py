@@ -434,6 +434,30 @@ def test_no_fusion_sends_nothing(x64):
     np.testing.assert_array_equal(res.jain_index, 1.0)
 
 
+@pytest.mark.parametrize("x64", [False, True])
+def test_no_fusion_is_what_the_kernel_gives_for_nothing_to_solve(x64):
+    """No Fusion skips the compiled kernel; its host-built zeros equal the kernel's output
+    for the rule "none", value and dtype, leaf by leaf."""
+    from scjax import units
+    from scjax.allocation import schemes
+
+    gain, _, w, _ = batch()
+    with jax.enable_x64(x64):
+        got = allocate("No Fusion", gain_linear=gain, tx_power_mw=P_MW, bandwidth_hz=W_HZ,
+                       n_subchannels=K)
+        dtype = jnp.float64 if x64 else jnp.float32
+        g = gain.shape[0]
+        scalars = np.array([units.FRAME_BITS, units.FRAME_INTERVAL_S,
+                            units.THERMAL_NOISE_DBM_HZ, units.NOISE_FIGURE_DB], dtype)
+        ref, _ = schemes._jax_allocate(
+            gain.astype(dtype), np.full(gain.shape, P_MW, dtype), np.full(g, W_HZ, dtype),
+            w.astype(dtype), np.zeros(gain.shape, bool), scalars, rule="none", compresses=False)
+    for f in FIELDS:
+        a, b = np.asarray(getattr(got, f)), np.asarray(getattr(ref, f))
+        assert a.dtype == b.dtype and a.shape == b.shape, f
+        np.testing.assert_array_equal(a, b, f)
+
+
 def test_single_collaborator_takes_the_whole_band(x64):
     gain = batch()[0][:50, :1] + 1e-9
     for scheme in SOLVED:

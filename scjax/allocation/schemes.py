@@ -243,6 +243,18 @@ def _assemble(beta, sigma, bandwidth_hz, power_mw, weights, active, iterations, 
     )
 
 
+def _nothing_allocated(shape, dtype) -> Allocation:
+    """The allocation of a scheme that fuses nothing (No Fusion), ``[G, K]`` zeros: the
+    values the JAX kernel returns for the rule ``none``, as NumPy arrays (no program is
+    compiled, nor one staged to move them)."""
+    zeros, g = np.zeros(shape, dtype), shape[0]
+    return Allocation(
+        bandwidth_hz=zeros, tx_power_mw=zeros.copy(), capacity_bps=zeros.copy(),
+        alpha=zeros.copy(), fused=np.zeros(shape, bool), objective=np.zeros(g, dtype),
+        jain_index=np.ones(g, dtype),  # _jain: 1 when none is fused
+        iterations=np.zeros(g, np.int32), gap=np.zeros(g, dtype))
+
+
 def equal_shares(active):
     """Eq. 1's split, ``[G, K]``: ``1 / n`` of W to each of the n transmitting links of a
     geometry (idle sub-channels lend their width), 0 elsewhere."""
@@ -335,6 +347,8 @@ def allocate(
     elif solver == "jax":
         active = active_links(spec, gain * power, weights, keep)
         check_subchannels(n_subchannels, active.sum(1), spec.name)
+        if rule == "none":  # nothing to solve: no program compiled for it
+            return _nothing_allocated(shape, dtype)
         scalars = np.array([frame_bits, frame_interval_s, noise_psd_dbm_hz, noise_figure_db], dtype)
         res, finite = _jax_allocate(
             gain.astype(dtype), power.astype(dtype), w_hz.astype(dtype), weights.astype(dtype),
