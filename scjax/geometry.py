@@ -275,8 +275,10 @@ def batcher_network(n: int) -> tuple[tuple[int, int], ...]:
 def sort_last_axis(u):
     """``jnp.sort(u, axis=-1)``, the same values, by a comparator network of ``minimum`` /
     ``maximum`` (elementwise: XLA's CPU sort takes ~4x longer on the sampler's 12-key
-    lanes). NaN-free input (the sampler's uniforms): a network orders any other floats as
-    the sort does. Axes longer than :data:`NETWORK_MAX` use ``jnp.sort``."""
+    lanes). For input without NaN and without zeros of both signs (the sampler's uniforms
+    are >= +0) the values are the sort's, bit for bit; the sort orders NaN last and -0
+    before +0, which ``minimum``/``maximum`` do not. Axes longer than :data:`NETWORK_MAX`
+    use ``jnp.sort``."""
     n = u.shape[-1]
     if n > NETWORK_MAX:
         return jnp.sort(u, axis=-1)
