@@ -82,6 +82,31 @@ def test_a_failed_helper_leaves_the_figures_to_this_process(tmp_path, monkeypatc
     assert (tmp_path / "plain.png").stat().st_size > 0
 
 
+class _Dpi(float):
+    """A dpi that pickle refuses."""
+
+    def __reduce__(self):
+        raise TypeError("not picklable")
+
+
+def test_a_figure_that_cannot_be_sent_is_drawn_here(tmp_path, monkeypatch):
+    calls = _counting_draw(monkeypatch)
+    helper = FigureProcess.start()
+    job = FigureJob("matplotlib.figure:Figure", (), {"figsize": (1.0, 1.0), "dpi": _Dpi(50)},
+                    tmp_path / "odd")
+    helper.submit([_job(tmp_path), job])
+    assert helper.finish() == ["plain.png", "plain.pdf", "odd.png", "odd.pdf"]
+    assert calls == [PLAIN[0], PLAIN[0]] and helper._proc.poll() is not None
+
+
+def test_no_figures_end_the_helper_at_once():
+    helper = FigureProcess.start()
+    helper.submit([])
+    t0 = time.monotonic()
+    assert helper.finish() == []
+    assert time.monotonic() - t0 < 5 and helper._proc.poll() is not None
+
+
 def test_a_stuck_helper_is_killed_after_the_timeout(tmp_path, monkeypatch):
     monkeypatch.setattr(figure_process, "TIMEOUT_S", 1.0)
     helper = _helper("import time; time.sleep(120)")

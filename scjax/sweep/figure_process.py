@@ -66,7 +66,8 @@ class FigureProcess:
 
     def __init__(self, proc: subprocess.Popen):
         self._proc = proc
-        self._sent: list[FigureJob] = []
+        self._jobs: list[FigureJob] = []
+        self._sent = False  # the jobs reached the helper whole
 
     @classmethod
     def start(cls) -> FigureProcess | None:
@@ -85,11 +86,14 @@ class FigureProcess:
 
     def submit(self, jobs: list[FigureJob]) -> None:
         """Hand the helper its figures (it starts at once); :meth:`finish` collects them."""
-        self._sent = list(jobs)
+        self._jobs = list(jobs)
+        if not self._jobs:
+            return
         try:
-            pickle.dump(self._sent, self._proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-        except (OSError, ValueError, pickle.PicklingError):
-            self._sent = []  # nothing reached it: finish draws them all here
+            pickle.dump(self._jobs, self._proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            self._sent = True
+        except Exception:  # unpicklable, or the helper is gone: finish draws them here
+            self._sent = False
         finally:
             try:
                 self._proc.stdin.close()  # end of input: the helper starts drawing
@@ -111,7 +115,7 @@ class FigureProcess:
         done = reply.get("files") if isinstance(reply, dict) and reply.get("ok") else None
         if done is not None:
             return list(done)
-        return [name for job in self._sent for name in draw(job)]
+        return [name for job in self._jobs for name in draw(job)]
 
     def close(self) -> None:
         """End the helper if it still runs (idempotent)."""
