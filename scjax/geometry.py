@@ -252,7 +252,7 @@ def _one_scene(key, n_collab, config: HighwayConfig):
 NETWORK_MAX = 32
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def batcher_network(n: int) -> tuple[tuple[int, int], ...]:
     """Batcher's odd-even merge sort for ``n`` keys: compare-exchange pairs ``(i, j)``, i < j,
     in order. Built for the next power of two and pruned of every pair with ``j >= n``:
