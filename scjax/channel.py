@@ -303,7 +303,12 @@ def to_box_frame(points, centre, heading_rad):
 
 def _rotate_into(d, cs, sn):
     """Offsets ``d [..., 2]`` from a box centre in the box's frame (cos, sin of its heading)."""
-    return jnp.stack([cs * d[..., 0] + sn * d[..., 1], -sn * d[..., 0] + cs * d[..., 1]], axis=-1)
+    return jnp.stack(_rotate_xy(d[..., 0], d[..., 1], cs, sn), axis=-1)
+
+
+def _rotate_xy(dx, dy, cs, sn):
+    """:func:`_rotate_into` on separate coordinate planes (broadcasting arrays)."""
+    return cs * dx + sn * dy, -sn * dx + cs * dy
 
 
 def segment_hits_box(p0, p1, centre, heading_rad, length_m, width_m):
@@ -315,18 +320,14 @@ def segment_hits_box(p0, p1, centre, heading_rad, length_m, width_m):
     ray casting of the perception sensor model.
     """
     cs, sn = jnp.cos(heading_rad), jnp.sin(heading_rad)
-    return _slab_clip(_rotate_into(p0 - centre, cs, sn), _rotate_into(p1 - centre, cs, sn),
-                      length_m, width_m)
-
-
-def _slab_clip(a, b, length_m, width_m):
-    """Liang-Barsky: whether the segment ``a -> b`` (box frame, ``[..., 2]``) meets the box
-    ``|x| <= length_m / 2, |y| <= width_m / 2``."""
-    return _slab_clip_xy(a[..., 0], a[..., 1], b[..., 0], b[..., 1], length_m, width_m)
+    a, b = p0 - centre, p1 - centre
+    return _slab_clip_xy(*_rotate_xy(a[..., 0], a[..., 1], cs, sn),
+                         *_rotate_xy(b[..., 0], b[..., 1], cs, sn), length_m, width_m)
 
 
 def _slab_clip_xy(ax, ay, bx, by, length_m, width_m):
-    """:func:`_slab_clip` on separate coordinates (broadcasting arrays)."""
+    """Liang-Barsky: whether the segment ``(ax, ay) -> (bx, by)`` (box frame, coordinates
+    as broadcasting arrays) meets the box ``|x| <= length_m / 2, |y| <= width_m / 2``."""
 
     def slab(a, b, half):  # the segment's parameter interval inside |coordinate| <= half
         d = b - a
@@ -363,8 +364,7 @@ def _blocked(geometry):
     tgt = jnp.take_along_axis(vxy, geometry.cav_index[..., None], axis=1)    # [G, K, 2]
 
     def frame(px, py):  # offsets from each box centre, rotated into the box's frame
-        dx, dy = px - cx, py - cy
-        return cs * dx + sn * dy, -sn * dx + cs * dy
+        return _rotate_xy(px - cx, py - cy, cs, sn)
 
     ax, ay = frame(vxy[:, None, 0:1, 0], vxy[:, None, 0:1, 1])              # ego  [G, 1, V]
     bx, by = frame(tgt[:, :, None, 0], tgt[:, :, None, 1])                  # link [G, K, V]
