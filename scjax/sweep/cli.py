@@ -153,6 +153,8 @@ _WORD_CHARS = 200
 
 
 def _run(plan: config.Plan, args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
     from scjax.sweep import checkpoint, outputs, pipeline
     from scjax.sweep.figure_process import FigureProcess
 
@@ -168,39 +170,31 @@ def _run(plan: config.Plan, args: argparse.Namespace) -> int:
     # The figures' process imports matplotlib on a core the tracing leaves idle.
     painter = FigureProcess.start() if pipeline.draws_figures(plan) else None
     try:
-        _compute_and_write(plan, args, ck, painter, t0)
+        try:
+            with executor.make_executor(args.executor, scheduler=args.scheduler,
+                                        workers=args.workers, threads=args.threads,
+                                        compilation_cache=not args.no_cache) as ex:
+                runner = pipeline.Runner(plan, executor=ex, checkpoints=ck)
+                runner.load_tables()  # a bad table fails here, before any work
+                with tqdm(total=runner.total_chunks(), desc=f"sweep {plan.name}", unit="task",
+                          disable=not sys.stderr.isatty(), file=sys.stderr, leave=False) as bar:
+                    runner.tick = bar.update
+                    results = runner.run()
+        finally:
+            ck.clear()
+        with outputs.staged_directory(plan.out, force=args.force) as stage:
+            printed = outputs.render(plan, results, stage, figure_process=painter)
+            names = sorted(p.name for p in stage.iterdir() if not p.name.startswith("."))
     finally:
         if painter is not None:
             painter.close()
-    return 0
-
-
-def _compute_and_write(plan, args, ck, painter, t0) -> None:
-    from tqdm import tqdm
-
-    from scjax.sweep import outputs, pipeline
-
-    try:
-        with executor.make_executor(args.executor, scheduler=args.scheduler,
-                                    workers=args.workers, threads=args.threads,
-                                    compilation_cache=not args.no_cache) as ex:
-            runner = pipeline.Runner(plan, executor=ex, checkpoints=ck)
-            runner.load_tables()  # a bad table fails here, before any work
-            with tqdm(total=runner.total_chunks(), desc=f"sweep {plan.name}", unit="task",
-                      disable=not sys.stderr.isatty(), file=sys.stderr, leave=False) as bar:
-                runner.tick = bar.update
-                results = runner.run()
-    finally:
-        ck.clear()
-    with outputs.staged_directory(plan.out, force=args.force) as stage:
-        printed = outputs.render(plan, results, stage, figure_process=painter)
-        names = sorted(p.name for p in stage.iterdir() if not p.name.startswith("."))
     if not args.quiet and "table2" in printed:
         _print_table(printed["table2"])
     n_settings = sum(len(s.points) for s in plan.studies)
     print(f"scjax.sweep: sweep '{plan.name}', {n_settings} settings in "
           f"{time.perf_counter() - t0:.1f} s -> {plan.out}/ ({', '.join(names)})",
           file=sys.stderr)
+    return 0
 
 
 def _print_table(text: str) -> None:
