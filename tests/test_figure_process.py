@@ -10,13 +10,16 @@ import sys
 import time
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
-from scjax.sweep import cli, figure_process
+from scjax.sweep import cli, config, figure_process, pipeline
 from scjax.sweep.figure_process import FigureJob, FigureProcess
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ["--sweep", "default", "geometries=60", "coverage_samples=64", "bootstrap=50", "power=4,8"]
+#: One bandwidth: no regime map, so the figures are handed over while the scheme tasks run.
+EARLY = [*SMALL, "bandwidth=200"]
 #: A figure any matplotlib can build: the Figure class itself, 1 x 1 inch.
 PLAIN = ("matplotlib.figure:Figure", (), {"figsize": (1.0, 1.0)})
 
@@ -43,19 +46,58 @@ def _counting_draw(monkeypatch) -> list[str]:
     return calls
 
 
-def test_the_helper_draws_the_bytes_this_process_would(tmp_path, monkeypatch):
+@pytest.mark.parametrize("sweep, figures", [
+    (SMALL, ["min_bandwidth", "regimes", "score_distance"]),  # handed over at the end
+    (EARLY, ["min_bandwidth", "score_distance"]),  # handed over while the schemes run
+])
+def test_the_helper_draws_the_bytes_this_process_would(tmp_path, monkeypatch, sweep, figures):
+    assert pipeline.early_figures(config.resolve(sweep[1], sweep[2:], None)) == (sweep is EARLY)
     calls = _counting_draw(monkeypatch)
-    assert cli.main([*SMALL, "--out", str(tmp_path / "helper"), "--quiet"]) == 0
+    assert cli.main([*sweep, "--out", str(tmp_path / "helper"), "--quiet"]) == 0
     assert calls == []  # every figure came from the helper
     monkeypatch.setattr(FigureProcess, "start", classmethod(lambda cls: None))
-    assert cli.main([*SMALL, "--out", str(tmp_path / "here"), "--quiet"]) == 0
-    assert sorted(calls) == ["scjax.sweep.figures:min_bandwidth_figure",
-                             "scjax.sweep.figures:score_distance_figure",
-                             "scjax.sweep.regimes:regime_figure"]
+    assert cli.main([*sweep, "--out", str(tmp_path / "here"), "--quiet"]) == 0
+    builders = {"min_bandwidth": "figures:min_bandwidth_figure", "regimes": "regimes:regime_figure",
+                "score_distance": "figures:score_distance_figure"}
+    assert sorted(calls) == sorted(f"scjax.sweep.{builders[f]}" for f in figures)
     helper = {p.name: p.read_bytes() for p in (tmp_path / "helper").iterdir()}
     here = {p.name: p.read_bytes() for p in (tmp_path / "here").iterdir()}
-    assert {"min_bandwidth.png", "score_distance.pdf", "regimes.png"} <= set(helper)
+    assert {f"{f}.png" for f in figures} | {f"{f}.pdf" for f in figures} <= set(helper)
     assert helper == here
+
+
+def test_the_figures_data_arrives_before_the_scheme_tasks_end(tmp_path):
+    plan = config.resolve(EARLY[1], EARLY[2:], str(tmp_path / "o"))
+    ticks, seen = [], []
+    runner = pipeline.Runner(plan, tick=ticks.append)
+    results = runner.run(figure_data=lambda early: seen.append((sum(ticks), early)))
+    assert len(seen) == 1
+    finished, early = seen[0]
+    assert 0 < finished < runner.total_chunks()  # the minimum-bandwidth tasks ran first
+    assert early.results is None and early.regimes is None
+    for name in ("min_bandwidth", "score_distance", "score_scatter"):
+        pd.testing.assert_frame_equal(getattr(early, name), getattr(results, name))
+    full = config.resolve(SMALL[1], SMALL[2:], str(tmp_path / "g"))  # a regime map: none early
+    called = []
+    pipeline.Runner(full).run(figure_data=called.append)
+    assert called == []
+
+
+def test_a_run_that_fails_after_the_handover_leaves_no_helper_and_no_files(tmp_path,
+                                                                             monkeypatch):
+    started = []
+    real_start = FigureProcess.start.__func__
+    monkeypatch.setattr(FigureProcess, "start",
+                        classmethod(lambda cls: started.append(real_start(cls)) or started[-1]))
+
+    def fail(self, study):
+        raise RuntimeError("the schemes failed")
+
+    monkeypatch.setattr(pipeline.Runner, "run_schemes", fail)
+    with pytest.raises(RuntimeError, match="the schemes failed"):
+        cli.main([*EARLY, "--out", str(tmp_path / "o"), "--quiet"])
+    assert started and started[0].submitted and started[0]._proc.poll() is not None
+    assert list(tmp_path.iterdir()) == []  # no staging folder, no --out
 
 
 def test_a_real_helper_returns_the_files_and_exits(tmp_path):

@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from scjax.errors import OutputError
 from scjax.sweep import cli, config, outputs, pipeline, stats, tables
 
 RESULTS_COLUMNS = ["scheme", "power_mw", "bandwidth_mhz", "ap50", "ap70", "ap50_ci_low",
@@ -332,6 +333,19 @@ def test_staged_directory_commits_whole_or_nothing(tmp_path):
         (stage / "results.csv").write_text("new")
         assert not out.exists()  # nothing visible before the commit
     assert (out / "results.csv").read_text() == "new"
+
+
+def test_a_write_into_the_stage_fails_naming_out_and_any_other_os_error_passes(tmp_path):
+    out = tmp_path / "o"
+    with pytest.raises(OutputError, match=r"cannot write .*o/results.csv: denied"):
+        with outputs.staged_directory(out) as stage:
+            raise PermissionError(13, "denied", str(stage / "results.csv"))
+    elsewhere = tmp_path / "table.csv"  # a file the computing reads, say
+    with pytest.raises(PermissionError) as info:
+        with outputs.staged_directory(out):
+            raise PermissionError(13, "denied", str(elsewhere))
+    assert info.value.filename == str(elsewhere)
+    assert not out.exists() and _no_partials(tmp_path)
 
 
 def test_commit_into_existing_directory_replaces_ours_and_keeps_theirs(tmp_path):

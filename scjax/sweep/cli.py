@@ -167,27 +167,32 @@ def _run(plan: config.Plan, args: argparse.Namespace) -> int:
     # (SIGKILL, or a signal: see __main__) leaves them for --resume. However the computing
     # ends in this process (done, an error, KeyboardInterrupt), they are removed.
     ck = checkpoint.Checkpoints.for_out(plan.out, resume=args.resume)
-    # The figures' process imports matplotlib on a core the tracing leaves idle.
-    painter = FigureProcess.start() if pipeline.draws_figures(plan) else None
-    try:
+    with outputs.staged_directory(plan.out, force=args.force) as stage:
+        # The figures' process imports matplotlib on a core the tracing leaves idle. It
+        # draws into the staging folder while the scheme tasks still run when the figures
+        # need nothing of theirs (pipeline.early_figures), else once everything is in.
+        painter = FigureProcess.start() if pipeline.draws_figures(plan) else None
         try:
-            with executor.make_executor(args.executor, scheduler=args.scheduler,
-                                        workers=args.workers, threads=args.threads,
-                                        compilation_cache=not args.no_cache) as ex:
-                runner = pipeline.Runner(plan, executor=ex, checkpoints=ck)
-                runner.load_tables()  # a bad table fails here, before any work
-                with tqdm(total=runner.total_chunks(), desc=f"sweep {plan.name}", unit="task",
-                          disable=not sys.stderr.isatty(), file=sys.stderr, leave=False) as bar:
-                    runner.tick = bar.update
-                    results = runner.run()
-        finally:
-            ck.clear()
-        with outputs.staged_directory(plan.out, force=args.force) as stage:
+            try:
+                with executor.make_executor(args.executor, scheduler=args.scheduler,
+                                            workers=args.workers, threads=args.threads,
+                                            compilation_cache=not args.no_cache) as ex:
+                    runner = pipeline.Runner(plan, executor=ex, checkpoints=ck)
+                    runner.load_tables()  # a bad table fails here, before any work
+                    with tqdm(total=runner.total_chunks(), desc=f"sweep {plan.name}",
+                              unit="task", disable=not sys.stderr.isatty(), file=sys.stderr,
+                              leave=False) as bar:
+                        runner.tick = bar.update
+                        results = runner.run(figure_data=None if painter is None else (
+                            lambda early: painter.submit(
+                                outputs.figure_jobs(plan, early, stage))))
+            finally:
+                ck.clear()
             printed = outputs.render(plan, results, stage, figure_process=painter)
-            names = sorted(p.name for p in stage.iterdir() if not p.name.startswith("."))
-    finally:
-        if painter is not None:
-            painter.close()
+        finally:  # the helper ends before a failed run's staging folder is removed
+            if painter is not None:
+                painter.close()
+        names = sorted(p.name for p in stage.iterdir() if not p.name.startswith("."))
     if not args.quiet and "table2" in printed:
         _print_table(printed["table2"])
     n_settings = sum(len(s.points) for s in plan.studies)

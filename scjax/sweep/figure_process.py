@@ -27,6 +27,7 @@ import os
 import pickle
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 __all__ = ["FigureJob", "FigureProcess", "draw", "serve"]
@@ -67,7 +68,8 @@ class FigureProcess:
     def __init__(self, proc: subprocess.Popen):
         self._proc = proc
         self._jobs: list[FigureJob] = []
-        self._sent = False  # the jobs reached the helper whole
+        self._sent = False  # the jobs were handed to the writer thread whole
+        self._writer: threading.Thread | None = None
 
     @classmethod
     def start(cls) -> FigureProcess | None:
@@ -84,22 +86,26 @@ class FigureProcess:
             return None
         return cls(proc)
 
+    @property
+    def submitted(self) -> bool:
+        """The figures were handed over (:meth:`submit`, once per helper)."""
+        return self._proc.stdin is None
+
     def submit(self, jobs: list[FigureJob]) -> None:
-        """Hand the helper its figures (it starts at once); :meth:`finish` collects them."""
+        """Hand the helper its figures, once; :meth:`finish` collects them. A thread writes
+        them and closes the helper's input, which starts the drawing (the helper may still
+        be warming up, and the command goes on meanwhile)."""
+        if self.submitted:
+            raise RuntimeError("the figures' helper takes one batch")
         self._jobs = list(jobs)
-        if not self._jobs:
-            return
+        stdin, self._proc.stdin = self._proc.stdin, None  # communicate() only reads the reply
         try:
-            pickle.dump(self._jobs, self._proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-            self._sent = True
-        except Exception:  # unpicklable, or the helper is gone: finish draws them here
-            self._sent = False
-        finally:
-            try:
-                self._proc.stdin.close()  # end of input: the helper starts drawing
-            except OSError:
-                pass
-            self._proc.stdin = None  # communicate() then only reads the reply
+            data = pickle.dumps(self._jobs, protocol=pickle.HIGHEST_PROTOCOL) if jobs else b""
+        except Exception:  # unpicklable: finish draws them here
+            data = b""
+        self._sent = bool(data)
+        self._writer = threading.Thread(target=_send, args=(stdin, data), daemon=True)
+        self._writer.start()
 
     def finish(self) -> list[str]:
         """Wait for the helper; draw here whatever it did not. The files' names."""
@@ -122,9 +128,25 @@ class FigureProcess:
         if self._proc.poll() is None:
             self._proc.kill()
         self._proc.wait()
+        if self._writer is not None:  # its write fails at once once the helper is gone
+            self._writer.join()
         for stream in (self._proc.stdin, self._proc.stdout):
             if stream is not None and not stream.closed:
                 stream.close()
+
+
+def _send(stream, data: bytes) -> None:
+    """Write ``data`` to the helper's input and close it (end of input)."""
+    try:
+        if data:
+            stream.write(data)
+    except OSError:  # the helper is gone: finish draws the figures here
+        pass
+    finally:
+        try:
+            stream.close()
+        except OSError:
+            pass
 
 
 def _die_with_parent(parent_pid: int) -> None:

@@ -72,7 +72,8 @@ def staged_directory(out: Path, *, force: bool = False):
     """Yield a fresh staging directory; on normal exit move its files into ``out``.
 
     On an exception (``KeyboardInterrupt`` included) the staging directory is deleted and
-    ``out`` is untouched. ``out`` must be missing, empty or the tool's own (marked); with
+    ``out`` is untouched. The body may compute as well as write: an OS error on a file
+    outside the staging directory passes through as raised. ``out`` must be missing, empty or the tool's own (marked); with
     ``force`` an unmarked directory is accepted when none of its files would be replaced.
     OS errors (disk full, permission, name too long) raise :class:`OutputError` naming the
     file in ``out``.
@@ -90,12 +91,18 @@ def staged_directory(out: Path, *, force: bool = False):
         except OutputError as exc:
             raise OutputError(str(exc).replace(str(stage), str(out))) from None
         except OSError as exc:
+            if exc.filename is not None and not _inside(exc.filename, stage):
+                raise  # not a write of ours (a file the computing read, say): as the OS said
             raise OutputError(_os_message(exc, out, stage)) from None
         with files.STAGE_LOCK:
             _commit(stage, out, force)
         committed = out
     finally:
         files.release_stage(stage, committed=committed)
+
+
+def _inside(name, folder: Path) -> bool:
+    return Path(os.path.abspath(os.fsdecode(name))).is_relative_to(folder)
 
 
 def remove_stale_stages(out: Path) -> list[Path]:
@@ -260,13 +267,14 @@ def render(plan, results, stage: Path, figure_process=None) -> dict[str, str]:
     """Write every product of ``results`` into ``stage``; returns printable texts by name.
 
     ``figure_process``: a started :class:`scjax.sweep.figure_process.FigureProcess` that
-    draws the figures while the tables are written (None: drawn here, one after the
-    other; the files are the same bytes either way)."""
+    draws the figures while the tables are written, or has them already (handed over
+    while the tasks ran, :meth:`scjax.sweep.pipeline.Runner.run`); None: drawn here, one
+    after the other. The files are the same bytes either way."""
     from scjax.sweep import tables
     from scjax.sweep.figure_process import draw
 
     jobs = figure_jobs(plan, results, stage)
-    if figure_process is not None:
+    if figure_process is not None and not figure_process.submitted:
         figure_process.submit(jobs)
     printed = {}
     if results.results is not None:

@@ -642,12 +642,17 @@ class Runner:
         self.prefetch(keys)
         return [self._done.pop(k) for k in keys]
 
-    def run_tasks(self) -> None:
+    def run_tasks(self, first: str | None = None, then: Callable[[], None] | None = None
+                  ) -> None:
         """Every task of the plan at once (an executor keeps all its workers busy), each
         point reduced as soon as its last task is in: the per-geometry results of the
-        finished points are not kept (the serial executor holds one point's at a time)."""
+        finished points are not kept (the serial executor holds one point's at a time).
+
+        ``first``: a study kind whose tasks are handed out before the others'; ``then()``
+        is called once, as soon as every point of that kind is reduced (at once if the
+        plan has none)."""
         points, owners = [], {}
-        for study in self.plan.studies:
+        for study in sorted(self.plan.studies, key=lambda st: st.kind != first):
             if study.kind in _TASK_OPTIONS:
                 options = _TASK_OPTIONS[study.kind](study)
                 for point in study.points:
@@ -665,6 +670,9 @@ class Runner:
                     and (s, options) not in self._streams:
                 red = self._streams[(s, options)] = _SchemeReduction(s, options, keys)
                 streams.update(dict.fromkeys(keys, red))
+        waiting = sum(p[0] == first for p in points)  # points of kind ``first`` not reduced
+        if then is not None and waiting == 0:
+            then()
         todo = [k for k in owners if k not in self._done]
         finished = run_tasks(self.work(), todo, executor=self.executor,
                              checkpoints=self.checkpoints, progress=lambda _key: self.tick(1))
@@ -679,6 +687,10 @@ class Runner:
                     kind, s, options, _ = points[j]
                     rows = getattr(self, _POINT_METHOD[kind])(s, options)
                     self._rows[(kind, s, options)] = rows
+                    if kind == first:
+                        waiting -= 1
+                        if then is not None and waiting == 0:
+                            then()
 
     def _reduced(self, kind: str, s: Settings, options: tuple) -> list[dict] | None:
         return self._rows.pop((kind, s, options), None)
@@ -751,24 +763,46 @@ class Runner:
                                  for _, g in scene_split(s.n_geometries, s.n_cavs))
         return total
 
-    def run(self) -> Results:
+    def run(self, figure_data: Callable[[Results], None] | None = None) -> Results:
+        """Every product of the plan.
+
+        ``figure_data``: when the plan's figures need nothing from the scheme comparison
+        (:func:`early_figures`), the minimum-bandwidth study's tasks run first and
+        ``figure_data`` is called once, as soon as they are in, with a :class:`Results`
+        holding the figures' products (``min_bandwidth``, ``score_distance``,
+        ``score_scatter``), so that the figures are drawn while the other tasks run. The
+        products are the same either way.
+        """
         self.load_tables()
-        self.run_tasks()
         out = Results()
+        early = figure_data is not None and early_figures(self.plan)
+
+        def figures_ready() -> None:
+            self._figure_products(out)
+            figure_data(dataclasses.replace(out))
+
+        self.run_tasks(first="min_bandwidth" if early else None,
+                       then=figures_ready if early else None)
         for study in self.plan.studies:
             if study.kind == "schemes":
                 out.results, out.contrasts = self.run_schemes(study)
             elif study.kind == "table1":
                 out.table1 = self.run_table1(study)
-            elif study.kind == "min_bandwidth":
-                out.min_bandwidth = self.run_min_bandwidth(study)
-            elif study.kind == "score_distance":
-                out.score_distance, out.score_scatter = self.run_score_distance(study)
+        self._figure_products(out)
         schemes = self.plan.study("schemes")
         if schemes is not None and is_complete_grid(schemes):
             out.regimes = regimes.regime_frame(out.contrasts, out.min_bandwidth)
         out.tables = dict(self.tables)
         return out
+
+    def _figure_products(self, out: Results) -> None:
+        """The minimum-bandwidth and score-distance products into ``out`` (those not in yet)."""
+        study = self.plan.study("min_bandwidth")
+        if study is not None and out.min_bandwidth is None:
+            out.min_bandwidth = self.run_min_bandwidth(study)
+        study = self.plan.study("score_distance")
+        if study is not None and out.score_distance is None:
+            out.score_distance, out.score_scatter = self.run_score_distance(study)
 
     # -- products --------------------------------------------------------------------
     def allocations(self, point: Point, schemes=SCHEMES
@@ -971,6 +1005,14 @@ def draws_figures(plan) -> bool:
     schemes = plan.study("schemes")
     return (plan.study("min_bandwidth") is not None or plan.study("score_distance") is not None
             or (schemes is not None and is_complete_grid(schemes)))
+
+
+def early_figures(plan) -> bool:
+    """Whether ``plan`` draws figures and all of them come from the minimum-bandwidth and
+    score-distance studies (no regime map, which needs the scheme comparison): then
+    :meth:`Runner.run` can hand their data over before the scheme tasks end."""
+    schemes = plan.study("schemes")
+    return draws_figures(plan) and not (schemes is not None and is_complete_grid(schemes))
 
 
 def is_complete_grid(study: Study) -> bool:
