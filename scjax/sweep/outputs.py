@@ -72,11 +72,11 @@ def staged_directory(out: Path, *, force: bool = False):
     """Yield a fresh staging directory; on normal exit move its files into ``out``.
 
     On an exception (``KeyboardInterrupt`` included) the staging directory is deleted and
-    ``out`` is untouched. The body may compute as well as write: an OS error on a file
-    outside the staging directory passes through as raised. ``out`` must be missing, empty or the tool's own (marked); with
+    ``out`` is untouched. ``out`` must be missing, empty or the tool's own (marked); with
     ``force`` an unmarked directory is accepted when none of its files would be replaced.
     OS errors (disk full, permission, name too long) raise :class:`OutputError` naming the
-    file in ``out``.
+    file in ``out``. The body may compute as well as write: an OS error that names a file
+    outside the staging directory (one the computing read, say) passes through as raised.
     """
     out = Path(os.path.realpath(out))
     remove_stale_stages(out)
@@ -91,8 +91,8 @@ def staged_directory(out: Path, *, force: bool = False):
         except OutputError as exc:
             raise OutputError(str(exc).replace(str(stage), str(out))) from None
         except OSError as exc:
-            if exc.filename is not None and not _inside(exc.filename, stage):
-                raise  # not a write of ours (a file the computing read, say): as the OS said
+            if _outside(exc.filename, stage):
+                raise  # not a write of ours: as the OS said
             raise OutputError(_os_message(exc, out, stage)) from None
         with files.STAGE_LOCK:
             _commit(stage, out, force)
@@ -101,8 +101,12 @@ def staged_directory(out: Path, *, force: bool = False):
         files.release_stage(stage, committed=committed)
 
 
-def _inside(name, folder: Path) -> bool:
-    return Path(os.path.abspath(os.fsdecode(name))).is_relative_to(folder)
+def _outside(name, folder: Path) -> bool:
+    """``name`` (an OS error's file name, None when it names none) is a path outside
+    ``folder``."""
+    if not isinstance(name, str | bytes | os.PathLike):
+        return False
+    return not Path(os.path.abspath(os.fsdecode(name))).is_relative_to(folder)
 
 
 def remove_stale_stages(out: Path) -> list[Path]:
