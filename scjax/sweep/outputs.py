@@ -277,9 +277,10 @@ def render(plan, results, stage: Path, figure_process=None) -> dict[str, str]:
     from scjax.sweep import tables
     from scjax.sweep.figure_process import draw
 
-    jobs = figure_jobs(plan, results, stage)
-    if figure_process is not None and not figure_process.submitted:
-        figure_process.submit(jobs)
+    if figure_process is None:
+        jobs = figure_jobs(plan, results, stage)
+    elif not figure_process.submitted:  # else they went over while the tasks ran
+        figure_process.submit(figure_jobs(plan, results, stage))
     printed = {}
     if results.results is not None:
         study = plan.study("schemes")

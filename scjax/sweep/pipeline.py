@@ -789,8 +789,7 @@ class Runner:
             elif study.kind == "table1":
                 out.table1 = self.run_table1(study)
         self._figure_products(out)
-        schemes = self.plan.study("schemes")
-        if schemes is not None and is_complete_grid(schemes):
+        if maps_regimes(self.plan):
             out.regimes = regimes.regime_frame(out.contrasts, out.min_bandwidth)
         out.tables = dict(self.tables)
         return out
@@ -999,20 +998,25 @@ def _nothing_fused(scene: SceneChunk) -> dict:
                 transmit_time_s=zeros, bandwidth_hz=zeros)
 
 
+def maps_regimes(plan) -> bool:
+    """Whether ``plan``'s scheme comparison is a complete grid, which gets a regime map
+    (``regimes.csv`` and its figure, :mod:`scjax.sweep.regimes`)."""
+    schemes = plan.study("schemes")
+    return schemes is not None and is_complete_grid(schemes)
+
+
 def draws_figures(plan) -> bool:
     """Whether ``plan``'s results include a figure (the minimum-bandwidth figure, the
-    score-distance figure, or the regime map of a complete grid of scheme comparisons)."""
-    schemes = plan.study("schemes")
+    score-distance figure, or the regime map)."""
     return (plan.study("min_bandwidth") is not None or plan.study("score_distance") is not None
-            or (schemes is not None and is_complete_grid(schemes)))
+            or maps_regimes(plan))
 
 
 def early_figures(plan) -> bool:
     """Whether ``plan`` draws figures and all of them come from the minimum-bandwidth and
     score-distance studies (no regime map, which needs the scheme comparison): then
     :meth:`Runner.run` can hand their data over before the scheme tasks end."""
-    schemes = plan.study("schemes")
-    return draws_figures(plan) and not (schemes is not None and is_complete_grid(schemes))
+    return draws_figures(plan) and not maps_regimes(plan)
 
 
 def is_complete_grid(study: Study) -> bool:
