@@ -160,3 +160,20 @@ def test_streamed_rows_give_the_bytes_of_all_at_once(n, tile, pieces):
         short.means()
     with pytest.raises(ValueError, match="expected"):
         short.add(x[:2])
+
+
+def test_the_products_run_at_one_blas_thread_and_give_the_same_bytes_at_any_thread_count():
+    # OpenBLAS splits a product over its threads; a split of another size changes the
+    # last bit, so without the limit the intervals would follow the machine's core count.
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    x = np.random.default_rng(8).uniform(size=(10_000, 11))
+    seen = []
+    for threads in (1, 2, 4):
+        with threadpoolctl.threadpool_limits(limits=threads, user_api="blas"):
+            seen.append(stats._resample_means(x, 300, seed=2).tobytes())
+            before = threadpoolctl.threadpool_info()
+            with stats.one_blas_thread():  # NumPy's BLAS (found when first used) at 1
+                inside = stats._BLAS["controller"].select(user_api="blas").info()
+            assert threadpoolctl.threadpool_info() == before  # the caller's limit restored
+        assert inside and all(lib["num_threads"] == 1 for lib in inside)
+    assert seen[0] == seen[1] == seen[2]

@@ -26,15 +26,20 @@ formed; resamples are processed in blocks, many per matrix product, and memory s
   tenth of the cost of ``integers``); the shorter last tile draws with ``integers``.
 
 Either way a rerun with the same seed draws the same numbers in the same order and gives
-the same bytes.
+the same bytes. The products run at one BLAS thread (:func:`one_blas_thread`), so the bytes
+do not depend on how many cores the machine has either.
 """
 
 from __future__ import annotations
 
-import numpy as np
+import contextlib
+import threading
 
-__all__ = ["TILE_GEOMETRIES", "ResampleMeans", "bootstrap_mean_ci", "percentile_interval",
-           "quantile_over_geometries"]
+import numpy as np
+import threadpoolctl
+
+__all__ = ["TILE_GEOMETRIES", "ResampleMeans", "bootstrap_mean_ci", "one_blas_thread",
+           "percentile_interval", "quantile_over_geometries"]
 
 _BOOTSTRAP_STREAM = 0xB007  # separates the bootstrap's random stream from the JAX draws
 
@@ -46,6 +51,38 @@ TILE_GEOMETRIES = 1 << 14
 #: the counting stays in cache (measured at 2k-1M geometries: 2**15 to 2**17 best below
 #: 100k, 2**17 and above at 1M).
 _BLOCK_CELLS = 1 << 17
+
+
+_BLAS = {"lock": threading.Lock(), "users": 0, "limit": None, "controller": None}
+
+
+@contextlib.contextmanager
+def one_blas_thread():
+    """NumPy's matrix products (BLAS) at one thread while inside, in every thread.
+
+    The bootstrap's products ``[m, G] @ [G, S]`` run in the sweep's main thread beside its
+    worker threads, and OpenBLAS would start threads of its own for them on the same
+    cores: measured on 2 cores, the bootstrap of a 10,000-geometry setting beside one busy
+    thread took 100 ms with OpenBLAS's threads and 46 ms without. One thread also fixes the
+    products' rounding: OpenBLAS splits a product over its threads, and a split of another
+    size changed the last bit of an interval (so the bytes followed the core count).
+    Re-entrant across threads: the first to enter sets the limit, the last to leave
+    restores what was there.
+    """
+    with _BLAS["lock"]:
+        if _BLAS["users"] == 0:
+            if _BLAS["controller"] is None:  # finds the loaded BLAS once (1.5 ms; then 15 us)
+                _BLAS["controller"] = threadpoolctl.ThreadpoolController()
+            _BLAS["limit"] = _BLAS["controller"].limit(limits=1, user_api="blas")
+        _BLAS["users"] += 1
+    try:
+        yield
+    finally:
+        with _BLAS["lock"]:
+            _BLAS["users"] -= 1
+            if _BLAS["users"] == 0:
+                _BLAS["limit"].restore_original_limits()
+                _BLAS["limit"] = None
 
 
 def _block_resamples(n: int, n_resamples: int, tile: int) -> int:
@@ -137,6 +174,10 @@ class ResampleMeans:
 
     def _use(self, whole_tiles: bool) -> None:
         """Count and multiply the draws whose rows are all in."""
+        with one_blas_thread():
+            self._use_rows(whole_tiles)
+
+    def _use_rows(self, whole_tiles: bool) -> None:
         while self._next is not None:
             b0, m, start, size, draws = self._next
             if start != self._start:  # the next tile: the last one's rows are done with
