@@ -410,3 +410,24 @@ def test_clearing_removes_only_checkpoint_files(tmp_path):
 
 def test_checkpoint_dir_is_beside_out(tmp_path):
     assert checkpoint.checkpoint_dir(tmp_path / "runs" / "a") == tmp_path / "runs" / ".a.checkpoints"
+
+
+@pytest.mark.parametrize("damage", ["zeros", "short"])
+def test_a_checkpoint_a_crash_left_damaged_is_recomputed(tmp_path, damage):
+    # Checkpoints are not fsynced: after a machine's crash a renamed file may hold zeros
+    # where its data was, or less than all of it. The zip's CRC-32 (or its structure)
+    # rejects it, and the task runs again.
+    d = tmp_path / "ck"
+    ck = Checkpoints(d, {"seed": 0})
+    value = {"a": np.arange(4096, dtype=np.float64), "b": [1.5, 2]}
+    ck.save(KEYS[0], value)
+    path = ck.path(KEYS[0])
+    raw = bytearray(path.read_bytes())
+    start = raw.index(np.arange(4096, dtype=np.float64)[1000:1008].tobytes())
+    if damage == "zeros":
+        raw[start : start + 4096] = bytes(4096)  # same length, a block of the array zeroed
+    else:
+        raw = raw[: start + 100]
+    path.write_bytes(bytes(raw))
+    assert Checkpoints(d, {"seed": 0}, resume=True, report=lambda s: None).load(KEYS[0]) == (
+        False, None)

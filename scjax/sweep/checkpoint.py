@@ -3,9 +3,13 @@
 Each result is saved as it arrives (on the client: workers need no shared file system) in
 one file of a checkpoint directory, named by a hash of the resolved configuration (every
 input the result depends on, the code's own fingerprint included) and of the task's key.
-The file is written whole under a temporary name, flushed to disk (``fsync``) and moved
-into place with ``os.replace``, so a checkpoint is either complete or absent, whenever the
-process dies. A run with ``resume`` loads the checkpoints of its own configuration (and
+The file is written whole under a temporary name and moved into place with
+``os.replace``, so a checkpoint is either complete or absent, whenever the process dies. It
+is not flushed to the disk (``fsync``): a checkpoint is a result that can be computed
+again, and what a machine's crash can leave (a file short of its data, or zeros in it) is
+rejected on load by the zip format's CRC-32 and that task is recomputed. The fsyncs cost
+the command's process 0.1-0.17 s of a 5 s default sweep (24 checkpoints) on this project's
+development disk, and more on a slow one. A run with ``resume`` loads the checkpoints of its own configuration (and
 says ``resumed K of N chunks`` on stderr); a file of another configuration can never
 match, since its name differs, and a file that does not hold what its name says (a hash
 collision, a disk error) is recomputed. A run without ``resume`` starts afresh and removes
@@ -158,7 +162,8 @@ class Checkpoints:
         return True, result
 
     def save(self, key: Hashable, result: Any) -> None:
-        """Write ``result`` atomically (temporary file, fsync, ``os.replace``).
+        """Write ``result`` atomically (temporary file, ``os.replace``; see the module
+        docstring for why no ``fsync``).
 
         Raises:
             OutputError: the file could not be written (names it and the reason).
@@ -177,8 +182,6 @@ class Checkpoints:
                                        dir=self.directory)
             with os.fdopen(fd, "wb") as fh:
                 fh.write(buf.getbuffer())
-                fh.flush()
-                os.fsync(fh.fileno())
             os.replace(tmp, final)
         except BaseException as exc:
             if tmp is not None:
@@ -188,7 +191,6 @@ class Checkpoints:
                 what = f"{self.out}'s checkpoint {final}" if self.out is not None else final
                 raise OutputError(f"cannot write {what}: {exc.strerror or exc}") from None
             raise
-        _fsync_dir(self.directory)
 
     def clear(self) -> None:
         """Remove the checkpoint files (and the directory, once empty). Only files named as
@@ -299,20 +301,6 @@ def _unflatten(tree: Any, data) -> Any:
     if kind == "tuple":
         return tuple(_unflatten(v, data) for v in value)
     raise ValueError(f"checkpoint: unknown entry {kind!r}")
-
-
-def _fsync_dir(directory: Path) -> None:
-    """Make the rename itself durable (POSIX; a no-op where directories cannot be opened)."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def _stderr(line: str) -> None:
