@@ -200,3 +200,15 @@ def test_the_helper_dies_with_a_killed_parent():
     else:
         os.kill(child, signal.SIGKILL)
         pytest.fail(f"the helper {child} outlived its killed parent")
+
+
+def test_the_helper_imports_what_it_draws_with_and_not_jax():
+    # JAX's import is half a second of CPU that the helper, drawing beside the sweep on
+    # the same cores, would take from it; the figures need matplotlib and pandas only.
+    code = ("import sys; from scjax.sweep import figure_process as fp; fp._warm_up(); "
+            "import scjax.sweep.figures, scjax.sweep.outputs, scjax.sweep.regimes; "
+            "print(sorted(m for m in ('jax', 'jaxlib', 'scipy', 'cvxpy') if m in sys.modules),"
+            " 'matplotlib.backends.backend_pdf' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                         text=True, check=True).stdout.split()
+    assert out == ["[]", "True"]

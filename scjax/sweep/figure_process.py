@@ -3,9 +3,9 @@
 matplotlib holds Python's lock while it draws, and its first figure of a process also
 pays for the import and for building its font and text caches: about 1.8 s of a warm
 default sweep, on one core, after the computing is done. :meth:`FigureProcess.start`
-launches a helper interpreter when the run starts; it imports matplotlib and draws a small
-figure of the same kinds of elements (to PNG and PDF, thrown away) on the core the
-compilation and tracing leave idle, then waits. :func:`scjax.sweep.outputs.render` hands it
+launches a helper interpreter when the run starts; it imports matplotlib, its PNG and PDF
+backends and the figures' modules (without JAX: 0.3 s instead of 0.8 s) and loads the
+default font, then waits. :func:`scjax.sweep.outputs.render` hands it
 the figures (:class:`FigureJob`: the function that builds one, its arguments and the stem
 of its files in the staging folder) and writes the tables meanwhile.
 
@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import io
 import os
 import pickle
 import subprocess
@@ -168,25 +167,14 @@ def _die_with_parent(parent_pid: int) -> None:
 
 
 def _warm_up() -> None:
-    """Draw, to memory, a figure with the elements of the sweep's figures (log axis,
-    legend, titles, annotations, scatter, shading) as PNG and PDF: matplotlib's imports,
-    fonts and text caches, built before the real figures arrive."""
-    from matplotlib.figure import Figure
+    """Import matplotlib and both backends the figures are written with (PNG, PDF), and
+    load the default font, before the figures arrive. (A whole throwaway figure, drawn as
+    PNG and PDF, warmed the text caches too, but cost 0.66 s of CPU to save 0.05 s of the
+    real figures' 1.3 s: on two cores that CPU came out of the sweep's own work.)"""
+    from matplotlib import font_manager
+    from matplotlib.backends import backend_agg, backend_pdf  # noqa: F401
 
-    fig = Figure(figsize=(4.0, 2.0), layout="constrained")
-    left, right = fig.subplots(1, 2)
-    left.plot([1, 2, 3], [200, 300, 2000], marker="o", label="SmartCooper (21% infeasible)")
-    left.set_yscale("log")
-    left.annotate("-25%", (1, 200), textcoords="offset points", xytext=(0, 8), fontsize=8)
-    left.legend(fontsize=7)
-    left.set_title("reading = least: sum of per-link minima", fontsize=9)
-    right.scatter([1, 2, 3], [0.1, 0.5, 0.9], s=4, lw=0)
-    right.fill_between([1, 3], 0, 0.4, alpha=0.1, lw=0)
-    right.hlines(0.4, 1, 3, linestyles="--")
-    fig.suptitle("Minimum required bandwidth (MHz)", fontsize=9)
-    fig.savefig(io.BytesIO(), format="png", dpi=150)
-    fig.set_layout_engine("none")
-    fig.savefig(io.BytesIO(), format="pdf")
+    font_manager.get_font(font_manager.findfont(font_manager.FontProperties()))
 
 
 def serve(parent_pid: int) -> None:
@@ -199,8 +187,9 @@ def serve(parent_pid: int) -> None:
         pass
     try:
         _warm_up()
-        import scjax.sweep.figures  # noqa: F401  (the modules the jobs name, imported early)
-        import scjax.sweep.outputs  # noqa: F401
+        import scjax.sweep.figures  # noqa: F401  (the modules the jobs name, imported early;
+        import scjax.sweep.outputs  # noqa: F401   neither imports JAX)
+        import scjax.sweep.regimes  # noqa: F401
     except Exception:  # drawing fails here as it would there: the parent draws them itself
         pass
     try:

@@ -12,8 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
-from scjax.allocation import SCHEMES
-from scjax.sweep.keys import format_value
+from scjax.sweep._format import format_value  # not keys: the figures import without JAX
 from scjax.sweep.regimes import reduction_percent
 
 if TYPE_CHECKING:
@@ -49,7 +48,7 @@ def min_bandwidth_figure(frame: pd.DataFrame, *, statistic: str, title_extra: st
         part = frame[frame.reading == reading]
         lines: list[tuple[list[str], pd.DataFrame]] = []  # schemes with identical curves share one
         for scheme, sub in part.groupby("scheme", sort=False):
-            if not SCHEMES[scheme].fuses:  # needs no bandwidth: nothing to draw
+            if (sub.min_bandwidth_mhz == 0).all():  # needs no bandwidth (No Fusion): no line
                 continue
             sub = sub.sort_values("power_mw")
             same = next((names for names, other in lines if np.array_equal(

@@ -39,6 +39,7 @@ from typing import Any
 from scjax import channel, coverage, delivery, geometry, judger, units
 from scjax.allocation import ALLOCATION_READINGS
 from scjax.errors import InputError
+from scjax.sweep._format import format_value
 
 MAX_CAVS = geometry.MAX_CAVS  # counting the ego
 # The models' own defaults, so that a sweep without overrides runs the models as shipped.
@@ -107,17 +108,6 @@ class Key:
 def _toml_text(value) -> str:
     if isinstance(value, bool):
         return str(value).lower()
-    return str(value)
-
-
-def format_value(value) -> str:
-    """Canonical text of a value, the inverse of :meth:`Key.parse` (``3+4`` for scene mixes)."""
-    if isinstance(value, tuple):
-        return "+".join(str(v) for v in value)
-    if isinstance(value, bool):
-        return str(value).lower()
-    if isinstance(value, float) and value.is_integer() and abs(value) < 1e15:
-        return str(int(value))
     return str(value)
 
 

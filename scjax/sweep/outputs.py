@@ -24,7 +24,6 @@ import pandas as pd
 
 from scjax.errors import OutputError
 from scjax.sweep import files
-from scjax.sweep.keys import KEYS, format_value
 
 #: Every file name this package writes into an output directory (its marker included).
 KNOWN_OUTPUTS = (
@@ -317,6 +316,7 @@ def figure_jobs(plan, results, stage: Path) -> list:
     """The figures of ``results``, as :class:`~scjax.sweep.figure_process.FigureJob` (the
     function that builds each, its arguments and its files' stem in ``stage``)."""
     from scjax.sweep.figure_process import FigureJob
+    from scjax.sweep.keys import KEYS, format_value
 
     jobs = []
     if results.regimes is not None:

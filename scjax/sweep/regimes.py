@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
-from scjax.sweep.keys import format_value
+from scjax.sweep._format import format_value  # not keys: the figures import without JAX
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
