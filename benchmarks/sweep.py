@@ -98,9 +98,20 @@ def _load() -> str:
     return "load " + " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
+#: Whether the children may write Python's bytecode cache (``__pycache__``), as Python does
+#: by default: a warm start then reads scjax's modules compiled. ``--no-bytecode`` runs
+#: them with ``PYTHONDONTWRITEBYTECODE=1`` instead, which some sandboxes set for every
+#: process (measured: 0.2-0.3 s more per start, scjax's sources compiled each time).
+BYTECODE = {"write": True}
+
+
 def _child(argvs: list[list[str]], cache_dir: str | None) -> tuple[dict, float]:
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env.pop("SCJAX_CACHE_DIR", None)
+    if BYTECODE["write"]:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+    else:
+        env["PYTHONDONTWRITEBYTECODE"] = "1"
     env["BENCH_CACHE"] = "0"
     if cache_dir is not None:
         env.update(SCJAX_CACHE_DIR=cache_dir, BENCH_CACHE="1")
@@ -284,10 +295,15 @@ def main(argv=None) -> None:
     parser.add_argument("--baseline-geometries", type=int, default=500)
     parser.add_argument("--scjax-geometries", type=int, default=10_000,
                         help="geometries of scjax's sweep in the baseline comparison")
+    parser.add_argument("--no-bytecode", action="store_true",
+                        help="run the sweeps with PYTHONDONTWRITEBYTECODE=1 (default: Python "
+                             "writes and reads its bytecode cache, as it does unless told not to)")
     args = parser.parse_args(argv)
+    BYTECODE["write"] = not args.no_bytecode
     with tempfile.TemporaryDirectory(prefix="scjax_bench_") as tmp:
         cache = os.path.join(tmp, "cache")
-        print(f"# {os.cpu_count()} CPUs; cache directory {cache} (starts empty); {_load()}")
+        print(f"# {os.cpu_count()} CPUs; cache directory {cache} (starts empty); Python's "
+              f"bytecode cache {'on' if BYTECODE['write'] else 'off'}; {_load()}")
         if args.only in (None, "default"):
             bench_default(cache)
         if args.geometries and args.only in (None, "stream"):
