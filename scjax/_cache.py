@@ -13,6 +13,9 @@ environment variable; ``$XDG_CACHE_HOME/scjax/jax``; ``~/.cache/scjax/jax`` (the
 directory specification's default). JAX's cache is trusted code: don't point it at a
 directory that others can write to.
 
+The same call turns on :mod:`scjax._jit`'s cache of the kernels' whole executables, in
+the directory's ``executables`` folder: a warm start then neither traces nor lowers them.
+
 Several processes share one cache (dask workers, two sweeps at once), and a process can
 be stopped mid-write. JAX's own file cache writes an entry in place, so a process that
 reads it meanwhile, or any process after a writer was killed, finds a truncated entry:
@@ -25,15 +28,20 @@ read as a miss, so the next compile writes it again.
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import os
 import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["AtomicFileCache", "cache_dir", "enable_cache", "fast_compile"]
+__all__ = ["AtomicFileCache", "cache_dir", "code_fingerprint", "enable_cache", "fast_compile"]
 
 #: Environment variable that overrides the cache directory.
 ENV_VAR = "SCJAX_CACHE_DIR"
+#: The cache directory's folder of whole executables (:mod:`scjax._jit`: no tracing, no
+#: lowering on a warm start).
+EXECUTABLES = "executables"
 
 _enabled: Path | None = None
 _failed: set[Path] = set()  # directories already warned about (one warning each)
@@ -98,8 +106,26 @@ def enable_cache(path: str | os.PathLike | None = None) -> Path | None:
     # JAX substitute its own minimum).
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
     _install(_cc, target)
+    from scjax import _jit
+
+    _jit.set_directory(target / EXECUTABLES)
     _enabled = target
     return target
+
+
+@functools.cache
+def code_fingerprint() -> str:
+    """sha256 over the source files of the installed ``scjax`` package (paths and bytes):
+    a result (a checkpoint) or an executable (:mod:`scjax._jit`) made by other code is
+    never reused. Computed once per process."""
+    import scjax
+
+    root = Path(scjax.__file__).resolve().parent
+    h = hashlib.sha256(scjax.__version__.encode())
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0")
+        h.update(path.read_bytes())
+    return h.hexdigest()
 
 
 #: What JAX appends to a cache key to name its file (``jax/_src/lru_cache.py``).

@@ -30,6 +30,7 @@ import numpy as np
 
 from scjax import _validate as v
 from scjax import units
+from scjax._jit import cached_jit
 from scjax.errors import InputError
 
 __all__ = [
@@ -352,9 +353,10 @@ def line_of_sight_blocked(geometry):
 
     The ego and the collaborator themselves are excluded (antennas sit on their roofs).
     """
-    return jax.jit(_blocked)(geometry)
+    return _blocked(geometry)
 
 
+@cached_jit
 def _blocked(geometry):
     # [G, K, V]: every link against every vehicle's box, on separate x and y planes (a
     # trailing axis of 2 keeps XLA from vectorising the clip: 4x slower).
@@ -408,7 +410,7 @@ def link_gain_from_distance(
     return _link_gain(key, distance_m, blocked, config)  # arrays go to the kernel as they are
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
+@cached_jit(static_argnames=("config",))
 def _link_gain(key, distance_m, blocked, config: ChannelConfig):
     k_block, k_nlos, k_shadow, k_fade = jax.random.split(key, 4)
     k_kfactor = jax.random.fold_in(k_fade, 1)  # K's own stream: the others keep theirs

@@ -25,6 +25,7 @@ import numpy as np
 
 from scjax import _validate as v
 from scjax import units
+from scjax._jit import cached_jit
 from scjax.errors import InputError
 
 __all__ = ["D_MAX_M", "D_SINGLE_M", "coverage_scores", "coverage_scores_iid", "exact_scores_m2",
@@ -205,7 +206,7 @@ def _score_one(ego, cav, shift, base, d_single_m, d_max_m):
 _PAIRS_PER_BLOCK = 1024  # pairs per lax.map step: keeps the working set in cache, memory flat
 
 
-@functools.partial(jax.jit, static_argnums=(3, 4, 5, 6))
+@cached_jit(static_argnums=(3, 4, 5, 6))
 def _scores(key, ego_xy, cav_xy, d_single_m, d_max_m, n_per, n_replicates):
     dtype = cav_xy.dtype
     base = _lattice(n_per, dtype)
@@ -239,7 +240,7 @@ def coverage_scores_iid(
     return _scores_iid(key, ego_xy, cav_xy, float(d_single_m), float(d_max_m), coverage_samples)
 
 
-@functools.partial(jax.jit, static_argnums=(3, 4, 5))
+@cached_jit(static_argnums=(3, 4, 5))
 def _scores_iid(key, ego_xy, cav_xy, d_single_m, d_max_m, coverage_samples):
     dtype = cav_xy.dtype
     u = jax.random.uniform(key, cav_xy.shape[:2] + (coverage_samples, 2), dtype)

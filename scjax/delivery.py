@@ -42,7 +42,6 @@ The age is charged for the bits the codec sends at the budget, never for the bud
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections.abc import Callable, Mapping
 
 import jax
@@ -52,6 +51,7 @@ from jaxtyping import Array, Bool, Float
 
 from scjax import _validate as v
 from scjax import compression
+from scjax._jit import cached_jit
 from scjax.errors import InputError
 
 #: ``[G, K]`` per-link arrays (G geometries, K collaborator slots).
@@ -370,7 +370,7 @@ class Delivery:
     fused: jax.Array
 
 
-@functools.partial(jax.jit, static_argnames=("timing",))
+@cached_jit(static_argnames=("timing",))
 def deliver(
     capacity_bps: LinkFloats,
     transmits: LinkMask,

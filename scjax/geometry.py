@@ -30,6 +30,7 @@ import numpy as np
 
 from scjax import _validate as v
 from scjax import units
+from scjax._jit import cached_jit
 from scjax.errors import InputError
 
 __all__ = ["MAX_CAVS", "Geometry", "HighwayConfig", "lane_centres_m", "sample_highway"]
@@ -190,7 +191,7 @@ def sample_highway(
     return _sample(key, n_geometries, n_cavs - 1, config)
 
 
-@functools.partial(jax.jit, static_argnums=(1, 2, 3))
+@cached_jit(static_argnums=(1, 2, 3))
 def _sample(key, n_geometries, n_collab, config):
     keys = jax.random.split(key, n_geometries)
     xy, heading, speed, idx, in_range = jax.vmap(lambda k: _one_scene(k, n_collab, config))(keys)

@@ -55,12 +55,11 @@ optimum), so ``sum_k b_k <= W`` holds to rounding.
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from scjax._jit import cached_jit
 from scjax.allocation._common import (
     low_snr,
     phi_inverse_u,
@@ -249,13 +248,13 @@ def maxmin_one(sigma, active, n_steps: int):
     return _normalise(jnp.where(active, sg / jnp.expm1(u), 0.0))
 
 
-@functools.partial(jax.jit, static_argnames=("n_steps",))
+@cached_jit(static_argnames=("n_steps",))
 def weighted_shares(sigma, weights, active, *, n_steps: int):
     """Batched weighted sum-rate shares: ``[G, K]`` -> ``[G, K]`` fractions of W."""
     return weighted_one(sigma.T, weights.T, active.T, n_steps).T
 
 
-@functools.partial(jax.jit, static_argnames=("n_steps",))
+@cached_jit(static_argnames=("n_steps",))
 def maxmin_shares(sigma, active, *, n_steps: int):
     """Batched max-min (equal-rate) shares: ``[G, K]`` -> ``[G, K]`` fractions of W."""
     return maxmin_one(sigma.T, active.T, n_steps).T

@@ -49,6 +49,7 @@ import numpy as np
 
 from scjax import _validate as v
 from scjax import channel, units
+from scjax._jit import cached_jit
 from scjax.allocation._common import (
     cvx_programs,
     link_inputs,
@@ -92,7 +93,7 @@ def _minbw_one(sigma_r, weights, active, *, rule: str):
     return jnp.where(feasible, total, jnp.inf).astype(dtype)
 
 
-@functools.partial(jax.jit, static_argnames=("rule",))
+@cached_jit(static_argnames=("rule",))
 def min_bandwidth_units(sigma_r, weights, active, *, rule: str):
     """Batched least bandwidth ``[G]`` in units of ``U = R ln 2`` (see the module docstring)."""
     return jax.vmap(functools.partial(_minbw_one, rule=rule))(sigma_r, weights, active)

@@ -50,7 +50,6 @@ budget the rate is increasing in each CAV's own power and the answer would be tr
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections.abc import Mapping
 from types import MappingProxyType
 
@@ -60,6 +59,7 @@ import numpy as np
 
 from scjax import _validate as v
 from scjax import channel, compression, units
+from scjax._jit import cached_jit
 from scjax.allocation import kkt, twd
 from scjax.allocation._common import (
     Allocation,
@@ -217,7 +217,7 @@ def _objective(rule: str, capacity, fused, weights):
     return jnp.zeros(capacity.shape[0], capacity.dtype)
 
 
-@functools.partial(jax.jit, static_argnames=("rule", "compresses"))
+@cached_jit(static_argnames=("rule", "compresses"))
 def _assemble(beta, sigma, bandwidth_hz, power_mw, weights, active, iterations, gap,
               frame_bits, frame_interval_s, *, rule, compresses):
     """Per-collaborator outputs from the shares ``beta`` (fractions of W)."""
@@ -375,7 +375,7 @@ def allocate(
     )
 
 
-@functools.partial(jax.jit, static_argnames=("rule", "compresses"))
+@cached_jit(static_argnames=("rule", "compresses"))
 def _jax_allocate(gain, power, bandwidth_hz, weights, active, scalars, *, rule, compresses):
     """The fixed-power JAX path in one compiled call: ``(Allocation, finite [G])``.
 

@@ -39,6 +39,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from scjax._jit import cached_jit
 from scjax.allocation._common import one_minus_exp_neg, phi_inverse_u, phi_u, rate_nats, u_max
 from scjax.allocation.kkt import is_low_snr, link_sum, masked_max
 
@@ -120,7 +121,7 @@ def dual_decomposition_one(sigma, active, tol, max_iterations):
     return beta, jnp.where(low, it0, it), jnp.where(low, 0.0, gap).astype(gap.dtype)
 
 
-@jax.jit
+@cached_jit
 def dual_decomposition(sigma, active, tol, max_iterations):
     """Batched TWD: ``sigma, active [G, K]`` -> ``(beta [G, K], iterations [G], gap [G])``.
 
@@ -133,7 +134,7 @@ def dual_decomposition(sigma, active, tol, max_iterations):
     return beta.T, it, gap
 
 
-@jax.jit
+@cached_jit
 def centralised_shares(sigma, active):
     """The sum-rate optimum in closed form: ``beta_k = sigma_k / sum_j sigma_j``."""
     act = active & (sigma > 0)

@@ -37,19 +37,18 @@ import sys
 import tempfile
 import zipfile
 from collections.abc import Callable, Hashable, Iterable, Iterator
-from functools import cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from scjax._cache import code_fingerprint
 from scjax.errors import OutputError
 from scjax.sweep.executor import Executor, Progress, SerialExecutor
 
 __all__ = [
     "Checkpoints",
     "checkpoint_dir",
-    "code_fingerprint",
     "config_digest",
     "run_tasks",
 ]
@@ -65,20 +64,6 @@ def checkpoint_dir(out: Path) -> Path:
     """``.NAME.checkpoints/`` beside the output directory ``out`` (same file system)."""
     out = Path(out)
     return out.parent / f".{out.name}.checkpoints"
-
-
-@cache
-def code_fingerprint() -> str:
-    """sha256 over the source files of the installed ``scjax`` package (paths and bytes):
-    a result computed by other code is never reused."""
-    import scjax
-
-    root = Path(scjax.__file__).resolve().parent
-    h = hashlib.sha256(scjax.__version__.encode())
-    for path in sorted(root.rglob("*.py")):
-        h.update(path.relative_to(root).as_posix().encode() + b"\0")
-        h.update(path.read_bytes())
-    return h.hexdigest()
 
 
 def config_digest(config: Any, *, code: bool = True) -> str:

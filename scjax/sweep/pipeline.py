@@ -55,6 +55,7 @@ import numpy as np
 import pandas as pd
 
 from scjax import allocation, ap_table, channel, coverage, delivery, geometry, judger
+from scjax._jit import cached_jit
 from scjax.allocation import MIN_BANDWIDTH_READINGS, SCHEMES, allocation_reading
 from scjax.errors import InputError
 from scjax.sweep import regimes
@@ -147,7 +148,7 @@ def scene_key(seed: int, n_cavs: int, chunk_index: int):
     return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), n_cavs), chunk_index)
 
 
-@jax.jit
+@cached_jit
 def _stage_keys(seed, n_cavs, chunk_index):
     """The chunk's keys of its geometries, channel and coverage: ``split(scene_key, 3)``,
     in one compiled program (not one small program per operation, which two threads

@@ -1,0 +1,291 @@
+"""The sweep's kernels compiled once per machine, traced and lowered once too.
+
+JAX's persistent compilation cache (:func:`scjax.enable_cache`) saves the compiling, but a
+warm start still traces every kernel into a jaxpr and lowers it to StableHLO before it
+can look the executable up: 1.4 s of the warm default sweep's CPU (0.6 s tracing, 0.8 s
+lowering, for 15 programs), nearly all of it Python holding the interpreter's lock while
+the worker threads wait. :func:`cached_jit` is ``jax.jit`` plus a cache of the compiled
+executable itself, keyed by everything the trace reads, so a warm start loads it without
+tracing or lowering.
+
+Off unless :func:`scjax.enable_cache` turned it on (``--no-cache`` keeps it off), and on
+the CPU backend only (where it is tested; elsewhere JAX's own cache still saves the
+compiling): otherwise a kernel is exactly its ``jax.jit``. On, a call is looked up by its *signature*:
+
+* the kernel (module and qualified name) and the fingerprint of scjax's source files
+  (any change to the code is a new key);
+* its static arguments, by value: a dataclass by every field, a module-level function by
+  its module and name, other values by ``repr`` (a closure, a lambda or a value whose
+  ``repr`` shows a memory address is kept in memory only: no text would identify it in
+  the next process);
+* the pytree structure of the other arguments and each leaf's shape, dtype and weak type
+  (their values are traced, not baked in);
+* JAX's trace context (``jax_enable_x64`` and every other option a trace reads, as
+  ``jax.jit`` keys its own cache), the versions of jax and jaxlib, the backend, its
+  devices and this CPU (an executable is compiled for the host's instruction set), and
+  ``XLA_FLAGS``.
+
+The first call of a signature in a process loads ``<hash>.xla`` from the ``executables``
+folder of the cache directory, or, when it is not there, lowers and compiles the kernel
+with ``jax.jit`` (which reads JAX's own cache) and writes the file: a temporary file
+renamed into place, so a reader sees it whole or not at all. The file holds the whole
+signature text, compared on load (a different one, a damaged or unreadable file: compiled
+again and rewritten). Later calls in the process use the loaded executable. It is the
+executable ``jax.jit`` would run, so the results are the same bytes with the cache on or
+off (tests/test_jit_cache.py).
+
+The files are Python pickles of XLA executables (``jax.experimental.serialize_executable``):
+like JAX's own cache, and like ``__pycache__``, they are trusted code. The cache directory
+must not be writable by others.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import inspect
+import os
+import pickle
+import platform
+import sys
+import tempfile
+import threading
+import types
+from pathlib import Path
+
+import jax
+
+__all__ = ["cached_jit", "directory", "set_directory"]
+
+_FORMAT = b"scjax-executable/1\n"
+_SUFFIX = ".xla"
+_STATE: dict = {"dir": None, "host": None}
+_LOCKS: dict = {}  # one per signature: two threads meeting it compile it once
+_LOCKS_LOCK = threading.Lock()
+
+
+def set_directory(path: Path | None) -> None:
+    """Keep executables in ``path`` (created on the first write); None: off."""
+    _STATE["dir"] = None if path is None else Path(path)
+
+
+def directory() -> Path | None:
+    """Where executables are kept, or None when the cache is off."""
+    return _STATE["dir"]
+
+
+def _on_cpu() -> bool:
+    """The default backend is the CPU: the executables are kept there only (where they
+    are tested); elsewhere a kernel is its ``jax.jit``, with JAX's own cache."""
+    if "cpu" not in _STATE:
+        _STATE["cpu"] = jax.default_backend() == "cpu"
+    return _STATE["cpu"]
+
+
+def _trace_context():
+    """JAX's own trace context (what ``jax.jit`` keys its in-memory cache by), or None
+    where this JAX does not have it (then nothing is cached on disk)."""
+    try:
+        from jax._src import config as _config
+
+        return _config.trace_context()
+    except (ImportError, AttributeError):
+        return None
+
+
+def _text(value) -> str:
+    """``repr`` of a trace-context entry; an object without a faithful ``repr`` (JAX's
+    axis environment: ``<AxisEnv object at 0x...>``) by its type and slots."""
+    text = repr(value)
+    slots = [n for n in getattr(type(value), "__slots__", ()) if not n.startswith("__")]
+    if " at 0x" in text and slots:
+        text = type(value).__name__ + "(" + ", ".join(
+            f"{n}={getattr(value, n, None)!r}" for n in slots) + ")"
+    return text
+
+
+class _Unfaithful(Exception):
+    """A static argument no text identifies across processes."""
+
+
+def _static_text(value) -> str:
+    """Text that identifies a static argument in any process: a dataclass by its class
+    and every field (``repr=False`` ones too), a module-level function by its module and
+    name (its code is in the fingerprint), containers by their items, other values by
+    ``repr``. Raises :class:`_Unfaithful` for a closure, a lambda or an object whose
+    ``repr`` shows a memory address."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return f"{type(value).__module__}.{type(value).__qualname__}(" + ", ".join(
+            f"{f.name}={_static_text(getattr(value, f.name))}"
+            for f in dataclasses.fields(value)) + ")"
+    if isinstance(value, types.FunctionType):
+        if value.__closure__ or "<" in value.__qualname__:
+            raise _Unfaithful(value.__qualname__)
+        return f"<function {value.__module__}.{value.__qualname__}>"
+    if isinstance(value, (tuple, list, frozenset, set)):
+        items = sorted(map(_static_text, value)) if isinstance(value, (set, frozenset)) \
+            else [_static_text(v) for v in value]
+        return f"{type(value).__name__}({', '.join(items)})"
+    if isinstance(value, dict):
+        return "dict(" + ", ".join(f"{_static_text(k)}: {_static_text(v)}"
+                                   for k, v in value.items()) + ")"
+    text = f"{type(value).__name__}:{value!r}"
+    if " at 0x" in text:
+        raise _Unfaithful(text)
+    return text
+
+
+def _host() -> str:
+    """The versions, backend, devices, CPU and XLA flags an executable depends on."""
+    if _STATE["host"] is None:
+        import jaxlib
+
+        from scjax._cache import code_fingerprint
+
+        backend = jax.devices()[0].client
+        cpu = platform.processor() or platform.machine()
+        try:  # Linux: the model and the instruction-set extensions XLA compiles for
+            with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
+                lines = [ln for ln in fh if ln.startswith(("model name", "flags", "Features"))]
+            cpu += "|" + "|".join(sorted(set(lines)))
+        except OSError:
+            pass
+        _STATE["host"] = "\n".join([
+            f"scjax {code_fingerprint()}",
+            f"jax {jax.__version__} jaxlib {jaxlib.__version__} python {sys.version_info[:3]}",
+            f"backend {backend.platform} {backend.platform_version}",
+            "devices " + ",".join(f"{d.platform}:{d.device_kind}" for d in jax.devices()),
+            f"cpu {hashlib.sha256(cpu.encode()).hexdigest()}",
+            f"XLA_FLAGS {os.environ.get('XLA_FLAGS', '')}",
+        ])
+    return _STATE["host"]
+
+
+class CachedJit:
+    """``jax.jit(fun, ...)`` with its executables kept on disk (see the module docstring).
+    Every attribute of the jitted function (``lower``, ``trace``, ...) is passed through."""
+
+    def __init__(self, fun, static_argnames=None, static_argnums=None):
+        # None, not (): jax.jit infers the numbers of named statics (and the names of
+        # numbered ones) from the signature only when the other is not given
+        self._jit = jax.jit(fun, static_argnames=static_argnames, static_argnums=static_argnums)
+        self._name = f"{fun.__module__}.{fun.__qualname__}"
+        self._signature = inspect.signature(fun)
+        params = list(self._signature.parameters.values())
+        kinds = {p.kind for p in params}
+        self._plain = bool(kinds & {inspect.Parameter.VAR_POSITIONAL,
+                                    inspect.Parameter.VAR_KEYWORD})  # not bound by name: jit only
+        names = ((static_argnames,) if isinstance(static_argnames, str)
+                 else tuple(static_argnames or ()))
+        nums = (static_argnums,) if isinstance(static_argnums, int) else tuple(static_argnums or ())
+        self._static = set(names) | {params[i].name for i in nums}
+        self._memo: dict = {}
+        functools.update_wrapper(self, fun)
+
+    def __getattr__(self, name):
+        return getattr(self._jit, name)
+
+    def __call__(self, *args, **kwargs):
+        if _STATE["dir"] is None or self._plain or not _on_cpu():
+            return self._jit(*args, **kwargs)
+        bound = self._signature.bind(*args, **kwargs)
+        bound.apply_defaults()
+        pos, kw, statics = [], {}, []
+        for name, value in bound.arguments.items():
+            kind = self._signature.parameters[name].kind
+            if name in self._static:
+                statics.append((name, value))
+            elif kind == inspect.Parameter.KEYWORD_ONLY:
+                kw[name] = value
+            else:
+                pos.append(value)
+        leaves, tree = jax.tree.flatten((pos, kw))
+        context = _trace_context()
+        if context is None or any(isinstance(x, jax.core.Tracer) for x in leaves):
+            return self._jit(*args, **kwargs)  # inside another kernel's trace: inlined there
+        memo_key = (tuple(statics), tree, tuple(jax.typeof(x) for x in leaves), context)
+        compiled = self._memo.get(memo_key)
+        if compiled is None:
+            with _LOCKS_LOCK:
+                lock = _LOCKS.setdefault((self._name, memo_key), threading.Lock())
+            with lock:  # one compile per signature; other signatures compile meanwhile
+                compiled = self._memo.get(memo_key)
+                if compiled is None:
+                    compiled = self._load_or_compile(bound, memo_key)
+                    self._memo[memo_key] = compiled
+        return compiled(*pos, **kw)
+
+    def _load_or_compile(self, bound, memo_key):
+        statics, tree, avals, context = memo_key
+        try:
+            static = _static_text(statics)
+        except _Unfaithful:
+            static = " at 0x"  # no text identifies it in another process: memory only
+        text = "\n".join([
+            self._name, _host(), "trace " + ", ".join(_text(c) for c in context),
+            "static " + static, f"tree {tree}", "avals " + repr(avals),
+        ])
+        on_disk = " at 0x" not in text  # an address: another process would never match
+        path = _STATE["dir"] / (hashlib.sha256(text.encode()).hexdigest()[:40] + _SUFFIX)
+        if on_disk and (compiled := _load(path, text)) is not None:
+            return compiled
+        compiled = self._jit.lower(*bound.args, **bound.kwargs).compile()
+        if on_disk:
+            _save(path, text, compiled)
+        return compiled
+
+
+def _load(path: Path, text: str):
+    """The executable in ``path`` when it holds ``text``'s signature, else None (a damaged
+    or foreign file is removed)."""
+    from jax.experimental import serialize_executable
+
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    try:
+        if not data.startswith(_FORMAT):
+            raise ValueError("not an executable of this format")
+        entry = pickle.loads(data[len(_FORMAT):])
+        if entry["signature"] != text:
+            raise ValueError("another signature (a hash collision)")
+        return serialize_executable.deserialize_and_load(entry["executable"], entry["in_tree"],
+                                                         entry["out_tree"])
+    except Exception:  # truncated, garbled, another JAX's: compiled again and rewritten
+        path.unlink(missing_ok=True)
+        return None
+
+
+def _save(path: Path, text: str, compiled) -> None:
+    """Write ``compiled`` to ``path`` whole or not at all; nothing where it cannot be
+    serialized or written (the run goes on with it in memory)."""
+    from jax.experimental import serialize_executable
+
+    try:
+        blob, in_tree, out_tree = serialize_executable.serialize(compiled)
+        data = _FORMAT + pickle.dumps({"signature": text, "executable": blob,
+                                       "in_tree": in_tree, "out_tree": out_tree},
+                                      protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception:  # noqa: BLE001 (an executable this JAX cannot serialize)
+        return
+    tmp = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp")
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except OSError:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+
+
+def cached_jit(fun=None, *, static_argnames=None, static_argnums=None):
+    """``jax.jit`` whose executables are kept on disk when the cache is on (the module
+    docstring); as a decorator, with or without arguments."""
+    if fun is None:
+        return functools.partial(cached_jit, static_argnames=static_argnames,
+                                 static_argnums=static_argnums)
+    return CachedJit(fun, static_argnames=static_argnames, static_argnums=static_argnums)

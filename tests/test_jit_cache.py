@@ -1,0 +1,244 @@
+"""The kernels' whole executables on disk (``scjax._jit.cached_jit``): a warm start neither
+traces nor lowers, the signature covers everything a trace reads, and the results are the
+bytes ``jax.jit`` gives.
+
+A trace is counted by a side effect of the traced Python function (it runs only when
+JAX traces it); "a new process" is a new :class:`~scjax._jit.CachedJit` of the same
+function (its in-memory table empty), and, at the end, a new interpreter running a sweep.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from scjax import _cache, _jit
+
+ROOT = Path(__file__).resolve().parents[1]
+TRACES: list[str] = []
+
+
+def _kernel(x, y, *, n: int, scale: float = 2.0):
+    TRACES.append("kernel")
+    return {"sum": jnp.sin(x) * n + y.sum(-1, keepdims=True), "scaled": x * scale}
+
+
+def _fresh(fun):
+    """A new function object with ``fun``'s code, module and name: JAX's own caches, keyed
+    by the function object, have never seen it (as in a new process), while the
+    executable's signature names the same kernel."""
+    new = type(fun)(fun.__code__, fun.__globals__, fun.__name__, fun.__defaults__,
+                    fun.__closure__)
+    new.__kwdefaults__ = fun.__kwdefaults__
+    new.__qualname__, new.__module__ = fun.__qualname__, fun.__module__
+    return new
+
+
+@dataclasses.dataclass(frozen=True)
+class _Config:
+    gain: float
+    reading: object = None
+
+
+def _configured(x, config: _Config):
+    TRACES.append("configured")
+    return x * config.gain
+
+
+def _reading_one(x):
+    return x + 1.0
+
+
+def _make(fun=_kernel, **statics):
+    """A CachedJit of a fresh copy of ``fun``: what a new process holds."""
+    return _jit.CachedJit(_fresh(fun), **statics)
+
+
+@pytest.fixture
+def cache_dir(tmp_path, monkeypatch):
+    monkeypatch.setitem(_jit._STATE, "dir", tmp_path / "executables")
+    TRACES.clear()
+    return tmp_path / "executables"
+
+
+def _args():
+    x = jnp.linspace(0.0, 3.0, 24, dtype=jnp.float32).reshape(4, 6)
+    return x, np.arange(24, dtype=np.float32).reshape(4, 6)
+
+
+def _bytes(tree) -> list[bytes]:
+    return [np.asarray(leaf).tobytes() for leaf in jax.tree.leaves(tree)]
+
+
+def test_off_it_is_jax_jit_and_writes_nothing(tmp_path, monkeypatch):
+    monkeypatch.setitem(_jit._STATE, "dir", None)
+    TRACES.clear()
+    f = _make(static_argnames=("n",))
+    x, y = _args()
+    out = f(x, y, n=3)
+    assert _bytes(out) == _bytes(jax.jit(_kernel, static_argnames=("n",))(x, y, n=3))
+    assert f.lower(x, y, n=3).compile() is not None  # jax.jit's attributes pass through
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_new_process_loads_the_executable_without_tracing(cache_dir):
+    x, y = _args()
+    first = _make(static_argnames=("n",))(x, y, n=3)
+    assert TRACES == ["kernel"] and len(list(cache_dir.glob("*.xla"))) == 1
+    second = _make(static_argnames=("n",))(x, y, n=3)  # a new in-memory table: from disk
+    again = _make(static_argnames=("n",))(x, y, n=3)
+    assert TRACES == ["kernel"]
+    reference = jax.jit(_kernel, static_argnames=("n",))(x, y, n=3)
+    assert _bytes(first) == _bytes(second) == _bytes(again) == _bytes(reference)
+    assert jax.tree.structure(second) == jax.tree.structure(reference)
+
+
+@pytest.mark.parametrize("change", ["static", "default_static", "shape", "dtype", "weak_type",
+                                    "x64", "code"])
+def test_every_input_of_the_trace_is_in_the_signature(cache_dir, monkeypatch, change):
+    x, y = _args()
+    call = dict(n=3)
+    _make(static_argnames=("n", "scale"))(x, y, **call)
+    assert TRACES == ["kernel"]
+    if change == "static":
+        call = dict(n=4)
+    elif change == "default_static":
+        call = dict(n=3, scale=2.5)
+    elif change == "shape":
+        x, y = x[:2], y[:2]
+    elif change == "dtype":
+        y = y.astype(np.int32)
+    elif change == "weak_type":
+        x = 1.5  # a Python float: a weakly typed scalar, not an f32 array
+    elif change == "code":  # another version of scjax's sources (or of jax, the CPU...)
+        monkeypatch.setitem(_jit._STATE, "host", _jit._host() + "\nchanged")
+    if change == "x64":  # the same arguments, another trace context
+        with jax.enable_x64(True):
+            _make(static_argnames=("n", "scale"))(x, y, **call)
+    else:
+        _make(static_argnames=("n", "scale"))(x, y, **call)
+    assert TRACES == ["kernel", "kernel"], change  # traced again, not loaded
+    assert len(list(cache_dir.glob("*.xla"))) == 2
+
+
+def test_a_dataclass_static_counts_by_every_field_and_a_module_function_by_name(cache_dir):
+    x = jnp.ones(5)
+    f = functools.partial(_make, _configured, static_argnames=("config",))
+    assert float(f()(x, _Config(2.0))[0]) == 2.0
+    assert float(f()(x, _Config(3.0))[0]) == 3.0  # another field value: another program
+    f()(x, _Config(2.0, _reading_one))
+    f()(x, _Config(2.0, _reading_one))  # a module-level function: on disk, loaded
+    assert TRACES == ["configured"] * 3
+    assert len(list(cache_dir.glob("*.xla"))) == 3
+
+
+def test_a_static_no_text_identifies_is_kept_in_memory_only(cache_dir):
+    x = jnp.ones(5)
+    offset = 4.0
+    config = _Config(2.0, lambda v: v + offset)  # a closure: its repr shows an address
+    out = _make(_configured, static_argnames=("config",))(x, config)
+    assert float(out[0]) == 2.0 and TRACES == ["configured"]
+    assert not cache_dir.exists() or not list(cache_dir.glob("*.xla"))
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "another_signature"])
+def test_a_damaged_or_foreign_file_is_compiled_again_and_rewritten(cache_dir, damage):
+    x, y = _args()
+    good = _make(static_argnames=("n",))(x, y, n=3)
+    _make(static_argnames=("n",))(x, y, n=4)
+    paths = sorted(cache_dir.glob("*.xla"), key=os.path.getmtime)
+    target, other = paths
+    if damage == "truncated":
+        target.write_bytes(target.read_bytes()[:200])
+    elif damage == "garbage":
+        target.write_bytes(b"scjax-executable/1\n" + b"\0" * 64)
+    else:  # a whole, valid file under another signature's name (a hash collision)
+        target.write_bytes(other.read_bytes())
+    TRACES.clear()
+    out = _make(static_argnames=("n",))(x, y, n=3)
+    assert TRACES == ["kernel"] and _bytes(out) == _bytes(good)
+    TRACES.clear()
+    _make(static_argnames=("n",))(x, y, n=3)  # rewritten whole: loaded now
+    assert TRACES == []
+
+
+def test_inside_another_kernel_it_is_inlined_not_compiled_apart(cache_dir):
+    inner = _make(static_argnames=("n",))
+
+    @jax.jit
+    def outer(x, y):
+        return inner(x, y, n=2)["sum"] * 2.0
+
+    x, y = _args()
+    np.testing.assert_array_equal(outer(x, y), (jnp.sin(x) * 2 + y.sum(-1, keepdims=True)) * 2)
+    assert not cache_dir.exists()
+
+
+def test_two_threads_meeting_a_signature_compile_it_once(cache_dir):
+    f = _make(static_argnames=("n",))
+    x, y = _args()
+    barrier = threading.Barrier(2)
+    out = []
+
+    def call():
+        barrier.wait()
+        out.append(_bytes(f(x, y, n=5)))
+
+    threads = [threading.Thread(target=call) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert TRACES == ["kernel"] and out[0] == out[1]
+
+
+_SWEEP = r"""
+import json, sys
+import jax
+traced = []
+jax.monitoring.register_event_duration_secs_listener(
+    lambda event, duration, **kw: traced.append(kw.get("fun_name", "?"))
+    if event == "/jax/core/compile/jaxpr_trace_duration" else None)
+from scjax.sweep.cli import main
+rc = main(sys.argv[1:])
+print(json.dumps({"rc": rc, "traced": traced}))
+"""
+
+
+def test_a_warm_sweep_traces_no_kernel_and_writes_the_same_bytes(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != _cache.ENV_VAR}
+    env.update(PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu", HOME=str(tmp_path / "home"),
+               **{_cache.ENV_VAR: str(tmp_path / "cache")})
+    small = ["geometries=60", "coverage_samples=64", "bootstrap=50", "power=4,8",
+             "bandwidth=200", "--sweep", "default", "--quiet"]
+
+    def run(out, *extra):
+        proc = subprocess.run([sys.executable, "-c", _SWEEP, *small, "--out", str(out), *extra],
+                              env=env, cwd=ROOT, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        return json.loads(proc.stdout.strip().splitlines()[-1])
+
+    cold = run(tmp_path / "cold")
+    assert "_sample" in cold["traced"] and list((tmp_path / "cache" / "executables").glob("*.xla"))
+    warm = run(tmp_path / "warm")
+    kernels = {"_sample", "_link_gain", "_blocked", "_scores", "_stage_keys", "_jax_allocate",
+               "min_bandwidth_units", "deliver"}
+    assert not kernels & set(warm["traced"]), warm["traced"]
+    run(tmp_path / "plain", "--no-cache")
+    names = sorted(p.name for p in (tmp_path / "plain").iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "warm").iterdir())
+    for name in names:  # figures and config.json included
+        for other in ("cold", "warm"):
+            assert (tmp_path / other / name).read_bytes() == \
+                (tmp_path / "plain" / name).read_bytes(), (other, name)
