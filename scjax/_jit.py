@@ -187,8 +187,8 @@ class CachedJit:
         return getattr(self._jit, name)
 
     def __call__(self, *args, **kwargs):
-        if _STATE["dir"] is None or self._plain or not _on_cpu():
-            return self._jit(*args, **kwargs)
+        if _STATE["dir"] is None or self._plain or not _on_cpu() or jax.config.jax_disable_jit:
+            return self._jit(*args, **kwargs)  # (under disable_jit: eager, as jax.jit is)
         bound = self._signature.bind(*args, **kwargs)
         bound.apply_defaults()
         pos, kw, statics = [], {}, []

@@ -173,6 +173,13 @@ def test_a_damaged_or_foreign_file_is_compiled_again_and_rewritten(cache_dir, da
     assert TRACES == []
 
 
+def test_under_disable_jit_it_runs_eagerly_as_jax_jit_does(cache_dir):
+    x, y = _args()
+    with jax.disable_jit():
+        out = _make(static_argnames=("n",))(x, y, n=3)
+    assert not isinstance(out["sum"], jax.core.Tracer) and not cache_dir.exists()
+
+
 def test_inside_another_kernel_it_is_inlined_not_compiled_apart(cache_dir):
     inner = _make(static_argnames=("n",))
 
