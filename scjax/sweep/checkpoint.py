@@ -4,13 +4,15 @@ Each result is saved as it arrives (on the client: workers need no shared file s
 one file of a checkpoint directory, named by a hash of the resolved configuration (every
 input the result depends on, the code's own fingerprint included) and of the task's key.
 The file is written whole under a temporary name and moved into place with
-``os.replace``, so a checkpoint is either complete or absent, whenever the process dies. It
-is not flushed to the disk (``fsync``): a checkpoint is a result that can be computed
+``os.replace``, so a checkpoint is either complete or absent, whenever the process dies.
+It is not flushed to the disk (``fsync``): a checkpoint is a result that can be computed
 again, and what a machine's crash can leave (a file short of its data, or zeros in it) is
-rejected on load by the zip format's CRC-32 and that task is recomputed. The fsyncs cost
-the command's process 0.1-0.17 s of a 5 s default sweep (24 checkpoints) on this project's
-development disk, and more on a slow one. A run with ``resume`` loads the checkpoints of its own configuration (and
-says ``resumed K of N chunks`` on stderr); a file of another configuration can never
+rejected on load by the zip format's CRC-32, and that task is recomputed. The fsyncs cost
+the command's process 0.1-0.17 s of a 5 s default sweep (24 checkpoints) on this
+project's development disk, and more on a slow one.
+
+A run with ``resume`` loads the checkpoints of its own configuration (and says
+``resumed K of N chunks`` on stderr); a file of another configuration can never
 match, since its name differs, and a file that does not hold what its name says (a hash
 collision, a disk error) is recomputed. A run without ``resume`` starts afresh and removes
 what an earlier run left; a finished run removes its checkpoints (only files named as this

@@ -34,7 +34,7 @@ __all__ = ["FigureJob", "FigureProcess", "draw", "serve"]
 #: Seconds the command waits for the helper's figures before drawing them itself.
 TIMEOUT_S = 60.0
 #: The helper's scheduling priority, relative to the command's: its imports and warm-up
-#: (about 1.5 s of CPU) take what the compiling and computing leave idle, yet it draws
+#: (about 1 s of CPU) take what the compiling and computing leave idle, yet it draws
 #: while the scheme tasks run (5 rounds against 10: warm default sweep 5.26 -> 5.00 s on
 #: average, cold the same within this machine's drift; 0 slowed the cold run 0.5-1 s).
 NICENESS = 5
