@@ -15,7 +15,9 @@ scjax.sweep`` does (``os._exit`` once flushed):
   to exit), the import time, the time JAX reports for tracing, lowering and compiling
   (``jax.monitoring`` durations; on a warm start "compiling" is loading from the cache),
   the rest (compute, host work, I/O), the number of XLA programs compiled or loaded (the
-  "Finished XLA compilation" records of ``jax_log_compiles``) and the cache hits.
+  "Finished XLA compilation" records of ``jax_log_compiles``), the cache hits, and the
+  kernels loaded whole from scjax's own executables (:mod:`scjax._jit`: neither traced,
+  lowered nor compiled; their loading counts under the rest).
 * **stream** (``--geometries N``): the scheme comparison at one setting (8 mW, 200 MHz) of
   N geometries, twice: compiling its chunk shapes, then loading them from the cache: wall
   time, peak resident memory (``ru_maxrss``).
@@ -54,7 +56,8 @@ _CHILD = r"""
 import json, logging, os, resource, sys, time
 t0 = time.perf_counter()
 import jax
-acc = {"trace_s": 0.0, "lower_s": 0.0, "compile_s": 0.0, "hits": 0, "programs": 0}
+acc = {"trace_s": 0.0, "lower_s": 0.0, "compile_s": 0.0, "hits": 0, "programs": 0,
+       "whole": 0}
 _DUR = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
         "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
         "/jax/core/compile/backend_compile_duration": "compile_s"}
@@ -78,6 +81,13 @@ jax.config.update("jax_log_compiles", True)
 import scjax
 if os.environ.get("BENCH_CACHE") == "1":
     scjax.enable_cache()
+from scjax import _jit
+_real_load = _jit._load
+def _counted_load(path, text):
+    out = _real_load(path, text)
+    acc["whole"] += out is not None
+    return out
+_jit._load = _counted_load  # kernels loaded whole (scjax._jit): neither traced nor lowered
 from scjax.sweep.cli import main
 out = {"import_s": time.perf_counter() - t0, "calls": []}
 for argv in json.loads(sys.argv[1]):
@@ -132,7 +142,8 @@ def _describe(name: str, res: dict, wall: float) -> str:
     return (f"{name}: total {wall:.1f} s (process) = import {res['import_s']:.1f} s + sweep "
             f"{c['wall_s']:.1f} s [trace {c['trace_s']:.1f} + lower {c['lower_s']:.1f} + "
             f"compile/load {c['compile_s']:.1f} s; compute, host work and I/O {rest:.1f} s]; "
-            f"{c['programs']} XLA programs, {c['hits']} cache hits; "
+            f"{c['programs']} XLA programs, {c['hits']} cache hits, {c['whole']} kernels "
+            f"loaded whole; "
             f"peak RSS {res['maxrss_mib']:.0f} MiB; {_load()}")
 
 

@@ -356,8 +356,12 @@ def _interrupted(proc, tmp_path, code):
     ("SIGINT", 130, 0.0), ("SIGTERM", 143, 0.0), ("SIGHUP", 129, 0.0),
     ("SIGINT", 130, 3.0), ("SIGTERM", 143, 3.0),
 ])
-def test_a_signal_while_compiling_or_working_exits_cleanly(tmp_path, signame, code, delay):
-    _interrupted(_child(tmp_path, signame, "compile", delay=delay), tmp_path, code)
+def test_a_signal_while_compiling_or_working_exits_cleanly(tmp_path, tmp_path_factory, signame,
+                                                          code, delay):
+    # An empty cache of its own: from a filled one the kernels' executables load whole, and
+    # the first lowering this test waits for would never come.
+    cold = {"SCJAX_CACHE_DIR": str(tmp_path_factory.mktemp("cold_cache"))}
+    _interrupted(_child(tmp_path, signame, "compile", delay=delay, env=cold), tmp_path, code)
 
 
 @pytest.mark.parametrize(("signame", "code"), [("SIGINT", 130), ("SIGTERM", 143)])
