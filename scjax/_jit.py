@@ -28,7 +28,12 @@ compiling): otherwise a kernel is exactly its ``jax.jit``. On, a call is looked 
 The first call of a signature in a process loads ``<hash>.xla`` from the ``executables``
 folder of the cache directory, or, when it is not there, lowers and compiles the kernel
 with ``jax.jit`` (which reads JAX's own cache) and writes the file: a temporary file
-renamed into place, so a reader sees it whole or not at all. The file holds the whole
+renamed into place, so a reader sees it whole or not at all. Only an executable compiled
+in this process is written: one that JAX loaded from its own cache serialises without its
+code on XLA's CPU backend (a file of a few kB that loads and then fails to run, "Function
+... not found"), so a kernel whose program JAX's cache already holds (after a change to
+scjax's sources that left the program as it was) is traced and lowered as before until
+JAX compiles it anew. The file holds the whole
 signature text, compared on load (a different one, a damaged or unreadable file: compiled
 again and rewritten). Later calls in the process use the loaded executable. It is the
 executable ``jax.jit`` would run, so the results are the same bytes with the cache on or
@@ -230,10 +235,28 @@ class CachedJit:
         path = _STATE["dir"] / (hashlib.sha256(text.encode()).hexdigest()[:40] + _SUFFIX)
         if on_disk and (compiled := _load(path, text)) is not None:
             return compiled
+        _watch_cache_hits()
+        hits = getattr(_HITS, "n", 0)
         compiled = self._jit.lower(*bound.args, **bound.kwargs).compile()
-        if on_disk:
+        if on_disk and getattr(_HITS, "n", 0) == hits:  # compiled here, not loaded by JAX
             _save(path, text, compiled)
         return compiled
+
+
+_HITS = threading.local()  # this thread's hits in JAX's persistent cache
+
+
+def _count_hit(event: str, **_) -> None:
+    if event == "/jax/compilation_cache/cache_hits":  # recorded in the compiling thread
+        _HITS.n = getattr(_HITS, "n", 0) + 1
+
+
+def _watch_cache_hits() -> None:
+    """Count JAX's persistent-cache hits per thread (the listener is registered once)."""
+    with _LOCKS_LOCK:
+        if not _STATE.get("listening"):
+            jax.monitoring.register_event_listener(_count_hit)
+            _STATE["listening"] = True
 
 
 def _load(path: Path, text: str):

@@ -65,11 +65,34 @@ def _make(fun=_kernel, **statics):
     return _jit.CachedJit(_fresh(fun), **statics)
 
 
+def _jax_cache(directory: Path | None) -> None:
+    """JAX's persistent cache at ``directory`` (None: off), re-opened for this process."""
+    from jax._src import compilation_cache as cc
+
+    cc.reset_cache()
+    jax.config.update("jax_enable_compilation_cache", directory is not None)
+    if directory is not None:
+        jax.config.update("jax_compilation_cache_dir", str(directory))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+
+
 @pytest.fixture
 def cache_dir(tmp_path, monkeypatch):
+    # JAX's own persistent cache off: a program another test compiled would come back
+    # from it (see test_an_executable_jax_loaded_from_its_cache_is_not_written)
+    before = (jax.config.jax_enable_compilation_cache, jax.config.jax_compilation_cache_dir)
+    _jax_cache(None)
     monkeypatch.setitem(_jit._STATE, "dir", tmp_path / "executables")
     TRACES.clear()
-    return tmp_path / "executables"
+    yield tmp_path / "executables"
+    from jax._src import compilation_cache as cc
+
+    cc.reset_cache()
+    jax.config.update("jax_enable_compilation_cache", before[0])
+    jax.config.update("jax_compilation_cache_dir", before[1])
+    if before[0] and before[1]:
+        _cache._install(cc, Path(before[1]))
 
 
 def _args():
@@ -171,6 +194,20 @@ def test_a_damaged_or_foreign_file_is_compiled_again_and_rewritten(cache_dir, da
     TRACES.clear()
     _make(static_argnames=("n",))(x, y, n=3)  # rewritten whole: loaded now
     assert TRACES == []
+
+
+def test_an_executable_jax_loaded_from_its_cache_is_not_written(cache_dir, tmp_path):
+    # XLA's CPU backend serialises an executable JAX loaded from its persistent cache
+    # without its code: such a file loads, then fails to run ("Function ... not found").
+    _jax_cache(tmp_path / "jax")
+    x, y = _args()
+    first = _make(static_argnames=("n",))(x, y, n=3)  # compiled here: written
+    (written,) = cache_dir.glob("*.xla")
+    written.unlink()
+    again = _make(static_argnames=("n",))(x, y, n=3)  # JAX's cache has it: not written
+    assert TRACES == ["kernel", "kernel"] and not list(cache_dir.glob("*.xla"))
+    third = _make(static_argnames=("n",))(x, y, n=3)  # so it is compiled (loaded) again
+    assert _bytes(first) == _bytes(again) == _bytes(third)
 
 
 def test_under_disable_jit_it_runs_eagerly_as_jax_jit_does(cache_dir):
