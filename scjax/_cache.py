@@ -35,7 +35,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["AtomicFileCache", "cache_dir", "code_fingerprint", "enable_cache", "fast_compile"]
+__all__ = ["AtomicFileCache", "cache_dir", "code_fingerprint", "enable_cache", "fast_compile",
+           "write_atomic"]
 
 #: Environment variable that overrides the cache directory.
 ENV_VAR = "SCJAX_CACHE_DIR"
@@ -172,14 +173,25 @@ class AtomicFileCache:
         entry = self._entry(key)
         if entry.exists():
             return
-        fd, tmp = tempfile.mkstemp(dir=self._path, prefix=f".{key}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(value)
-            os.replace(tmp, entry)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_atomic(entry, value, prefix=f".{key}.")
+
+
+def write_atomic(path: Path, data, *, prefix: str | None = None) -> None:
+    """Write ``data`` (bytes-like) to ``path`` whole or not at all: into a temporary file
+    in the same folder (``prefix``, default ``.<stem>.``; suffix ``.tmp``), renamed over
+    ``path`` (``os.replace`` is atomic on POSIX and Windows). The temporary file is
+    removed on any failure, which is raised. The cache's entries, the executables and the
+    sweep's checkpoints are all written by it."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=prefix or f".{path.stem}.",
+                               suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def _install(cc, target: Path) -> bool:

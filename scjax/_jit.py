@@ -54,12 +54,13 @@ import os
 import pickle
 import platform
 import sys
-import tempfile
 import threading
 import types
 from pathlib import Path
 
 import jax
+
+from scjax._cache import code_fingerprint, write_atomic
 
 __all__ = ["cached_jit", "directory", "set_directory"]
 
@@ -88,26 +89,15 @@ def _on_cpu() -> bool:
     return _STATE["cpu"]
 
 
+try:  # JAX's own trace context: what jax.jit keys its in-memory cache by
+    from jax._src.config import trace_context as _jax_trace_context
+except ImportError:  # another JAX: every kernel is its plain jax.jit
+    _jax_trace_context = None
+
+
 def _trace_context():
-    """JAX's own trace context (what ``jax.jit`` keys its in-memory cache by), or None
-    where this JAX does not have it (then nothing is cached on disk)."""
-    try:
-        from jax._src import config as _config
-
-        return _config.trace_context()
-    except (ImportError, AttributeError):
-        return None
-
-
-def _text(value) -> str:
-    """``repr`` of a trace-context entry; an object without a faithful ``repr`` (JAX's
-    axis environment: ``<AxisEnv object at 0x...>``) by its type and slots."""
-    text = repr(value)
-    slots = [n for n in getattr(type(value), "__slots__", ()) if not n.startswith("__")]
-    if " at 0x" in text and slots:
-        text = type(value).__name__ + "(" + ", ".join(
-            f"{n}={getattr(value, n, None)!r}" for n in slots) + ")"
-    return text
+    """JAX's trace context, or None where this JAX does not have it."""
+    return None if _jax_trace_context is None else _jax_trace_context()
 
 
 class _Unfaithful(Exception):
@@ -118,8 +108,9 @@ def _static_text(value) -> str:
     """Text that identifies a static argument in any process: a dataclass by its class
     and every field (``repr=False`` ones too), a module-level function by its module and
     name (its code is in the fingerprint), containers by their items, other values by
-    ``repr``. Raises :class:`_Unfaithful` for a closure, a lambda or an object whose
-    ``repr`` shows a memory address."""
+    ``repr``, or, where that shows a memory address, by its type and slots (JAX's axis
+    environment, in the trace context). Raises :class:`_Unfaithful` for a closure, a
+    lambda or another object whose ``repr`` shows a memory address."""
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return f"{type(value).__module__}.{type(value).__qualname__}(" + ", ".join(
             f"{f.name}={_static_text(getattr(value, f.name))}"
@@ -136,6 +127,10 @@ def _static_text(value) -> str:
         return "dict(" + ", ".join(f"{_static_text(k)}: {_static_text(v)}"
                                    for k, v in value.items()) + ")"
     text = f"{type(value).__name__}:{value!r}"
+    slots = [n for n in getattr(type(value), "__slots__", ()) if not n.startswith("__")]
+    if " at 0x" in text and slots:  # e.g. JAX's axis environment in the trace context
+        text = f"{type(value).__name__}(" + ", ".join(
+            f"{n}={_static_text(getattr(value, n, None))}" for n in slots) + ")"
     if " at 0x" in text:
         raise _Unfaithful(text)
     return text
@@ -145,8 +140,6 @@ def _host() -> str:
     """The versions, backend, devices, CPU and XLA flags an executable depends on."""
     if _STATE["host"] is None:
         import jaxlib
-
-        from scjax._cache import code_fingerprint
 
         backend = jax.devices()[0].client
         cpu = platform.processor() or platform.machine()
@@ -224,14 +217,13 @@ class CachedJit:
     def _load_or_compile(self, bound, memo_key):
         statics, tree, avals, context = memo_key
         try:
-            static = _static_text(statics)
-        except _Unfaithful:
-            static = " at 0x"  # no text identifies it in another process: memory only
-        text = "\n".join([
-            self._name, _host(), "trace " + ", ".join(_text(c) for c in context),
-            "static " + static, f"tree {tree}", "avals " + repr(avals),
-        ])
-        on_disk = " at 0x" not in text  # an address: another process would never match
+            text = "\n".join([
+                self._name, _host(), "trace " + _static_text(context),
+                "static " + _static_text(statics), f"tree {tree}", "avals " + repr(avals),
+            ])
+            on_disk = " at 0x" not in text  # (a tree's node data: no match elsewhere either)
+        except _Unfaithful:  # no text identifies it in another process: memory only
+            text, on_disk = "", False
         path = _STATE["dir"] / (hashlib.sha256(text.encode()).hexdigest()[:40] + _SUFFIX)
         if on_disk and (compiled := _load(path, text)) is not None:
             return compiled
@@ -293,16 +285,11 @@ def _save(path: Path, text: str, compiled) -> None:
                                       protocol=pickle.HIGHEST_PROTOCOL)
     except Exception:  # noqa: BLE001 (an executable this JAX cannot serialize)
         return
-    tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp")
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except OSError:
-        if tmp is not None:
-            Path(tmp).unlink(missing_ok=True)
+        write_atomic(path, data)
+    except OSError:  # a full or read-only disk: the run goes on with it in memory
+        pass
 
 
 def cached_jit(fun=None, *, static_argnames=None, static_argnums=None):

@@ -36,7 +36,6 @@ import math
 import os
 import re
 import sys
-import tempfile
 import zipfile
 from collections.abc import Callable, Hashable, Iterable, Iterator
 from pathlib import Path
@@ -44,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from scjax._cache import code_fingerprint
+from scjax._cache import code_fingerprint, write_atomic
 from scjax.errors import OutputError
 from scjax.sweep.executor import Executor, Progress, SerialExecutor
 
@@ -162,22 +161,12 @@ class Checkpoints:
         buf = io.BytesIO()
         np.savez(buf, **arrays)
         final = self.path(key)
-        tmp = None
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{final.stem}.", suffix=".tmp",
-                                       dir=self.directory)
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(buf.getbuffer())
-            os.replace(tmp, final)
-        except BaseException as exc:
-            if tmp is not None:
-                with contextlib.suppress(OSError):
-                    os.unlink(tmp)
-            if isinstance(exc, OSError):  # disk full, permission: one line naming the file
-                what = f"{self.out}'s checkpoint {final}" if self.out is not None else final
-                raise OutputError(f"cannot write {what}: {exc.strerror or exc}") from None
-            raise
+            write_atomic(final, buf.getbuffer())
+        except OSError as exc:  # disk full, permission: one line naming the file
+            what = f"{self.out}'s checkpoint {final}" if self.out is not None else final
+            raise OutputError(f"cannot write {what}: {exc.strerror or exc}") from None
 
     def clear(self) -> None:
         """Remove the checkpoint files (and the directory, once empty). Only files named as
