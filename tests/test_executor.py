@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import threading
 import time
 
 import numpy as np
@@ -310,6 +311,24 @@ def test_threads_abandoned_generator_stops_cleanly():
         n = len(started)
         time.sleep(0.05)
         assert len(started) == n < len(KEYS)
+
+
+def test_threads_generator_closed_after_the_pool_returns():
+    """A caller that fails while tasks are queued leaves the executor's ``with`` before the
+    generator is closed (as an error in the sweep's reduction does): closing it then
+    returns at once instead of waiting for queued tasks the shut-down pool never runs."""
+    ex = executor.ThreadExecutor(1)
+    it = ex.map(_slow_toy, KEYS)
+    next(it)  # one task running, the window's others queued
+
+    def leave():
+        ex.close()
+        it.close()
+
+    closer = threading.Thread(target=leave, daemon=True)
+    closer.start()
+    closer.join(10)
+    assert not closer.is_alive(), "closing the generator waited for cancelled tasks"
 
 
 # --- checkpoints ------------------------------------------------------------------------

@@ -170,9 +170,11 @@ class ThreadExecutor(Executor):
                     progress(key)
                 yield key, result
         finally:  # an error, an interrupt or an abandoned generator: start nothing more
-            for _, fut in pending:
-                fut.cancel()
-            concurrent.futures.wait([f for _, f in pending])
+            # and wait for the tasks already running. A task cancelled before it started
+            # is not waited for: once the pool is shut down (the caller's error left its
+            # ``with`` first, and the generator is closed later) no thread marks it
+            # finished, and ``wait`` on it would never return.
+            concurrent.futures.wait([f for _, f in pending if not f.cancel()])
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
