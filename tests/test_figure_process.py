@@ -212,3 +212,44 @@ def test_the_helper_imports_what_it_draws_with_and_not_jax():
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
                          text=True, check=True).stdout.split()
     assert out == ["[]", "True"]
+
+
+def test_the_early_helper_is_the_one_the_run_takes():
+    figure_process.start_early()
+    figure_process.start_early()  # one helper, however often asked
+    early = figure_process._EARLY[0]
+    assert len(figure_process._EARLY) == 1 and early._proc.poll() is None
+    taken = FigureProcess.start()
+    again = FigureProcess.start()  # taken once: the next one is new
+    try:
+        assert taken is early and figure_process._EARLY == []
+        assert again is not early and again._proc.poll() is None
+    finally:
+        taken.close()
+        again.close()
+
+
+def test_an_early_helper_no_run_takes_is_ended():
+    figure_process.start_early()
+    early = figure_process._EARLY[0]
+    figure_process.discard_early()
+    assert figure_process._EARLY == [] and early._proc.poll() is not None
+    figure_process.start_early()  # one that died meanwhile is replaced by a new one
+    dead = figure_process._EARLY[0]
+    dead._proc.kill()
+    dead._proc.wait()
+    fresh = FigureProcess.start()
+    try:
+        assert fresh is not dead and fresh._proc.poll() is None
+    finally:
+        fresh.close()
+
+
+@pytest.mark.parametrize("argv, draws", [
+    (["power=4,8,12"], True), ([], True), (["--sweep", "table1", "--out", "x"], True),
+    (["--help"], False), (["--he"], False), (["-h"], False), (["power=4", "--help"], False),
+])
+def test_the_command_launches_the_helper_unless_asked_for_help(argv, draws):
+    from scjax.sweep import __main__ as command
+
+    assert command._may_draw(argv) is draws

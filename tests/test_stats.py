@@ -141,6 +141,42 @@ def _rng_after(seed, words):
     return rng
 
 
+def test_one_tile_counts_are_kept_for_the_next_setting(monkeypatch):
+    # A sweep's settings share G, B and the seed: the second one multiplies the kept
+    # counts (drawing nothing) and gets the bytes of drawing them afresh.
+    monkeypatch.setattr(stats, "_KEPT", type(stats._KEPT)())
+    n, n_resamples = 3_000, 90
+    x1, x2 = (np.random.default_rng(k).normal(size=(n, 3)) for k in (1, 2))
+    fresh = stats._resample_means(x2, n_resamples, seed=5)
+    stats._KEPT.clear()
+    first = stats._resample_means(x1, n_resamples, seed=5)
+    assert list(stats._KEPT) == [(n, n_resamples, 5, stats.TILE_GEOMETRIES)]
+    kept = stats._KEPT[(n, n_resamples, 5, stats.TILE_GEOMETRIES)]
+    assert all(c.dtype == np.uint8 for *_, c in kept)
+
+    def no_draws(*args, **kwargs):
+        raise AssertionError("drew again")
+
+    monkeypatch.setattr(stats, "_resample_draws", no_draws)
+    assert stats._resample_means(x2, n_resamples, seed=5).tobytes() == fresh.tobytes()
+    assert stats._resample_means(x1, n_resamples, seed=5).tobytes() == first.tobytes()
+    with pytest.raises(AssertionError, match="drew again"):  # another seed: not kept
+        stats._resample_means(x1, n_resamples, seed=6)
+
+
+def test_kept_counts_stay_within_their_bytes(monkeypatch):
+    monkeypatch.setattr(stats, "_KEPT", type(stats._KEPT)())
+    monkeypatch.setattr(stats, "KEPT_COUNTS_BYTES", 2_000 * 30)  # one set of 2,000 x 30
+    x = np.random.default_rng(0).uniform(size=(2_000, 2))
+    stats._resample_means(x, 30, seed=1)
+    stats._resample_means(x, 30, seed=2)  # the first set goes out
+    assert list(stats._KEPT) == [(2_000, 30, 2, stats.TILE_GEOMETRIES)]
+    stats._resample_means(x, 31, seed=3)  # larger than the limit: used, not kept
+    assert list(stats._KEPT) == [(2_000, 30, 2, stats.TILE_GEOMETRIES)]
+    stats._resample_means(x, 30, seed=2)
+    assert sum(c.nbytes for entry in stats._KEPT.values() for *_, c in entry) <= 2_000 * 30
+
+
 @pytest.mark.parametrize(("n", "tile", "pieces"), [
     (3_000, stats.TILE_GEOMETRIES, [1, 999, 2_000]),        # one tile: all at the end
     (1_000, 256, [100, 156, 1, 600, 143]),                  # tiles filled across pieces

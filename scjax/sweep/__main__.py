@@ -12,7 +12,9 @@ and leaves with :func:`os._exit`, so no teardown runs. A signal the parent set t
 (``nohup``, a background job's SIGINT) stays ignored.
 
 The handlers are installed before the command line module (and with it JAX) is imported;
-the import of the packages ``scjax`` and ``scjax.sweep`` themselves comes first.
+the import of the packages ``scjax`` and ``scjax.sweep`` themselves comes first. Then the
+figures' helper process is launched (:func:`scjax.sweep.figure_process.start_early`), so
+that its imports run while this process imports JAX.
 
 Exit. The process leaves with :func:`leave` (its streams flushed, then :func:`os._exit`):
 Python's teardown of JAX and the other libraries adds half a second to every run and
@@ -84,8 +86,18 @@ def leave(status: int) -> None:
     os._exit(status)
 
 
+def _may_draw(argv: list[str]) -> bool:
+    """Whether a run with these arguments may draw figures: not a call for help."""
+    return not any(a.startswith("-h") or (a.startswith("--h") and "--help".startswith(a))
+                   for a in argv)
+
+
 if __name__ == "__main__":
     install_signal_handlers()
+    if _may_draw(sys.argv[1:]):  # the figures' helper imports beside JAX's import
+        from scjax.sweep.figure_process import start_early
+
+        start_early()
     from scjax.sweep.cli import main
 
     leave(main())

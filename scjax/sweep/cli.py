@@ -156,7 +156,7 @@ def _run(plan: config.Plan, args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from scjax.sweep import checkpoint, outputs, pipeline
-    from scjax.sweep.figure_process import FigureProcess
+    from scjax.sweep.figure_process import FigureProcess, discard_early
 
     t0 = time.perf_counter()
     # Whose directory --out is, before any work (checked again when the files move in).
@@ -168,10 +168,15 @@ def _run(plan: config.Plan, args: argparse.Namespace) -> int:
     # ends in this process (done, an error, KeyboardInterrupt), they are removed.
     ck = checkpoint.Checkpoints.for_out(plan.out, resume=args.resume)
     with outputs.staged_directory(plan.out, force=args.force) as stage:
-        # The figures' process imports matplotlib on a core the tracing leaves idle. It
-        # draws into the staging folder while the scheme tasks still run when the figures
+        # The figures' process (launched by __main__ before JAX's import, so that its own
+        # imports ran on the core that import left idle; else launched here) draws into
+        # the staging folder while the scheme tasks still run when the figures
         # need nothing of theirs (pipeline.early_figures), else once everything is in.
-        painter = FigureProcess.start() if pipeline.draws_figures(plan) else None
+        painter = None
+        if pipeline.draws_figures(plan):
+            painter = FigureProcess.start()
+        else:
+            discard_early()
         try:
             try:
                 with executor.make_executor(args.executor, scheduler=args.scheduler,

@@ -5,7 +5,9 @@ pays for the import and for building its font and text caches: about 1.8 s of a 
 default sweep, on one core, after the computing is done. :meth:`FigureProcess.start`
 launches a helper interpreter when the run starts; it imports matplotlib, its PNG and PDF
 backends and the figures' modules (without JAX: 0.3 s instead of 0.8 s) and loads the
-default font, then waits. :func:`scjax.sweep.outputs.render` hands it
+default font, then waits. ``python -m scjax.sweep`` launches it before it imports JAX
+(:func:`start_early`), so that the helper's imports run on the core that JAX's import
+leaves idle. :func:`scjax.sweep.outputs.render` hands it
 the figures (:class:`FigureJob`: the function that builds one, its arguments and the stem
 of its files in the staging folder) and writes the tables meanwhile.
 
@@ -29,7 +31,7 @@ import sys
 import threading
 from pathlib import Path
 
-__all__ = ["FigureJob", "FigureProcess", "draw", "serve"]
+__all__ = ["FigureJob", "FigureProcess", "discard_early", "draw", "serve", "start_early"]
 
 #: Seconds the command waits for the helper's figures before drawing them itself.
 TIMEOUT_S = 60.0
@@ -74,8 +76,19 @@ class FigureProcess:
 
     @classmethod
     def start(cls) -> FigureProcess | None:
-        """Launch the helper; None where no interpreter can be started (then the figures
-        are drawn in this process)."""
+        """The helper :func:`start_early` launched, if it still runs, else a new one; None
+        where no interpreter can be started (then the figures are drawn in this
+        process)."""
+        if _EARLY:
+            early = _EARLY.pop()
+            if early._proc.poll() is None:
+                return early
+            early.close()
+        return cls.launch()
+
+    @classmethod
+    def launch(cls) -> FigureProcess | None:
+        """Launch a helper now (None where no interpreter can be started)."""
         root = str(Path(__file__).resolve().parents[2])  # the folder that holds scjax/
         if not sys.executable:
             return None
@@ -134,6 +147,28 @@ class FigureProcess:
         for stream in (self._proc.stdin, self._proc.stdout):
             if stream is not None and not stream.closed:
                 stream.close()
+
+
+_EARLY: list[FigureProcess] = []  # the helper start_early launched, not yet taken
+
+
+def start_early() -> None:
+    """Launch the helper now, for the :meth:`FigureProcess.start` to come.
+
+    ``python -m scjax.sweep`` calls it first thing: the helper's imports (about 0.9 s of
+    CPU) then run beside the command's own import of JAX, which keeps one core alone busy,
+    instead of beside the sweep's tasks. A run that draws no figure ends it
+    (:func:`discard_early`); so does the command's end, which ends the helper with it."""
+    if not _EARLY:
+        helper = FigureProcess.launch()
+        if helper is not None:
+            _EARLY.append(helper)
+
+
+def discard_early() -> None:
+    """End the helper :func:`start_early` launched, if it was not taken."""
+    while _EARLY:
+        _EARLY.pop().close()
 
 
 def _send(stream, data: bytes) -> None:

@@ -25,6 +25,11 @@ formed; resamples are processed in blocks, many per matrix product, and memory s
   ``uint16`` per word shifted right by ``16 - j`` (exactly uniform, no rejection step, a
   tenth of the cost of ``integers``); the shorter last tile draws with ``integers``.
 
+Up to one tile the counts depend on ``G``, ``B``, the seed and nothing else, and every
+setting of a sweep has the same three: the counts of the last resample sets are kept
+(compact integers, at most :data:`KEPT_COUNTS_BYTES`) and the next setting multiplies them
+without drawing or counting again (82 of a setting's 107 ms at 10,000 geometries).
+
 Either way a rerun with the same seed draws the same numbers in the same order and gives
 the same bytes. The products run at one BLAS thread (:func:`one_blas_thread`), so the bytes
 do not depend on how many cores the machine has either.
@@ -32,13 +37,14 @@ do not depend on how many cores the machine has either.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import threading
 
 import numpy as np
 import threadpoolctl
 
-__all__ = ["TILE_GEOMETRIES", "ResampleMeans", "bootstrap_mean_ci", "one_blas_thread",
+__all__ = ["KEPT_COUNTS_BYTES", "TILE_GEOMETRIES", "ResampleMeans", "bootstrap_mean_ci", "one_blas_thread",
            "percentile_interval", "quantile_over_geometries"]
 
 _BOOTSTRAP_STREAM = 0xB007  # separates the bootstrap's random stream from the JAX draws
@@ -51,6 +57,12 @@ TILE_GEOMETRIES = 1 << 14
 #: the counting stays in cache (measured at 2k-1M geometries: 2**15 to 2**17 best below
 #: 100k, 2**17 and above at 1M).
 _BLOCK_CELLS = 1 << 17
+#: Bytes of one-tile resample counts kept for the next setting (:func:`_one_tile_counts`):
+#: 10 MB at the default 10,000 geometries x 1,000 resamples; a set larger than this is
+#: counted block by block as it is used and not kept.
+KEPT_COUNTS_BYTES = 64 << 20
+_KEPT: collections.OrderedDict = collections.OrderedDict()  # (G, B, seed, tile) -> blocks
+_KEPT_LOCK = threading.Lock()
 
 
 _BLAS = {"lock": threading.Lock(), "users": 0, "limit": None, "controller": None}
@@ -121,6 +133,45 @@ def _resample_draws(n: int, n_resamples: int, rng, tile: int = TILE_GEOMETRIES):
             yield b0, len(counts), start, size, draws
 
 
+def _bootstrap_rng(seed: int):
+    return np.random.default_rng(np.random.SeedSequence([seed, _BOOTSTRAP_STREAM]))
+
+
+def _one_tile_counts(n: int, n_resamples: int, seed: int, tile: int):
+    """Up to one tile (``n <= tile``): yields ``(b0, m, 0, n, counts)``, ``counts`` the
+    ``[m, n]`` integer counts of resamples ``b0 .. b0 + m - 1`` (from the draws of
+    :func:`_resample_draws`, in their order). A set of at most :data:`KEPT_COUNTS_BYTES`
+    is kept, least recently used first out, and the next call with the same ``n``,
+    ``n_resamples``, seed and tile yields it again without drawing."""
+    key = (n, n_resamples, seed, tile)
+    with _KEPT_LOCK:
+        kept = _KEPT.get(key)
+        if kept is not None:
+            _KEPT.move_to_end(key)
+    if kept is not None:
+        yield from kept
+        return
+    keep = n * n_resamples <= KEPT_COUNTS_BYTES  # one byte per count at least
+    blocks, nbytes = [], 0
+    for b0, m, start, size, draws in _resample_draws(n, n_resamples, _bootstrap_rng(seed),
+                                                     tile):
+        if m > 1:  # one bincount for the block: row offsets keep the rows apart
+            draws += (np.arange(m, dtype=draws.dtype) * size)[:, None]
+        counts = np.bincount(draws.ravel(), minlength=m * size).reshape(m, size)
+        if keep:
+            counts = counts.astype(np.min_scalar_type(int(counts.max())))
+            blocks.append((b0, m, start, size, counts))
+            nbytes += counts.nbytes
+        yield b0, m, start, size, counts
+    if keep and nbytes <= KEPT_COUNTS_BYTES:
+        with _KEPT_LOCK:
+            _KEPT[key] = blocks
+            total = sum(c.nbytes for entry in _KEPT.values() for *_, c in entry)
+            while total > KEPT_COUNTS_BYTES:
+                _, dropped = _KEPT.popitem(last=False)
+                total -= sum(c.nbytes for *_, c in dropped)
+
+
 def _raw_uint16(rng, n: int) -> np.ndarray:
     """``n`` iid uniform draws over 0 .. 2**16 - 1: the generator's raw 64-bit words, each
     read as four ``uint16`` (the words' bits are uniform, so each quarter is)."""
@@ -145,9 +196,10 @@ class ResampleMeans:
                  tile: int = TILE_GEOMETRIES):
         self.n, self.tile = n, tile
         b = bootstrap_resamples
-        rng = np.random.default_rng(np.random.SeedSequence([seed, _BOOTSTRAP_STREAM]))
-        self._draws = _resample_draws(n, b, rng, tile)
-        self._next = next(self._draws, None)
+        # up to one tile the counts (kept for the next setting); above it the draws
+        self._draws = (_one_tile_counts(n, b, seed, tile) if n <= tile else
+                       _resample_draws(n, b, _bootstrap_rng(seed), tile))
+        self._next = None if n <= tile else next(self._draws, None)
         self._sums = np.zeros((b, n_columns))
         self._counts = np.empty(_block_resamples(n, b, tile) * min(n, tile))
         self._rows = np.empty((0, n_columns))  # fed, not yet used: from row self._start
@@ -169,6 +221,8 @@ class ResampleMeans:
         """``[B, S]`` means over the resamples (every row fed)."""
         if self._fed != self.n:
             raise ValueError(f"{self._fed} rows fed, {self.n} expected")
+        if self.n <= self.tile and self._next is None:  # the counts, now that x is whole
+            self._next = next(self._draws, None)
         self._use(whole_tiles=False)
         return self._sums / self.n
 
@@ -186,10 +240,8 @@ class ResampleMeans:
             if whole_tiles and len(self._rows) < size:
                 return
             c = self._counts[: m * size].reshape(m, size)
-            if isinstance(draws, np.ndarray):  # one tile: [m, n] in one bincount
-                if m > 1:
-                    draws += (np.arange(m, dtype=draws.dtype) * size)[:, None]
-                c[...] = np.bincount(draws.ravel(), minlength=m * size).reshape(m, size)
+            if isinstance(draws, np.ndarray):  # one tile: the [m, n] counts themselves
+                c[...] = draws
             else:
                 for r, d in enumerate(draws):
                     c[r] = np.bincount(d, minlength=size)
