@@ -7,8 +7,9 @@ plain NumPy + cvxpy loop that scjax replaces.
 
 Every run is a fresh interpreter started by this script (``python -c``), which enables the
 persistent compilation cache in a directory of its own (``SCJAX_CACHE_DIR``, a new
-temporary directory), calls the command line's ``main`` and leaves as ``python -m
-scjax.sweep`` does (``os._exit`` once flushed):
+temporary directory), launches the figures' helper before it imports JAX, calls the
+command line's ``main`` and leaves as ``python -m scjax.sweep`` does (``os._exit`` once
+flushed):
 
 * **cold**: the default sweep with that cache directory empty; **warm**: the same again,
   the cache now filled. Each prints the wall time of the whole process (interpreter start
@@ -55,6 +56,8 @@ ROOT = Path(__file__).resolve().parents[1]
 _CHILD = r"""
 import json, logging, os, resource, sys, time
 t0 = time.perf_counter()
+from scjax.sweep.figure_process import start_early
+start_early()  # the figures' helper, as python -m scjax.sweep launches it: before JAX
 import jax
 acc = {"trace_s": 0.0, "lower_s": 0.0, "compile_s": 0.0, "hits": 0, "programs": 0,
        "whole": 0}
