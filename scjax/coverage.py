@@ -127,6 +127,7 @@ def coverage_scores(
     d_max_m: float = D_MAX_M,
     coverage_samples: int = 1024,
     n_replicates: int = 16,
+    slots=None,
 ):
     """Monte Carlo Eq. 5 score of every collaborator, with its standard error.
 
@@ -140,10 +141,14 @@ def coverage_scores(
             up to a multiple of ``n_replicates``).
         n_replicates: independent randomly shifted lattices; the standard error is their
             spread over sqrt(n_replicates) (>= 2).
+        slots: ``[G, J]`` integer indices into the collaborator axis: score only these
+            collaborators (the sweep's removed slots cost nothing). Each is scored with
+            the random shifts the call without ``slots`` gives it, so the result is the
+            same numbers as scoring all K and taking these. ``None``: all K.
 
     Returns:
-        ``(score_m2, stderr_m2)``, each ``[G, K]``: the estimate of
-        ``|(C_cav n D_max) \\ C_ego|`` in m^2 and its standard error.
+        ``(score_m2, stderr_m2)``, each ``[G, K]`` (``[G, J]`` with ``slots``): the
+        estimate of ``|(C_cav n D_max) \\ C_ego|`` in m^2 and its standard error.
     """
     v.check_key("key", key)
     ego_xy, cav_xy = v.float_array("ego_xy", ego_xy), v.float_array("cav_xy", cav_xy)
@@ -159,6 +164,8 @@ def coverage_scores(
     coverage_samples = v.check_int_range("coverage_samples", coverage_samples, 2, 1 << 24)
     n_replicates = v.check_int_range("n_replicates", n_replicates, 2, 4096)
     n_per = -(-coverage_samples // n_replicates)
+    if slots is not None:
+        slots = _check_slots(slots, np.shape(cav_xy)[:2])
     return _scores(  # arrays go to the jitted kernel as they are (no staging program)
         key,
         ego_xy,
@@ -167,7 +174,21 @@ def coverage_scores(
         float(d_max_m),
         n_per,
         n_replicates,
+        slots,
     )
+
+
+def _check_slots(slots, shape: tuple[int, int]):
+    """``slots`` as an int32 ``[G, J]`` array of indices below K (``shape = (G, K)``)."""
+    arr = np.asarray(slots)
+    if arr.dtype.kind not in "iu":
+        raise InputError(f"slots must hold integers, got dtype {arr.dtype}")
+    v.check_shape("slots", arr, 2)
+    if arr.shape[0] != shape[0]:
+        raise InputError(f"slots has {arr.shape[0]} geometries, cav_xy {shape[0]}")
+    if arr.size and (arr.min() < 0 or arr.max() >= shape[1]):
+        raise InputError(f"slots must lie in [0, {shape[1]}): got {arr.min()}..{arr.max()}")
+    return arr.astype(np.int32, copy=False)
 
 
 def wrap_unit(x):
@@ -207,11 +228,16 @@ _PAIRS_PER_BLOCK = 1024  # pairs per lax.map step: keeps the working set in cach
 
 
 @cached_jit(static_argnums=(3, 4, 5, 6))
-def _scores(key, ego_xy, cav_xy, d_single_m, d_max_m, n_per, n_replicates):
+def _scores(key, ego_xy, cav_xy, d_single_m, d_max_m, n_per, n_replicates, slots=None):
     dtype = cav_xy.dtype
     base = _lattice(n_per, dtype)
     n_geom, n_cav = cav_xy.shape[:2]
+    # every collaborator's shifts, drawn for all K: a subset keeps the numbers it had
     shifts = jax.random.uniform(key, (n_geom, n_cav, n_replicates, 2), dtype)
+    if slots is not None:
+        cav_xy = jnp.take_along_axis(cav_xy, slots[:, :, None], axis=1)
+        shifts = jnp.take_along_axis(shifts, slots[:, :, None, None], axis=1)
+        n_cav = slots.shape[1]
     one = functools.partial(_score_one, base=base, d_single_m=d_single_m, d_max_m=d_max_m)
     # Flatten (geometry, collaborator) pairs and stream them in blocks (vmapped inside).
     pairs = (

@@ -126,6 +126,33 @@ def test_monte_carlo_within_3_stderr_of_exact(geo1000):
     assert float(jnp.mean(se)) < 0.01 * DISK
 
 
+@pytest.mark.parametrize("n_geometries, n_slots", [(1000, 3), (1000, 1), (333, 2)])
+def test_scoring_some_slots_gives_their_numbers_of_scoring_all(geo1000, n_geometries, n_slots):
+    # 4,000 pairs scored against 3,000, 1,000 or 666 (lax.map's last block of another size)
+    ego, cav = geo1000.ego_xy_m[:n_geometries], geo1000.cav_xy_m[:n_geometries]
+    key = jax.random.key(12)
+    est, se = (np.asarray(a) for a in coverage.coverage_scores(key, ego, cav))
+    order = np.argsort(np.random.default_rng(n_slots).random((n_geometries, 4)), axis=1)
+    slots = np.sort(order[:, :n_slots], axis=1)
+    got, got_se = (np.asarray(a) for a in coverage.coverage_scores(key, ego, cav, slots=slots))
+    assert got.shape == got_se.shape == (n_geometries, n_slots)
+    assert got.tobytes() == np.take_along_axis(est, slots, axis=1).tobytes()
+    assert got_se.tobytes() == np.take_along_axis(se, slots, axis=1).tobytes()
+
+
+@pytest.mark.parametrize("slots, needle", [
+    (np.zeros((3, 1), float), "integers"),
+    (np.zeros(3, int), "slots"),
+    (np.zeros((2, 1), int), "2 geometries"),
+    (np.full((3, 1), 2), r"\[0, 2\)"),
+    (np.full((3, 1), -1), r"\[0, 2\)"),
+])
+def test_bad_slots_are_one_line(slots, needle):
+    ego, cav = np.zeros((3, 2)), np.ones((3, 2, 2))
+    with pytest.raises(InputError, match=needle):
+        coverage.coverage_scores(jax.random.key(0), ego, cav, slots=slots)
+
+
 def test_iid_monte_carlo_within_3_stderr(geo1000):
     est, se = coverage.coverage_scores_iid(
         jax.random.key(13), geo1000.ego_xy_m, geo1000.cav_xy_m, coverage_samples=2048

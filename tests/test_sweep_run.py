@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from scjax import allocation, ap_table
+from scjax import allocation, ap_table, coverage, geometry
 from scjax.allocation import SCHEMES
 from scjax.sweep import cli, config, keys, outputs, pipeline
 
@@ -147,6 +147,22 @@ def test_the_scene_stage_reads_only_the_keys_declared_for_it(coverage):
     ref = pipeline.compute_scene_chunk(s, 3, 0, 8)
     for f in ("distance_m", "present", "gain_linear", "score_m2", "score_norm"):
         np.testing.assert_array_equal(getattr(got, f), getattr(ref, f), f)
+
+
+@pytest.mark.parametrize("n_cavs", [2, 3, 4, 5])
+def test_the_scene_stage_scores_the_kept_slots_as_scoring_all_would(n_cavs):
+    # The scene stage scores only the slots it keeps (and the next in line): each gets
+    # the numbers of scoring all four, and the removed ones score 0.
+    s = keys.as_settings(keys.defaults() | {"coverage_samples": 32})
+    scene = pipeline.compute_scene_chunk(s, n_cavs, 0, 40)
+    k_geo, _, k_cov = pipeline._stage_keys(s.seed, n_cavs, 0)
+    geo = geometry.sample_highway(k_geo, 40, n_cavs=pipeline.SLOTS + 1,
+                                  config=pipeline.highway_config(s))
+    every, _ = coverage.coverage_scores(k_cov, geo.ego_xy_m, geo.cav_xy_m, coverage_samples=32,
+                                        d_single_m=s.d_single_m, d_max_m=s.d_max_m)
+    want = np.where(scene.present, np.asarray(every), 0.0).astype(scene.score_m2.dtype)
+    assert scene.score_m2.tobytes() == want.tobytes()
+    assert (scene.present.sum(axis=1) <= n_cavs - 1).all() and scene.present.any()
 
 
 def test_the_judger_and_score_curve_read_only_their_keys():

@@ -113,6 +113,11 @@ class SceneChunk:
 
 #: Collaborator slots of every chunk: the most any scene has (scjax.geometry.MAX_CAVS - 1).
 SLOTS = geometry.MAX_CAVS - 1
+#: Slots the coverage stage scores in scenes of up to SLOTS - 1 collaborators: the kept
+#: ones and the next in line, so that scenes of 2, 3 and 4 CAVs share one compiled program
+#: (a 3-CAV scene scores 3 of its 4 slots, not 4; scoring only its 2 would compile a
+#: program of its own, about 1 s of a cold start's CPU).
+SCORED_SLOTS = SLOTS - 1
 
 
 def balanced_chunk(n: int, max_chunk: int) -> int:
@@ -174,14 +179,20 @@ def compute_scene_chunk(s, n_cavs: int, chunk_index: int, size: int) -> SceneChu
     rng = np.random.default_rng([s.seed, n_cavs, chunk_index, _DROP_STREAM])
     priority = rng.random(in_range.shape) + in_range
     rank = np.argsort(np.argsort(priority, axis=1), axis=1)  # 0 = removed first
-    present = in_range & (rank >= SLOTS - (n_cavs - 1))
+    kept = rank >= SLOTS - (n_cavs - 1)  # n_cavs - 1 slots per geometry
+    present = in_range & kept
     gain = np.asarray(channel.link_gain_linear(k_chan, geo, config=channel_config(s)))
     radii = dict(d_single_m=s.d_single_m, d_max_m=s.d_max_m)
     if s.coverage == "exact":
         score = coverage.exact_scores_m2(dist, **radii)
-    else:
-        score, _ = coverage.coverage_scores(k_cov, geo.ego_xy_m, geo.cav_xy_m,
-                                            coverage_samples=s.coverage_samples, **radii)
+    else:  # the kept slots are scored (each with the numbers it gets scoring all of them)
+        score = np.zeros(kept.shape, dist.dtype)
+        if n_cavs > 1:
+            n_scored = max(n_cavs - 1, SCORED_SLOTS)
+            slots = np.nonzero(rank >= SLOTS - n_scored)[1].reshape(size, n_scored)
+            part, _ = coverage.coverage_scores(k_cov, geo.ego_xy_m, geo.cav_xy_m, slots=slots,
+                                               coverage_samples=s.coverage_samples, **radii)
+            np.put_along_axis(score, slots, np.asarray(part), axis=1)
     score = np.where(present, np.asarray(score), 0.0).astype(dist.dtype)
     norm = np.asarray(judger.normalised_score(score, normalisation=s.normalisation, **radii))
     return SceneChunk(n_cavs, dist, present, gain, score, np.where(present, norm, 0.0))
