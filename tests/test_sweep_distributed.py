@@ -18,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from scjax.sweep import checkpoint, cli, config, outputs, pipeline
@@ -251,3 +252,35 @@ def test_sigterm_with_local_workers_leaves_no_process_and_resumes(reference, tmp
     assert res.returncode == 0, res.stderr[-2000:]
     assert f"scjax.sweep: resumed {done} of 32 chunks" in res.stderr.splitlines()
     assert files(out) == reference and not ckdir.exists()
+
+
+def _same_bytes(a, b) -> bool:
+    """Equal dicts (keys in the same order) of equal arrays, bit for bit."""
+    if isinstance(a, dict):
+        return (isinstance(b, dict) and list(a) == list(b)
+                and all(_same_bytes(a[k], b[k]) for k in a))
+    a, b = np.asarray(a), np.asarray(b)
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def test_the_order_a_task_takes_its_steps_in_changes_no_byte(monkeypatch):
+    """Tasks take their schemes (and the scene stage its channel and coverage) forwards or
+    backwards by their turn, so that two workers compile different kernels at once; each
+    result is the same bytes, keys in the same order, either way."""
+    plan = config.resolve("default", SMALL, "unused")
+    tasks = pipeline.Runner(plan).tasks()
+    assert {pipeline.task_turn(k.n_cavs, k.chunk_index) % 2 for k in tasks} == {0, 1}
+    keys = [next(k for k in tasks if k.kind == kind) for kind in ("schemes", "min_bandwidth")]
+
+    def results(turn):
+        monkeypatch.setattr(pipeline, "task_turn", lambda n_cavs, chunk_index: turn)
+        scenes = [pipeline.compute_scene_chunk(k.settings.view(*pipeline.SCENE_STAGES),
+                                               k.n_cavs, k.chunk_index, k.size) for k in keys]
+        return scenes, [pipeline.Runner(plan).chunk_task(k) for k in keys]
+
+    (scenes_a, a), (scenes_b, b) = results(0), results(1)
+    assert all(_same_bytes(x, y) for x, y in zip(a, b, strict=True))
+    assert len(a[0]) == 5 and len(a[1]) == 8  # five schemes; four x two readings
+    for x, y in zip(scenes_a, scenes_b, strict=True):
+        assert all(_same_bytes(getattr(x, f), getattr(y, f))
+                   for f in ("distance_m", "present", "gain_linear", "score_m2", "score_norm"))

@@ -153,6 +153,21 @@ def scene_key(seed: int, n_cavs: int, chunk_index: int):
     return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), n_cavs), chunk_index)
 
 
+def task_turn(n_cavs: int, chunk_index: int) -> int:
+    """The order a task takes its independent steps in (the schemes; the scene stage's
+    channel and coverage): forwards on an even turn, backwards on an odd one. Tasks that
+    start together on two workers (the next chunk, or the other scene size) have turns of
+    both parities, so they ask for different kernels first and a cold start compiles them
+    side by side instead of one worker waiting for the other's compilation. A result
+    never depends on the order of its independent steps, so no byte does."""
+    return n_cavs + chunk_index
+
+
+def _in_turn(steps: tuple, turn: int) -> tuple:
+    """``steps`` in the order of a task's turn (:func:`task_turn`)."""
+    return steps if turn % 2 == 0 else steps[::-1]
+
+
 @cached_jit
 def _stage_keys(seed, n_cavs, chunk_index):
     """The chunk's keys of its geometries, channel and coverage: ``split(scene_key, 3)``,
@@ -181,19 +196,27 @@ def compute_scene_chunk(s, n_cavs: int, chunk_index: int, size: int) -> SceneChu
     rank = np.argsort(np.argsort(priority, axis=1), axis=1)  # 0 = removed first
     kept = rank >= SLOTS - (n_cavs - 1)  # n_cavs - 1 slots per geometry
     present = in_range & kept
-    gain = np.asarray(channel.link_gain_linear(k_chan, geo, config=channel_config(s)))
     radii = dict(d_single_m=s.d_single_m, d_max_m=s.d_max_m)
-    if s.coverage == "exact":
-        score = coverage.exact_scores_m2(dist, **radii)
-    else:  # the kept slots are scored (each with the numbers it gets scoring all of them)
-        score = np.zeros(kept.shape, dist.dtype)
+
+    def gain():
+        return np.asarray(channel.link_gain_linear(k_chan, geo, config=channel_config(s)))
+
+    def score():
+        if s.coverage == "exact":
+            return coverage.exact_scores_m2(dist, **radii)
+        # the kept slots are scored (each with the numbers it gets scoring all of them)
+        out = np.zeros(kept.shape, dist.dtype)
         if n_cavs > 1:
             n_scored = max(n_cavs - 1, SCORED_SLOTS)
             slots = np.nonzero(rank >= SLOTS - n_scored)[1].reshape(size, n_scored)
             part, _ = coverage.coverage_scores(k_cov, geo.ego_xy_m, geo.cav_xy_m, slots=slots,
                                                coverage_samples=s.coverage_samples, **radii)
-            np.put_along_axis(score, slots, np.asarray(part), axis=1)
-    score = np.where(present, np.asarray(score), 0.0).astype(dist.dtype)
+            np.put_along_axis(out, slots, np.asarray(part), axis=1)
+        return out
+
+    done = {f.__name__: f() for f in _in_turn((gain, score), task_turn(n_cavs, chunk_index))}
+    gain = done["gain"]
+    score = np.where(present, np.asarray(done["score"]), 0.0).astype(dist.dtype)
     norm = np.asarray(judger.normalised_score(score, normalisation=s.normalisation, **radii))
     return SceneChunk(n_cavs, dist, present, gain, score, np.where(present, norm, 0.0))
 
@@ -593,13 +616,15 @@ class Runner:
                             key.size)
         chunk = {"schemes": self._schemes_chunk, "table1": self._table1_chunk,
                  "min_bandwidth": self._min_bandwidth_chunk}[key.kind]
-        return chunk(s, scene, key.n_valid, key.options)
+        return chunk(s, scene, key.n_valid, key.options,
+                     turn=task_turn(key.n_cavs, key.chunk_index))
 
-    def _schemes_chunk(self, s: Settings, scene: SceneChunk, n: int, schemes) -> dict:
+    def _schemes_chunk(self, s: Settings, scene: SceneChunk, n: int, schemes, *,
+                       turn: int = 0) -> dict:
         table = self.table(s.ap_table, s.ap_convention)
         keep = keep_mask(s.view("judger"), scene) if scene.n_cavs > 1 else None
-        out = {}
-        for name in schemes:
+        out = dict.fromkeys(schemes)  # filled in the task's turn (task_turn)
+        for name in _in_turn(tuple(schemes), turn):
             res = (_nothing_fused(scene) if scene.n_cavs == 1
                    else self.delivered(s, name, scene, keep))
             a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["age_s"],
@@ -607,7 +632,8 @@ class Runner:
             out[name] = dict(ap50=a50[:n], ap70=a70[:n], **_link_sums(res, scene.present, n))
         return out
 
-    def _table1_chunk(self, s: Settings, scene: SceneChunk, n: int, cavs) -> dict:
+    def _table1_chunk(self, s: Settings, scene: SceneChunk, n: int, cavs, *,
+                      turn: int = 0) -> dict:  # one allocation kernel (C-AOL's): no turn
         table = self.table(s.ap_table, s.ap_convention)
         sums = {}
         for m in cavs:
@@ -625,11 +651,13 @@ class Runner:
                 sums[f"{m} {cond}"] = np.array([a50[:n].sum(), a70[:n].sum()])
         return {"n": n, "sums": sums}
 
-    def _min_bandwidth_chunk(self, s: Settings, scene: SceneChunk, n: int, schemes) -> dict:
+    def _min_bandwidth_chunk(self, s: Settings, scene: SceneChunk, n: int, schemes, *,
+                             turn: int = 0) -> dict:
         mb = s.view("min_bandwidth")
         keep = keep_mask(s.view("judger"), scene) if scene.n_cavs > 1 else None
-        out = {}
-        for name in schemes:
+        out = {f"{reading} {name}": None for name in schemes
+               for reading in MIN_BANDWIDTH_READINGS}  # filled in the task's turn
+        for name in _in_turn(tuple(schemes), turn):
             spec = self.scheme(s, name)
             for reading in MIN_BANDWIDTH_READINGS:
                 if scene.n_cavs == 1 or not spec.fuses:
