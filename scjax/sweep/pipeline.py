@@ -198,10 +198,10 @@ def compute_scene_chunk(s, n_cavs: int, chunk_index: int, size: int) -> SceneChu
     present = in_range & kept
     radii = dict(d_single_m=s.d_single_m, d_max_m=s.d_max_m)
 
-    def gain():
+    def gains():
         return np.asarray(channel.link_gain_linear(k_chan, geo, config=channel_config(s)))
 
-    def score():
+    def scores():
         if s.coverage == "exact":
             return coverage.exact_scores_m2(dist, **radii)
         # the kept slots are scored (each with the numbers it gets scoring all of them)
@@ -214,9 +214,9 @@ def compute_scene_chunk(s, n_cavs: int, chunk_index: int, size: int) -> SceneChu
             np.put_along_axis(out, slots, np.asarray(part), axis=1)
         return out
 
-    done = {f.__name__: f() for f in _in_turn((gain, score), task_turn(n_cavs, chunk_index))}
-    gain = done["gain"]
-    score = np.where(present, np.asarray(done["score"]), 0.0).astype(dist.dtype)
+    done = {step: step() for step in _in_turn((gains, scores), task_turn(n_cavs, chunk_index))}
+    gain = done[gains]
+    score = np.where(present, np.asarray(done[scores]), 0.0).astype(dist.dtype)
     norm = np.asarray(judger.normalised_score(score, normalisation=s.normalisation, **radii))
     return SceneChunk(n_cavs, dist, present, gain, score, np.where(present, norm, 0.0))
 

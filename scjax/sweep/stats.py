@@ -44,8 +44,8 @@ import threading
 import numpy as np
 import threadpoolctl
 
-__all__ = ["KEPT_COUNTS_BYTES", "TILE_GEOMETRIES", "ResampleMeans", "bootstrap_mean_ci", "one_blas_thread",
-           "percentile_interval", "quantile_over_geometries"]
+__all__ = ["KEPT_COUNTS_BYTES", "TILE_GEOMETRIES", "ResampleMeans", "bootstrap_mean_ci",
+           "one_blas_thread", "percentile_interval", "quantile_over_geometries"]
 
 _BOOTSTRAP_STREAM = 0xB007  # separates the bootstrap's random stream from the JAX draws
 
