@@ -142,7 +142,7 @@ def test_measure_group_is_reproducible_and_dropped_cells_shared():
 
     pf = fusion.init(jax.random.PRNGKey(0))
     pc = codec.init(jax.random.PRNGKey(1))
-    g = cells.CellGroup.uniform(2, 6)
+    g = cells.CellGroup.uniform(2, 4)  # one chunk: one shape to compile
     run = [cells.measure_group(jax.random.PRNGKey(3), g, pf, pc, [0.0, 1.0], [0.0, 200.0],
                                chunk=4, n_boot=5) for _ in range(2)]
     assert pd.DataFrame(run[0]).equals(pd.DataFrame(run[1]))
@@ -165,13 +165,14 @@ def test_top_up_continues_the_same_scene_stream():
     pc = codec.init(jax.random.PRNGKey(1))
     args = (pf, pc, [0.0, 1.0], [0.0, 100.0])
     key = jax.random.PRNGKey(4)
+    # chunks of 4 throughout (one shape to compile): 8 scenes, topped up by 4 to 12
     grown = pd.DataFrame(cells.measure_group(key, cells.CellGroup.probe(1, 8, 0, 50), *args,
-                                             chunk=8, n_boot=5, se_target=-1.0, top_up=4,
+                                             chunk=4, n_boot=5, se_target=-1.0, top_up=4,
                                              max_scenes=12))
     direct = pd.DataFrame(cells.measure_group(key, cells.CellGroup.probe(1, 12, 0, 50), *args,
-                                              chunk=8, n_boot=5))
+                                              chunk=4, n_boot=5))
     assert (grown.n_scenes == 12).all()
     pd.testing.assert_frame_equal(grown, direct)
     kept = pd.DataFrame(cells.measure_group(key, cells.CellGroup.probe(1, 8, 0, 50), *args,
-                                            chunk=8, n_boot=5, se_target=1.0, top_up=4))
+                                            chunk=4, n_boot=5, se_target=1.0, top_up=4))
     assert (kept.n_scenes == 8).all() and not kept.equals(grown)

@@ -63,3 +63,18 @@ def test_raw_format_is_8_bit():
     q = np.asarray(pipeline.quantise8(x)) * 255
     np.testing.assert_allclose(q, np.round(q), atol=1e-3)
     assert codec.raw_bits((24, 100)) == 8 * 2 * 24 * 100
+
+
+@pytest.mark.parametrize("partitionable", [True, False])
+def test_init_normals_are_jax_normals_bit_for_bit(partitionable):
+    """The nets' init draws every weight shape as a prefix of one longer draw: the same
+    bits as drawing the shape (both Threefry modes), float32, on the host."""
+    from scjax.perception import nn
+
+    key = jax.random.PRNGKey(5)
+    with jax.threefry_partitionable(partitionable):
+        for shape in [(3, 3, 5, 32), (1, 1, 32, 3), (1, 32), (130, 130)]:  # 16,900 > 2**14
+            got = nn.normal(key, shape)
+            want = np.asarray(jax.random.normal(key, shape, jnp.float32))
+            assert isinstance(got, np.ndarray) and got.dtype == np.float32
+            assert got.shape == shape and got.tobytes() == want.tobytes()

@@ -57,9 +57,9 @@ def init(key, cfg: CodecConfig = CodecConfig()) -> dict:
     p["d3_w"], p["d3_b"] = nn.conv_init(ks[4], cfg.hidden, 2)
     p["m1_w"], p["m1_b"] = nn.dense_init(ks[5], 1, 32)
     p["m2_w"], p["m2_b"] = nn.dense_init(ks[6], 32, 2 * cfg.latent)
-    p["m2_w"] = 0.1 * p["m2_w"]
-    p["m2_b"] = p["m2_b"].at[: cfg.latent].set(2.0)  # start with latents well above 1 step
-    return p
+    p["m2_w"] = np.float32(0.1) * p["m2_w"]
+    p["m2_b"][: cfg.latent] = 2.0  # start with latents well above 1 step
+    return {name: jnp.asarray(v) for name, v in p.items()}  # built on the host: no program
 
 
 def modulation(p, log10_lam):

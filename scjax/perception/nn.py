@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import math
 from pathlib import Path
 
 import jax
@@ -15,10 +16,27 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def conv_init(key, c_in: int, c_out: int, k: int = 3):
-    """He-normal kernel [k, k, c_in, c_out] and zero bias [c_out]."""
-    std = np.sqrt(2.0 / (c_in * k * k))
-    return std * jax.random.normal(key, (k, k, c_in, c_out), jnp.float32), jnp.zeros(c_out)
+def normal(key, shape: tuple[int, ...], dtype=jnp.float32) -> np.ndarray:
+    """``jax.random.normal(key, shape, dtype)``, bit for bit, as a NumPy array, from one
+    compiled program per power-of-two length (at least ``2**14``) instead of one per shape.
+
+    JAX's partitionable Threefry (its default) draws element ``i`` from the key and ``i``
+    alone, so the first ``prod(shape)`` normals of a longer draw are the normals of the
+    shape, in C order. A model's init compiled a program per weight shape (0.3-1 s each on
+    a 2-core CPU, ~13 s for the two nets' 12 shapes); now one. With the partitionable mode
+    off the shape is drawn directly.
+    """
+    n = math.prod(shape)
+    if not jax.config.jax_threefry_partitionable:
+        return np.asarray(jax.random.normal(key, shape, dtype))
+    length = 1 << max(14, (n - 1).bit_length())
+    return np.asarray(jax.random.normal(key, (length,), dtype))[:n].reshape(shape)
+
+
+def conv_init(key, c_in: int, c_out: int, k: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """He-normal kernel [k, k, c_in, c_out] and zero bias [c_out] (float32, on the host)."""
+    std = np.float32(np.sqrt(2.0 / (c_in * k * k)))
+    return std * normal(key, (k, k, c_in, c_out)), np.zeros(c_out, np.float32)
 
 
 def conv(x, w, b, *, stride: int = 1, dilation: int = 1):
@@ -37,8 +55,9 @@ def upsample2(x):
     return jnp.repeat(jnp.repeat(x, 2, axis=1), 2, axis=2)
 
 
-def dense_init(key, n_in: int, n_out: int):
-    return jax.random.normal(key, (n_in, n_out)) * np.sqrt(1.0 / n_in), jnp.zeros(n_out)
+def dense_init(key, n_in: int, n_out: int) -> tuple[np.ndarray, np.ndarray]:
+    """LeCun-normal weights [n_in, n_out] and zero bias [n_out] (float32, on the host)."""
+    return normal(key, (n_in, n_out)) * np.float32(np.sqrt(1.0 / n_in)), np.zeros(n_out, np.float32)
 
 
 def save_params(path: str | Path, params: dict) -> str:
