@@ -59,7 +59,7 @@ def init(key, cfg: CodecConfig = CodecConfig()) -> dict:
     p["m2_w"], p["m2_b"] = nn.dense_init(ks[6], 32, 2 * cfg.latent)
     p["m2_w"] = np.float32(0.1) * p["m2_w"]
     p["m2_b"][: cfg.latent] = 2.0  # start with latents well above 1 step
-    return {name: jnp.asarray(v) for name, v in p.items()}  # built on the host: no program
+    return nn.to_device(p)  # built on the host: no program
 
 
 def modulation(p, log10_lam):

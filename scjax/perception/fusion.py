@@ -68,7 +68,7 @@ def init(key, cfg: FusionConfig = FusionConfig()) -> dict:
     p["c4_w"], p["c4_b"] = nn.conv_init(ks[3], c, c)
     p["h_w"], p["h_b"] = nn.conv_init(ks[4], c, 3, k=1)
     p["h_b"][0] = -4.0  # start with a low vehicle prior (focal-loss init)
-    return {name: jnp.asarray(v) for name, v in p.items()}  # built on the host: no program
+    return nn.to_device(p)  # built on the host: no program
 
 
 def forward(p, x):

@@ -23,7 +23,7 @@ def normal(key, shape: tuple[int, ...], dtype=jnp.float32) -> np.ndarray:
     JAX's partitionable Threefry (its default) draws element ``i`` from the key and ``i``
     alone, so the first ``prod(shape)`` normals of a longer draw are the normals of the
     shape, in C order. A model's init compiled a program per weight shape (0.3-1 s each on
-    a 2-core CPU, ~13 s for the two nets' 12 shapes); now one. With the partitionable mode
+    a 2-core CPU, ~13 s for the two nets' 12 weight draws); now one. With the partitionable mode
     off the shape is drawn directly.
     """
     n = math.prod(shape)
@@ -69,9 +69,14 @@ def save_params(path: str | Path, params: dict) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def to_device(params: dict) -> dict:
+    """A parameter dict of host arrays as JAX arrays (a copy to the device: no program)."""
+    return {name: jnp.asarray(v) for name, v in params.items()}
+
+
 def load_params(path: str | Path) -> dict:
     with np.load(path) as f:
-        return {k: jnp.asarray(f[k]) for k in f.files}
+        return to_device({k: f[k] for k in f.files})
 
 
 def sha256_file(path: str | Path) -> str:
