@@ -39,6 +39,19 @@ again and rewritten). Later calls in the process use the loaded executable. It i
 executable ``jax.jit`` would run, so the results are the same bytes with the cache on or
 off (tests/test_jit_cache.py).
 
+Every kernel is compiled with :data:`COMPILER_OPTIONS`, with the cache on or off and from
+any entry point (the command line, a notebook, a dask worker), so a kernel gives the same
+bytes wherever it is called from: XLA's CPU backend generates its loops with the classic
+elemental emitters instead of the newer fusion emitters. Measured on the cold default
+sweep (2-core CPU, 15 programs): 11.3-13.7 s of compile time -> 7.8-7.9 s, the kernels
+half as long to compile (``_jax_allocate`` 2.8 -> 1.3 s, ``deliver`` 1.0 -> 0.5 s, the
+coverage scores 0.8 -> 0.4 s), and the same compute time (a 300,000-geometry setting 9.3
+-10.7 s either way). The two emitters' ``expm1``/``log`` differ in the last bits, so
+values that go through them (the allocations, the minimum bandwidths) moved by round-off
+(1e-10 relative) once when this was introduced; the tables print the same. An XLA that
+does not know an option (an older jaxlib) compiles without it, once told so by its first
+compile.
+
 The files are Python pickles of XLA executables (``jax.experimental.serialize_executable``):
 like JAX's own cache, and like ``__pycache__``, they are trusted code. The cache directory
 must not be writable by others.
@@ -64,9 +77,16 @@ from scjax._cache import code_fingerprint, write_atomic
 
 __all__ = ["cached_jit", "directory", "set_directory"]
 
+#: XLA options every :func:`cached_jit` kernel is compiled with (see the module docstring):
+#: a CPU code-generation choice, which other backends ignore.
+COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+#: This JAX's ``jax.jit`` takes ``compiler_options`` (older ones compile without them).
+_JIT_TAKES_OPTIONS = "compiler_options" in inspect.signature(jax.jit).parameters
+
 _FORMAT = b"scjax-executable/1\n"
 _SUFFIX = ".xla"
-_STATE: dict = {"dir": None, "host": None}
+_STATE: dict = {"dir": None, "host": None, "options": _JIT_TAKES_OPTIONS}
 _LOCKS: dict = {}  # one per signature: two threads meeting it compile it once
 _LOCKS_LOCK = threading.Lock()
 
@@ -156,6 +176,7 @@ def _host() -> str:
             "devices " + ",".join(f"{d.platform}:{d.device_kind}" for d in jax.devices()),
             f"cpu {hashlib.sha256(cpu.encode()).hexdigest()}",
             f"XLA_FLAGS {os.environ.get('XLA_FLAGS', '')}",
+            f"options {sorted(COMPILER_OPTIONS.items()) if _STATE['options'] else []}",
         ])
     return _STATE["host"]
 
@@ -167,7 +188,10 @@ class CachedJit:
     def __init__(self, fun, static_argnames=None, static_argnums=None):
         # None, not (): jax.jit infers the numbers of named statics (and the names of
         # numbered ones) from the signature only when the other is not given
-        self._jit = jax.jit(fun, static_argnames=static_argnames, static_argnums=static_argnums)
+        statics = dict(static_argnames=static_argnames, static_argnums=static_argnums)
+        self._without = jax.jit(fun, **statics)
+        self._with_options = (jax.jit(fun, **statics, compiler_options=COMPILER_OPTIONS)
+                              if _JIT_TAKES_OPTIONS else self._without)
         self._name = f"{fun.__module__}.{fun.__qualname__}"
         self._signature = inspect.signature(fun)
         params = list(self._signature.parameters.values())
@@ -181,12 +205,18 @@ class CachedJit:
         self._memo: dict = {}
         functools.update_wrapper(self, fun)
 
+    @property
+    def _jit(self):
+        """The kernel's ``jax.jit``: with :data:`COMPILER_OPTIONS` unless XLA rejected them."""
+        return self._with_options if _STATE["options"] else self._without
+
     def __getattr__(self, name):
         return getattr(self._jit, name)
 
     def __call__(self, *args, **kwargs):
         if _STATE["dir"] is None or self._plain or not _on_cpu() or jax.config.jax_disable_jit:
-            return self._jit(*args, **kwargs)  # (under disable_jit: eager, as jax.jit is)
+            # (under disable_jit: eager, as jax.jit is)
+            return self._call(args, kwargs)
         bound = self._signature.bind(*args, **kwargs)
         bound.apply_defaults()
         pos, kw, statics = [], {}, []
@@ -201,7 +231,7 @@ class CachedJit:
         leaves, tree = jax.tree.flatten((pos, kw))
         context = _trace_context()
         if context is None or any(isinstance(x, jax.core.Tracer) for x in leaves):
-            return self._jit(*args, **kwargs)  # inside another kernel's trace: inlined there
+            return self._call(args, kwargs)  # inside another kernel's trace: inlined there
         memo_key = (tuple(statics), tree, tuple(jax.typeof(x) for x in leaves), context)
         compiled = self._memo.get(memo_key)
         if compiled is None:
@@ -213,6 +243,19 @@ class CachedJit:
                     compiled = self._load_or_compile(bound, memo_key)
                     self._memo[memo_key] = compiled
         return compiled(*pos, **kw)
+
+    def _call(self, args, kwargs):
+        """The kernel's ``jax.jit`` called; inside another kernel's trace, where JAX takes
+        no options (the outer kernel's apply to the code inlined there), without them.
+        Under ``vmap`` or ``grad`` alone they still apply."""
+        try:
+            return _unless_unknown_options(lambda: self._jit(*args, **kwargs))
+        except ValueError as exc:
+            text = str(exc)
+            if self._jit is self._without or "compiler_options" not in text \
+                    or "top-level" not in text:
+                raise
+            return self._without(*args, **kwargs)
 
     def _load_or_compile(self, bound, memo_key):
         statics, tree, avals, context = memo_key
@@ -229,10 +272,27 @@ class CachedJit:
             return compiled
         _watch_cache_hits()
         hits = getattr(_HITS, "n", 0)
-        compiled = self._jit.lower(*bound.args, **bound.kwargs).compile()
+        compiled = _unless_unknown_options(
+            lambda: self._jit.lower(*bound.args, **bound.kwargs).compile())
         if on_disk and getattr(_HITS, "n", 0) == hits:  # compiled here, not loaded by JAX
             _save(path, text, compiled)
         return compiled
+
+
+def _unless_unknown_options(compile_):
+    """``compile_()``; again without :data:`COMPILER_OPTIONS`, from then on for every
+    kernel, when this XLA does not know one of them (its error names the option)."""
+    try:
+        return compile_()
+    except Exception as exc:
+        text = str(exc)
+        if not (_STATE["options"] and ("No such compile option" in text
+                                       or "While setting option" in text)
+                and any(name in text for name in COMPILER_OPTIONS)):
+            raise
+        _STATE["options"] = False
+        _STATE["host"] = None  # its signature text names the options
+        return compile_()
 
 
 _HITS = threading.local()  # this thread's hits in JAX's persistent cache

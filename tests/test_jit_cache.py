@@ -23,7 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from scjax import _cache, _jit
+from scjax import _cache, _jit, channel
+from scjax.channel import ChannelConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 TRACES: list[str] = []
@@ -227,6 +228,73 @@ def test_inside_another_kernel_it_is_inlined_not_compiled_apart(cache_dir):
     x, y = _args()
     np.testing.assert_array_equal(outer(x, y), (jnp.sin(x) * 2 + y.sum(-1, keepdims=True)) * 2)
     assert not cache_dir.exists()
+
+
+# --- compiler options -----------------------------------------------------------------
+# XLA's two CPU emitters round the Rician link gains' float32 arithmetic differently in
+# the last bit on about a fifth of the links (measured: 4185 of 20000), so the bytes tell
+# which one compiled a program.
+
+_RICIAN = ChannelConfig(fading="rician", blockage="los")
+
+
+def _gain_kernel(key, distance_m):
+    return channel._link_gain.__wrapped__(key, distance_m, None, _RICIAN)
+
+
+def _gain_input():
+    return jax.random.key(3), jnp.linspace(5.0, 300.0, 4096, dtype=jnp.float32)
+
+
+def _with_options(fun):
+    return jax.jit(fun, compiler_options=_jit.COMPILER_OPTIONS)
+
+
+@pytest.mark.parametrize("cache", ["off", "on"])
+def test_a_kernel_is_compiled_with_the_options_cache_on_or_off(cache, tmp_path, monkeypatch):
+    monkeypatch.setitem(_jit._STATE, "dir", None if cache == "off" else tmp_path)
+    x = _gain_input()
+    plain, optioned = _bytes(jax.jit(_gain_kernel)(*x)), _bytes(_with_options(_gain_kernel)(*x))
+    assert plain != optioned  # else this test could not tell the two apart
+    f = _make(_gain_kernel)
+    assert _bytes(f(*x)) == optioned
+    assert _bytes(f.lower(*x).compile()(*x)) == optioned  # jax.jit's attributes: the same
+    assert _bytes(_make(_gain_kernel)(*x)) == optioned  # (loaded from disk when on)
+    assert _bytes(channel.link_gain_from_distance(*x, config=_RICIAN)) == optioned
+
+
+def test_under_vmap_the_options_apply_and_inside_another_jit_the_outer_ones(cache_dir):
+    key, d = _gain_input()
+    keys, d = jax.random.split(key, 64), d.reshape(64, 64)
+    f = _make(_gain_kernel)
+    batched = _bytes(jax.vmap(f)(keys, d))
+    assert batched == _bytes(_with_options(jax.vmap(_gain_kernel))(keys, d))
+    assert batched != _bytes(jax.jit(jax.vmap(_gain_kernel))(keys, d))
+    # JAX takes options on top-level programs only: inlined, the kernel is the outer's code
+    assert _bytes(jax.jit(lambda k, v: f(k, v))(key, d[0])) == _bytes(
+        jax.jit(_gain_kernel)(key, d[0]))
+
+
+def test_an_option_this_xla_does_not_know_is_dropped_once_for_every_kernel(
+        tmp_path, monkeypatch):
+    monkeypatch.setitem(_jit._STATE, "dir", None)
+    monkeypatch.setitem(_jit._STATE, "options", True)
+    monkeypatch.setitem(_jit._STATE, "host", None)
+    monkeypatch.setattr(_jit, "COMPILER_OPTIONS", {"xla_scjax_no_such_option": True})
+    x = _gain_input()
+    first, second = _make(_gain_kernel), _make(_gain_kernel)
+    assert _bytes(first(*x)) == _bytes(jax.jit(_gain_kernel)(*x))
+    assert _jit._STATE["options"] is False
+    assert _bytes(second(*x)) == _bytes(jax.jit(_gain_kernel)(*x))
+
+
+def test_an_error_that_is_not_about_the_options_is_raised(cache_dir):
+    def bad(x):
+        return x.reshape(7, -1)  # 4096 is no multiple of 7
+
+    with pytest.raises(TypeError, match="reshape"):
+        _make(bad)(_gain_input()[1])
+    assert _jit._STATE["options"] is _jit._JIT_TAKES_OPTIONS
 
 
 def test_two_threads_meeting_a_signature_compile_it_once(cache_dir):
