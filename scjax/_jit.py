@@ -41,16 +41,18 @@ off (tests/test_jit_cache.py).
 
 Every kernel is compiled with :data:`COMPILER_OPTIONS`, with the cache on or off and from
 any entry point (the command line, a notebook, a dask worker), so a kernel gives the same
-bytes wherever it is called from: XLA's CPU backend generates its loops with the classic
-elemental emitters instead of the newer fusion emitters. Measured on the cold default
-sweep (2-core CPU, 15 programs): 11.3-13.7 s of compile time -> 7.8-7.9 s, the kernels
+bytes wherever it is called from (inside another ``jax.jit``, where JAX takes no options,
+it is compiled as part of that program): XLA's CPU backend generates its loops with the
+classic elemental emitters instead of the newer fusion emitters. Measured on the cold default
+sweep (2-core CPU, 15 programs): 11.3-13.7 s of compile time -> 7.8-9.2 s, the kernels
 half as long to compile (``_jax_allocate`` 2.8 -> 1.3 s, ``deliver`` 1.0 -> 0.5 s, the
 coverage scores 0.8 -> 0.4 s), and the same compute time (a 300,000-geometry setting 9.3
--10.7 s either way). The two emitters' ``expm1``/``log`` differ in the last bits, so
-values that go through them (the allocations, the minimum bandwidths) moved by round-off
-(1e-10 relative) once when this was introduced; the tables print the same. An XLA that
-does not know an option (an older jaxlib) compiles without it, once told so by its first
-compile.
+-10.7 s either way). Not the same bits: the two emitters round the Rician link gain's
+float32 arithmetic differently in the last bit on about a fifth of the links, so the
+values downstream moved once when this was introduced (the default sweep's AP within
+1.4e-9 relative, its means within 1e-7, one quartile of a minimum bandwidth 7.5e-6, a
+near-infeasible geometry's); the tables print the same. An XLA that does not know an
+option (an older jaxlib) compiles without it, once told so by its first compile.
 
 The files are Python pickles of XLA executables (``jax.experimental.serialize_executable``):
 like JAX's own cache, and like ``__pycache__``, they are trusted code. The cache directory
