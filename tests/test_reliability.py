@@ -340,9 +340,18 @@ def _child(tmp_path, signame, when, *, delay=0.0, args=CHILD_ARGS, preexec_fn=No
            timeout=240, env=None):
     env = dict(os.environ, **(env or {}), T_SIGNAL=signame, T_WHEN=when, T_DELAY=str(delay),
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+
+    def foreground():
+        # SIGINT as a terminal's foreground job has it, whatever the test run inherited: a
+        # run started in the background (``cmd &`` in a script) inherits SIGINT ignored,
+        # which the command keeps ignored, as it should (scjax/sweep/__main__.py)
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        if preexec_fn is not None:
+            preexec_fn()
+
     return subprocess.run([sys.executable, "-c", _CHILD, *args, "--out", str(tmp_path / "o")],
                           cwd=tmp_path, env=env, capture_output=True, text=True,
-                          timeout=timeout, preexec_fn=preexec_fn)
+                          timeout=timeout, preexec_fn=foreground)
 
 
 def _interrupted(proc, tmp_path, code):
@@ -373,6 +382,14 @@ def test_a_signal_while_writing_exits_cleanly(tmp_path, jax_cache, signame, code
 @pytest.mark.parametrize(("signame", "code"), [("SIGINT", 130)])
 def test_a_signal_while_jax_is_imported_exits_cleanly(tmp_path, signame, code):
     _interrupted(_child(tmp_path, signame, "import"), tmp_path, code)
+
+
+def test_an_ignored_sigint_stays_ignored(tmp_path, jax_cache):
+    # nohup, or a job started in the background by a script: the run goes on to the end
+    proc = _child(tmp_path, "SIGINT", "write", args=WRITE_ARGS, env=jax_cache,
+                  preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (tmp_path / "o" / "results.csv").is_file() and _partials(tmp_path) == []
 
 
 def test_the_staging_folder_of_a_killed_run_is_removed_by_the_next(tmp_path, jax_cache,
