@@ -298,6 +298,11 @@ def jax_cache(tmp_path_factory):
 # or right after the first file is written into the staging folder.
 _CHILD = textwrap.dedent("""
     import os, runpy, signal, sys, threading
+    # SIGINT as a terminal's foreground job starts with it, whatever the test run inherited
+    # (one started in the background by a script inherits SIGINT ignored, which the command
+    # keeps ignored, as it should); T_SIGINT=ignored: as nohup starts it
+    signal.signal(signal.SIGINT, signal.SIG_IGN if os.environ.get("T_SIGINT") == "ignored"
+                  else signal.default_int_handler)
     sig = getattr(signal, os.environ["T_SIGNAL"])
     when = os.environ["T_WHEN"]
     delay = float(os.environ.get("T_DELAY", "0"))
@@ -340,18 +345,9 @@ def _child(tmp_path, signame, when, *, delay=0.0, args=CHILD_ARGS, preexec_fn=No
            timeout=240, env=None):
     env = dict(os.environ, **(env or {}), T_SIGNAL=signame, T_WHEN=when, T_DELAY=str(delay),
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-
-    def foreground():
-        # SIGINT as a terminal's foreground job has it, whatever the test run inherited: a
-        # run started in the background (``cmd &`` in a script) inherits SIGINT ignored,
-        # which the command keeps ignored, as it should (scjax/sweep/__main__.py)
-        signal.signal(signal.SIGINT, signal.SIG_DFL)
-        if preexec_fn is not None:
-            preexec_fn()
-
     return subprocess.run([sys.executable, "-c", _CHILD, *args, "--out", str(tmp_path / "o")],
                           cwd=tmp_path, env=env, capture_output=True, text=True,
-                          timeout=timeout, preexec_fn=foreground)
+                          timeout=timeout, preexec_fn=preexec_fn)
 
 
 def _interrupted(proc, tmp_path, code):
@@ -386,8 +382,8 @@ def test_a_signal_while_jax_is_imported_exits_cleanly(tmp_path, signame, code):
 
 def test_an_ignored_sigint_stays_ignored(tmp_path, jax_cache):
     # nohup, or a job started in the background by a script: the run goes on to the end
-    proc = _child(tmp_path, "SIGINT", "write", args=WRITE_ARGS, env=jax_cache,
-                  preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    proc = _child(tmp_path, "SIGINT", "write", args=WRITE_ARGS,
+                  env=dict(jax_cache, T_SIGINT="ignored"))
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert (tmp_path / "o" / "results.csv").is_file() and _partials(tmp_path) == []
 
