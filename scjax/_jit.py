@@ -274,9 +274,12 @@ class CachedJit:
             return compiled
         _watch_cache_hits()
         hits = getattr(_HITS, "n", 0)
+        options = _STATE["options"]
         compiled = _unless_unknown_options(
             lambda: self._jit.lower(*bound.args, **bound.kwargs).compile())
-        if on_disk and getattr(_HITS, "n", 0) == hits:  # compiled here, not loaded by JAX
+        # written when compiled here, not loaded by JAX, and as ``text`` says (not in the
+        # compile that found this XLA without the options: the text names them)
+        if on_disk and getattr(_HITS, "n", 0) == hits and _STATE["options"] == options:
             _save(path, text, compiled)
         return compiled
 

@@ -288,6 +288,18 @@ def test_an_option_this_xla_does_not_know_is_dropped_once_for_every_kernel(
     assert _bytes(second(*x)) == _bytes(jax.jit(_gain_kernel)(*x))
 
 
+def test_the_compile_that_drops_an_option_writes_no_file(cache_dir, monkeypatch):
+    # its signature text was made with the options: the file would not say how it was built
+    monkeypatch.setitem(_jit._STATE, "options", True)
+    monkeypatch.setitem(_jit._STATE, "host", None)
+    monkeypatch.setattr(_jit, "COMPILER_OPTIONS", {"xla_scjax_no_such_option": True})
+    x = _gain_input()
+    assert _bytes(_make(_gain_kernel)(*x)) == _bytes(jax.jit(_gain_kernel)(*x))
+    assert not list(cache_dir.glob("*.xla"))
+    assert _bytes(_make(_gain_kernel)(*x)) == _bytes(jax.jit(_gain_kernel)(*x))
+    assert len(list(cache_dir.glob("*.xla"))) == 1  # the next compile, without: written
+
+
 def test_an_error_that_is_not_about_the_options_is_raised(cache_dir):
     def bad(x):
         return x.reshape(7, -1)  # 4096 is no multiple of 7
