@@ -28,8 +28,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from scjax import _random, units
 from scjax import _validate as v
-from scjax import units
 from scjax._jit import cached_jit
 from scjax.errors import InputError
 
@@ -193,8 +193,9 @@ def sample_highway(
 
 @cached_jit(static_argnums=(1, 2, 3))
 def _sample(key, n_geometries, n_collab, config):
-    keys = jax.random.split(key, n_geometries)
-    xy, heading, speed, idx, in_range = jax.vmap(lambda k: _one_scene(k, n_collab, config))(keys)
+    words, ego_lane = _scene_words(key, n_geometries, config)
+    xy, heading, speed, idx, in_range = jax.vmap(
+        lambda w, lane: _one_scene(w, lane, n_collab, config))(words, ego_lane)
     return Geometry(
         vehicle_xy_m=xy,
         vehicle_heading_rad=heading,
@@ -206,40 +207,66 @@ def _sample(key, n_geometries, n_collab, config):
     )
 
 
-def _one_scene(key, n_collab, config: HighwayConfig):
+def _scene_words(key, n_geometries, config: HighwayConfig):
+    """Every scene's random numbers: ``([G, 3, V] uint32, [G] int32)`` (uint64 and int64
+    under ``jax_enable_x64``, as ``jax.random``'s default dtypes are), the words of its
+    vehicles' positions in their lanes, speeds and priorities in the collaborators' draw
+    (V each, vehicle by vehicle, lane by lane), and the ego's lane.
+
+    They are the draws of ``keys = jax.random.split(key, G)``, then per scene ``k_pos,
+    k_ego, k_speed, k_pick = jax.random.split(keys[g], 4)``, ``uniform(k_pos, (lanes,
+    m))``, ``randint(k_ego, (), 0, lanes)``, ``uniform(k_speed, (V,))`` and
+    ``uniform(k_pick, (V,))``, bit for bit, in five Threefry calls instead of eight: the
+    draws at one depth of that key tree share one (:mod:`scjax._random`; the sampler's
+    program compiles ~0.7 s faster). Scene g depends on the key and g alone, so a smaller
+    draw is a prefix of a larger one."""
+    n_lanes = 2 * config.n_lanes_per_direction
+    k1, k2 = _random.key_words(key)
+    s1, s2 = _random.split(k1, k2, n_geometries)               # [G]: one key per scene
+    a1, a2 = _random.split(s1, s2, 4)                          # [G, 4]: pos, ego, speed, pick
+    width = _random.default_width()                            # 64 under jax_enable_x64
+    draws = jnp.array([0, 2, 3])
+    words = _random.bits(a1[:, draws], a2[:, draws], config.n_vehicles, width)  # [G, 3, V]
+    e1, e2 = _random.split(a1[:, 1], a2[:, 1], 2)              # randint's split of k_ego
+    lane_bits = _random.bits(e1, e2, 1, width)[..., 0]         # [G, 2]
+    return words, _random.randint_from_bits(lane_bits[:, 0], lane_bits[:, 1], n_lanes)
+
+
+def _one_scene(words, ego_lane, n_collab, config: HighwayConfig):
+    """One scene from its words ``[3, V]`` and the ego's lane (:func:`_scene_words`)."""
     n_lanes = 2 * config.n_lanes_per_direction
     m = config.vehicles_per_lane
+    n = n_lanes * m
     spacing = config.vehicle_length_m + config.min_gap_m
-    k_pos, k_ego, k_speed, k_pick = jax.random.split(key, 4)
+    pos, speed_u, pick_u = (_random.uniform_from_bits(w) for w in words)
 
     # Hard-core uniform positions per lane (exact spacing transform).
     free = config.road_length_m - m * spacing
-    u = sort_last_axis(jax.random.uniform(k_pos, (n_lanes, m)) * free)
+    u = sort_last_axis(pos.reshape(n_lanes, m) * free)
     x = u + jnp.arange(m) * spacing + 0.5 * spacing - 0.5 * config.road_length_m
     y = jnp.broadcast_to(lane_centres_m(config)[:, None], (n_lanes, m))
     heading = jnp.where(y < 0, 0.0, jnp.pi)
 
     # Ego: the vehicle nearest to the section's centre in a random lane; recentre on it.
-    ego_lane = jax.random.randint(k_ego, (), 0, n_lanes)
     ego_slot = jnp.argmin(jnp.abs(x[ego_lane]))
     ego_flat = ego_lane * m + ego_slot
     x, y, heading = x.reshape(-1), y.reshape(-1), heading.reshape(-1)
     x = x - x[ego_flat]
     # Put the ego at index 0 (swap with whoever was there): two scalar reads and a select,
     # the values of a gather through the swap permutation without gathering every vehicle.
-    slot = jnp.arange(n_lanes * m)
+    slot = jnp.arange(n)
 
     def swap(a):
         return jnp.where(slot == 0, a[ego_flat], jnp.where(slot == ego_flat, a[0], a))
 
     x, y, heading = swap(x), swap(y), swap(heading)
-    speed = jax.random.uniform(k_speed, x.shape) * config.speed_max_kmh * units.KMH_TO_MPS
+    speed = speed_u * config.speed_max_kmh * units.KMH_TO_MPS
     xy = jnp.stack([x, y], axis=-1)
 
     # Collaborators: uniform among vehicles in range, then sorted nearest first.
     dist = jnp.linalg.norm(xy - xy[0], axis=-1)
-    in_range = (dist <= config.collaborator_range_m) & (jnp.arange(x.shape[0]) > 0)
-    priority = jax.random.uniform(k_pick, x.shape) + jnp.where(in_range, 0.0, 2.0)
+    in_range = (dist <= config.collaborator_range_m) & (jnp.arange(n) > 0)
+    priority = pick_u + jnp.where(in_range, 0.0, 2.0)
     priority = priority.at[0].set(jnp.inf)
     # the n_collab smallest priorities in ascending order, ties to the lower index: what
     # argsort(priority)[:n_collab] gives, without sorting all the vehicles (~12x faster)

@@ -196,8 +196,9 @@ def test_stable_argsort_small_equals_a_stable_argsort(n):
 
 
 def _reference_scene(key, n_collab, config):
-    """The sampler written with XLA's sort, argsort and a gather through the swap
-    permutation: the straightforward formulation the sampler must reproduce bit for bit."""
+    """The sampler written with ``jax.random``'s own calls, XLA's sort, argsort and a gather
+    through the swap permutation: the straightforward formulation the sampler must
+    reproduce bit for bit."""
     jnp = jax.numpy
     n_lanes, m = 2 * config.n_lanes_per_direction, config.vehicles_per_lane
     spacing = config.vehicle_length_m + config.min_gap_m
@@ -223,16 +224,50 @@ def _reference_scene(key, n_collab, config):
     return xy, heading, speed, chosen.astype(jnp.int32), in_range[chosen]
 
 
-@pytest.mark.parametrize("config", [geometry.HighwayConfig(),
-                                    geometry.HighwayConfig(vehicles_per_lane=5,
-                                                           n_lanes_per_direction=2)])
-def test_sampler_equals_the_straightforward_formulation_bitwise(config):
-    key = jax.random.PRNGKey(7)
-    geo = geometry.sample_highway(key, 256, n_cavs=5, config=config)
-    keys = jax.random.split(key, 256)
-    ref = jax.jit(jax.vmap(lambda k: _reference_scene(k, 4, config)))(keys)
+def _bytes(a):
+    a = np.asarray(a)
+    return a.dtype, a.shape, a.tobytes()
+
+
+def _assert_scenes_equal_reference(key, n, config, n_collab=4):
+    geo = geometry.sample_highway(key, n, n_cavs=n_collab + 1, config=config)
+    keys = jax.random.split(key, n)
+    ref = jax.jit(jax.vmap(lambda k: _reference_scene(k, n_collab, config)))(keys)
     got = (geo.vehicle_xy_m, geo.vehicle_heading_rad, geo.vehicle_speed_mps, geo.cav_index,
            geo.cav_in_range)
     for name, a, b in zip(("xy", "heading", "speed", "index", "in_range"), got, ref,
                           strict=True):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), name)
+        assert _bytes(a) == _bytes(b), name
+
+
+@pytest.mark.parametrize("config", [geometry.HighwayConfig(),
+                                    geometry.HighwayConfig(vehicles_per_lane=5,
+                                                           n_lanes_per_direction=2)])
+def test_sampler_equals_the_straightforward_formulation_bitwise(config):
+    _assert_scenes_equal_reference(jax.random.PRNGKey(7), 256, config)
+
+
+def test_sampler_equals_the_formulation_for_a_typed_key_and_an_odd_count():
+    _assert_scenes_equal_reference(jax.random.key(11), 37, CFG, n_collab=2)
+
+
+def test_sampler_equals_the_formulation_under_x64(x64):
+    # float64 positions and an int64 lane draw: jax.random's defaults under x64
+    _assert_scenes_equal_reference(jax.random.PRNGKey(5), 64, CFG)
+    assert geometry.sample_highway(jax.random.PRNGKey(5), 2).vehicle_xy_m.dtype == np.float64
+
+
+def test_scenes_do_not_depend_on_the_threefry_partitionable_flag():
+    key = jax.random.PRNGKey(3)
+    want = geometry.sample_highway(key, 32, n_cavs=5)
+    with jax.threefry_partitionable(False):
+        got = geometry.sample_highway(key, 32, n_cavs=5)
+    for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(got), strict=True):
+        assert _bytes(a) == _bytes(b)
+
+
+def test_a_key_of_another_generator_is_refused_in_one_line():
+    with pytest.raises(InputError, match="threefry2x32 key is needed.*rbg"):
+        geometry.sample_highway(jax.random.key(0, impl="rbg"), 4)
+    with pytest.raises(InputError, match=r"threefry2x32 key is needed.*\(4,\)"):
+        geometry.sample_highway(jax.numpy.zeros(4, jax.numpy.uint32), 4)

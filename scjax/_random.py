@@ -1,0 +1,116 @@
+"""``jax.random``'s Threefry draws for many keys at once, in fewer Threefry calls.
+
+Each ``jax.random`` call in a kernel (a split, a uniform draw, a ``randint``) puts one
+Threefry-2x32 call in its program, and XLA's CPU backend compiles each as a loop of its
+own: about a quarter of a second of compile time apiece. A kernel that draws several arrays
+per row from keys split per row (the scene sampler: a split per scene, a split per array,
+three uniform draws and an integer) pays for every call even though the draws at one depth
+of the key tree could share one. The functions here compute the same words as those calls,
+bit for bit, from the keys' two 32-bit words, so that the draws at one depth of a key tree
+go through one Threefry call: each takes an array of keys and gives every key's words.
+
+Under JAX's partitionable Threefry (its default, ``jax_threefry_partitionable``), every
+operation on a key ``k`` encrypts 64-bit counters ``c`` with it, one block per counter,
+which yields two words ``(w1, w2)``:
+
+* ``split(k, n)[i]`` is the key ``(w1, w2)`` of counter ``i`` (so ``fold_in(k, i)`` is
+  the same key);
+* ``bits(k, (n,))[i]`` (32-bit) is ``w1 ^ w2`` of counter ``i``, the flat index of a draw;
+* ``uniform`` turns those words into floats, ``randint`` a pair of them into an integer.
+
+That is what these functions reproduce, whatever ``jax_threefry_partitionable`` is set to;
+the tests check them against ``jax.random`` itself. Counters here stay below ``2**32``
+(their high word is 0).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.extend.random import threefry2x32_p
+
+from scjax.errors import InputError
+
+__all__ = ["bits", "default_width", "key_words", "randint_from_bits", "split",
+           "uniform_from_bits"]
+
+
+def key_words(key):
+    """The two ``uint32`` words ``(k1, k2)`` of a Threefry-2x32 key, a typed key
+    (``jax.random.key``) or raw key data (``jax.random.PRNGKey``): arrays of the key's
+    batch shape ``[...]``. Any other generator's key is an :class:`InputError`."""
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        impl = str(jax.random.key_impl(key))
+        if "threefry2x32" not in impl:
+            raise InputError(f"key: a threefry2x32 key is needed (JAX's default "
+                             f"generator), got a key of {impl}")
+        key = jax.random.key_data(key)
+    if key.ndim < 1 or key.shape[-1] != 2 or key.dtype != jnp.uint32:
+        raise InputError(f"key: a threefry2x32 key is needed (JAX's default generator: "
+                         f"uint32 [..., 2]), got shape {tuple(key.shape)} and dtype {key.dtype}")
+    return key[..., 0], key[..., 1]
+
+
+def _blocks(k1, k2, n: int):
+    """Threefry-2x32 of counters ``0 .. n-1`` under every key: ``(w1, w2)``, ``[..., n]``
+    for keys ``[...]``. The keys go in as ``[..., 1]`` against counters ``[1.., n]`` (the
+    primitive broadcasts dimensions of size 1), so the hash's key schedule stays the keys'
+    size instead of being broadcast to every block."""
+    k1 = jnp.asarray(k1, jnp.uint32)[..., None]
+    k2 = jnp.asarray(k2, jnp.uint32)[..., None]
+    shape = (1,) * (k1.ndim - 1) + (n,)
+    counter = jax.lax.broadcasted_iota(jnp.uint32, shape, k1.ndim - 1)
+    return threefry2x32_p.bind(k1, k2, jnp.zeros_like(counter), counter)
+
+
+def split(k1, k2, n: int):
+    """``jax.random.split(key, n)`` for every key ``(k1, k2)`` ``[...]``: the new keys'
+    words, two ``uint32`` arrays ``[..., n]``."""
+    return _blocks(k1, k2, n)
+
+
+def bits(k1, k2, n: int, width: int = 32):
+    """``jax.random.bits(key, (n,), uint32 or uint64)`` for every key ``(k1, k2)``
+    ``[...]``: ``[..., n]``. A draw of any shape takes these ``n = prod(shape)`` words in
+    row-major order. 32-bit words are ``w1 ^ w2``, 64-bit ones ``w1 * 2**32 + w2`` (they
+    need ``jax_enable_x64``)."""
+    w1, w2 = _blocks(k1, k2, n)
+    if width == 32:
+        return w1 ^ w2
+    if width != 64:
+        raise ValueError(f"width must be 32 or 64, got {width}")
+    return (w1.astype(jnp.uint64) << jnp.uint64(32)) | w2.astype(jnp.uint64)
+
+
+def default_width() -> int:
+    """The word width of ``jax.random.uniform`` and ``randint`` at their default dtypes:
+    64 under ``jax_enable_x64``, else 32."""
+    return jnp.finfo(jnp.result_type(float)).bits
+
+
+def uniform_from_bits(words):
+    """``jax.random.uniform``'s floats in [0, 1) from its words, bit for bit: the top bits of
+    each word as the mantissa of a float in [1, 2), minus 1. ``uint32`` words give float32
+    (23 bits), ``uint64`` words float64 (52 bits)."""
+    if words.dtype == jnp.uint32:
+        one, shift, dtype = jnp.uint32(0x3F800000), jnp.uint32(32 - 23), jnp.float32
+    else:
+        one, shift, dtype = jnp.uint64(0x3FF0000000000000), jnp.uint64(64 - 52), jnp.float64
+    return jax.lax.bitcast_convert_type((words >> shift) | one, dtype) - dtype(1.0)
+
+
+def randint_from_bits(higher_bits, lower_bits, span: int):
+    """``jax.random.randint(key, shape, 0, span)`` from the words it draws, bit for bit:
+    ``higher_bits`` from the first key of ``split(key)``, ``lower_bits`` from the second
+    (``uint32`` words give int32, ``uint64`` words int64, as ``randint``'s default dtype
+    does). ``(hi * 2**nbits + lo) mod span`` in nbits-bit arithmetic, as JAX computes it
+    (``1 <= span < 2**16``)."""
+    if not 1 <= span < 1 << 16:
+        raise ValueError(f"span must be in [1, 65536), got {span}")
+    nbits = jnp.iinfo(higher_bits.dtype).bits
+    udt, idt = (jnp.uint32, jnp.int32) if nbits == 32 else (jnp.uint64, jnp.int64)
+    half = (1 << (nbits // 2)) % span
+    multiplier = udt(half * half % span)                    # 2**nbits mod span
+    span_u = udt(span)
+    offset = (higher_bits % span_u) * multiplier + lower_bits % span_u
+    return (offset % span_u).astype(idt)
