@@ -1,11 +1,11 @@
 """``jax.random``'s Threefry draws for many keys at once, in fewer Threefry calls.
 
-Each ``jax.random`` call in a kernel (a split, a uniform draw, a ``randint``) puts one
-Threefry-2x32 call in its program, and XLA's CPU backend compiles each as a loop of its
-own: about a quarter of a second of compile time apiece. A kernel that draws several arrays
-per row from keys split per row (the scene sampler: a split per scene, a split per array,
-three uniform draws and an integer) pays for every call even though the draws at one depth
-of the key tree could share one. The functions here compute the same words as those calls,
+Each ``jax.random`` call in a kernel (a split, a uniform or normal draw, a ``randint``)
+puts one Threefry-2x32 call in its program, and XLA's CPU backend compiles each as a loop
+of its own: a few tenths of a second of compile time apiece. A kernel that draws several
+arrays from keys split from one (the scene sampler: a split per scene, a split per array,
+three uniform draws and an integer; the channel: four keys, four normal draws) pays for
+every call even though the draws at one depth of the key tree could share one. The functions here compute the same words as those calls,
 bit for bit, from the keys' two 32-bit words, so that the draws at one depth of a key tree
 go through one Threefry call: each takes an array of keys and gives every key's words.
 
@@ -16,7 +16,8 @@ which yields two words ``(w1, w2)``:
 * ``split(k, n)[i]`` is the key ``(w1, w2)`` of counter ``i`` (so ``fold_in(k, i)`` is
   the same key);
 * ``bits(k, (n,))[i]`` (32-bit) is ``w1 ^ w2`` of counter ``i``, the flat index of a draw;
-* ``uniform`` turns those words into floats, ``randint`` a pair of them into an integer.
+* ``uniform`` and ``normal`` turn those words into floats, ``randint`` a pair of them into
+  an integer.
 
 That is what these functions reproduce, whatever ``jax_threefry_partitionable`` is set to;
 the tests check them against ``jax.random`` itself. Counters here stay below ``2**32``
@@ -27,12 +28,13 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.extend.random import threefry2x32_p
 
 from scjax.errors import InputError
 
-__all__ = ["bits", "default_width", "key_words", "randint_from_bits", "split",
-           "uniform_from_bits"]
+__all__ = ["bits", "default_width", "key_words", "normal_from_bits", "randint_from_bits",
+           "split", "uniform_from_bits", "width_of", "words"]
 
 
 def key_words(key):
@@ -51,11 +53,16 @@ def key_words(key):
     return key[..., 0], key[..., 1]
 
 
-def _blocks(k1, k2, n: int):
-    """Threefry-2x32 of counters ``0 .. n-1`` under every key: ``(w1, w2)``, ``[..., n]``
-    for keys ``[...]``. The keys go in as ``[..., 1]`` against counters ``[1.., n]`` (the
-    primitive broadcasts dimensions of size 1), so the hash's key schedule stays the keys'
-    size instead of being broadcast to every block."""
+def split(k1, k2, n: int):
+    """``jax.random.split(key, n)`` for every key ``(k1, k2)`` ``[...]``: the new keys'
+    words, two ``uint32`` arrays ``[..., n]``. They are also the Threefry blocks of
+    counters ``0 .. n-1`` that every draw from the key is made of (:func:`words`).
+
+    The keys go in as ``[..., 1]`` against counters ``[1.., n]`` (the primitive broadcasts
+    dimensions of size 1), so the hash's key schedule stays the keys' size instead of being
+    broadcast to every block."""
+    if not 0 <= n < 1 << 32:
+        raise ValueError(f"n must be in [0, 2**32), got {n}")
     k1 = jnp.asarray(k1, jnp.uint32)[..., None]
     k2 = jnp.asarray(k2, jnp.uint32)[..., None]
     shape = (1,) * (k1.ndim - 1) + (n,)
@@ -63,18 +70,10 @@ def _blocks(k1, k2, n: int):
     return threefry2x32_p.bind(k1, k2, jnp.zeros_like(counter), counter)
 
 
-def split(k1, k2, n: int):
-    """``jax.random.split(key, n)`` for every key ``(k1, k2)`` ``[...]``: the new keys'
-    words, two ``uint32`` arrays ``[..., n]``."""
-    return _blocks(k1, k2, n)
-
-
-def bits(k1, k2, n: int, width: int = 32):
-    """``jax.random.bits(key, (n,), uint32 or uint64)`` for every key ``(k1, k2)``
-    ``[...]``: ``[..., n]``. A draw of any shape takes these ``n = prod(shape)`` words in
-    row-major order. 32-bit words are ``w1 ^ w2``, 64-bit ones ``w1 * 2**32 + w2`` (they
-    need ``jax_enable_x64``)."""
-    w1, w2 = _blocks(k1, k2, n)
+def words(w1, w2, width: int = 32):
+    """The random words a draw takes from the blocks ``(w1, w2)`` of :func:`split`:
+    ``w1 ^ w2`` for 32-bit words, ``w1 * 2**32 + w2`` for 64-bit ones (they need
+    ``jax_enable_x64``)."""
     if width == 32:
         return w1 ^ w2
     if width != 64:
@@ -82,21 +81,49 @@ def bits(k1, k2, n: int, width: int = 32):
     return (w1.astype(jnp.uint64) << jnp.uint64(32)) | w2.astype(jnp.uint64)
 
 
+def bits(k1, k2, n: int, width: int = 32):
+    """``jax.random.bits(key, (n,), uint32 or uint64)`` for every key ``(k1, k2)``
+    ``[...]``: ``[..., n]``. A draw of any shape takes these ``n = prod(shape)`` words in
+    row-major order."""
+    return words(*split(k1, k2, n), width)
+
+
+def width_of(dtype) -> int:
+    """The word width ``jax.random.uniform`` and ``normal`` draw for a float dtype: 32 for
+    float32, 64 for float64."""
+    width = jnp.finfo(dtype).bits
+    if width not in (32, 64):
+        raise ValueError(f"dtype must be float32 or float64, got {jnp.dtype(dtype)}")
+    return width
+
+
 def default_width() -> int:
     """The word width of ``jax.random.uniform`` and ``randint`` at their default dtypes:
     64 under ``jax_enable_x64``, else 32."""
-    return jnp.finfo(jnp.result_type(float)).bits
+    return width_of(jnp.result_type(float))
 
 
-def uniform_from_bits(words):
+def uniform_from_bits(words_):
     """``jax.random.uniform``'s floats in [0, 1) from its words, bit for bit: the top bits of
     each word as the mantissa of a float in [1, 2), minus 1. ``uint32`` words give float32
     (23 bits), ``uint64`` words float64 (52 bits)."""
-    if words.dtype == jnp.uint32:
+    if words_.dtype == jnp.uint32:
         one, shift, dtype = jnp.uint32(0x3F800000), jnp.uint32(32 - 23), jnp.float32
     else:
         one, shift, dtype = jnp.uint64(0x3FF0000000000000), jnp.uint64(64 - 52), jnp.float64
-    return jax.lax.bitcast_convert_type((words >> shift) | one, dtype) - dtype(1.0)
+    return jax.lax.bitcast_convert_type((words_ >> shift) | one, dtype) - dtype(1.0)
+
+
+def normal_from_bits(words_):
+    """``jax.random.normal``'s standard normals from its words, bit for bit: a uniform on
+    (-1, 1) (from the float just above -1) through ``sqrt(2) erfinv``; float32 from
+    ``uint32`` words, float64 from ``uint64`` ones."""
+    floats = uniform_from_bits(words_)
+    dtype = floats.dtype
+    lo = np.nextafter(np.array(-1.0, dtype), np.array(0.0, dtype), dtype=dtype)
+    hi = np.array(1.0, dtype)
+    u = jax.lax.max(jnp.asarray(lo), floats * (hi - lo) + lo)
+    return jax.lax.mul(np.array(np.sqrt(2), dtype), jax.lax.erf_inv(u))
 
 
 def randint_from_bits(higher_bits, lower_bits, span: int):

@@ -28,8 +28,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from scjax import _random, units
 from scjax import _validate as v
-from scjax import units
 from scjax._jit import cached_jit
 from scjax.errors import InputError
 
@@ -251,12 +251,18 @@ def nlosv_loss_db(
 
 def _lognormal_db(key, mean_db, sigma_db: float):
     """Log-normal draws with mean ``mean_db`` (array, > 0 or all 0) and sd ``sigma_db``."""
+    return _lognormal_of_normal(jax.random.normal(key, mean_db.shape, mean_db.dtype),
+                                mean_db, sigma_db)
+
+
+def _lognormal_of_normal(z, mean_db, sigma_db: float):
+    """:func:`_lognormal_db` from its standard normal draws ``z`` (``mean_db``'s shape)."""
     if sigma_db == 0.0:
         return mean_db
     ratio = sigma_db**2 / mean_db**2
     m = jnp.log(mean_db) - 0.5 * jnp.log1p(ratio)  # = ln(mu^2 / sqrt(sigma^2 + mu^2))
     s = jnp.sqrt(jnp.log1p(ratio))
-    return jnp.exp(m + s * jax.random.normal(key, mean_db.shape, mean_db.dtype))
+    return jnp.exp(m + s * z)
 
 
 def rician_k_factor_db(
@@ -283,7 +289,14 @@ def fading_power(key, shape, *, k_factor_db=None, dtype=None):
     an array broadcastable to ``shape`` (use ``-inf`` for Rayleigh entries).
     """
     dtype = dtype or jnp.result_type(float)
-    z = jax.random.normal(key, (*shape, 2), dtype) * jnp.sqrt(0.5).astype(dtype)
+    return _fading_of_normal(jax.random.normal(key, (*shape, 2), dtype), k_factor_db)
+
+
+def _fading_of_normal(z, k_factor_db=None):
+    """:func:`fading_power` from its standard normal draws ``z`` ``[..., 2]`` (the real and
+    imaginary parts of the scattered component, before their 1/sqrt(2))."""
+    dtype = z.dtype
+    z = z * jnp.sqrt(0.5).astype(dtype)
     if k_factor_db is None:
         return jnp.sum(z**2, axis=-1)
     k = units.db_to_linear(jnp.asarray(k_factor_db, dtype))
@@ -412,33 +425,60 @@ def link_gain_from_distance(
 
 @cached_jit(static_argnames=("config",))
 def _link_gain(key, distance_m, blocked, config: ChannelConfig):
-    k_block, k_nlos, k_shadow, k_fade = jax.random.split(key, 4)
-    k_kfactor = jax.random.fold_in(k_fade, 1)  # K's own stream: the others keep theirs
     d = jnp.maximum(distance_m, units.MIN_LINK_DISTANCE_M)
+    z_nlos, z_shadow, z_fade, z_k, u_block = _link_draws(key, d.shape, d.dtype, config)
     if config.blockage == "probabilistic":
-        blocked = jax.random.uniform(k_block, d.shape, d.dtype) >= _los_probability(d)
+        blocked = u_block >= _los_probability(d)
     elif config.blockage == "los":
         blocked = jnp.zeros(d.shape, bool)
     loss_db = _path_loss_db(d, config.fc_ghz)
     heights = dict(antenna_height_m=config.antenna_height_m,
                    vehicle_height_m=config.vehicle_height_m)
-    loss_db = loss_db + jnp.where(blocked, nlosv_loss_db(k_nlos, d, **heights), 0.0)
-    loss_db = loss_db + shadowing_db(
-        k_shadow, d.shape, sigma_db=config.shadowing_sigma_db, dtype=d.dtype
-    )
+    nlosv_db = _lognormal_of_normal(z_nlos, nlosv_loss_mean_db(d, **heights),
+                                    nlosv_loss_sigma_db(**heights))
+    loss_db = loss_db + jnp.where(blocked, nlosv_db, 0.0)
+    loss_db = loss_db + config.shadowing_sigma_db * z_shadow      # shadowing_db's draw
     if config.fading in ("rician", "auto"):
-        k_db = rician_k_factor_db(k_kfactor, d.shape, mean_db=config.rician_k_db,
-                           sigma_db=config.k_factor_sigma_db, dtype=d.dtype)
+        k_db = config.rician_k_db + config.k_factor_sigma_db * z_k  # rician_k_factor_db's
     if config.fading == "none":
         fade = jnp.ones_like(d)
     elif config.fading == "rayleigh":
-        fade = fading_power(k_fade, d.shape, dtype=d.dtype)
+        fade = _fading_of_normal(z_fade)
     elif config.fading == "rician":
-        fade = fading_power(k_fade, d.shape, k_factor_db=k_db, dtype=d.dtype)
+        fade = _fading_of_normal(z_fade, k_db)
     else:  # auto: Rician on LOS links, Rayleigh on NLOSv links
-        k_db = jnp.where(blocked, -jnp.inf, k_db)
-        fade = fading_power(k_fade, d.shape, k_factor_db=k_db, dtype=d.dtype)
+        fade = _fading_of_normal(z_fade, jnp.where(blocked, -jnp.inf, k_db))
     return units.db_to_linear(2.0 * config.antenna_gain_dbi - loss_db) * fade
+
+
+def _link_draws(key, shape, dtype, config: ChannelConfig):
+    """The link gain's random numbers for links of ``shape``: standard normals of the NLOSv
+    loss, the shadowing, the fading (``[*shape, 2]``) and the K-factor, and the
+    probabilistic blockage's uniforms (None unless ``config.blockage`` draws them).
+
+    They are the draws of ``k_block, k_nlos, k_shadow, k_fade = jax.random.split(key,
+    4)``, ``k_kfactor = jax.random.fold_in(k_fade, 1)`` and one ``jax.random.normal`` (or
+    ``uniform``) per key, bit for bit, in three Threefry calls instead of six or seven: the
+    draws from the four keys share one (each key's first ``2 L`` blocks; the fading takes
+    all of them, the others the first ``L``), and ``k_kfactor`` is ``k_fade``'s block 1
+    of that call (:mod:`scjax._random`)."""
+    n = int(np.prod(shape, dtype=np.int64))
+    width = _random.width_of(dtype)
+    k1, k2 = _random.key_words(key)
+    a1, a2 = _random.split(k1, k2, 4)                 # block, nlos, shadow, fade
+    rows = (0, 1, 2, 3) if config.blockage == "probabilistic" else (1, 2, 3)
+    w1, w2 = _random.split(a1[np.array(rows)], a2[np.array(rows)], max(2 * n, 2))
+    draw = dict(zip(rows, _random.words(w1, w2, width), strict=True))  # key -> [2 L] words
+
+    def normal(words, *trailing):
+        return _random.normal_from_bits(words).reshape(*shape, *trailing)
+
+    fade_row = rows.index(3)
+    z_k = normal(_random.bits(w1[fade_row, 1], w2[fade_row, 1], n, width))
+    u_block = (_random.uniform_from_bits(draw[0][:n]).reshape(shape)
+               if config.blockage == "probabilistic" else None)
+    return (normal(draw[1][:n]), normal(draw[2][:n]), normal(draw[3][:2 * n], 2), z_k,
+            u_block)
 
 
 # --- Capacity (Eq. 1) -------------------------------------------------------------------

@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
-from scjax import channel, geometry, units
+from scjax import _jit, channel, geometry, units
 from scjax.errors import InputError
 
 NF_DB = 9.0
@@ -543,3 +543,66 @@ def test_host_path_compiles_nothing():
     with compiles() as seen:  # the counter does see the JAX path compile
         channel.path_loss_db(jnp.asarray(d))
     assert len(seen) > 0
+
+
+def _reference_link_gain(key, distance_m, blocked, config):
+    """The link gain written with ``jax.random``'s own calls through the public draw
+    functions (a split into four keys, a fold-in for the K-factor, one draw per key): the
+    straightforward formulation the kernel must reproduce bit for bit."""
+    k_block, k_nlos, k_shadow, k_fade = jax.random.split(key, 4)
+    k_kfactor = jax.random.fold_in(k_fade, 1)
+    d = jnp.maximum(distance_m, units.MIN_LINK_DISTANCE_M)
+    if config.blockage == "probabilistic":
+        blocked = jax.random.uniform(k_block, d.shape, d.dtype) >= channel._los_probability(d)
+    elif config.blockage == "los":
+        blocked = jnp.zeros(d.shape, bool)
+    heights = dict(antenna_height_m=config.antenna_height_m,
+                   vehicle_height_m=config.vehicle_height_m)
+    loss_db = channel._path_loss_db(d, config.fc_ghz) + jnp.where(
+        blocked, channel.nlosv_loss_db(k_nlos, d, **heights), 0.0)
+    loss_db = loss_db + channel.shadowing_db(k_shadow, d.shape,
+                                             sigma_db=config.shadowing_sigma_db, dtype=d.dtype)
+    k_db = channel.rician_k_factor_db(k_kfactor, d.shape, mean_db=config.rician_k_db,
+                                      sigma_db=config.k_factor_sigma_db, dtype=d.dtype)
+    if config.fading == "none":
+        fade = jnp.ones_like(d)
+    elif config.fading == "rayleigh":
+        fade = channel.fading_power(k_fade, d.shape, dtype=d.dtype)
+    else:
+        if config.fading == "auto":
+            k_db = jnp.where(blocked, -jnp.inf, k_db)
+        fade = channel.fading_power(k_fade, d.shape, k_factor_db=k_db, dtype=d.dtype)
+    return units.db_to_linear(2.0 * config.antenna_gain_dbi - loss_db) * fade
+
+
+def _link_gain_case(key, shape, dtype, config):
+    rng = np.random.default_rng(3)
+    d = jnp.asarray(rng.uniform(0.5, 400.0, shape), dtype)
+    blocked = jnp.asarray(rng.random(shape) < 0.4)
+    got = channel.link_gain_from_distance(key, d, blocked, config=config)
+    # compiled as the kernels are (the emitters round the Rician gain differently)
+    reference = jax.jit(_reference_link_gain, static_argnums=3,
+                        compiler_options=_jit.COMPILER_OPTIONS)
+    want = reference(key, d, blocked, config)
+    assert got.dtype == want.dtype == dtype
+    assert np.asarray(got).tobytes() == np.asarray(want).tobytes()
+
+
+@pytest.mark.parametrize("fading", ["auto", "rician", "rayleigh", "none"])
+@pytest.mark.parametrize("blockage", ["geometric", "probabilistic", "los"])
+def test_link_gain_equals_the_straightforward_formulation_bitwise(fading, blockage):
+    cfg = channel.ChannelConfig(fading=fading, blockage=blockage)
+    _link_gain_case(jax.random.PRNGKey(21), (300, 4), jnp.float32, cfg)
+
+
+def test_link_gain_equals_the_formulation_for_a_typed_key_and_odd_shapes():
+    cfg = channel.ChannelConfig(blockage="probabilistic")
+    for shape in [(1,), (7, 3), (2, 3, 5)]:
+        _link_gain_case(jax.random.key(4), shape, jnp.float32, cfg)
+
+
+@pytest.mark.parametrize("blockage", ["geometric", "probabilistic"])
+def test_link_gain_equals_the_formulation_in_float64(x64, blockage):
+    cfg = channel.ChannelConfig(blockage=blockage, shadowing_sigma_db=0.0)
+    _link_gain_case(jax.random.PRNGKey(8), (50, 4), jnp.float64, cfg)
+    _link_gain_case(jax.random.PRNGKey(8), (50, 4), jnp.float64, channel.ChannelConfig())

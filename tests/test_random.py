@@ -54,6 +54,31 @@ def test_64_bit_words_and_uniforms_equal_jax_under_x64(x64):
         assert got.dtype == want.dtype == np.float64 and got.tobytes() == want.tobytes()
 
 
+@pytest.mark.parametrize("shape", [(5,), (4, 2)])
+def test_normals_equal_jax_normal_for_every_key(shape):
+    keys, k1, k2 = _keys(3, 5)
+    n = int(np.prod(shape))
+    z = _random.normal_from_bits(_random.bits(k1, k2, n))
+    for i, key in enumerate(keys):
+        want = np.asarray(jax.random.normal(key, shape))
+        got = np.asarray(z[i]).reshape(shape)
+        assert got.dtype == want.dtype == np.float32 and got.tobytes() == want.tobytes()
+
+
+def test_normals_equal_jax_normal_under_x64(x64):
+    keys, k1, k2 = _keys(4, 3)
+    z = _random.normal_from_bits(_random.bits(k1, k2, 6, _random.width_of(jnp.float64)))
+    for i, key in enumerate(keys):
+        want = np.asarray(jax.random.normal(key, (6,), jnp.float64))
+        assert np.asarray(z[i]).tobytes() == want.tobytes()
+
+
+def test_normals_are_finite_at_the_extreme_words():
+    # the smallest word maps to the float just above -1, which erfinv keeps finite
+    z = _random.normal_from_bits(jnp.array([0, 0xFFFFFFFF], jnp.uint32))
+    assert np.isfinite(np.asarray(z)).all() and z[0] < -5 and z[1] > 5
+
+
 def _randint_words(keys, width):
     """What ``randint`` draws for each key: the words of ``split(key)``'s two keys."""
     k1, k2 = keys[:, 0], keys[:, 1]
@@ -113,5 +138,9 @@ def test_bad_keys_and_arguments():
     k1, k2 = _random.key_words(jax.random.PRNGKey(0))
     with pytest.raises(ValueError, match="width must be 32 or 64, got 16"):
         _random.bits(k1, k2, 3, 16)
+    with pytest.raises(ValueError, match="dtype must be float32 or float64, got float16"):
+        _random.width_of(jnp.float16)
+    with pytest.raises(ValueError, match=r"n must be in \[0, 2\*\*32\)"):
+        _random.split(k1, k2, 1 << 32)
     with pytest.raises(ValueError, match="span must be in"):
         _random.randint_from_bits(jnp.uint32(1), jnp.uint32(2), 0)
