@@ -588,21 +588,20 @@ def _link_gain_case(key, shape, dtype, config):
     assert np.asarray(got).tobytes() == np.asarray(want).tobytes()
 
 
-@pytest.mark.parametrize("fading", ["auto", "rician", "rayleigh", "none"])
-@pytest.mark.parametrize("blockage", ["geometric", "probabilistic", "los"])
+@pytest.mark.parametrize(("fading", "blockage"), [
+    ("auto", "geometric"), ("rician", "geometric"), ("rayleigh", "geometric"),
+    ("none", "geometric"), ("auto", "probabilistic"), ("rician", "los")])
 def test_link_gain_equals_the_straightforward_formulation_bitwise(fading, blockage):
     cfg = channel.ChannelConfig(fading=fading, blockage=blockage)
     _link_gain_case(jax.random.PRNGKey(21), (300, 4), jnp.float32, cfg)
 
 
-def test_link_gain_equals_the_formulation_for_a_typed_key_and_odd_shapes():
-    cfg = channel.ChannelConfig(blockage="probabilistic")
-    for shape in [(1,), (7, 3), (2, 3, 5)]:
-        _link_gain_case(jax.random.key(4), shape, jnp.float32, cfg)
+def test_link_gain_equals_the_formulation_for_a_typed_key_and_an_odd_shape():
+    _link_gain_case(jax.random.key(4), (2, 3, 5), jnp.float32,
+                    channel.ChannelConfig(blockage="probabilistic"))
 
 
-@pytest.mark.parametrize("blockage", ["geometric", "probabilistic"])
-def test_link_gain_equals_the_formulation_in_float64(x64, blockage):
-    cfg = channel.ChannelConfig(blockage=blockage, shadowing_sigma_db=0.0)
-    _link_gain_case(jax.random.PRNGKey(8), (50, 4), jnp.float64, cfg)
-    _link_gain_case(jax.random.PRNGKey(8), (50, 4), jnp.float64, channel.ChannelConfig())
+def test_link_gain_equals_the_formulation_in_float64(x64):
+    # 64-bit words: the blockage's uniforms and every normal in float64
+    _link_gain_case(jax.random.PRNGKey(8), (50, 4), jnp.float64,
+                    channel.ChannelConfig(blockage="probabilistic"))

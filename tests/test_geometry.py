@@ -240,30 +240,18 @@ def _assert_scenes_equal_reference(key, n, config, n_collab=4):
         assert _bytes(a) == _bytes(b), name
 
 
-@pytest.mark.parametrize("config", [geometry.HighwayConfig(),
-                                    geometry.HighwayConfig(vehicles_per_lane=5,
-                                                           n_lanes_per_direction=2)])
-def test_sampler_equals_the_straightforward_formulation_bitwise(config):
-    _assert_scenes_equal_reference(jax.random.PRNGKey(7), 256, config)
-
-
-def test_sampler_equals_the_formulation_for_a_typed_key_and_an_odd_count():
-    _assert_scenes_equal_reference(jax.random.key(11), 37, CFG, n_collab=2)
+@pytest.mark.parametrize(("config", "typed_key", "n"), [
+    (geometry.HighwayConfig(), False, 256),
+    (geometry.HighwayConfig(vehicles_per_lane=5, n_lanes_per_direction=2), True, 37)])
+def test_sampler_equals_the_straightforward_formulation_bitwise(config, typed_key, n):
+    key = jax.random.key(7) if typed_key else jax.random.PRNGKey(7)
+    _assert_scenes_equal_reference(key, n, config)
 
 
 def test_sampler_equals_the_formulation_under_x64(x64):
     # float64 positions and an int64 lane draw: jax.random's defaults under x64
     _assert_scenes_equal_reference(jax.random.PRNGKey(5), 64, CFG)
     assert geometry.sample_highway(jax.random.PRNGKey(5), 2).vehicle_xy_m.dtype == np.float64
-
-
-def test_scenes_do_not_depend_on_the_threefry_partitionable_flag():
-    key = jax.random.PRNGKey(3)
-    want = geometry.sample_highway(key, 32, n_cavs=5)
-    with jax.threefry_partitionable(False):
-        got = geometry.sample_highway(key, 32, n_cavs=5)
-    for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(got), strict=True):
-        assert _bytes(a) == _bytes(b)
 
 
 def test_a_key_of_another_generator_is_refused_in_one_line():

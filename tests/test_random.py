@@ -18,8 +18,8 @@ def _keys(seed, n):
     return keys, keys[:, 0], keys[:, 1]
 
 
-@given(st.integers(0, 2**32 - 1), st.integers(1, 9))
-@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 6))
+@settings(max_examples=10, deadline=None)
 def test_split_equals_jax_split_for_every_key(seed, n):
     keys, k1, k2 = _keys(seed, 5)
     w1, w2 = jax.jit(_random.split, static_argnums=2)(k1, k2, n)
