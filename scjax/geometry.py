@@ -218,7 +218,7 @@ def _scene_words(key, n_geometries, config: HighwayConfig):
     m))``, ``randint(k_ego, (), 0, lanes)``, ``uniform(k_speed, (V,))`` and
     ``uniform(k_pick, (V,))``, bit for bit, in five Threefry calls instead of eight: the
     draws at one depth of that key tree share one (:mod:`scjax._random`; the sampler's
-    program compiles ~0.7 s faster). Scene g depends on the key and g alone, so a smaller
+    program compiles about a quarter faster). Scene g depends on the key and g alone, so a smaller
     draw is a prefix of a larger one."""
     n_lanes = 2 * config.n_lanes_per_direction
     k1, k2 = _random.key_words(key)
