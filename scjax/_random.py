@@ -37,10 +37,11 @@ __all__ = ["bits", "default_width", "key_words", "normal_from_bits", "randint_fr
            "split", "uniform_from_bits", "width_of", "words"]
 
 
-def key_words(key):
+def key_words(key, *, batched: bool = False):
     """The two ``uint32`` words ``(k1, k2)`` of a Threefry-2x32 key, a typed key
-    (``jax.random.key``) or raw key data (``jax.random.PRNGKey``): arrays of the key's
-    batch shape ``[...]``. Any other generator's key is an :class:`InputError`."""
+    (``jax.random.key``) or raw key data (``jax.random.PRNGKey``): scalars, or with
+    ``batched`` arrays of the keys' batch shape ``[...]``. Any other generator's key, and
+    a batch of keys where one is expected, is an :class:`InputError`."""
     if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
         impl = str(jax.random.key_impl(key))
         if "threefry2x32" not in impl:
@@ -50,6 +51,8 @@ def key_words(key):
     if key.ndim < 1 or key.shape[-1] != 2 or key.dtype != jnp.uint32:
         raise InputError(f"key: a threefry2x32 key is needed (JAX's default generator: "
                          f"uint32 [..., 2]), got shape {tuple(key.shape)} and dtype {key.dtype}")
+    if not batched and key.ndim != 1:
+        raise InputError(f"key: one key is needed, got a batch of shape {tuple(key.shape[:-1])}")
     return key[..., 0], key[..., 1]
 
 

@@ -601,6 +601,16 @@ def test_link_gain_equals_the_formulation_for_a_typed_key_and_an_odd_shape():
                     channel.ChannelConfig(blockage="probabilistic"))
 
 
+def test_link_gain_refuses_a_batch_of_keys_and_another_generator():
+    d = jnp.full((3, 2), 50.0)
+    with pytest.raises(InputError, match=r"key: one key is needed, got a batch of shape \(2,\)"):
+        channel.link_gain_from_distance(jax.random.split(jax.random.key(0)), d,
+                                        config=channel.ChannelConfig(blockage="los"))
+    with pytest.raises(InputError, match="threefry2x32 key is needed.*rbg"):
+        channel.link_gain_from_distance(jax.random.key(0, impl="rbg"), d,
+                                        config=channel.ChannelConfig(blockage="los"))
+
+
 def test_link_gain_equals_the_formulation_in_float64(x64):
     # 64-bit words: the blockage's uniforms and every normal in float64
     _link_gain_case(jax.random.PRNGKey(8), (50, 4), jnp.float64,

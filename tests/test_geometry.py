@@ -259,3 +259,5 @@ def test_a_key_of_another_generator_is_refused_in_one_line():
         geometry.sample_highway(jax.random.key(0, impl="rbg"), 4)
     with pytest.raises(InputError, match=r"threefry2x32 key is needed.*\(4,\)"):
         geometry.sample_highway(jax.numpy.zeros(4, jax.numpy.uint32), 4)
+    with pytest.raises(InputError, match=r"key: one key is needed, got a batch of shape \(2,\)"):
+        geometry.sample_highway(jax.random.split(jax.random.PRNGKey(0)), 4)

@@ -109,14 +109,14 @@ def test_randint_equals_jax_randint_under_x64(x64, span):
 
 def test_keys_of_any_batch_shape_and_jit_equals_eager():
     keys = jax.random.split(jax.random.PRNGKey(4), (2, 3))
-    k1, k2 = _random.key_words(keys)
+    k1, k2 = _random.key_words(keys, batched=True)
     assert k1.shape == (2, 3)
     eager = _random.bits(k1, k2, 5)
     jitted = jax.jit(_random.bits, static_argnums=2)(k1, k2, 5)
     np.testing.assert_array_equal(eager, jitted)
     np.testing.assert_array_equal(eager[1, 2], jax.random.bits(keys[1, 2], (5,)))
     # a typed key reads as its data
-    t1, t2 = _random.key_words(jax.random.wrap_key_data(keys))
+    t1, t2 = _random.key_words(jax.random.wrap_key_data(keys), batched=True)
     np.testing.assert_array_equal(t1, k1)
     np.testing.assert_array_equal(t2, k2)
 
@@ -133,6 +133,8 @@ def test_bad_keys_and_arguments():
         _random.key_words(jax.random.key(0, impl="rbg"))
     with pytest.raises(InputError, match=r"shape \(3, 4\) and dtype uint32"):
         _random.key_words(jnp.zeros((3, 4), jnp.uint32))
+    with pytest.raises(InputError, match=r"one key is needed, got a batch of shape \(3,\)"):
+        _random.key_words(jax.random.split(jax.random.PRNGKey(0), 3))
     with pytest.raises(InputError, match="dtype int32"):
         _random.key_words(jnp.zeros(2, jnp.int32))
     k1, k2 = _random.key_words(jax.random.PRNGKey(0))
