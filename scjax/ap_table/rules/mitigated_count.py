@@ -138,19 +138,23 @@ class MitigatedCount:
         """``[2, G]`` AP of the query's configurations (see the module docstring)."""
         fused = query.fused & (query.alpha > 0.0)  # nothing fits the budget: not fused at all
         n = fused.sum(axis=1)
-        gi, ki = np.nonzero(fused)  # per-collaborator work on the fused entries only
+        # per-collaborator work on the fused entries only, addressed by their flat index
+        # into [G, K] (one index array gathers and scatters faster than a (g, k) pair)
+        flat = np.flatnonzero(fused)
+        gi = flat // fused.shape[1]
         row_n = self.cells.row_index(n)[gi] + 1.0  # [F] the configuration's own row n
-        probe = self.cells.probe_interpolator(query.distance_m[gi, ki], query.alpha[gi, ki],
-                                              query.latency_ms[gi, ki])  # [F, 2, N]
+        probe = self.cells.probe_interpolator(*(np.take(a, flat) for a in (
+            query.distance_m, query.alpha, query.latency_ms)))  # [F, 2, N]
         rows = np.arange(probe.shape[-1])  # row m - 1
         out = []
         for m in range(2):
             curve = BaselineCurve(self.baseline[m], self.harm_cap[m])
             worth = curve.count_of_ap(probe[:, m, :]) - rows  # [F, N]: w_k(row)
-            help_ = np.zeros(fused.shape)
-            help_[gi, ki] = np.maximum(at_row(worth, row_n, axis=-1), 0.0)
+            help_ = np.zeros(fused.size)
+            help_[flat] = np.maximum(at_row(worth, row_n, axis=-1), 0.0)
+            help_ = help_.reshape(fused.shape)
             row = 1.0 + help_.sum(axis=-1, keepdims=True) - help_  # [G, K]
-            w = np.zeros(fused.shape)
-            w[gi, ki] = at_row(worth, row[gi, ki], axis=-1)
-            out.append(curve.ap_of_count(w.sum(axis=-1)))
+            w = np.zeros(fused.size)
+            w[flat] = at_row(worth, np.take(row, flat), axis=-1)
+            out.append(curve.ap_of_count(w.reshape(fused.shape).sum(axis=-1)))
         return np.stack(out)
