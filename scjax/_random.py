@@ -33,7 +33,7 @@ from jax.extend.random import threefry2x32_p
 
 from scjax.errors import InputError
 
-__all__ = ["bits", "default_width", "key_words", "normal_from_bits", "randint_from_bits",
+__all__ = ["bits", "key_words", "normal_from_bits", "randint_from_bits",
            "split", "uniform_from_bits", "width_of", "words"]
 
 
@@ -98,12 +98,6 @@ def width_of(dtype) -> int:
     if width not in (32, 64):
         raise ValueError(f"dtype must be float32 or float64, got {jnp.dtype(dtype)}")
     return width
-
-
-def default_width() -> int:
-    """The word width of ``jax.random.uniform`` and ``randint`` at their default dtypes:
-    64 under ``jax_enable_x64``, else 32."""
-    return width_of(jnp.result_type(float))
 
 
 def uniform_from_bits(words_):

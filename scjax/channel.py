@@ -246,17 +246,16 @@ def nlosv_loss_db(
     """
     d = jnp.asarray(distance_m)
     kw = dict(antenna_height_m=antenna_height_m, vehicle_height_m=vehicle_height_m)
-    return _lognormal_db(key, nlosv_loss_mean_db(d, **kw), nlosv_loss_sigma_db(**kw))
-
-
-def _lognormal_db(key, mean_db, sigma_db: float):
-    """Log-normal draws with mean ``mean_db`` (array, > 0 or all 0) and sd ``sigma_db``."""
-    return _lognormal_of_normal(jax.random.normal(key, mean_db.shape, mean_db.dtype),
-                                mean_db, sigma_db)
+    mean_db, sigma_db = nlosv_loss_mean_db(d, **kw), nlosv_loss_sigma_db(**kw)
+    if sigma_db == 0.0:  # no draw to make
+        return mean_db
+    z = jax.random.normal(key, mean_db.shape, mean_db.dtype)
+    return _lognormal_of_normal(z, mean_db, sigma_db)
 
 
 def _lognormal_of_normal(z, mean_db, sigma_db: float):
-    """:func:`_lognormal_db` from its standard normal draws ``z`` (``mean_db``'s shape)."""
+    """Log-normal draws with mean ``mean_db`` (array, > 0 or all 0) and sd ``sigma_db``, from
+    standard normal draws ``z`` (``mean_db``'s shape)."""
     if sigma_db == 0.0:
         return mean_db
     ratio = sigma_db**2 / mean_db**2

@@ -218,14 +218,14 @@ def _scene_words(key, n_geometries, config: HighwayConfig):
     m))``, ``randint(k_ego, (), 0, lanes)``, ``uniform(k_speed, (V,))`` and
     ``uniform(k_pick, (V,))``, bit for bit, in five Threefry calls instead of eight: the
     draws at one depth of that key tree share one (:mod:`scjax._random`; the sampler's
-    program compiles about a quarter faster). Scene g depends on the key and g alone, so a smaller
-    draw is a prefix of a larger one."""
+    program compiles about a quarter faster). Scene g depends on the key and g alone, so a
+    smaller draw is a prefix of a larger one."""
     n_lanes = 2 * config.n_lanes_per_direction
     k1, k2 = _random.key_words(key)
     s1, s2 = _random.split(k1, k2, n_geometries)               # [G]: one key per scene
     a1, a2 = _random.split(s1, s2, 4)                          # [G, 4]: pos, ego, speed, pick
-    width = _random.default_width()                            # 64 under jax_enable_x64
-    draws = jnp.array([0, 2, 3])
+    width = _random.width_of(jnp.result_type(float))           # 64 under jax_enable_x64
+    draws = np.array([0, 2, 3])
     words = _random.bits(a1[:, draws], a2[:, draws], config.n_vehicles, width)  # [G, 3, V]
     e1, e2 = _random.split(a1[:, 1], a2[:, 1], 2)              # randint's split of k_ego
     lane_bits = _random.bits(e1, e2, 1, width)[..., 0]         # [G, 2]

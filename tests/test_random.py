@@ -46,7 +46,7 @@ def test_bits_and_uniform_equal_jax_for_every_key(shape):
 def test_64_bit_words_and_uniforms_equal_jax_under_x64(x64):
     keys, k1, k2 = _keys(2, 4)
     words = _random.bits(k1, k2, 10, 64)
-    assert _random.default_width() == 64
+    assert _random.width_of(jnp.result_type(float)) == 64
     for i, key in enumerate(keys):
         np.testing.assert_array_equal(words[i], jax.random.bits(key, (10,), jnp.uint64))
         got = np.asarray(_random.uniform_from_bits(words[i]))
