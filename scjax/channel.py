@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Callable, Mapping
+from types import MappingProxyType
 from typing import Literal
 
 import jax
@@ -34,6 +36,10 @@ from scjax._jit import cached_jit
 from scjax.errors import InputError
 
 __all__ = [
+    "BLOCKAGES",
+    "FADINGS",
+    "Blockage",
+    "Fading",
     "BlockageKind",
     "ChannelConfig",
     "FadingKind",
@@ -105,10 +111,10 @@ class ChannelConfig:
         v.check_nonnegative("k_factor_sigma_db", self.k_factor_sigma_db)
         v.check_finite("antenna_gain_dbi", self.antenna_gain_dbi)
         _check_heights(self.antenna_height_m, self.vehicle_height_m)
-        if self.fading not in ("auto", "rayleigh", "rician", "none"):
-            raise InputError(f"fading must be auto/rayleigh/rician/none, got {self.fading!r}")
-        if self.blockage not in ("geometric", "probabilistic", "los"):
-            raise InputError(f"blockage must be geometric/probabilistic/los, got {self.blockage!r}")
+        if self.fading not in FADINGS:
+            raise InputError(f"fading must be {'/'.join(FADINGS)}, got {self.fading!r}")
+        if self.blockage not in BLOCKAGES:
+            raise InputError(f"blockage must be {'/'.join(BLOCKAGES)}, got {self.blockage!r}")
 
     @property
     def nlosv_case(self) -> NlosvCase:
@@ -388,6 +394,80 @@ def _blocked(geometry):
     return jnp.any(hits & others, axis=-1)
 
 
+# --- Fading and blockage models (one frozen description each) ------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Fading:
+    """A fast-fading model: ``power(z, k_db, blocked, d)`` is ``|h|^2`` (unit mean) from the
+    link's standard normals ``z`` ``[..., 2]``, its K-factor draw in dB (None unless
+    ``draws_k_factor``) and its blocked mask."""
+
+    name: str
+    summary: str
+    power: Callable
+    draws_k_factor: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class Blockage:
+    """An NLOSv blockage model: ``blocked(mask, u, d)`` is the blocked mask from the
+    geometric test's ``mask`` (None unless ``geometric``), the link's uniform draw ``u``
+    (None unless ``draws_uniform``) and its distance ``d``, m."""
+
+    name: str
+    summary: str
+    blocked: Callable
+    geometric: bool = False
+    draws_uniform: bool = False
+
+
+def _no_fading(z, k_db, blocked, d):
+    return jnp.ones_like(d)
+
+
+def _rayleigh(z, k_db, blocked, d):
+    return _fading_of_normal(z)
+
+
+def _rician(z, k_db, blocked, d):
+    return _fading_of_normal(z, k_db)
+
+
+def _auto_fading(z, k_db, blocked, d):  # Rician on LOS links, Rayleigh on NLOSv links
+    return _fading_of_normal(z, jnp.where(blocked, -jnp.inf, k_db))
+
+
+def _geometric(mask, u, d):
+    return mask
+
+
+def _probabilistic(mask, u, d):
+    return u >= _los_probability(d)
+
+
+def _never_blocked(mask, u, d):
+    return jnp.zeros(d.shape, bool)
+
+
+#: The fast-fading models (the sweep key ``fading``), by name.
+FADINGS: Mapping[str, Fading] = MappingProxyType({f.name: f for f in (
+    Fading("auto", "Rician K for LOS links, Rayleigh for NLOSv", _auto_fading,
+           draws_k_factor=True),
+    Fading("rayleigh", "Rayleigh on every link", _rayleigh),
+    Fading("rician", "Rician with a per-link K on every link", _rician, draws_k_factor=True),
+    Fading("none", "no fast fading (|h|^2 = 1)", _no_fading),
+)})
+#: The NLOSv blockage models (the sweep key ``blockage``), by name.
+BLOCKAGES: Mapping[str, Blockage] = MappingProxyType({b.name: b for b in (
+    Blockage("geometric", "NLOSv when another vehicle's box cuts the line of sight",
+             _geometric, geometric=True),
+    Blockage("probabilistic", "NLOSv with probability 1 - P_LOS(d)", _probabilistic,
+             draws_uniform=True),
+    Blockage("los", "never blocked", _never_blocked),
+)})
+
+
 # --- Composition ------------------------------------------------------------------------
 
 
@@ -401,10 +481,7 @@ def link_gain_linear(key, geometry, *, config: ChannelConfig = ChannelConfig()):
     every random term per link. ``key`` a PRNG key; ``geometry`` a
     :class:`scjax.geometry.Geometry`.
     """
-    if config.blockage == "geometric":
-        blocked = line_of_sight_blocked(geometry)
-    else:
-        blocked = None
+    blocked = line_of_sight_blocked(geometry) if BLOCKAGES[config.blockage].geometric else None
     return _link_gain(key, geometry.cav_distance_m, blocked, config)
 
 
@@ -417,7 +494,7 @@ def link_gain_from_distance(
     draws it from :func:`los_probability`; ``"los"`` ignores it.
     """
     v.check_positive("distance_m", distance_m)
-    if config.blockage == "geometric" and blocked is None:
+    if BLOCKAGES[config.blockage].geometric and blocked is None:
         raise InputError("blocked must be given when config.blockage is 'geometric', got None")
     return _link_gain(key, distance_m, blocked, config)  # arrays go to the kernel as they are
 
@@ -426,10 +503,7 @@ def link_gain_from_distance(
 def _link_gain(key, distance_m, blocked, config: ChannelConfig):
     d = jnp.maximum(distance_m, units.MIN_LINK_DISTANCE_M)
     z_nlos, z_shadow, z_fade, z_k, u_block = _link_draws(key, d.shape, d.dtype, config)
-    if config.blockage == "probabilistic":
-        blocked = u_block >= _los_probability(d)
-    elif config.blockage == "los":
-        blocked = jnp.zeros(d.shape, bool)
+    blocked = BLOCKAGES[config.blockage].blocked(blocked, u_block, d)
     loss_db = _path_loss_db(d, config.fc_ghz)
     heights = dict(antenna_height_m=config.antenna_height_m,
                    vehicle_height_m=config.vehicle_height_m)
@@ -437,16 +511,10 @@ def _link_gain(key, distance_m, blocked, config: ChannelConfig):
                                     nlosv_loss_sigma_db(**heights))
     loss_db = loss_db + jnp.where(blocked, nlosv_db, 0.0)
     loss_db = loss_db + config.shadowing_sigma_db * z_shadow      # shadowing_db's draw
-    if config.fading in ("rician", "auto"):
-        k_db = config.rician_k_db + config.k_factor_sigma_db * z_k  # rician_k_factor_db's
-    if config.fading == "none":
-        fade = jnp.ones_like(d)
-    elif config.fading == "rayleigh":
-        fade = _fading_of_normal(z_fade)
-    elif config.fading == "rician":
-        fade = _fading_of_normal(z_fade, k_db)
-    else:  # auto: Rician on LOS links, Rayleigh on NLOSv links
-        fade = _fading_of_normal(z_fade, jnp.where(blocked, -jnp.inf, k_db))
+    fading = FADINGS[config.fading]
+    k_db = (config.rician_k_db + config.k_factor_sigma_db * z_k  # rician_k_factor_db's
+            if fading.draws_k_factor else None)
+    fade = fading.power(z_fade, k_db, blocked, d)
     return units.db_to_linear(2.0 * config.antenna_gain_dbi - loss_db) * fade
 
 
@@ -465,7 +533,8 @@ def _link_draws(key, shape, dtype, config: ChannelConfig):
     width = _random.width_of(dtype)
     k1, k2 = _random.key_words(key)
     a1, a2 = _random.split(k1, k2, 4)                 # block, nlos, shadow, fade
-    rows = (0, 1, 2, 3) if config.blockage == "probabilistic" else (1, 2, 3)
+    draws_uniform = BLOCKAGES[config.blockage].draws_uniform
+    rows = (0, 1, 2, 3) if draws_uniform else (1, 2, 3)
     w1, w2 = _random.split(a1[np.array(rows)], a2[np.array(rows)], max(2 * n, 2))
     draw = dict(zip(rows, _random.words(w1, w2, width), strict=True))  # key -> [2 L] words
 
@@ -475,7 +544,7 @@ def _link_draws(key, shape, dtype, config: ChannelConfig):
     fade_row = rows.index(3)
     z_k = normal(_random.bits(w1[fade_row, 1], w2[fade_row, 1], n, width))
     u_block = (_random.uniform_from_bits(draw[0][:n]).reshape(shape)
-               if config.blockage == "probabilistic" else None)
+               if draws_uniform else None)
     return (normal(draw[1][:n]), normal(draw[2][:n]), normal(draw[3][:2 * n], 2), z_k,
             u_block)
 

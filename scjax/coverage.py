@@ -28,11 +28,14 @@ from scjax import units
 from scjax._jit import cached_jit
 from scjax.errors import InputError
 
-__all__ = ["D_MAX_M", "D_SINGLE_M", "coverage_scores", "coverage_scores_iid", "exact_scores_m2",
+__all__ = ["D_MAX_M", "D_SINGLE_M", "METHODS", "coverage_scores", "coverage_scores_iid", "exact_scores_m2",
            "lens_area_m2", "peak_score_m2"]
 
 D_SINGLE_M = units.D_SINGLE_M  # defaults and their reading: scjax.units, README "Judger defaults"
 D_MAX_M = units.D_MAX_M
+#: How the sweep scores collaborators (its key ``coverage``): ``mc``, the RQMC estimate
+#: (:func:`coverage_scores`), or ``exact``, the closed form (:func:`exact_scores_m2`).
+METHODS = ("mc", "exact")
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # generator of the rank-1 lattice
 
 

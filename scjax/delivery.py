@@ -50,7 +50,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from scjax import _validate as v
-from scjax import compression
+from scjax import compression, units
 from scjax._jit import cached_jit
 from scjax.errors import InputError
 
@@ -323,8 +323,8 @@ class Timing:
     age: AgeReading = FRAMES
     late: LateReading = STALE
     adjuster: Adjuster = FILL
-    frame_bits: float = 4 * 800 * 600 * 24.0
-    frame_interval_s: float = 0.1
+    frame_bits: float = units.FRAME_BITS
+    frame_interval_s: float = units.FRAME_INTERVAL_S
 
     def __post_init__(self):
         v.check_positive("frame_bits", self.frame_bits)
@@ -333,8 +333,8 @@ class Timing:
         object.__setattr__(self, "frame_interval_s", float(self.frame_interval_s))
 
     @classmethod
-    def from_names(cls, *, age: str = "frames", late: str = "stale", adjuster: str = "fill",
-                   **kwargs) -> Timing:
+    def from_names(cls, *, age: str = FRAMES.name, late: str = STALE.name,
+                   adjuster: str = FILL.name, **kwargs) -> Timing:
         """The readings by their key names (``InputError`` naming the key otherwise)."""
         return cls(age=lookup("age", AGE_READINGS, age), late=lookup("late", LATE_READINGS, late),
                    adjuster=lookup("adjuster", ADJUSTERS, adjuster), **kwargs)
@@ -370,12 +370,13 @@ class Delivery:
     fused: jax.Array
 
 
-@cached_jit(static_argnames=("timing",))
 def deliver(
     capacity_bps: LinkFloats,
     transmits: LinkMask,
     *,
-    timing: Timing,
+    compresses: bool,
+    timing: Timing | None = None,
+    readings=None,
     codec: Codec | None = None,
     distance_m: LinkFloats | None = None,
     link_table: LinkTable | None = None,
@@ -386,7 +387,11 @@ def deliver(
         capacity_bps: ``[G, K]`` capacity C of each link's sub-channel, bit/s (>= 0).
         transmits: ``[G, K]`` bool, the links the scheme lets transmit (the judger's and
             the allocation's choice); a link with ``C = 0`` never delivers.
-        timing: the readings, V and T (static: one compilation per Timing and shape).
+        compresses: the scheme compresses (``Scheme.compresses``); False: the raw frame is
+            sent (:data:`UNCOMPRESSED`, TWD) whatever ``timing``'s adjuster. Required: a
+            delivery cannot guess the scheme.
+        timing: the readings, V and T (default ``Timing()``: the sweep's defaults).
+        readings: a :class:`scjax.readings.Readings` instead (its ``timing``).
         codec: the codec's ``alpha_used`` curve (default :meth:`Codec.identity`).
         distance_m: ``[G, K]`` collaborator distance, m (read by the ``rd`` adjuster only).
         link_table: the single-link AP table (the ``rd`` adjuster only).
@@ -398,6 +403,21 @@ def deliver(
         here (the allocation produces them); the readings are checked where ``timing`` is
         built, the codec and the link table where they are built.
     """
+    if timing is not None and readings is not None:
+        raise InputError("timing and readings: give one (readings.timing is the timing)")
+    if not isinstance(compresses, bool):
+        raise InputError(f"compresses must be a bool (Scheme.compresses), got {compresses!r}")
+    timing = readings.timing if readings is not None else Timing() if timing is None else timing
+    if not compresses:
+        timing = timing.uncompressed()
+    return _deliver(capacity_bps, transmits, timing=timing, codec=codec, distance_m=distance_m,
+                    link_table=link_table)
+
+
+@cached_jit(static_argnames=("timing",))
+def _deliver(capacity_bps, transmits, *, timing: Timing, codec, distance_m, link_table
+             ) -> Delivery:
+    """:func:`deliver`'s kernel (static: one compilation per Timing and shape)."""
     c = jnp.asarray(capacity_bps)
     dtype = c.dtype if jnp.issubdtype(c.dtype, jnp.floating) else jnp.float32
     c = c.astype(dtype)

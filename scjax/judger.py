@@ -28,7 +28,9 @@ from scjax.errors import InputError
 from scjax.geometry import MAX_CAVS
 
 __all__ = [
+    "CURVE_NORMALISATION",
     "DISTANCE_FACTOR",
+    "NORMALISATIONS",
     "THRESHOLD_3CAV",
     "THRESHOLD_4CAV",
     "judge",
@@ -37,6 +39,12 @@ __all__ = [
 ]
 
 Normalisation = Literal["disk", "peak", "peer"]
+#: The score normalisations (the sweep key ``normalisation``): of the disk pi d_single^2,
+#: of the peak score, of the scene's best peer.
+NORMALISATIONS = ("disk", "peak", "peer")
+#: The normalisation of a lone collaborator's score curve under each normalisation (a
+#: curve has no peers: ``peer`` reads as ``disk``).
+CURVE_NORMALISATION = {"disk": "disk", "peak": "peak", "peer": "disk"}
 THRESHOLD_3CAV = 0.4
 THRESHOLD_4CAV = 0.3
 DISTANCE_FACTOR = 0.5

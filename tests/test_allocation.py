@@ -18,11 +18,25 @@ import pytest
 from scipy.optimize import brentq
 
 from scjax import channel, compression, delivery, units
-from scjax.allocation import SCHEMES, Allocation, Scheme, allocate, cvx, jain_index, kkt, twd
+from scjax.allocation import (
+    SCHEMES,
+    Allocation,
+    Scheme,
+    cvx,
+    jain_index,
+    kkt,
+    min_bandwidth_hz,
+    twd,
+)
+from scjax.allocation import allocate as allocate_default
 from scjax.allocation import schemes as schemes_module
 from scjax.allocation._common import phi_inverse_u, psi_inverse_u
 from scjax.allocation._synthetic import distance_keep, sample_links
 from scjax.errors import InputError, SolverError
+
+# Most tests here exercise C-AOL's and SmartCooper's importance-weighted reading by name;
+# the sweep's default reading (equal) has its own tests below.
+allocate = functools.partial(allocate_default, allocation="weighted")
 
 W_HZ = 200e6
 P_MW = 8.0
@@ -234,7 +248,10 @@ def test_one_description_per_scheme_in_table_order():
     assert SCHEMES["C-AOL"].uses_judger is False
     assert SCHEMES["TWD"].compresses is False
     assert SCHEMES["No Fusion"].fuses is False
-    assert [n for n, s in SCHEMES.items() if s.weighted] == ["C-AOL", "SmartCooper"]
+    weighted = schemes_module.ALLOCATION_READINGS["weighted"]
+    assert [n for n, s in SCHEMES.items() if s.under(weighted).weighted] == ["C-AOL",
+                                                                              "SmartCooper"]
+    assert not any(s.weighted for s in SCHEMES.values())  # the default reading: equal
     assert [n for n, s in SCHEMES.items() if s.uses_judger] == ["SmartCooper"]
     with pytest.raises(dataclasses.FrozenInstanceError):
         SCHEMES["TWD"].compresses = True
@@ -249,14 +266,15 @@ def test_one_description_per_scheme_in_table_order():
 def test_the_description_decides_who_transmits(scheme):
     """The judger's mask acts exactly when ``uses_judger``; zero weights exactly when
     ``weighted``; nothing else about the name matters."""
-    spec = SCHEMES[scheme]
+    spec = SCHEMES[scheme].under(schemes_module.ALLOCATION_READINGS["weighted"])
     gain, _, w, keep = batch()
+    everyone = np.ones(gain.shape, bool)
     kw = dict(gain_linear=gain, tx_power_mw=P_MW, bandwidth_hz=W_HZ, n_subchannels=K)
     with jax.enable_x64(True):
-        base = allocate(scheme, weights=w, **kw)
+        base = allocate(scheme, weights=w, keep=everyone, **kw)
         judged = allocate(scheme, weights=w, keep=keep, **kw)
         zero_w = np.where(np.arange(K) == 0, 0.0, w)
-        unweighted = allocate(scheme, weights=zero_w, **kw)
+        unweighted = allocate(scheme, weights=zero_w, keep=everyone, **kw)
     live = gain > 0
     if spec.uses_judger:
         np.testing.assert_array_equal(np.asarray(judged.fused), live & keep)
@@ -318,11 +336,8 @@ def test_capacity_alpha_latency_match_core_kernels(scheme):
         cap = np.asarray(channel.capacity_bps(gain_linear=gain, tx_power_mw=P_MW,
                                               bandwidth_hz=res.bandwidth_hz))
         alpha = np.asarray(compression.compression_ratio(res.capacity_bps))
-        timing = delivery.Timing()
-        if not SCHEMES[scheme].compresses:
-            timing = timing.uncompressed()
         sent = delivery.deliver(jnp.asarray(res.capacity_bps), jnp.asarray(res.fused),
-                                timing=timing)
+                                compresses=SCHEMES[scheme].compresses, timing=delivery.Timing())
         t_send = units.FRAME_BITS / np.where(res.fused, res.capacity_bps, 1.0)
     np.testing.assert_allclose(res.capacity_bps, cap, rtol=1e-12)
     t = np.asarray(sent.transmit_time_s)
@@ -398,10 +413,17 @@ def test_smartcooper_keep_all_equals_caol_exactly(solver):
     with jax.enable_x64(True):
         a = allocate("C-AOL", **kw)
         b = allocate("SmartCooper", keep=np.ones(gain.shape, bool), **kw)
-        c = allocate("SmartCooper", **kw)  # keep=None: keep everyone
     for f in FIELDS:
         np.testing.assert_array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f)), f)
-        np.testing.assert_array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(c, f)), f)
+
+
+def test_a_judger_scheme_needs_its_keep_mask_named():
+    """No silent "keep everyone": SmartCooper without keep= is a one-line InputError."""
+    gain, _, w, _ = batch()
+    for fn in (allocate, min_bandwidth_hz):
+        with pytest.raises(InputError, match="keep=None: SmartCooper needs"):
+            fn("SmartCooper", gain_linear=gain, tx_power_mw=P_MW, weights=w,
+               **({"bandwidth_hz": W_HZ, "n_subchannels": K} if fn is allocate else {}))
 
 
 def test_smartcooper_gives_freed_bandwidth_to_those_kept():
@@ -461,7 +483,8 @@ def test_no_fusion_is_what_the_kernel_gives_for_nothing_to_solve(x64):
 def test_single_collaborator_takes_the_whole_band(x64):
     gain = batch()[0][:50, :1] + 1e-9
     for scheme in SOLVED:
-        res = allocate(scheme, gain_linear=gain, tx_power_mw=P_MW, bandwidth_hz=W_HZ)
+        res = allocate(scheme, gain_linear=gain, tx_power_mw=P_MW, bandwidth_hz=W_HZ,
+                       keep=np.ones(gain.shape, bool))
         np.testing.assert_allclose(np.asarray(res.bandwidth_hz)[:, 0], W_HZ, rtol=1e-12)
 
 
@@ -677,8 +700,8 @@ def test_allocation_readings_change_only_the_schemes_that_follow_them():
     weighted = schemes_module.allocation_reading("weighted")
     for name, spec in SCHEMES.items():
         if spec.follows_allocation_reading:
-            assert spec.under(equal).allocation_rule == "equal_split"
-            assert spec.under(weighted) == spec  # the description's own rule is the weighted one
+            assert spec.under(weighted).allocation_rule == "weighted_sum_rate"
+            assert spec.under(equal) == spec  # the description's own rule: the default reading
         else:
             assert spec.under(equal) is spec and spec.under(weighted) is spec, name
     assert {n for n, s in SCHEMES.items() if s.follows_allocation_reading} == {"C-AOL",
@@ -714,5 +737,6 @@ def test_weak_links_give_finite_optimal_shares(scale):
     for name in SCHEMES:
         res = allocate(name, gain_linear=(sig * 1e-9).astype(np.float32), tx_power_mw=1.0,
                        bandwidth_hz=1.0, weights=w.astype(np.float32),
-                       noise_psd_dbm_hz=-90.0, noise_figure_db=0.0)
+                       keep=np.ones(sig.shape, bool), noise_psd_dbm_hz=-90.0,
+                       noise_figure_db=0.0)
         assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(res)), name

@@ -13,9 +13,16 @@ import numpy as np
 import pytest
 
 from scjax import units
-from scjax.allocation import SCHEMES, allocate, min_bandwidth_hz
+from scjax.allocation import SCHEMES
+from scjax.allocation import allocate as allocate_default
+from scjax.allocation import min_bandwidth_hz as min_bandwidth_default
 from scjax.allocation._synthetic import distance_keep, sample_links
 from scjax.errors import InfeasibleError, InputError
+
+# C-AOL's and SmartCooper's importance-weighted reading by name (the sweep's default is
+# equal, tested with its own rule here too).
+allocate = functools.partial(allocate_default, allocation="weighted")
+min_bandwidth_hz = functools.partial(min_bandwidth_default, allocation="weighted")
 
 P_MW = 8.0
 K = 4
@@ -167,7 +174,8 @@ def test_bad_input_raises(kwargs, match):
 def test_every_scheme_name_is_accepted():
     gain = np.array([[1e-7, 2e-7]])
     for scheme in SCHEMES:
-        out = np.asarray(min_bandwidth_hz(scheme, gain_linear=gain, tx_power_mw=P_MW))
+        out = np.asarray(min_bandwidth_hz(scheme, gain_linear=gain, tx_power_mw=P_MW,
+                                          keep=np.ones(gain.shape, bool)))
         assert out.shape == (1,) and np.isfinite(out).all()
 
 

@@ -98,21 +98,23 @@ def test_out_of_range_names_field(table, field, value):
     q[field] = q[field].copy()
     q[field][1, 0] = value
     with pytest.raises(TableError, match=f"{field}={value} is outside") as e:
-        table.predict(fused=np.ones((2, 2), bool), **q)
+        table.predict(fused=np.ones((2, 2), bool), clamp_latency=False, **q)
     assert "\n" not in str(e.value)
     fused = np.ones((2, 2), bool)  # not fused -> ignored
     fused[1, 0] = False
-    table.predict(fused=fused, **q)
+    table.predict(fused=fused, clamp_latency=False, **q)
 
 
-def test_latency_clamp_is_opt_in(table):
+def test_latency_clamp_is_the_sweeps_default(table):
+    """Ages beyond the table's largest count as that one by default (the sweep's
+    ``clamp_latency=true``, ap_table.CLAMP_LATENCY); clamp_latency=False refuses them."""
     q = dict(fused=np.ones((1, 1), bool), alpha=np.ones((1, 1)), distance_m=np.full((1, 1), 30.0))
-    far = table.predict(latency_ms=np.full((1, 1), 5000.0), clamp_latency=True, **q)[0]
+    far = table.predict(latency_ms=np.full((1, 1), 5000.0), **q)[0]
     never = table.predict(latency_ms=np.full((1, 1), np.inf), clamp_latency=True, **q)[0]
     edge = table.predict(latency_ms=np.full((1, 1), 500.0), **q)[0]
     assert far == edge == never
     with pytest.raises(TableError, match="latency_ms must be finite where fused, got inf"):
-        table.predict(latency_ms=np.full((1, 1), np.inf), **q)
+        table.predict(latency_ms=np.full((1, 1), np.inf), clamp_latency=False, **q)
 
 
 def test_too_many_collaborators(table):

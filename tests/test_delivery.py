@@ -62,7 +62,7 @@ def run(c, transmits=None, *, age="frames", late="stale", adjuster="fill", codec
                                   frame_interval_s=frame_interval_s)
     c = jnp.asarray(c)
     transmits = c > 0 if transmits is None else jnp.asarray(transmits)
-    return dl.deliver(c, transmits, timing=timing, codec=codec, distance_m=distance_m,
+    return dl.deliver(c, transmits, compresses=True, timing=timing, codec=codec, distance_m=distance_m,
                       link_table=table)
 
 
@@ -70,7 +70,7 @@ def raw(c, **kw):
     """Uncompressed delivery (t = V / C), which lets a test set t directly."""
     timing = dl.Timing.from_names(**kw).uncompressed()
     c = jnp.asarray(c)
-    return dl.deliver(c, c > 0, timing=timing)
+    return dl.deliver(c, c > 0, compresses=True, timing=timing)
 
 
 def opencood_frames(delay_ms):
@@ -192,7 +192,7 @@ def test_bits_charged_are_alpha_used_v_and_within_the_budget(c, adjuster):
         timing = dl.Timing(frame_bits=V, frame_interval_s=T)
         if adjuster == "uncompressed":
             timing = timing.uncompressed()
-        d = dl.deliver(jnp.asarray(c), jnp.asarray(c > 0), timing=timing, codec=CODEC)
+        d = dl.deliver(jnp.asarray(c), jnp.asarray(c > 0), compresses=True, timing=timing, codec=CODEC)
         alpha = np.asarray(d.alpha)
         bits = np.asarray(d.bits_sent)
         np.testing.assert_allclose(bits, standin_alpha_used(alpha) * V, rtol=1e-12, atol=1e-6)
@@ -204,7 +204,7 @@ def test_bits_charged_are_alpha_used_v_and_within_the_budget(c, adjuster):
 
 def test_uncompressed_sends_the_raw_frame(x64):
     c = np.array([[1e8, 5e8, 0.0]])
-    d = dl.deliver(jnp.asarray(c), jnp.asarray(c > 0), timing=dl.Timing().uncompressed(),
+    d = dl.deliver(jnp.asarray(c), jnp.asarray(c > 0), compresses=True, timing=dl.Timing().uncompressed(),
                    codec=CODEC)
     np.testing.assert_array_equal(d.alpha, [[1.0, 1.0, 0.0]])
     np.testing.assert_allclose(d.bits_sent, [[V, V, 0.0]])
@@ -349,11 +349,11 @@ def test_jit_equals_eager_and_vmap_equals_loop(x64, adjuster):
     dist = jnp.asarray(rng.uniform(0, 80, (G, K)))
     timing = dl.Timing.from_names(age="continuous", late="drop", adjuster=adjuster)
     kw = dict(timing=timing, codec=CODEC, distance_m=dist, link_table=table)
-    fast = dl.deliver(c, c > 0, **kw)
+    fast = dl.deliver(c, c > 0, compresses=True, **kw)
     with jax.disable_jit():
-        slow = dl.deliver(c, c > 0, **kw)
+        slow = dl.deliver(c, c > 0, compresses=True, **kw)
     kw.pop("distance_m")
-    row = lambda ci, di: dl.deliver(ci, ci > 0, distance_m=di, **kw)  # noqa: E731
+    row = lambda ci, di: dl.deliver(ci, ci > 0, compresses=True, distance_m=di, **kw)  # noqa: E731
     mapped = jax.vmap(row)(c, dist)
     loop = [row(c[g], dist[g]) for g in range(G)]
     for name in ("alpha", "bits_sent", "transmit_time_s", "age_s", "late", "fused"):

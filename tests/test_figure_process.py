@@ -13,7 +13,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from scjax.sweep import cli, config, figure_process, pipeline
+from scjax.sweep import cli, config, figure_process, pipeline, products
 from scjax.sweep.figure_process import FigureJob, FigureProcess
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -90,10 +90,10 @@ def test_a_run_that_fails_after_the_handover_leaves_no_helper_and_no_files(tmp_p
     monkeypatch.setattr(FigureProcess, "start",
                         classmethod(lambda cls: started.append(real_start(cls)) or started[-1]))
 
-    def fail(self, study):
+    def fail(self, ctx, study, rows):
         raise RuntimeError("the schemes failed")
 
-    monkeypatch.setattr(pipeline.Runner, "run_schemes", fail)
+    monkeypatch.setattr(type(products.PRODUCTS["schemes"]), "frame", fail)
     with pytest.raises(RuntimeError, match="the schemes failed"):
         cli.main([*EARLY, "--out", str(tmp_path / "o"), "--quiet"])
     assert started and started[0].submitted and started[0]._proc.poll() is not None

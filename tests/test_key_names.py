@@ -111,7 +111,7 @@ def test_the_consumer_takes_the_field_under_its_own_name(field):
 
 
 def _sweep_sources():
-    return sorted(SWEEP_DIR.glob("*.py"))
+    return sorted(SWEEP_DIR.rglob("*.py"))
 
 
 def _settings_keywords():

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scjax.sweep import checkpoint, cli, config, outputs, pipeline
+from scjax.sweep import checkpoint, cli, config, outputs, pipeline, products
+from scjax.sweep import scenes as scenes_module
 from scjax.sweep.checkpoint import Checkpoints
 from scjax.sweep.executor import DaskExecutor, SerialExecutor
 
@@ -198,19 +199,19 @@ def test_resume_after_a_changed_setting_reuses_only_identical_chunks(reference, 
 def test_a_point_is_reduced_as_its_tasks_finish(tmp_path):
     """A scheme comparison takes each task's result into its reduction as it arrives (in
     key order): no task result waits in the runner, and each point is reduced by its
-    16th task."""
+    16th task and lets go of its per-geometry results."""
     plan = config.resolve(None, SMALL, str(tmp_path / "o"))
     runner = pipeline.Runner(plan)
     held, fed = [], []
-    runner.tick = lambda _n: (held.append(len(runner._done)),
-                              fed.append(sorted(r.n_fed for r in runner._streams.values())))
+    runner.tick = lambda _n: (held.append(sum(len(p.pending) for p in runner.live)),
+                              fed.append(sorted(p.fed for p in runner.live if not p.done)))
     res = runner.run()
     assert len(held) == 32 and max(held) == 0
     # ticks come as a task finishes, just before it is fed: the first point has taken 15
-    # chunks at the 16th tick, and is reduced (and gone) by the 17th
+    # chunks at the 16th tick, and is reduced by the 17th
     assert fed[0] == [0, 0] and fed[15] == [0, 15] and fed[16] == [0] and fed[31] == [15]
-    assert len(res.results) == 2 * 5 and not runner._done and not runner._rows
-    assert not runner._streams
+    assert len(res.results) == 2 * 5
+    assert all(p.done and p.reduction is None and not p.pending for p in runner.live)
 
 
 def test_sigterm_with_local_workers_leaves_no_process_and_resumes(reference, tmp_path):
@@ -270,17 +271,19 @@ def test_the_order_a_task_takes_its_steps_in_changes_no_byte(monkeypatch):
     plan = config.resolve("default", SMALL, "unused")
     tasks = pipeline.Runner(plan).tasks()
     assert {pipeline.task_turn(k.n_cavs, k.chunk_index) % 2 for k in tasks} == {0, 1}
-    keys = [next(k for k in tasks if k.kind == kind) for kind in ("schemes", "min_bandwidth")]
+    keys = [next(k for k in tasks if k.product == name) for name in ("schemes", "min_bandwidth")]
 
     def results(turn):
-        monkeypatch.setattr(pipeline, "task_turn", lambda n_cavs, chunk_index: turn)
+        for module in (scenes_module, products.schemes, products.min_bandwidth):
+            monkeypatch.setattr(module, "task_turn", lambda n_cavs, chunk_index: turn)
         scenes = [pipeline.compute_scene_chunk(k.settings.view(*pipeline.SCENE_STAGES),
                                                k.n_cavs, k.chunk_index, k.size) for k in keys]
-        return scenes, [pipeline.Runner(plan).chunk_task(k) for k in keys]
+        return scenes, [pipeline.Runner(plan).chunk_task(k).to_tree() for k in keys]
 
     (scenes_a, a), (scenes_b, b) = results(0), results(1)
     assert all(_same_bytes(x, y) for x, y in zip(a, b, strict=True))
-    assert len(a[0]) == 5 and len(a[1]) == 8  # five schemes; four x two readings
+    assert len(a[0]["links"]) == 5  # five schemes
+    assert sum(len(v) for v in a[1]["need_hz"].values()) == 8  # four x two readings
     for x, y in zip(scenes_a, scenes_b, strict=True):
         assert all(_same_bytes(getattr(x, f), getattr(y, f))
                    for f in ("distance_m", "present", "gain_linear", "score_m2", "score_norm"))

@@ -15,8 +15,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from scjax import allocation
 from scjax.errors import OutputError
-from scjax.sweep import cli, config, outputs, pipeline, stats, tables
+from scjax.sweep import cli, config, outputs, pipeline, products, scenes, stages, stats, tables
 
 RESULTS_COLUMNS = ["scheme", "power_mw", "bandwidth_mhz", "ap50", "ap70", "ap50_ci_low",
                    "ap50_ci_high", "mean_alpha", "mean_bits_sent_mbit", "mean_transmit_ms",
@@ -30,7 +31,7 @@ TINY = ["geometries=60", "coverage_samples=64", "bootstrap=50"]
 
 # --- stand-ins (the product never uses them) ------------------------------------------
 
-SCHEMES = config.SCHEMES
+SCHEMES = allocation.SCHEMES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,8 +123,8 @@ class FakeTableModule:
 @pytest.fixture
 def doubles(monkeypatch):
     fake = FakeAllocationModule()
-    monkeypatch.setattr(pipeline, "allocation", fake)
-    monkeypatch.setattr(pipeline, "ap_table", FakeTableModule())
+    monkeypatch.setattr(stages, "allocation", fake)
+    monkeypatch.setattr(stages, "ap_table", FakeTableModule())
     return fake
 
 
@@ -175,13 +176,13 @@ def test_scene_split_shares_and_remainder():
 
 def test_streaming_uses_one_chunk_shape(tmp_path, doubles, monkeypatch):
     sizes = []
-    real = pipeline.compute_scene_chunk
+    real = scenes.compute_scene_chunk
 
     def spy(values, n_cavs, chunk_index, size):
         sizes.append((n_cavs, chunk_index, size))
         return real(values, n_cavs, chunk_index, size)
 
-    monkeypatch.setattr(pipeline, "compute_scene_chunk", spy)
+    monkeypatch.setattr(scenes, "compute_scene_chunk", spy)
     plan = config.resolve(None, ["power=4,8", "geometries=250", "chunk=30", "coverage_samples=64",
                                  "bootstrap=20"], str(tmp_path / "o"))
     res = pipeline.Runner(plan).run()
@@ -368,15 +369,16 @@ def test_commit_into_existing_directory_replaces_ours_and_keeps_theirs(tmp_path)
 
 def test_interrupted_run_leaves_nothing(tmp_path, doubles, monkeypatch):
     calls = {"n": 0}
-    real = pipeline.Runner.scheme_point
+    comparison = type(products.PRODUCTS["schemes"])
+    real = comparison.reduction
 
-    def interrupt(self, values, *args):
+    def interrupt(self, *args):
         calls["n"] += 1
         if calls["n"] == 2:
             raise KeyboardInterrupt
-        return real(self, values, *args)
+        return real(self, *args)
 
-    monkeypatch.setattr(pipeline.Runner, "scheme_point", interrupt)
+    monkeypatch.setattr(comparison, "reduction", interrupt)
     assert cli.main(["power=4,8", *TINY, "--out", str(tmp_path / "o")]) == 130
     assert list(tmp_path.iterdir()) == []
 

@@ -279,7 +279,7 @@ def test_rd_never_predicts_less_than_fill_on_the_shipped_table():
             value = {}
             for adjuster in ("fill", "rd"):
                 timing = delivery.Timing.from_names(age=age, late=late, adjuster=adjuster)
-                d = delivery.deliver(c, c > 0, timing=timing, codec=codec,
+                d = delivery.deliver(c, c > 0, compresses=True, timing=timing, codec=codec,
                                      distance_m=jnp.asarray(dist), link_table=link)
                 fused = np.asarray(d.fused)
                 ap = table.predict(fused=fused.reshape(-1, 1),

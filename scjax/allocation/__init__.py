@@ -17,6 +17,7 @@ minimum bandwidth, :data:`MIN_BANDWIDTH_READINGS`).
 from scjax.allocation._common import SOLVERS, Allocation, jain_index
 from scjax.allocation.minbw import MIN_BANDWIDTH_READINGS, min_bandwidth_hz
 from scjax.allocation.schemes import (
+    ALLOCATION_DEFAULT,
     ALLOCATION_READINGS,
     SCHEMES,
     AllocationReading,
@@ -25,6 +26,6 @@ from scjax.allocation.schemes import (
     allocation_reading,
 )
 
-__all__ = ["ALLOCATION_READINGS", "MIN_BANDWIDTH_READINGS", "SCHEMES", "SOLVERS", "Allocation",
+__all__ = ["ALLOCATION_DEFAULT", "ALLOCATION_READINGS", "MIN_BANDWIDTH_READINGS", "SCHEMES", "SOLVERS", "Allocation",
            "AllocationReading", "Scheme", "allocate", "allocation_reading", "jain_index",
            "min_bandwidth_hz"]

@@ -59,36 +59,45 @@ from scjax.allocation._common import (
     rate_nats,
 )
 from scjax.allocation.kkt import masked_max, masked_min
-from scjax.allocation.schemes import Scheme, active_links, scheme_of
+from scjax.allocation.schemes import Scheme, active_links, check_keep, scheme_of
 from scjax.errors import InfeasibleError, InputError, SolverError
 
-__all__ = ["MIN_BANDWIDTH_READINGS", "MinBandwidthReading", "min_bandwidth_hz",
-           "min_bandwidth_units"]
+__all__ = ["MIN_BANDWIDTH_READINGS", "MIN_BANDWIDTH_RULES_BY_NAME", "MinBandwidthReading",
+           "MinBandwidthRule", "min_bandwidth_hz", "min_bandwidth_units"]
+
+
+def _maxmin_units(sr, u, weights, ok):
+    return jnp.sum(jnp.where(ok, 1.0 / u, 0.0))
+
+
+def _equal_units(sr, u, weights, ok):
+    return jnp.sum(ok) / masked_min(u, ok)
+
+
+def _proportional_units(sr, u, weights, ok):
+    x_min = masked_min(jnp.expm1(u), ok)
+    return jnp.sum(jnp.where(ok, sr, 0.0)) / x_min
+
+
+def _weighted_units(sr, u, weights, ok):
+    wmax = masked_max(weights, ok)
+    wn = jnp.where(ok, weights / wmax, 1.0)
+    mu = masked_min(wn * phi_u(u), ok)
+    u_at = phi_inverse_u(mu / wn)
+    return jnp.sum(jnp.where(ok, sr / jnp.expm1(u_at), 0.0))
 
 
 def _minbw_one(sigma_r, weights, active, *, rule: str):
     """One geometry, ``sigma_r = s / U``: least W in units of U (inf when infeasible).
 
     ``rule``: a :attr:`~scjax.allocation.schemes.Scheme.min_bandwidth_rule` other than
-    ``none`` (``max_min``, ``proportional`` or ``weighted_sum_rate``)."""
+    ``none`` (a key of :data:`MIN_BANDWIDTH_RULES_BY_NAME`)."""
     dtype = sigma_r.dtype
     feasible = jnp.all(~active | (sigma_r > 1.0))
     ok = active & (sigma_r > 1.0)
     sr = jnp.where(ok, sigma_r, 2.0)
     u = psi_inverse_u(jnp.log(sr))
-    if rule == "max_min":
-        total = jnp.sum(jnp.where(ok, 1.0 / u, 0.0))
-    elif rule == "equal_split":
-        total = jnp.sum(ok) / masked_min(u, ok)
-    elif rule == "proportional":
-        x_min = masked_min(jnp.expm1(u), ok)
-        total = jnp.sum(jnp.where(ok, sr, 0.0)) / x_min
-    else:
-        wmax = masked_max(weights, ok)
-        wn = jnp.where(ok, weights / wmax, 1.0)
-        mu = masked_min(wn * phi_u(u), ok)
-        u_at = phi_inverse_u(mu / wn)
-        total = jnp.sum(jnp.where(ok, sr / jnp.expm1(u_at), 0.0))
+    total = MIN_BANDWIDTH_RULES_BY_NAME[rule].units(sr, u, weights, ok)
     total = jnp.where(jnp.any(ok), total, 0.0)
     return jnp.where(feasible, total, jnp.inf).astype(dtype)
 
@@ -114,8 +123,7 @@ MIN_BANDWIDTH_READINGS: Mapping[str, MinBandwidthReading] = MappingProxyType({
     for r in (
         MinBandwidthReading("least", "sum of the per-link minima over the links the scheme "
                             "fuses (some allocation reaches the target)",
-                            lambda spec: spec.min_bandwidth_rule if spec.min_bandwidth_rule
-                            == "none" else "max_min"),
+                            lambda spec: "max_min" if spec.fuses else spec.min_bandwidth_rule),
         MinBandwidthReading("own", "the scheme's own allocation rule reaches the target",
                             lambda spec: spec.min_bandwidth_rule),
     )
@@ -168,6 +176,8 @@ def min_bandwidth_hz(
     solver="jax",
     on_infeasible="raise",
     reading="own",
+    allocation=None,
+    readings=None,
 ):
     """Least total bandwidth W, Hz (NumPy ``[G]``), at which ``scheme`` meets the quality
     target.
@@ -178,8 +188,11 @@ def min_bandwidth_hz(
     cannot reach the target at any bandwidth; ``"inf"`` returns ``inf`` for them instead.
     ``reading``: ``"own"`` (default: the scheme's own allocation rule) or ``"least"`` (the
     sum of the per-link minima over the links it fuses), see :data:`MIN_BANDWIDTH_READINGS`.
+    ``allocation``, ``readings``: C-AOL's and SmartCooper's allocation reading when
+    ``scheme`` is a name, as :func:`~scjax.allocation.allocate` (default the sweep's).
     """
-    spec = scheme_of(scheme)
+    spec = scheme_of(scheme, allocation, readings)
+    keep_given = keep
     try:
         rule = MIN_BANDWIDTH_READINGS[reading].rule_of(spec)
     except (KeyError, TypeError):
@@ -193,6 +206,7 @@ def min_bandwidth_hz(
         raise InputError(f"on_infeasible must be 'raise' or 'inf', got {on_infeasible!r}")
     v.check_unit_interval("alpha_target", alpha_target)
     v.check_positive("alpha_target", alpha_target)
+    check_keep(spec, keep_given)  # after the arguments' own checks
     s_hz = np.asarray(channel.spectral_snr_hz(
         gain_linear=gain, tx_power_mw=power,
         noise_psd_dbm_hz=noise_psd_dbm_hz, noise_figure_db=noise_figure_db,
@@ -211,7 +225,7 @@ def min_bandwidth_hz(
             f"{rate_u / math.log(2.0):.4g} bit/s (alpha_target={target})",
             geometry_index=g, status="infeasible_target",
         )
-    if rule == "none":
+    if not spec.fuses:  # it sends nothing: it needs no bandwidth
         return np.zeros(shape[0], dtype)
     if solver == "jax":
         # Host arrays go to the compiled kernel as they are and U multiplies on the host:
@@ -227,17 +241,54 @@ def min_bandwidth_hz(
             raise SolverError(f"minimum bandwidth is NaN for geometry {g}", geometry_index=g,
                               status="nonfinite")
         return out
-    cvx = cvx_programs()
     infeasible = bad.any(1)
     ok = active & ~infeasible[:, None]
-    if rule == "max_min":
-        out = cvx.minbw_maxmin(sigma_r, ok) * rate_u
-    elif rule == "equal_split":  # a closed form: n times the widest per-link minimum
-        out = np.asarray(min_bandwidth_units(jnp.asarray(sigma_r), jnp.asarray(weights),
-                                             jnp.asarray(ok), rule=rule)) * rate_u
-    elif rule == "proportional":
-        out = cvx.minbw_proportional(sigma_r, ok) * rate_u
-    else:
-        lower = cvx.minbw_maxmin(sigma_r, ok) * rate_u
-        out = _bisect_weighted_cvxpy(s_hz, weights, ok, rate_u, lower)
+    out = MIN_BANDWIDTH_RULES_BY_NAME[rule].cvxpy(sigma_r, weights, ok, s_hz, rate_u)
     return np.where(infeasible, np.inf, out).astype(dtype)
+
+
+# --- the minimum-bandwidth rules (one frozen description each) -----------------------
+
+
+def _maxmin_cvxpy(sigma_r, weights, ok, s_hz, rate_u):
+    return cvx_programs().minbw_maxmin(sigma_r, ok) * rate_u
+
+
+def _equal_cvxpy(sigma_r, weights, ok, s_hz, rate_u):  # a closed form: n times the widest
+    return np.asarray(min_bandwidth_units(jnp.asarray(sigma_r), jnp.asarray(weights),
+                                          jnp.asarray(ok), rule="equal_split")) * rate_u
+
+
+def _proportional_cvxpy(sigma_r, weights, ok, s_hz, rate_u):
+    return cvx_programs().minbw_proportional(sigma_r, ok) * rate_u
+
+
+def _weighted_cvxpy(sigma_r, weights, ok, s_hz, rate_u):
+    lower = cvx_programs().minbw_maxmin(sigma_r, ok) * rate_u
+    return _bisect_weighted_cvxpy(s_hz, weights, ok, rate_u, lower)
+
+
+@dataclasses.dataclass(frozen=True)
+class MinBandwidthRule:
+    """The least-bandwidth computation under one allocation (``Scheme.min_bandwidth_rule``).
+
+    Attributes:
+        name: the rule's name (:data:`~scjax.allocation.schemes.MIN_BANDWIDTH_RULES`).
+        units: ``(sr, u, weights, ok) -> []`` one geometry's least W in units of U, JAX
+            (``sr = s / U`` with the links that cannot reach R set to 2, ``u`` their
+            log-SNR at R, ``ok`` the links that count).
+        cvxpy: ``(sigma_r, weights, ok, s_hz, rate_u) -> [G]`` Hz, Clarabel's.
+    """
+
+    name: str
+    units: Callable
+    cvxpy: Callable
+
+
+#: The minimum-bandwidth rules other than ``none`` (which needs 0 Hz), by name.
+MIN_BANDWIDTH_RULES_BY_NAME: Mapping[str, MinBandwidthRule] = MappingProxyType({r.name: r for r in (
+    MinBandwidthRule("max_min", _maxmin_units, _maxmin_cvxpy),
+    MinBandwidthRule("equal_split", _equal_units, _equal_cvxpy),
+    MinBandwidthRule("proportional", _proportional_units, _proportional_cvxpy),
+    MinBandwidthRule("weighted_sum_rate", _weighted_units, _weighted_cvxpy),
+)})

@@ -2,9 +2,12 @@
 
 Each scheme is described once, by a frozen :class:`Scheme` in :data:`SCHEMES` (looked up
 by name at the boundary, :func:`scheme_of`): whether it fuses at all, whether the judger
-acts, whether it compresses (Eq. 2), and its allocation and minimum-bandwidth rules. The
-code below reads those fields, never the name; the compiled JAX program depends only on
-``(allocation_rule, compresses)``.
+acts, whether it compresses (Eq. 2), and its allocation and minimum-bandwidth rules. Each
+allocation rule is one frozen :class:`AllocationRule` in :data:`RULES` (its JAX and Clarabel
+shares and its objective). The code below reads those fields, never a name; the compiled
+JAX program depends only on ``(allocation_rule, compresses)``. A scheme named by a string
+is read under an allocation reading (``allocation=``, ``readings=``; default the sweep's);
+a scheme whose judger acts needs its keep mask (no silent "keep everyone").
 
 Readings (DESIGN.md, "Open readings"; the paper's Sec. III-A and V-B):
 
@@ -23,10 +26,11 @@ Readings (DESIGN.md, "Open readings"; the paper's Sec. III-A and V-B):
   uncompressed, so ``alpha = 1`` and the transmit time is ``V / C``, which may exceed T.
 * C-AOL (channel-aware only): every collaborator is kept and compresses to its own
   ``alpha*``. Two readings of its allocation (:data:`ALLOCATION_READINGS`, the sweep's key
-  ``allocation``): ``equal`` (the sweep's default), Eq. 1 as the paper's Sec. III-A writes
-  it: each transmitting collaborator gets an equal share ``W / n`` of the band (idle
-  sub-channels lend their width); ``weighted`` (the reading of the paper's discussion of
-  results, and :data:`SCHEMES`' own rule): the importance-weighted sum rate
+  ``allocation``): ``equal`` (:data:`ALLOCATION_DEFAULT`, the sweep's default and the rule
+  of their descriptions in :data:`SCHEMES`), Eq. 1 as the paper's Sec. III-A writes it: each
+  transmitting collaborator gets an equal share ``W / n`` of the band (idle sub-channels
+  lend their width); ``weighted`` (the reading of the paper's discussion of results,
+  ``Scheme.under``): the importance-weighted sum rate
   ``sum_k w_k C_k``, weights the caller's importance scores (the sweep passes the
   normalised coverage scores); a zero weight then gets no bandwidth.
 * SmartCooper: the judger runs first (its scores depend only on where the vehicles are,
@@ -50,7 +54,7 @@ budget the rate is increasing in each CAV's own power and the answer would be tr
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from types import MappingProxyType
 
 import jax
@@ -73,7 +77,7 @@ from scjax.allocation._common import (
 )
 from scjax.errors import InputError, SolverError
 
-#: Allocation rules (``Scheme.allocation_rule``): how the band W is split.
+#: Allocation rules (``Scheme.allocation_rule``): how the band W is split (:data:`RULES`).
 ALLOCATION_RULES = ("none", "max_min", "sum_rate_dual", "weighted_sum_rate", "equal_split")
 #: Minimum-bandwidth rules (``Scheme.min_bandwidth_rule``), see :mod:`scjax.allocation.minbw`.
 MIN_BANDWIDTH_RULES = ("none", "max_min", "proportional", "weighted_sum_rate", "equal_split")
@@ -122,7 +126,7 @@ class Scheme:
     @property
     def weighted(self) -> bool:
         """The allocation reads the caller's importance weights (a zero weight: no share)."""
-        return self.allocation_rule == "weighted_sum_rate"
+        return RULES[self.allocation_rule].weighted
 
     def under(self, reading: AllocationReading) -> Scheme:
         """This scheme under an allocation reading (itself if it does not follow one)."""
@@ -154,6 +158,10 @@ ALLOCATION_READINGS: Mapping[str, AllocationReading] = MappingProxyType({
 })
 
 
+#: The sweep's default reading (the key ``allocation``): Eq. 1 as written.
+ALLOCATION_DEFAULT = "equal"
+
+
 def allocation_reading(name: str) -> AllocationReading:
     """The :class:`AllocationReading` named ``name`` (``InputError`` naming the key otherwise)."""
     try:
@@ -163,7 +171,10 @@ def allocation_reading(name: str) -> AllocationReading:
                          f"got {name!r}") from None
 
 
-#: The five schemes of the paper's Table II, in its order (iteration gives the names).
+_DEFAULT_READING = ALLOCATION_READINGS[ALLOCATION_DEFAULT]
+
+#: The five schemes of the paper's Table II, in its order (iteration gives the names); C-AOL
+#: and SmartCooper under the default allocation reading (``Scheme.under`` gives the other).
 SCHEMES: Mapping[str, Scheme] = MappingProxyType({
     s.name: s
     for s in (
@@ -174,23 +185,48 @@ SCHEMES: Mapping[str, Scheme] = MappingProxyType({
         Scheme("TWF", fuses=True, uses_judger=False, compresses=True,
                allocation_rule="max_min", min_bandwidth_rule="max_min"),
         Scheme("C-AOL", fuses=True, uses_judger=False, compresses=True,
-               allocation_rule="weighted_sum_rate", min_bandwidth_rule="weighted_sum_rate",
+               allocation_rule=_DEFAULT_READING.allocation_rule,
+               min_bandwidth_rule=_DEFAULT_READING.min_bandwidth_rule,
                follows_allocation_reading=True),
         Scheme("SmartCooper", fuses=True, uses_judger=True, compresses=True,
-               allocation_rule="weighted_sum_rate", min_bandwidth_rule="weighted_sum_rate",
+               allocation_rule=_DEFAULT_READING.allocation_rule,
+               min_bandwidth_rule=_DEFAULT_READING.min_bandwidth_rule,
                follows_allocation_reading=True),
     )
 })
 
 
-def scheme_of(scheme) -> Scheme:
-    """The :class:`Scheme` named ``scheme`` (or ``scheme`` itself): the one lookup by name."""
+def scheme_of(scheme, allocation=None, readings=None) -> Scheme:
+    """The :class:`Scheme` named ``scheme`` under an allocation reading, or ``scheme``
+    itself when it is a :class:`Scheme` (a description is already read): the one lookup by
+    name.
+
+    ``allocation``: a name in :data:`ALLOCATION_READINGS` (or the reading); ``readings``: a
+    :class:`scjax.readings.Readings` (its ``allocation``); neither: the sweep's default,
+    :data:`ALLOCATION_DEFAULT`."""
     if isinstance(scheme, Scheme):
         return scheme
     try:
-        return SCHEMES[scheme]
+        spec = SCHEMES[scheme]
     except (KeyError, TypeError):
         raise InputError(f"scheme must be one of {tuple(SCHEMES)}, got {scheme!r}") from None
+    if allocation is not None and readings is not None:
+        raise InputError("allocation and readings: give one (readings.allocation is the "
+                         "reading)")
+    if readings is not None:
+        reading = readings.allocation
+    elif isinstance(allocation, AllocationReading):
+        reading = allocation
+    else:
+        reading = allocation_reading(ALLOCATION_DEFAULT if allocation is None else allocation)
+    return spec.under(reading)
+
+
+def check_keep(spec: Scheme, keep) -> None:
+    """A scheme whose judger acts needs its keep mask named (no silent "keep all")."""
+    if spec.uses_judger and keep is None:
+        raise InputError(f"keep=None: {spec.name} needs the judger's [G, K] keep mask "
+                         "(scjax.readings.Judger.keep, or scjax.evaluate_scene)")
 
 
 def active_links(scheme: Scheme, sigma, weights, keep):
@@ -205,16 +241,25 @@ def active_links(scheme: Scheme, sigma, weights, keep):
     return active
 
 
+def _max_min_objective(capacity, fused, weights):
+    return jnp.where(fused.any(-1), jnp.min(jnp.where(fused, capacity, jnp.inf), -1), 0.0)
+
+
+def _sum_rate_objective(capacity, fused, weights):
+    return jnp.sum(jnp.where(fused, capacity, 0.0), -1)
+
+
+def _weighted_objective(capacity, fused, weights):
+    return jnp.sum(weights * jnp.where(fused, capacity, 0.0), -1)
+
+
+def _no_objective(capacity, fused, weights):
+    return jnp.zeros(capacity.shape[0], capacity.dtype)
+
+
 def _objective(rule: str, capacity, fused, weights):
     """``[G]`` the allocation rule's own objective at the returned capacities, bit/s."""
-    c_fused = jnp.where(fused, capacity, 0.0)
-    if rule == "max_min":
-        return jnp.where(fused.any(-1), jnp.min(jnp.where(fused, capacity, jnp.inf), -1), 0.0)
-    if rule in ("sum_rate_dual", "equal_split"):
-        return jnp.sum(c_fused, -1)
-    if rule == "weighted_sum_rate":
-        return jnp.sum(weights * c_fused, -1)
-    return jnp.zeros(capacity.shape[0], capacity.dtype)
+    return RULES[rule].objective(capacity, fused, weights)
 
 
 @cached_jit(static_argnames=("rule", "compresses"))
@@ -245,14 +290,14 @@ def _assemble(beta, sigma, bandwidth_hz, power_mw, weights, active, iterations, 
 
 def _nothing_allocated(shape, dtype) -> Allocation:
     """The allocation of a scheme that fuses nothing (No Fusion), ``[G, K]`` zeros: the
-    values the JAX kernel returns for the rule ``none``, as NumPy arrays (no program is
-    compiled, nor one staged to move them)."""
+    values the JAX kernel returns for the rule ``none``, as JAX arrays like every other
+    scheme's (placed on the device, no program compiled)."""
     zeros, g = np.zeros(shape, dtype), shape[0]
-    return Allocation(
+    return jax.device_put(Allocation(
         bandwidth_hz=zeros, tx_power_mw=zeros.copy(), capacity_bps=zeros.copy(),
         alpha=zeros.copy(), fused=np.zeros(shape, bool), objective=np.zeros(g, dtype),
         jain_index=np.ones(g, dtype),  # _jain: 1 when none is fused
-        iterations=np.zeros(g, np.int32), gap=np.zeros(g, dtype))
+        iterations=np.zeros(g, np.int32), gap=np.zeros(g, dtype)))
 
 
 def equal_shares(active):
@@ -288,6 +333,8 @@ def allocate(
     joint_power=False,
     power_cap_mw=None,
     solver="jax",
+    allocation=None,
+    readings=None,
 ) -> Allocation:
     """Bandwidth (and optionally power) allocation of ``scheme`` over a batch of geometries.
 
@@ -305,11 +352,19 @@ def allocate(
         joint_power: also choose the powers (shared budget, per-CAV caps); cvxpy only.
         power_cap_mw: per-CAV power cap with ``joint_power`` (scalar or ``[G, K]``).
         solver: ``"jax"`` (batched KKT solvers) or ``"cvxpy"`` (Clarabel, the reference).
+        allocation: C-AOL's and SmartCooper's reading (:data:`ALLOCATION_READINGS`) when
+            ``scheme`` is a name; default the sweep's, :data:`ALLOCATION_DEFAULT`.
+        readings: a :class:`scjax.readings.Readings` instead (its ``allocation``).
 
     Returns:
-        :class:`Allocation`; float64 when x64 is enabled and the gains are float64.
+        :class:`Allocation` of JAX arrays (every scheme); float64 when x64 is enabled and
+        the gains are float64.
+
+    Raises:
+        InputError: ``keep`` is None for a scheme whose judger acts (SmartCooper).
     """
-    spec = scheme_of(scheme)
+    spec = scheme_of(scheme, allocation, readings)
+    keep_given = keep
     gain, power, weights, keep, dtype = link_inputs(
         spec, solver, gain_linear, tx_power_mw, weights, keep, frame_bits, frame_interval_s
     )
@@ -334,20 +389,22 @@ def allocate(
                else broadcast_gk("power_cap_mw", power_cap_mw, shape))
         active &= cap > 0
         check_subchannels(n_subchannels, active.sum(1), spec.name)
+        check_keep(spec, keep_given)  # after the arguments' own checks
         sigma_budget = gain * np.maximum(budget, 1e-300)[:, None] / (rho * w_hz[:, None])
         cap_frac = np.minimum(cap / np.maximum(budget, 1e-300)[:, None], 1.0)
-        if rule == "none":
+        if not spec.fuses:
             beta = q = np.zeros(shape)
         else:
             w_use = weights if spec.weighted else np.ones(shape)
             beta, q = cvx_programs().joint_shares(sigma_budget, w_use, active, cap_frac,
-                                       maxmin=rule == "max_min")
+                                       maxmin=RULES[rule].maxmin)
         power = q * budget[:, None]
         sigma = gain * power / (rho * w_hz[:, None])
     elif solver == "jax":
         active = active_links(spec, gain * power, weights, keep)
         check_subchannels(n_subchannels, active.sum(1), spec.name)
-        if rule == "none":  # nothing to solve: no program compiled for it
+        check_keep(spec, keep_given)  # after the arguments' own checks
+        if not spec.fuses:  # nothing to solve: no program compiled for it
             return _nothing_allocated(shape, dtype)
         scalars = np.array([frame_bits, frame_interval_s, noise_psd_dbm_hz, noise_figure_db], dtype)
         res, finite = _jax_allocate(
@@ -364,6 +421,7 @@ def allocate(
         sigma = s_hz / w_hz[:, None]
         active = active_links(spec, sigma, weights, keep)
         check_subchannels(n_subchannels, active.sum(1), spec.name)
+        check_keep(spec, keep_given)  # after the arguments' own checks
         beta, iterations, gap = _solve_cvxpy(rule, sigma, weights, active)
     _check_finite_result("bandwidth share", beta)
     return _assemble(
@@ -391,18 +449,7 @@ def _jax_allocate(gain, power, bandwidth_hz, weights, active, scalars, *, rule, 
     sigma = (s_hz / bandwidth_hz[:, None]).astype(dtype)
     G = gain.shape[0]
     iterations, gap = jnp.zeros(G, jnp.int32), jnp.zeros(G, dtype)
-    if rule == "none":
-        beta = jnp.zeros_like(sigma)
-    elif rule == "equal_split":
-        beta = equal_shares(active).astype(dtype)
-    elif rule == "max_min":
-        beta = kkt.maxmin_shares(sigma, active, n_steps=kkt.newton_steps(dtype, "maxmin"))
-    elif rule == "sum_rate_dual":
-        beta, iterations, gap = twd.dual_decomposition(
-            sigma, active, twd.default_tolerance(dtype), twd.DEFAULT_MAX_ITERATIONS
-        )
-    else:
-        beta = kkt.weighted_shares(sigma, weights, active, n_steps=kkt.newton_steps(dtype))
+    beta, iterations, gap = RULES[rule].shares_jax(sigma, weights, active, iterations, gap)
     res = _assemble(beta, sigma, bandwidth_hz, power, weights, active, iterations, gap,
                     frame_bits, frame_interval_s, rule=rule, compresses=compresses)
     finite = jnp.ones(G, bool)
@@ -415,18 +462,95 @@ def _solve_cvxpy(rule, sigma, weights, active):
     """Clarabel shares ``[G, K]``, iterations ``[G]`` (0) and gap ``[G]`` (0) of ``rule``
     (the sum rate solved centrally: the reference TWD's gap is measured against)."""
     G = sigma.shape[0]
-    zeros_i, zeros_f = np.zeros(G, np.int32), np.zeros(G)
-    cvx = cvx_programs()
-    if rule == "none":
-        return np.zeros(sigma.shape), zeros_i, zeros_f
-    if rule == "equal_split":  # a closed form: no program to solve
-        return np.asarray(equal_shares(jnp.asarray(active)), float), zeros_i, zeros_f
-    if rule == "max_min":
-        return cvx.maxmin_shares(sigma, active), zeros_i, zeros_f
-    w = weights if rule == "weighted_sum_rate" else np.ones_like(sigma)
-    return cvx.weighted_shares(sigma, w, active), zeros_i, zeros_f
+    return RULES[rule].shares_cvxpy(sigma, weights, active), np.zeros(G, np.int32), np.zeros(G)
 
 
-__all__ = ["ALLOCATION_READINGS", "ALLOCATION_RULES", "MIN_BANDWIDTH_RULES", "SCHEMES",
-           "Allocation", "AllocationReading", "Scheme", "active_links", "allocate",
-           "allocation_reading", "equal_shares", "scheme_of"]
+# --- the allocation rules (one frozen description each) ------------------------------
+
+
+def _none_jax(sigma, weights, active, iterations, gap):
+    return jnp.zeros_like(sigma), iterations, gap
+
+
+def _equal_jax(sigma, weights, active, iterations, gap):
+    return equal_shares(active).astype(sigma.dtype), iterations, gap
+
+
+def _maxmin_jax(sigma, weights, active, iterations, gap):
+    return (kkt.maxmin_shares(sigma, active, n_steps=kkt.newton_steps(sigma.dtype, "maxmin")),
+            iterations, gap)
+
+
+def _dual_jax(sigma, weights, active, iterations, gap):
+    return twd.dual_decomposition(sigma, active, twd.default_tolerance(sigma.dtype),
+                                  twd.DEFAULT_MAX_ITERATIONS)
+
+
+def _weighted_jax(sigma, weights, active, iterations, gap):
+    return (kkt.weighted_shares(sigma, weights, active, n_steps=kkt.newton_steps(sigma.dtype)),
+            iterations, gap)
+
+
+def _none_cvxpy(sigma, weights, active):
+    return np.zeros(sigma.shape)
+
+
+def _equal_cvxpy(sigma, weights, active):  # a closed form: no program to solve
+    return np.asarray(equal_shares(jnp.asarray(active)), float)
+
+
+def _maxmin_cvxpy(sigma, weights, active):
+    return cvx_programs().maxmin_shares(sigma, active)
+
+
+def _sum_rate_cvxpy(sigma, weights, active):
+    return cvx_programs().weighted_shares(sigma, np.ones_like(sigma), active)
+
+
+def _weighted_cvxpy(sigma, weights, active):
+    return cvx_programs().weighted_shares(sigma, weights, active)
+
+
+@dataclasses.dataclass(frozen=True)
+class AllocationRule:
+    """How a scheme splits the band over its transmitting links (``Scheme.allocation_rule``
+    names one).
+
+    Attributes:
+        name: the rule's name.
+        summary: one line.
+        shares_jax: ``(sigma, weights, active, iterations, gap) -> (beta, iterations, gap)``,
+            the batched JAX shares ``[G, K]`` (fractions of W) inside the compiled program.
+        shares_cvxpy: ``(sigma, weights, active) -> beta``, Clarabel's (the reference).
+        objective: ``(capacity, fused, weights) -> [G]``, the rule's own objective, bit/s.
+        weighted: the rule reads the caller's importance weights (a zero weight: no share).
+        maxmin: the joint-power program maximises the least rate (else the weighted sum).
+    """
+
+    name: str
+    summary: str
+    shares_jax: Callable
+    shares_cvxpy: Callable
+    objective: Callable
+    weighted: bool = False
+    maxmin: bool = False
+
+
+#: The allocation rules, by name.
+RULES: Mapping[str, AllocationRule] = MappingProxyType({r.name: r for r in (
+    AllocationRule("none", "nobody transmits", _none_jax, _none_cvxpy, _no_objective),
+    AllocationRule("max_min", "equal rates (Jain's index 1)", _maxmin_jax, _maxmin_cvxpy,
+                   _max_min_objective, maxmin=True),
+    AllocationRule("sum_rate_dual", "the sum rate by distributed dual decomposition",
+                   _dual_jax, _sum_rate_cvxpy, _sum_rate_objective),
+    AllocationRule("weighted_sum_rate", "the importance-weighted sum rate", _weighted_jax,
+                   _weighted_cvxpy, _weighted_objective, weighted=True),
+    AllocationRule("equal_split", "Eq. 1: W / n to each of n transmitting links", _equal_jax,
+                   _equal_cvxpy, _sum_rate_objective),
+)})
+
+
+__all__ = ["ALLOCATION_DEFAULT", "ALLOCATION_READINGS", "ALLOCATION_RULES", "MIN_BANDWIDTH_RULES",
+           "RULES", "SCHEMES", "Allocation", "AllocationReading", "AllocationRule", "Scheme",
+           "active_links", "allocate", "allocation_reading", "check_keep", "equal_shares",
+           "scheme_of"]

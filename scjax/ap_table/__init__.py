@@ -48,10 +48,10 @@ from scjax.ap_table.files import (
 )
 from scjax.ap_table.grid import MAX_COLLABORATORS, REQUIRED_COLUMNS
 from scjax.ap_table.rules import RULES as JOIN_RULES
-from scjax.ap_table.table import APTable, from_frame, load
+from scjax.ap_table.table import CLAMP_LATENCY, APTable, from_frame, load
 from scjax.errors import TableError
 
-__all__ = ["CONVENTIONS", "JOIN_RULES", "MAX_COLLABORATORS", "NAMED_TABLES",
+__all__ = ["CLAMP_LATENCY", "CONVENTIONS", "JOIN_RULES", "MAX_COLLABORATORS", "NAMED_TABLES",
            "PROVENANCE_FILE", "REQUIRED_COLUMNS", "REQUIRED_PROVENANCE", "TABLE_FILE",
            "APTable", "TableError", "default_path", "from_frame", "load", "named_path",
            "sha256_of", "write"]

@@ -12,7 +12,11 @@ from scjax.ap_table.grid import MAX_COLLABORATORS, Cells, build_cells
 from scjax.ap_table.rules.base import Query
 from scjax.errors import TableError
 
-__all__ = ["APTable", "from_frame", "load"]
+__all__ = ["CLAMP_LATENCY", "APTable", "from_frame", "load"]
+
+#: Whether :meth:`APTable.predict` takes ages beyond the table's largest as that one, by
+#: default (the sweep's key ``clamp_latency`` defaults to it).
+CLAMP_LATENCY = True
 
 _BLOCK = 16_384  # geometries per evaluation block: bounds the temporaries at ~10 MB
 
@@ -134,7 +138,8 @@ class APTable:
         grid, used = self.alpha_used_curve
         return np.minimum(np.interp(a, grid, used), a)
 
-    def predict(self, *, fused, alpha, latency_ms, distance_m, clamp_latency: bool = False):
+    def predict(self, *, fused, alpha, latency_ms, distance_m,
+                clamp_latency: bool | None = None, readings=None):
         """AP (IoU 0.5, IoU 0.7) of each geometry's fused configuration.
 
         Args:
@@ -144,7 +149,9 @@ class APTable:
             distance_m: ``[G, K]`` collaborator-to-ego distance, metres.
             clamp_latency: take ages beyond the table's largest one (``inf`` included) as
                 that one (the collaborator's data is then at least as stale as the stalest
-                measured); off by default, so such a query raises.
+                measured); False: such a query raises. Default :data:`CLAMP_LATENCY`, the
+                sweep's (the key ``clamp_latency``).
+            readings: a :class:`scjax.readings.Readings` instead (its ``clamp_latency``).
 
         Only the fused entries are checked and used. Returns two float64 arrays ``[G]``,
         clipped to [0, 1].
@@ -152,6 +159,10 @@ class APTable:
         Raises:
             TableError: a fused entry is outside the table's range (names the field).
         """
+        if clamp_latency is not None and readings is not None:
+            raise TableError("clamp_latency and readings: give one (readings.clamp_latency)")
+        clamp_latency = (readings.clamp_latency if readings is not None else CLAMP_LATENCY
+                         if clamp_latency is None else clamp_latency)
         fused = np.asarray(fused, bool)
         if fused.ndim != 2 or fused.shape[1] > MAX_COLLABORATORS:
             raise TableError(f"fused must be [G, K] with K <= {MAX_COLLABORATORS}, "

@@ -186,9 +186,14 @@ class Checkpoints:
 def run_tasks(fn: Callable[[Any], Any], keys: Iterable[Hashable], *,
               executor: Executor | None = None, checkpoints: Checkpoints | None = None,
               ordered: bool = False, progress: Progress | None = None,
-              unit: str = "chunks") -> Iterator[tuple[Hashable, Any]]:
+              unit: str = "chunks", encode: Callable[[Any, Any], Any] | None = None,
+              decode: Callable[[Any, Any], Any] | None = None
+              ) -> Iterator[tuple[Hashable, Any]]:
     """``(key, fn(key))`` for every key: checkpointed results reused, the rest run on
     ``executor`` (serial by default) and checkpointed as they arrive.
+
+    ``encode(key, result)``: the tree a checkpoint holds of a result (default: the result
+    itself); ``decode(key, tree)`` the result again.
 
     With ``checkpoints.resume`` the line ``resumed K of N <unit>`` goes to its report.
     ``progress(key)`` is called once per task, reused ones included. Order: the keys' order
@@ -201,14 +206,14 @@ def run_tasks(fn: Callable[[Any], Any], keys: Iterable[Hashable], *,
         for i, key in enumerate(keys):
             ok, result = checkpoints.load(key)
             if ok:
-                found[i] = result
+                found[i] = result if decode is None else decode(key, result)
         checkpoints.report(f"resumed {len(found)} of {len(keys)} {unit}")
     todo = [key for i, key in enumerate(keys) if i not in found]
 
     def computed() -> Iterator[tuple[Hashable, Any]]:
         for key, result in executor.map(fn, todo, ordered=ordered):
             if checkpoints is not None:
-                checkpoints.save(key, result)
+                checkpoints.save(key, result if encode is None else encode(key, result))
             if progress is not None:
                 progress(key)
             yield key, result

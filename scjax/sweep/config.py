@@ -34,9 +34,7 @@ import itertools
 from pathlib import Path
 from typing import Any
 
-from scjax.allocation import SCHEMES
 from scjax.errors import InputError
-from scjax.geometry import MAX_CAVS
 from scjax.sweep.files import (  # noqa: F401 (sweeps_dir, known_sweeps: re-exported)
     _display_path,
     _load_toml,
@@ -47,35 +45,17 @@ from scjax.sweep.files import (  # noqa: F401 (sweeps_dir, known_sweeps: re-expo
     sweeps_dir,
 )
 from scjax.sweep.keys import KEYS, check_point, defaults, format_value, keys_of
+from scjax.sweep.products import PRODUCTS, SECTIONS
 
-KINDS = ("schemes", "table1", "min_bandwidth", "score_distance")
+#: The product sections of a sweep file, in order (:data:`scjax.sweep.products.SECTIONS`).
+KINDS = SECTIONS
 
-#: The stages (:data:`scjax.sweep.keys.STAGES`) each product runs. A key changes a
-#: product's numbers exactly when it declares one of them (``Key.stages``); two settings
-#: that differ only in other keys are one.
-PRODUCT_STAGES = {
-    "schemes": ("sampling", "scene", "channel", "judger", "allocation", "delivery", "ap_table",
-                "bootstrap"),
-    "table1": ("sampling", "scene", "channel", "allocation", "delivery", "ap_table"),
-    "min_bandwidth": ("sampling", "scene", "channel", "judger", "min_bandwidth"),
-    # The curve, and the sampled collaborators of the first setting (positions, scores and
-    # the judger's verdict; their link gains are not drawn).
-    "score_distance": ("score_curve", "sampling", "scene", "judger"),
-}
-#: Product options that are not keys, with their defaults.
-_OPTIONS = {
-    "schemes": {},
-    "table1": {"cavs": (1, 2, 3, 4)},  # the paper's Table I
-    "min_bandwidth": {"schemes": tuple(name for name, s in SCHEMES.items() if s.fuses)},
-    "score_distance": {"max_distance": None, "n_distances": 121},
-}
-#: Columns every row of a product carries whatever varies (the other varying keys are added).
-_FIXED_COLUMNS = {
-    "schemes": ("power", "bandwidth"),
-    "table1": (),
-    "min_bandwidth": ("power",),
-    "score_distance": (),
-}
+
+def product_stages(kind: str) -> tuple[str, ...]:
+    """The stages (:data:`scjax.sweep.keys.STAGES`) product ``kind`` runs. A key changes a
+    product's numbers exactly when it declares one of them (``Key.stages``); two settings
+    that differ only in other keys are one."""
+    return PRODUCTS[kind].stages
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,7 +79,7 @@ class Study:
 
     @property
     def columns(self) -> tuple[str, ...]:
-        return _FIXED_COLUMNS[self.kind] + self.varying
+        return PRODUCTS[self.kind].fixed_columns + self.varying
 
 
 @dataclasses.dataclass(frozen=True)
@@ -197,30 +177,6 @@ def _parse_values(where: str, name: str, value, *, allow_list: bool) -> tuple:
         raise InputError(f"{where}: {exc}") from None
 
 
-def _parse_option(where: str, kind: str, name: str, value):
-    if kind == "table1" and name == "cavs":
-        if not isinstance(value, list) or not value or not all(
-            isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_CAVS for v in value
-        ):
-            raise InputError(f"{where}: cavs={value!r}: must be a list of CAV counts in "
-                             f"[1, {MAX_CAVS}]")
-        return tuple(sorted(set(value)))
-    if kind == "min_bandwidth" and name == "schemes":
-        if not isinstance(value, list) or not value or any(v not in SCHEMES for v in value):
-            raise InputError(f"{where}: schemes={value!r}: must be a list of {', '.join(SCHEMES)}")
-        return tuple(s for s in SCHEMES if s in value)
-    if kind == "score_distance" and name == "max_distance":
-        try:
-            return KEYS["d_max"].parse(value)
-        except InputError:
-            raise InputError(f"{where}: max_distance={value!r}: must be > 0 (m)") from None
-    if kind == "score_distance" and name == "n_distances":
-        if not isinstance(value, int) or isinstance(value, bool) or not 3 <= value <= 10_001:
-            raise InputError(f"{where}: n_distances={value!r}: must be an integer in [3, 10001]")
-        return value
-    raise AssertionError(name)
-
-
 def load_sweep(path: Path) -> dict:
     """Read and validate a sweep file's structure: ``{settings, products: {kind: (grids, options)}}``."""
     raw = _load_toml(path)
@@ -237,13 +193,14 @@ def load_sweep(path: Path) -> dict:
         if kind not in raw:
             continue
         tables = raw[kind] if isinstance(raw[kind], list) else [raw[kind]]
-        grids, options = [], dict(_OPTIONS[kind])
+        product = PRODUCTS[kind]
+        grids, options = [], dict(product.options)
         for table in tables:
             grid = {}
             for name, value in table.items():
                 loc = f"{where} [{kind}]"
-                if name in _OPTIONS[kind]:
-                    options[name] = _parse_option(loc, kind, name, value)
+                if name in product.options:
+                    options[name] = product.parse_option(loc, name, value)
                 else:
                     grid[name] = _parse_values(loc, name, value, allow_list=True)
             grids.append(grid)
@@ -259,7 +216,7 @@ def load_sweep(path: Path) -> dict:
 
 def relevant_keys(kind: str) -> tuple[str, ...]:
     """The keys that change the numbers of product ``kind`` (declared on the keys)."""
-    return keys_of(PRODUCT_STAGES[kind])
+    return keys_of(PRODUCTS[kind].stages)
 
 
 def _points(kind: str, grids: list[dict], base: dict, cli: dict[str, tuple]) -> list[dict]:
@@ -296,17 +253,12 @@ def resolve(sweep: str | None, overrides: list[str] | tuple[str, ...], out: str 
     studies = []
     for kind, (grids, options) in spec["products"].items():
         pts = _points(kind, grids, base, cli)
-        fixed = _FIXED_COLUMNS[kind]
+        fixed = PRODUCTS[kind].fixed_columns
         varying = tuple(
             k for k in relevant_keys(kind)
             if k not in fixed and len({format_value(p[k]) for p in pts}) > 1
         )
-        if kind == "table1":
-            for p in pts:
-                if max(options["cavs"]) - 1 > p["subchannels"]:
-                    raise InputError(f"subchannels={p['subchannels']}: Table I's "
-                                     f"{max(options['cavs'])}-CAV scenes need at least "
-                                     f"{max(options['cavs']) - 1}")
+        PRODUCTS[kind].check(Study(kind, tuple(pts), options, varying))
         studies.append(Study(kind, tuple(pts), options, varying))
     name = path.stem
     out_path = Path(out) if out is not None else default_out(name, overrides)

@@ -37,14 +37,17 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from scjax import channel, coverage, delivery, geometry, judger, units
-from scjax.allocation import ALLOCATION_READINGS
+from scjax.allocation import ALLOCATION_DEFAULT, ALLOCATION_READINGS
+from scjax.ap_table.table import CLAMP_LATENCY
 from scjax.errors import InputError
+from scjax.readings import Judger, Readings
 from scjax.sweep._format import format_value
 
 MAX_CAVS = geometry.MAX_CAVS  # counting the ego
 # The models' own defaults, so that a sweep without overrides runs the models as shipped.
 _HIGHWAY = geometry.HighwayConfig()
 _CHANNEL = channel.ChannelConfig()
+_TIMING = delivery.Timing()
 _MC_SAMPLES = inspect.signature(coverage.coverage_scores).parameters["coverage_samples"].default
 
 
@@ -267,7 +270,7 @@ def _ap_table(value) -> str:
 # --- The keys -------------------------------------------------------------------------
 
 #: The stages a key can feed; a key declares every stage that reads it (``Key.stages``),
-#: and a product of the sweep is a union of stages (``config.PRODUCT_STAGES``).
+#: and a product of the sweep is a union of stages (``Product.stages``, scjax.sweep.products).
 STAGES = {
     "sampling": "how many scenes of which sizes, streamed in which chunks",
     "scene": "the cached scene chunk: positions, coverage scores, normalised scores",
@@ -318,10 +321,10 @@ KEYS: dict[str, Key] = {
             _real(0.1, 2000, f"up to 5 highway sections of {_HIGHWAY.road_length_m:g} m"),
             "d_max_m", field="d_max_m", stages={"scene", "judger", "score_curve"}),
         Key("normalisation", "disk", "", "score normalisation of the judger: disk, peak or peer",
-            _choice("disk", "peak", "peer"), "normalisation", field="normalisation",
+            _choice(*judger.NORMALISATIONS), "normalisation", field="normalisation",
             stages={"scene", "score_curve"}),
         Key("coverage", "mc", "", "coverage scores: mc (Monte Carlo) or exact (closed form)",
-            _choice("mc", "exact"), "coverage", field="coverage", stages={"scene"}),
+            _choice(*coverage.METHODS), "coverage", field="coverage", stages={"scene"}),
         Key("coverage_samples", _MC_SAMPLES, "", "Monte Carlo points per collaborator",
             _integer(32, 1 << 20), "coverage_samples", field="coverage_samples", stages={"scene"}),
         Key("ap_table", "default", "", "AP lookup table: default or pose_noise (shipped; pose_noise: OpenCOOD's 0.2 m / 0.2 deg localisation error) or a path",
@@ -331,7 +334,7 @@ KEYS: dict[str, Key] = {
             "what the OPV2V literature reports) or global (sorted across frames)",
             _choice("opencood", "global"), "ap_convention", field="ap_convention",
             stages={"ap_table"}),
-        Key("clamp_latency", True, "", "data ages beyond the AP table's largest count as that "
+        Key("clamp_latency", CLAMP_LATENCY, "", "data ages beyond the AP table's largest count as that "
             "one (false: such a setting fails)", _boolean, "clamp_latency", field="clamp_latency",
             stages={"ap_table"}),
         Key("frame", units.FRAME_BITS / 1e6, "Mbit", "raw camera frame volume V of one CAV",
@@ -341,18 +344,18 @@ KEYS: dict[str, Key] = {
             "frame interval T, the latency budget of Eq. 2",
             _real(0.01, 1e5, "10 us to 100 s"), "frame_interval_ms",
             field="frame_interval_s", to_si=1e-3, stages=_FRAME),
-        Key("age", "frames", "", "data age of a delivered frame: frames (OpenCOOD's convention: "
+        Key("age", _TIMING.age.name, "", "data age of a delivered frame: frames (OpenCOOD's convention: "
             "received within the interval T = age 0, else ceil(t/T) - 1 whole frames) or "
             "continuous (the transmit time t)", _choice(*delivery.AGE_READINGS), "age",
             field="age", stages={"delivery"}),
-        Key("late", "stale", "", "a frame received after its interval T: stale (fused at its "
+        Key("late", _TIMING.late.name, "", "a frame received after its interval T: stale (fused at its "
             "age) or drop (not fused)", _choice(*delivery.LATE_READINGS), "late", field="late",
             stages={"delivery"}),
-        Key("adjuster", "fill", "", "compression budget: fill (Eq. 2, alpha* = min(1, C T / V), "
+        Key("adjuster", _TIMING.adjuster.name, "", "compression budget: fill (Eq. 2, alpha* = min(1, C T / V), "
             "the paper's) or rd (beyond the paper: the budget among alpha* and the AP table's "
             "alpha grid, 1 included, with the best single-link AP@0.7 at the age its bits imply)",
             _choice(*delivery.ADJUSTERS), "adjuster", field="adjuster", stages={"delivery"}),
-        Key("allocation", "equal", "", "C-AOL's and SmartCooper's band split: equal (Eq. 1 as "
+        Key("allocation", ALLOCATION_DEFAULT, "", "C-AOL's and SmartCooper's band split: equal (Eq. 1 as "
             "written, W/n to each of n transmitting collaborators) or weighted (importance-"
             "weighted sum rate)", _choice(*ALLOCATION_READINGS), "allocation",
             field="allocation", stages=_RADIO),
@@ -363,10 +366,10 @@ KEYS: dict[str, Key] = {
             _real(0, 30, "receivers: 2-15 dB"),
             "noise_figure_db", field="noise_figure_db", stages=_RADIO),
         Key("fading", _CHANNEL.fading, "", "fast fading: auto (Rician LOS, Rayleigh NLOSv), rayleigh, "
-            "rician or none", _choice("auto", "rayleigh", "rician", "none"), "fading",
+            "rician or none", _choice(*channel.FADINGS), "fading",
             field="fading", stages={"channel"}),
         Key("blockage", _CHANNEL.blockage, "", "NLOSv blockage: geometric, probabilistic or los",
-            _choice("geometric", "probabilistic", "los"), "blockage", field="blockage",
+            _choice(*channel.BLOCKAGES), "blockage", field="blockage",
             stages={"channel"}),
         Key("shadowing", _CHANNEL.shadowing_sigma_db, "dB", "log-normal shadowing std",
             _real(0, 30, "TR 37.885: 3-4.5 dB"), "shadowing_db", field="shadowing_sigma_db", stages={"channel"}),
@@ -434,6 +437,12 @@ class _SettingsMethods:
             raise InputError(f"settings: no value for key {missing[0]!r}")
         return cls(**{k.field: k.si_value(values[k.name]) for k in KEYS.values()})
 
+    def readings(self):
+        """The setting's :class:`scjax.readings.Readings` (allocation reading, judger,
+        timing, table clamp): what ``allocate``, ``deliver`` and ``APTable.predict``
+        accept, so a geometry checked by hand is read as the sweep reads it."""
+        return _readings(self)
+
     def view(self, *stages: str):
         """The fields of the keys declared for ``stages`` only, as a frozen, hashable
         dataclass (a stage handed it cannot read an undeclared key)."""
@@ -452,6 +461,18 @@ Settings.__doc__ = "One sweep point in SI units. Fields (from the key as typed):
     f"    {k.field}: ``{k.name}``" + (f" x {k.to_si:g}" if k.to_si != 1.0 else "")
     + f", {k.help}" for k in KEYS.values())
 assert len({k.field for k in KEYS.values()}) == len(KEYS), "two keys share a field"
+
+
+@functools.lru_cache(maxsize=256)
+def _readings(s):
+    timing = delivery.Timing.from_names(age=s.age, late=s.late, adjuster=s.adjuster,
+                                        frame_bits=s.frame_bits,
+                                        frame_interval_s=s.frame_interval_s)
+    return Readings(allocation=s.allocation,
+                    judger=Judger(threshold_3cav=s.threshold_3cav,
+                                  threshold_4cav=s.threshold_4cav,
+                                  distance_factor=s.distance_factor, d_max_m=s.d_max_m),
+                    timing=timing, clamp_latency=s.clamp_latency)
 
 
 @functools.cache

@@ -25,7 +25,9 @@ import pandas as pd
 from scjax.errors import OutputError
 from scjax.sweep import files
 
-#: Every file name this package writes into an output directory (its marker included).
+#: Every file name this package writes into an output directory (its marker included):
+#: config.json, the marker and every product's ``outputs`` (tests/test_sweep_outputs.py
+#: checks the two agree; the figures' helper imports this module without the products).
 KNOWN_OUTPUTS = (
     "config.json",
     "results.csv",
@@ -46,13 +48,7 @@ KNOWN_OUTPUTS = (
     "score_distance.pdf",
     files.MARKER,
 )
-#: The files each product may write (config.json and the marker come with every run).
-PRODUCT_OUTPUTS = {
-    "schemes": ("results.csv", "results.parquet", "table2.md", "table2.tex"),
-    "table1": ("table1.csv", "table1.md"),
-    "min_bandwidth": ("min_bandwidth.csv", "min_bandwidth.png", "min_bandwidth.pdf"),
-    "score_distance": ("score_distance.csv", "score_distance.png", "score_distance.pdf"),
-}
+
 
 _FLOAT_FORMAT = "%.6g"
 _NEXT_MARKER = files.MARKER + ".next"
@@ -60,9 +56,13 @@ _NEXT_MARKER = files.MARKER + ".next"
 
 def planned_outputs(kinds) -> tuple[str, ...]:
     """Every file a run of these products may write into ``--out``."""
+    from scjax.sweep.products import PRODUCTS
+
+    kinds = set(kinds)
     names = {"config.json", files.MARKER}
-    for kind in kinds:
-        names.update(PRODUCT_OUTPUTS.get(kind, ()))
+    for product in PRODUCTS.values():
+        if product.name in kinds:
+            names.update(product.outputs)
     return tuple(sorted(names))
 
 
@@ -260,7 +260,8 @@ def _jsonable_provenance(table) -> dict:
     return json.loads(json.dumps(prov, default=str))
 
 
-def _meta(plan, results, values) -> dict:
+def table_meta(results, values) -> dict:
+    """A table's metadata line: the setting's values and its AP table's sha256."""
     table = results.tables.get(values["ap_table"])
     sha = str((getattr(table, "provenance", {}) or {}).get("sha256", "")) if table else ""
     return dict(values, ap_sha256=sha or "unknown")
@@ -273,36 +274,17 @@ def render(plan, results, stage: Path, figure_process=None) -> dict[str, str]:
     draws the figures while the tables are written, or has them already (handed over
     while the tasks ran, :meth:`scjax.sweep.pipeline.Runner.run`); None: drawn here, one
     after the other. The files are the same bytes either way."""
-    from scjax.sweep import tables
     from scjax.sweep.figure_process import draw
+    from scjax.sweep.products import PRODUCTS
 
     if figure_process is None:
         jobs = figure_jobs(plan, results, stage)
     elif not figure_process.submitted:  # else they went over while the tasks ran
         figure_process.submit(figure_jobs(plan, results, stage))
     printed = {}
-    if results.results is not None:
-        study = plan.study("schemes")
-        write_csv(stage / "results.csv", results.results)
-        write_parquet(stage / "results.parquet", results.results)
-        meta = _meta(plan, results, study.points[0])
-        md = tables.table2_markdown(results.results, study.varying, meta)
-        write_text(stage / "table2.md", md)
-        write_text(stage / "table2.tex", tables.table2_latex(results.results, study.varying, meta))
-        printed["table2"] = md
-    if results.contrasts is not None:
-        write_csv(stage / "contrasts.csv", results.contrasts)
-    if results.regimes is not None:
-        write_csv(stage / "regimes.csv", results.regimes)
-    if results.table1 is not None:
-        study = plan.study("table1")
-        write_csv(stage / "table1.csv", results.table1)
-        meta = _meta(plan, results, study.points[0]) | {"scene": max(study.options["cavs"])}
-        write_text(stage / "table1.md", tables.table1_markdown(results.table1, study.varying, meta))
-    if results.min_bandwidth is not None:
-        write_csv(stage / "min_bandwidth.csv", results.min_bandwidth)
-    if results.score_distance is not None:
-        write_csv(stage / "score_distance.csv", results.score_distance)
+    for product in PRODUCTS.values():
+        if getattr(results, product.frames[0]) is not None:
+            printed.update(product.write(plan, results, stage))
     if figure_process is not None:
         figure_process.finish()
     else:
@@ -316,40 +298,11 @@ def figure_jobs(plan, results, stage: Path) -> list:
     """The figures of ``results``, as :class:`~scjax.sweep.figure_process.FigureJob` (the
     function that builds each, its arguments and its files' stem in ``stage``)."""
     from scjax.sweep.figure_process import FigureJob
-    from scjax.sweep.keys import KEYS, format_value
+    from scjax.sweep.products import PRODUCTS
 
     jobs = []
-    if results.regimes is not None:
-        jobs.append(FigureJob("scjax.sweep.regimes:regime_figure", (results.regimes,), {},
-                              stage / "regimes"))
-    if results.min_bandwidth is not None:
-        study = plan.study("min_bandwidth")
-        frame = results.min_bandwidth
-        q = study.points[0]["min_bandwidth_quantile"]
-        stat = ("median" if q == 0.5 else f"{100 * q:g}th percentile" if q < 1 else "maximum"
-                ) + " over feasible geometries"
-        extra = ""
-        if study.varying:  # the figure shows the first setting of the other varying keys
-            first = {KEYS[k].column: frame[KEYS[k].column].iloc[0] for k in study.varying}
-            for col, val in first.items():
-                frame = frame[frame[col] == val]
-            extra = ", ".join(f"{c}={format_value(v)}" for c, v in first.items())
-        if frame.power_mw.nunique() > 1:
-            jobs.append(FigureJob("scjax.sweep.figures:min_bandwidth_figure", (frame,),
-                                  dict(statistic=stat, title_extra=extra),
-                                  stage / "min_bandwidth"))
-    if results.score_distance is not None:
-        study = plan.study("score_distance")
-        v = study.points[0]
-        from scjax.coverage import peak_score_m2
-
-        jobs.append(FigureJob(
-            "scjax.sweep.figures:score_distance_figure",
-            (results.score_distance.iloc[: study.options["n_distances"]], results.score_scatter),
-            dict(d_single_m=v["d_single"], d_max_m=v["d_max"],
-                 distance_factor=v["distance_factor"],
-                 thresholds={3: v["threshold_3cav"], 4: v["threshold_4cav"]},
-                 normalisation=v["normalisation"],
-                 peak_distance_m=peak_score_m2(d_single_m=v["d_single"], d_max_m=v["d_max"])[1]),
-            stage / "score_distance"))
+    for product in PRODUCTS.values():
+        if product.draws_figure and getattr(results, product.frames[0]) is not None:
+            for target, args, kwargs, stem in product.figures(plan, results):
+                jobs.append(FigureJob(target, args, kwargs, stage / stem))
     return jobs

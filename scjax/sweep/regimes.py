@@ -51,15 +51,16 @@ METRICS = ("ap50", "ap70")
 CELL_COLUMNS = ("age", "allocation", "power_mw", "bandwidth_mhz")
 
 
-def contrast_columns(ap: dict[str, np.ndarray], schemes: tuple[str, ...]) -> dict[str, np.ndarray]:
-    """Per-geometry differences ``{"<contrast>:<metric>": [G]}`` for the contrasts whose two
+def contrast_columns(ap: dict[str, np.ndarray], schemes: tuple[str, ...]
+                     ) -> dict[tuple[str, str], np.ndarray]:
+    """Per-geometry differences ``{(contrast, metric): [G]}`` for the contrasts whose two
     schemes were run (``ap``: metric -> ``[G, S]`` per-geometry AP, columns ``schemes``)."""
     out = {}
     for c in CONTRASTS:
         if c.better in schemes and c.base in schemes:
             i, j = schemes.index(c.better), schemes.index(c.base)
             for m in METRICS:
-                out[f"{c.name}:{m}"] = ap[m][:, i] - ap[m][:, j]
+                out[c.name, m] = ap[m][:, i] - ap[m][:, j]
     return out
 
 
