@@ -357,7 +357,7 @@ def test_a_warm_sweep_traces_no_kernel_and_writes_the_same_bytes(tmp_path):
     assert "_sample" in cold["traced"] and list((tmp_path / "cache" / "executables").glob("*.xla"))
     warm = run(tmp_path / "warm")
     kernels = {"_sample", "_link_gain", "_blocked", "_scores", "_stage_keys", "_jax_allocate",
-               "min_bandwidth_units", "deliver"}
+               "min_bandwidth_units", "_deliver"}
     assert not kernels & set(warm["traced"]), warm["traced"]
     run(tmp_path / "plain", "--no-cache")
     names = sorted(p.name for p in (tmp_path / "plain").iterdir())
