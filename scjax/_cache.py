@@ -20,14 +20,20 @@ Several processes share one cache (dask workers, two sweeps at once), and a proc
 be stopped mid-write. JAX's own file cache writes an entry in place, so a process that
 reads it meanwhile, or any process after a writer was killed, finds a truncated entry:
 JAX then warns on stderr and compiles again, and because the damaged file stays, it warns
-again on every later run. :class:`AtomicFileCache` replaces it (same directory, same file
-names and contents): an entry is written to a temporary file and renamed into place, so
-readers see it whole or not at all, and an entry that does not decompress is deleted and
-read as a miss, so the next compile writes it again.
+again on every later run. And it trusts what it reads: its zlib stream carries only an
+Adler-32, its zstd frames no checksum at all, so a flipped bit on the disk can decompress
+into another executable, which XLA loads (a wrong result, or a crash).
+:class:`AtomicFileCache` replaces it (same directory, same file names): an entry is
+JAX's bytes behind a header with their sha256, written to a temporary file and renamed
+into place, so readers see it whole or not at all; an entry whose digest does not match
+is deleted before JAX sees a byte of it, one line on stderr says so, and the next compile
+writes it again. A write that fails (a full disk) is one line too, not JAX's warning per
+program.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import os
@@ -133,18 +139,50 @@ def code_fingerprint() -> str:
 ENTRY_SUFFIX = "-cache"
 
 
-class AtomicFileCache:
-    """JAX's persistent cache on disk, each entry written whole or not at all.
+#: The first line of an entry :class:`AtomicFileCache` writes; then the sha256 of JAX's
+#: bytes (hex) and a newline, then JAX's bytes.
+ENTRY_FORMAT = b"scjax-jax-cache/1\n"
 
-    The same layout as JAX's own file cache (one ``<key>-cache`` file per program, JAX's
-    compressed bytes), so a cache directory works with either. :meth:`put` writes to a
-    temporary file in the directory and renames it over the entry (``os.replace`` is
-    atomic on POSIX and Windows); :meth:`get` returns ``None`` for an entry that is
-    missing, unreadable or does not decompress, and deletes a damaged one.
+_warned: set[str] = set()  # kinds of cache trouble already reported (one line each)
+
+
+def warn_damaged(path: Path, reason: str) -> None:
+    """One line on stderr, once per process, that a cache entry read back was damaged (or
+    foreign) and was compiled again; later ones are replaced as quietly (each is)."""
+    if "damaged" not in _warned:
+        _warned.add("damaged")
+        print(f"scjax: warning: damaged cache entry {path} ({reason}); compiled again and "
+              "replaced", file=sys.stderr)
+
+
+def warn_unwritable(path: Path, exc: OSError) -> None:
+    """One line on stderr, once per process, that a cache entry could not be written (a
+    full or read-only disk): the run goes on with what it compiled in memory."""
+    if "unwritable" not in _warned:
+        _warned.add("unwritable")
+        reason = exc.strerror or str(exc)
+        print(f"scjax: warning: compilation cache not written ({path.parent}: {reason}); "
+              "the run goes on without it", file=sys.stderr)
+
+
+class AtomicFileCache:
+    """JAX's persistent cache on disk, each entry written whole or not at all and checked
+    on every read.
+
+    One ``<key>-cache`` file per program, as JAX's own file cache names them. Each holds
+    :data:`ENTRY_FORMAT`, the sha256 of JAX's (compressed) bytes, and those bytes: JAX's
+    zlib stream carries only an Adler-32 and its zstd frames no checksum at all, so a
+    flipped bit could otherwise decompress into another executable, which XLA would load
+    (a wrong result, or a crash). :meth:`put` writes to a temporary file in the directory
+    and renames it over the entry (``os.replace`` is atomic on POSIX and Windows); a write
+    that fails (a full disk) says so once on stderr instead of JAX's warning per program.
+    :meth:`get` returns ``None`` for an entry that is missing, unreadable or whose digest
+    does not match, and deletes a damaged one (one line on stderr), so the next compile
+    writes it again.
 
     Args:
         path: the cache directory (exists).
-        decompress: JAX's ``decompress_executable``; an entry it rejects is damaged.
+        decompress: JAX's ``decompress_executable``; an entry it rejects is damaged too.
     """
 
     def __init__(self, path: Path, decompress):
@@ -159,13 +197,23 @@ class AtomicFileCache:
     def get(self, key: str) -> bytes | None:
         entry = self._entry(key)
         try:
-            value = entry.read_bytes()
-        except OSError:
+            data = entry.read_bytes()
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            warn_damaged(entry, exc.strerror or str(exc))
             return None
         try:
+            if not data.startswith(ENTRY_FORMAT):
+                raise ValueError("not an entry of this format")
+            digest, sep, value = data[len(ENTRY_FORMAT):].partition(b"\n")
+            if not sep or digest != hashlib.sha256(value).hexdigest().encode():
+                raise ValueError("digest mismatch")
             self._decompress(value)
-        except Exception:  # zlib.error, zstd.ZstdError, ...: truncated or garbled
-            entry.unlink(missing_ok=True)
+        except Exception as exc:  # noqa: BLE001 (zlib.error, zstd.ZstdError, ...)
+            with contextlib.suppress(OSError):
+                entry.unlink()
+            warn_damaged(entry, str(exc) or type(exc).__name__)
             return None
         return value
 
@@ -173,7 +221,11 @@ class AtomicFileCache:
         entry = self._entry(key)
         if entry.exists():
             return
-        write_atomic(entry, value, prefix=f".{key}.")
+        data = ENTRY_FORMAT + hashlib.sha256(value).hexdigest().encode() + b"\n" + value
+        try:
+            write_atomic(entry, data, prefix=f".{key}.")
+        except OSError as exc:
+            warn_unwritable(entry, exc)
 
 
 def write_atomic(path: Path, data, *, prefix: str | None = None) -> None:

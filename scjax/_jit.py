@@ -33,9 +33,13 @@ in this process is written: one that JAX loaded from its own cache serialises wi
 code on XLA's CPU backend (a file of a few kB that loads and then fails to run, "Function
 ... not found"), so a kernel whose program JAX's cache already holds (after a change to
 scjax's sources that left the program as it was) is traced and lowered as before until
-JAX compiles it anew. The file holds the whole
-signature text, compared on load (a different one, a damaged or unreadable file: compiled
-again and rewritten). Later calls in the process use the loaded executable. It is the
+JAX compiles it anew. The file starts with a format line, the sha256 of its signature
+text (which names the versions of jax and jaxlib, the backend, its devices, this CPU's
+instruction set and scjax's code) and the sha256 of the rest, the payload: both are
+checked before anything is unpickled or handed to XLA, so a flipped bit on the disk is
+never loaded (XLA would run it: a wrong result, or a crash). The payload holds the whole
+signature text, compared once more. A file that does not match, or that XLA refuses, is
+compiled again and replaced, with one line on stderr (once per process). Later calls in the process use the loaded executable. It is the
 executable ``jax.jit`` would run, so the results are the same bytes with the cache on or
 off (tests/test_jit_cache.py).
 
@@ -61,6 +65,7 @@ must not be writable by others.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -75,6 +80,7 @@ from pathlib import Path
 
 import jax
 
+from scjax import _cache
 from scjax._cache import code_fingerprint, write_atomic
 
 __all__ = ["cached_jit", "directory", "set_directory"]
@@ -86,7 +92,7 @@ COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 #: This JAX's ``jax.jit`` takes ``compiler_options`` (older ones compile without them).
 _JIT_TAKES_OPTIONS = "compiler_options" in inspect.signature(jax.jit).parameters
 
-_FORMAT = b"scjax-executable/1\n"
+_FORMAT = b"scjax-executable/2\n"
 _SUFFIX = ".xla"
 _STATE: dict = {"dir": None, "host": None, "options": _JIT_TAKES_OPTIONS}
 _LOCKS: dict = {}  # one per signature: two threads meeting it compile it once
@@ -317,44 +323,74 @@ def _watch_cache_hits() -> None:
 
 
 def _load(path: Path, text: str):
-    """The executable in ``path`` when it holds ``text``'s signature, else None (a damaged
-    or foreign file is removed)."""
+    """The executable in ``path`` when it holds ``text``'s signature and its bytes are the
+    ones written (both digests checked before anything is unpickled or deserialized),
+    else None: a missing file silently; a damaged, foreign or unloadable one is removed,
+    with one line on stderr (:func:`scjax._cache.warn_damaged`)."""
     from jax.experimental import serialize_executable
 
     try:
         data = path.read_bytes()
-    except OSError:
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        _cache.warn_damaged(path, exc.strerror or str(exc))
         return None
     try:
-        if not data.startswith(_FORMAT):
-            raise ValueError("not an executable of this format")
-        entry = pickle.loads(data[len(_FORMAT):])
+        payload = _verified(data, text)
+        entry = pickle.loads(payload)
         if entry["signature"] != text:
-            raise ValueError("another signature (a hash collision)")
+            raise ValueError("another signature")
         return serialize_executable.deserialize_and_load(entry["executable"], entry["in_tree"],
                                                          entry["out_tree"])
-    except Exception:  # truncated, garbled, another JAX's: compiled again and rewritten
-        path.unlink(missing_ok=True)
+    except Exception as exc:  # damaged, another build's, or XLA refused it: compiled again
+        with contextlib.suppress(OSError):
+            path.unlink()
+        _cache.warn_damaged(path, str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
         return None
+
+
+def _digest(data: bytes) -> bytes:
+    return hashlib.sha256(data).hexdigest().encode()
+
+
+def _verified(data: bytes, text: str) -> bytes:
+    """The payload of a file's bytes ``data``: the format line, the sha256 of the signature
+    ``text`` (the versions, backend, devices, CPU and code it was built for), the sha256 of
+    the payload, then the payload. Raises ValueError naming what does not match."""
+    if not data.startswith(_FORMAT):
+        raise ValueError("not an executable of this format")
+    head, sep, rest = data[len(_FORMAT):].partition(b"\n")
+    signature, sep2, payload_digest = head.partition(b" ")
+    if not sep or not sep2:
+        raise ValueError("no digests")
+    if signature != _digest(text.encode()):
+        raise ValueError("built for another signature (code, versions, backend or CPU)")
+    if payload_digest != _digest(rest):
+        raise ValueError("payload digest mismatch")
+    return rest
 
 
 def _save(path: Path, text: str, compiled) -> None:
-    """Write ``compiled`` to ``path`` whole or not at all; nothing where it cannot be
-    serialized or written (the run goes on with it in memory)."""
+    """Write ``compiled`` to ``path`` whole or not at all: the format line, the digests of
+    its signature and of its payload, the payload (a pickle). Nothing where it cannot be
+    serialized; a write that fails (a full or read-only disk) says so once on stderr and
+    the run goes on with the executable in memory."""
     from jax.experimental import serialize_executable
 
     try:
         blob, in_tree, out_tree = serialize_executable.serialize(compiled)
-        data = _FORMAT + pickle.dumps({"signature": text, "executable": blob,
-                                       "in_tree": in_tree, "out_tree": out_tree},
-                                      protocol=pickle.HIGHEST_PROTOCOL)
+        payload = pickle.dumps({"signature": text, "executable": blob,
+                                "in_tree": in_tree, "out_tree": out_tree},
+                               protocol=pickle.HIGHEST_PROTOCOL)
     except Exception:  # noqa: BLE001 (an executable this JAX cannot serialize)
         return
+    data = _FORMAT + _digest(text.encode()) + b" " + _digest(payload) + b"\n" + payload
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         write_atomic(path, data)
-    except OSError:  # a full or read-only disk: the run goes on with it in memory
-        pass
+    except OSError as exc:
+        _cache.warn_unwritable(path, exc)
 
 
 def cached_jit(fun=None, *, static_argnames=None, static_argnums=None):

@@ -6,6 +6,7 @@ The cache's hits are read from JAX's own monitoring events
 (``/jax/compilation_cache/cache_hits``, recorded in ``jax/_src/compiler.py``).
 """
 
+import hashlib
 import json
 import os
 import subprocess
@@ -72,28 +73,37 @@ def test_second_fresh_process_loads_from_cache_and_results_are_identical(tmp_pat
     assert cold["bytes"] == warm["bytes"] == plain["bytes"]
 
 
-def test_a_truncated_entry_is_a_silent_miss_and_is_written_again(tmp_path):
-    """A writer killed mid-write (or a reader racing a writer) leaves a truncated entry:
-    the next run compiles again without a warning, rewrites the entry whole, and the run
-    after that loads it."""
+def _payload(data: bytes) -> bytes:
+    """JAX's bytes in an entry :class:`~scjax._cache.AtomicFileCache` wrote (its digest checked)."""
+    assert data.startswith(_cache.ENTRY_FORMAT)
+    digest, _, value = data[len(_cache.ENTRY_FORMAT):].partition(b"\n")
+    assert digest == hashlib.sha256(value).hexdigest().encode()
+    return value
+
+
+def test_a_truncated_entry_is_one_line_a_miss_and_is_written_again(tmp_path):
+    """An entry cut short (a disk error, or an older scjax's writer killed mid-write): the
+    next run says so in one line, compiles again, rewrites the entry whole, and the run
+    after that loads it without a word."""
     cache = tmp_path / "cache"
     env = {_cache.ENV_VAR: str(cache)}
     cold, _ = _run("on", env, tmp_path)
-    whole = {p.name: p.read_bytes() for p in cache.iterdir()}
+    whole = {p.name: p.read_bytes() for p in cache.iterdir() if p.is_file()}
     assert whole and all(name.endswith(_cache.ENTRY_SUFFIX) for name in whole)
     for name, data in whole.items():
         (cache / name).write_bytes(data[: len(data) // 2])
     healed, err = _run("on", env, tmp_path)
     assert "persistent compilation cache" not in err, err
+    assert len(err.strip().splitlines()) == 1 and "damaged cache entry" in err, err
     assert healed["hits"] == 0 and healed["bytes"] == cold["bytes"]
     # Rewritten whole (the same program decompresses to the same executable).
     from jax._src import compilation_cache as cc
     for name, data in whole.items():
-        assert len(cc.decompress_executable((cache / name).read_bytes())) == len(
-            cc.decompress_executable(data))
+        assert len(cc.decompress_executable(_payload((cache / name).read_bytes()))) == len(
+            cc.decompress_executable(_payload(data)))
     warm, err = _run("on", env, tmp_path)
-    assert warm["hits"] >= 1 and "persistent compilation cache" not in err
-    assert sorted(p.name for p in cache.iterdir()) == sorted(whole)  # no temporary left
+    assert warm["hits"] >= 1 and err.strip() == "", err
+    assert sorted(p.name for p in cache.iterdir() if p.is_file()) == sorted(whole)  # no temporary
 
 
 def _codec():
@@ -101,7 +111,7 @@ def _codec():
     return cc.compress_executable, cc.decompress_executable
 
 
-def test_atomic_cache_put_is_whole_or_nothing(tmp_path, monkeypatch):
+def test_atomic_cache_put_is_whole_or_nothing(tmp_path, monkeypatch, capsys):
     compress, decompress = _codec()
     store = _cache.AtomicFileCache(tmp_path, decompress)
     value = compress(b"executable" * 1000)
@@ -110,7 +120,7 @@ def test_atomic_cache_put_is_whole_or_nothing(tmp_path, monkeypatch):
 
     def check_then_replace(src, dst):
         assert not entry.exists()                       # nobody could read a partial entry
-        assert Path(src).read_bytes() == value          # the temporary is complete
+        assert _payload(Path(src).read_bytes()) == value  # the temporary is complete
         real_replace(src, dst)
 
     monkeypatch.setattr(_cache.os, "replace", check_then_replace)
@@ -123,9 +133,12 @@ def test_atomic_cache_put_is_whole_or_nothing(tmp_path, monkeypatch):
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(_cache.os, "replace", failing_replace)
-    with pytest.raises(OSError):
-        store.put("j", value)                           # JAX catches this and warns
+    monkeypatch.setattr(_cache, "_warned", set())
+    store.put("j", value)                               # a full disk: one line, no raise
+    store.put("i", value)
     assert sorted(p.name for p in tmp_path.iterdir()) == [entry.name]  # no temp, no "j"
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "No space left on device" in err[0], err
 
 
 def test_atomic_cache_get_drops_a_damaged_entry(tmp_path):
@@ -133,9 +146,12 @@ def test_atomic_cache_get_drops_a_damaged_entry(tmp_path):
     store = _cache.AtomicFileCache(tmp_path, decompress)
     assert store.get("missing") is None
     good = compress(b"x" * 5000)
-    (tmp_path / f"bad{_cache.ENTRY_SUFFIX}").write_bytes(good[:-7])
+    store.put("bad", good)
+    whole = (tmp_path / f"bad{_cache.ENTRY_SUFFIX}").read_bytes()
+    (tmp_path / f"bad{_cache.ENTRY_SUFFIX}").write_bytes(whole[:-7])
     (tmp_path / f"junk{_cache.ENTRY_SUFFIX}").write_bytes(b"not compressed at all")
-    assert store.get("bad") is None and store.get("junk") is None
+    (tmp_path / f"raw{_cache.ENTRY_SUFFIX}").write_bytes(good)  # JAX's own layout: no digest
+    assert store.get("bad") is None and store.get("junk") is None and store.get("raw") is None
     assert list(tmp_path.iterdir()) == []
     store.put("bad", good)
     assert store.get("bad") == good
@@ -252,3 +268,88 @@ def test_fast_compile_sets_the_flag_once_and_never_overrides_the_user(user_flags
     assert out["first"] is added and out["again"] is False and out["late"] is False
     expected = f"{user_flags} {_cache.FAST_COMPILE_FLAG}".strip() if added else user_flags
     assert out["flags"] == expected
+
+
+# --- a damaged entry never gives a wrong result nor a crash ----------------------------
+
+_FLIPS = r"""
+import hashlib, json, sys
+from pathlib import Path
+import jax, jax.numpy as jnp, numpy as np
+import scjax
+from scjax import _cache
+
+warned = []
+_cache.warn_damaged = lambda path, reason: warned.append(reason)
+cache = scjax.enable_cache(sys.argv[1])
+
+def f(x):
+    return jnp.sin(x) * jnp.exp(-x) + jnp.cumsum(x) / 7.0
+
+x = jnp.linspace(0.0, 3.0, 101, dtype=jnp.float32)
+before = set(cache.glob("*" + _cache.ENTRY_SUFFIX))  # linspace's programs
+good = np.asarray(jax.jit(f)(x)).tobytes()
+path, = set(cache.glob("*" + _cache.ENTRY_SUFFIX)) - before
+original = path.read_bytes()
+size = len(original)
+rng = np.random.default_rng(1)
+# the header (format line, digest) and JAX's zlib header, the stream, its Adler-32
+offsets = sorted(set(range(0, 48)) | set(rng.integers(48, size - 16, 30).tolist())
+                 | set(range(size - 16, size)))
+wrong = []
+for i, offset in enumerate(offsets):
+    data = bytearray(original)
+    data[offset] ^= 1 << (i % 8)
+    path.write_bytes(bytes(data))
+    jax.clear_caches()  # JAX's in-memory caches: the next call reads the file
+    before = len(warned)
+    if np.asarray(jax.jit(f)(x)).tobytes() != good:
+        wrong.append(offset)
+    now = path.read_bytes()  # replaced: whole, its digest right (its compile time differs)
+    digest, _, value = now[len(_cache.ENTRY_FORMAT):].partition(b"\n")
+    if len(warned) != before + 1 or digest != hashlib.sha256(value).hexdigest().encode():
+        wrong.append(("not caught once and replaced", offset))
+print(json.dumps({"tried": len(offsets), "size": size, "wrong": wrong}))
+"""
+
+
+def test_a_flipped_bit_anywhere_in_a_jax_cache_entry_is_caught_before_it_is_loaded(tmp_path):
+    # JAX's zlib stream has only an Adler-32 (its zstd frames none): without the digest a
+    # flipped bit can decompress into another executable. In a subprocess: it could crash.
+    env = {k: v for k, v in os.environ.items() if k != _cache.ENV_VAR}
+    env.update(PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu", HOME=str(tmp_path / "home"))
+    proc = subprocess.run([sys.executable, "-c", _FLIPS, str(tmp_path / "cache")], env=env,
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["tried"] > 85 and out["wrong"] == [], out
+    assert "persistent compilation cache" not in proc.stderr, proc.stderr[-3000:]
+
+
+_FULL = r"""
+import os, sys, tempfile
+from scjax.sweep.cli import main
+
+cache, real_mkstemp = os.environ["SCJAX_CACHE_DIR"], tempfile.mkstemp
+
+def full(*args, dir=None, **kw):  # the cache's disk is full; the output's is not
+    if dir is not None and str(dir).startswith(cache):
+        raise OSError(28, "No space left on device")
+    return real_mkstemp(*args, dir=dir, **kw)
+
+tempfile.mkstemp = full
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_a_full_disk_under_the_cache_is_one_line(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != _cache.ENV_VAR}
+    env.update(PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu", HOME=str(tmp_path / "home"),
+               **{_cache.ENV_VAR: str(tmp_path / "cache")})
+    args = ["geometries=20", "coverage_samples=32", "bootstrap=20", "power=8",
+            "bandwidth=200", "--sweep", "point", "--quiet", "--out", str(tmp_path / "out")]
+    proc = subprocess.run([sys.executable, "-c", _FULL, *args], env=env, cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    warnings = [ln for ln in proc.stderr.splitlines() if "warning" in ln.lower()]
+    assert len(warnings) == 1 and "No space left on device" in warnings[0], proc.stderr

@@ -22,6 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from scjax import _cache, _jit, channel
 from scjax.channel import ChannelConfig
@@ -366,3 +368,94 @@ def test_a_warm_sweep_traces_no_kernel_and_writes_the_same_bytes(tmp_path):
         for other in ("cold", "warm"):
             assert (tmp_path / other / name).read_bytes() == \
                 (tmp_path / "plain" / name).read_bytes(), (other, name)
+
+
+# --- a damaged file never gives a wrong result nor a crash ----------------------------
+
+_FLIPS = r"""
+import json, sys
+from pathlib import Path
+import jax, jax.numpy as jnp, numpy as np
+from scjax import _cache, _jit
+
+traces, warned = [], []
+_cache.warn_damaged = lambda path, reason: warned.append(reason)
+
+def kernel(x, y, *, n):
+    traces.append(1)
+    return {"a": jnp.sin(x) * n + jnp.cumsum(y), "b": (x * y).sum()}
+
+def fresh():  # what a new process holds: a new function object, the same kernel
+    f = type(kernel)(kernel.__code__, kernel.__globals__, "kernel")
+    f.__qualname__, f.__module__ = kernel.__qualname__, kernel.__module__
+    return _jit.CachedJit(f, static_argnames=("n",))
+
+def out_bytes(tree):
+    return [np.asarray(v).tobytes().hex() for v in jax.tree.leaves(tree)]
+
+_jit.set_directory(Path(sys.argv[1]))
+x = jnp.linspace(0.0, 3.0, 64, dtype=jnp.float32)
+y = jnp.arange(64, dtype=jnp.float32) / 7
+good = out_bytes(fresh()(x, y, n=3))
+path, = Path(sys.argv[1]).glob("*.xla")
+original = path.read_bytes()
+size = len(original)
+rng = np.random.default_rng(0)
+# the header (format line, the two digests) and the pickle's start, its body, its end
+offsets = sorted(set(range(0, 160)) | set(rng.integers(160, size - 32, 50).tolist())
+                 | set(range(size - 32, size)))
+wrong = []
+for i, offset in enumerate(offsets):
+    data = bytearray(original)
+    data[offset] ^= 1 << (i % 8)
+    path.write_bytes(bytes(data))
+    before = (len(traces), len(warned))
+    if out_bytes(fresh()(x, y, n=3)) != good:
+        wrong.append(offset)
+    if (len(traces), len(warned)) != (before[0] + 1, before[1] + 1):
+        wrong.append(("not compiled again with one warning", offset))
+    before = len(traces)
+    if out_bytes(fresh()(x, y, n=3)) != good or len(traces) != before:  # replaced: loaded
+        wrong.append(("not replaced", offset))
+print(json.dumps({"tried": len(offsets), "size": size, "wrong": wrong}))
+"""
+
+
+def test_a_flipped_bit_anywhere_in_an_executable_is_caught_before_it_is_loaded(tmp_path):
+    # In a subprocess: a damaged executable that XLA loaded could crash the interpreter.
+    env = {k: v for k, v in os.environ.items() if k != _cache.ENV_VAR}
+    env.update(PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu", HOME=str(tmp_path / "home"))
+    proc = subprocess.run([sys.executable, "-c", _FLIPS, str(tmp_path / "executables")],
+                          env=env, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["tried"] > 230 and out["wrong"] == [], out
+
+
+def test_a_damaged_executable_says_so_once_on_stderr(cache_dir, capsys, monkeypatch):
+    monkeypatch.setattr(_cache, "_warned", set())
+    x, y = _args()
+    good = _bytes(_make(static_argnames=("n",))(x, y, n=3))
+    _make(static_argnames=("n",))(x, y, n=4)
+    for path in cache_dir.glob("*.xla"):
+        data = bytearray(path.read_bytes())
+        data[len(data) // 2] ^= 0x10
+        path.write_bytes(bytes(data))
+    assert _bytes(_make(static_argnames=("n",))(x, y, n=3)) == good
+    _make(static_argnames=("n",))(x, y, n=4)
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "damaged cache entry" in err[0] and "digest" in err[0], err
+
+
+@settings(max_examples=25, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(where=st.floats(0.0, 1.0, exclude_max=True), value=st.integers(0, 255))
+def test_any_byte_of_an_executable_changed_gives_the_same_result(cache_dir, where, value):
+    x, y = _args()
+    good = _bytes(jax.jit(_kernel, static_argnames=("n",))(x, y, n=3))
+    _make(static_argnames=("n",))(x, y, n=3)
+    (path,) = cache_dir.glob("*.xla")
+    data = bytearray(path.read_bytes())
+    data[int(where * len(data))] = value
+    path.write_bytes(bytes(data))
+    assert _bytes(_make(static_argnames=("n",))(x, y, n=3)) == good
