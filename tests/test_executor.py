@@ -7,6 +7,7 @@ checks by process id that no worker (nor its nanny) outlives the test.
 from __future__ import annotations
 
 import os
+import pickle
 import signal
 import sys
 import threading
@@ -14,6 +15,8 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from scjax.errors import InputError, ScjaxError
 from scjax.sweep import checkpoint, executor
@@ -434,8 +437,8 @@ def test_checkpoint_dir_is_beside_out(tmp_path):
 @pytest.mark.parametrize("damage", ["zeros", "short"])
 def test_a_checkpoint_a_crash_left_damaged_is_recomputed(tmp_path, damage):
     # Checkpoints are not fsynced: after a machine's crash a renamed file may hold zeros
-    # where its data was, or less than all of it. The zip's CRC-32 (or its structure)
-    # rejects it, and the task runs again.
+    # where its data was, or less than all of it. The file's sha256 rejects it, and the
+    # task runs again.
     d = tmp_path / "ck"
     ck = Checkpoints(d, {"seed": 0})
     value = {"a": np.arange(4096, dtype=np.float64), "b": [1.5, 2]}
@@ -450,3 +453,53 @@ def test_a_checkpoint_a_crash_left_damaged_is_recomputed(tmp_path, damage):
     path.write_bytes(bytes(raw))
     assert Checkpoints(d, {"seed": 0}, resume=True, report=lambda s: None).load(KEYS[0]) == (
         False, None)
+
+
+_VALUE = {"x": np.arange(50, dtype=np.float32) / 3, "n": 3, "f": 0.1,
+          "t": (1, "s", None, [np.float64(2.5), True])}
+
+
+def _same(a, b) -> bool:
+    return pickle.dumps(a) == pickle.dumps(b)
+
+
+def test_a_flipped_bit_anywhere_in_a_checkpoint_is_a_miss_never_an_error(tmp_path):
+    # Without the digest, bits of the zip's central directory raised zipfile's
+    # NotImplementedError ("compression method", "zip file version") or RuntimeError
+    # ("encrypted") out of load: a traceback instead of the task run again.
+    d = tmp_path / "ck"
+    Checkpoints(d, {"seed": 0}).save(KEYS[0], _VALUE)
+    ck = Checkpoints(d, {"seed": 0}, resume=True, report=lambda s: None)
+    path = ck.path(KEYS[0])
+    original = path.read_bytes()
+    assert _same(ck.load(KEYS[0]), (True, _VALUE))
+    wrong = []
+    for offset in range(len(original)):
+        for bit in (0, 4, 7):
+            data = bytearray(original)
+            data[offset] ^= 1 << bit
+            path.write_bytes(bytes(data))
+            try:
+                if ck.load(KEYS[0]) != (False, None):
+                    wrong.append((offset, bit))
+            except Exception as exc:  # noqa: BLE001
+                wrong.append((offset, bit, repr(exc)))
+    assert wrong == []
+
+
+@settings(max_examples=40, deadline=None)
+@given(where=st.floats(0.0, 1.0, exclude_max=True), value=st.integers(0, 255),
+       cut=st.booleans())
+def test_any_byte_of_a_checkpoint_changed_is_the_value_or_a_miss(tmp_path_factory, where,
+                                                                   value, cut):
+    d = tmp_path_factory.mktemp("ck")
+    Checkpoints(d, {"seed": 0}).save(KEYS[0], _VALUE)
+    ck = Checkpoints(d, {"seed": 0}, resume=True, report=lambda s: None)
+    data = bytearray(ck.path(KEYS[0]).read_bytes())
+    at = int(where * len(data))
+    changed = data[:at] if cut else data[:at] + bytes([value]) + data[at + 1:]
+    ck.path(KEYS[0]).write_bytes(bytes(changed))
+    ok, result = ck.load(KEYS[0])
+    assert (ok and _same(result, _VALUE)) or (not ok and result is None)
+    if bytes(changed) != bytes(data):
+        assert not ok

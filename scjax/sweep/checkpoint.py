@@ -7,7 +7,7 @@ The file is written whole under a temporary name and moved into place with
 ``os.replace``, so a checkpoint is either complete or absent, whenever the process dies.
 It is not flushed to the disk (``fsync``): a checkpoint is a result that can be computed
 again, and what a machine's crash can leave (a file short of its data, or zeros in it) is
-rejected on load by the zip format's CRC-32, and that task is recomputed. The fsyncs cost
+rejected on load by the file's sha256, and that task is recomputed. The fsyncs cost
 the command's process 0.1-0.17 s of a 5 s default sweep (24 checkpoints) on this
 project's development disk, and more on a slow one.
 
@@ -18,8 +18,10 @@ collision, a disk error) is recomputed. A run without ``resume`` starts afresh a
 what an earlier run left; a finished run removes its checkpoints (only files named as this
 module names them are ever removed).
 
-Format: one ``.npz`` (``numpy.load(..., allow_pickle=False)``: loading a checkpoint never
-runs code) holding the result's arrays and a JSON description of the rest. A result is a
+Format: a header line, the sha256 of the rest (checked before the rest is parsed: the
+zip format's CRC-32 covers its members, not its directory, where a flipped bit raised
+zipfile's ``NotImplementedError`` out of the load), then one ``.npz``
+(``numpy.load(..., allow_pickle=False)``: loading a checkpoint never runs code) holding the result's arrays and a JSON description of the rest. A result is a
 tree of ``dict`` (string keys), ``list``, ``tuple``, NumPy arrays and scalars, Python
 ``bool``/``int``/``float``/``str`` and ``None``; every value reads back bit for bit
 (floats are written with ``repr``, which round-trips exactly).
@@ -36,7 +38,6 @@ import math
 import os
 import re
 import sys
-import zipfile
 from collections.abc import Callable, Hashable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -54,7 +55,9 @@ __all__ = [
     "run_tasks",
 ]
 
-_FORMAT = "scjax-checkpoint/1"
+_FORMAT = "scjax-checkpoint/2"
+#: A file's first line; then the sha256 (hex) of the ``.npz`` that follows, and a newline.
+_HEADER = b"scjax-checkpoint/2\n"
 _SUFFIX = ".npz"
 _NAME_CHARS = 40  # hex digits of a checkpoint's name
 #: The files this module writes: checkpoints and the temporary files of unfinished saves.
@@ -135,16 +138,19 @@ class Checkpoints:
         """``(True, result)`` for a valid checkpoint of ``key``, else ``(False, None)``."""
         path = self.path(key)
         try:
-            with np.load(path, allow_pickle=False) as data:
+            raw = path.read_bytes()
+        except OSError:  # missing (the usual case) or unreadable: the task runs again
+            return False, None
+        try:
+            npz = _verified(raw)
+            with np.load(io.BytesIO(npz), allow_pickle=False) as data:
                 head = json.loads(bytes(data["__tree__"]).decode())
                 if (head.get("format") != _FORMAT or head.get("config") != self.digest
                         or head.get("key") != _canonical(key)):
                     return False, None
                 result = _unflatten(head["tree"], data)
-        except FileNotFoundError:
-            return False, None
-        except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, EOFError):
-            return False, None  # unreadable or not ours: the task runs again
+        except Exception:  # noqa: BLE001 (damaged or not ours, whatever numpy or zipfile
+            return False, None  # made of it: the task runs again)
         return True, result
 
     def save(self, key: Hashable, result: Any) -> None:
@@ -160,10 +166,11 @@ class Checkpoints:
         arrays["__tree__"] = np.frombuffer(json.dumps(head).encode(), dtype=np.uint8)
         buf = io.BytesIO()
         np.savez(buf, **arrays)
+        npz = buf.getvalue()
         final = self.path(key)
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
-            write_atomic(final, buf.getbuffer())
+            write_atomic(final, _HEADER + hashlib.sha256(npz).hexdigest().encode() + b"\n" + npz)
         except OSError as exc:  # disk full, permission: one line naming the file
             what = f"{self.out}'s checkpoint {final}" if self.out is not None else final
             raise OutputError(f"cannot write {what}: {exc.strerror or exc}") from None
@@ -236,19 +243,19 @@ def run_tasks(fn: Callable[[Any], Any], keys: Iterable[Hashable], *,
 
 def _flatten(obj: Any, arrays: dict[str, np.ndarray]) -> Any:
     """JSON description of ``obj``; arrays (and NumPy scalars, as 0-d arrays) go to ``arrays``."""
-    if obj is None or isinstance(obj, bool | str):
-        return obj
-    if isinstance(obj, int):
-        return {"int": str(obj)}
-    if isinstance(obj, float):
-        return {"float": repr(obj)} if math.isfinite(obj) else {"float": str(obj)}
-    if isinstance(obj, np.ndarray | np.generic):
+    if isinstance(obj, np.ndarray | np.generic):  # first: np.float64 is a float too
         arr = np.asarray(obj)
         if arr.dtype.hasobject:
             raise TypeError(f"checkpoint: object arrays cannot be saved ({arr.dtype})")
         name = f"a{len(arrays)}"
         arrays[name] = arr
         return {"array" if isinstance(obj, np.ndarray) else "scalar": name}
+    if obj is None or isinstance(obj, bool | str):
+        return obj
+    if isinstance(obj, int):
+        return {"int": str(obj)}
+    if isinstance(obj, float):
+        return {"float": repr(obj)} if math.isfinite(obj) else {"float": str(obj)}
     if isinstance(obj, dict):
         if not all(isinstance(k, str) for k in obj):
             raise TypeError("checkpoint: dict keys must be strings")
@@ -277,6 +284,17 @@ def _unflatten(tree: Any, data) -> Any:
     if kind == "tuple":
         return tuple(_unflatten(v, data) for v in value)
     raise ValueError(f"checkpoint: unknown entry {kind!r}")
+
+
+def _verified(raw: bytes) -> bytes:
+    """The ``.npz`` bytes of a checkpoint file's bytes ``raw``, after its header line and
+    their sha256; ValueError when they do not match (a disk's error, a crash's zeros)."""
+    if not raw.startswith(_HEADER):
+        raise ValueError("not a checkpoint of this format")
+    digest, sep, npz = raw[len(_HEADER):].partition(b"\n")
+    if not sep or digest != hashlib.sha256(npz).hexdigest().encode():
+        raise ValueError("digest mismatch")
+    return npz
 
 
 def _stderr(line: str) -> None:
