@@ -243,8 +243,13 @@ def test_sigterm_with_local_workers_leaves_no_process_and_resumes(reference, tmp
             proc.kill()
             proc.wait(30)
     assert proc.returncode == 143
+    # dask's logging and warnings (the workers' and the nannies') go to a log file, not
+    # to the command's stderr, and the signal removes it
     assert err.strip().splitlines() == ["python -m scjax.sweep: interrupted; nothing written"]
     assert len(kids) >= 2 and not _gone(kids)
+    import tempfile
+
+    assert not list(Path(tempfile.gettempdir()).glob(f"scjax-dask-{proc.pid}-*.log"))
     done = len(list(ckdir.glob("*.npz")))
     assert 3 <= done < 32 and not out.exists()
     res = subprocess.run([*cmd, "--resume"], env=env, capture_output=True, text=True,
@@ -284,3 +289,109 @@ def test_the_order_a_task_takes_its_steps_in_changes_no_byte(monkeypatch):
     for x, y in zip(scenes_a, scenes_b, strict=True):
         assert all(_same_bytes(getattr(x, f), getattr(y, f))
                    for f in ("distance_m", "present", "gain_linear", "score_m2", "score_norm"))
+
+
+def _env() -> dict:
+    return dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH", "")]))
+
+
+def _stop(procs) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+            p.wait(30)
+
+
+def test_a_sweep_whose_last_worker_died_fails_after_the_worker_timeout(tmp_path):
+    """A real ``dask scheduler`` and one ``dask worker`` (no nanny: nobody restarts it),
+    the worker SIGKILLed mid-sweep: exit 1 with one line after --worker-timeout, not a
+    wait forever."""
+    pytest.importorskip("distributed")
+    env, procs = _env(), []
+    sched_file = tmp_path / "scheduler.json"
+    try:
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+             "--port", "0", "--dashboard-address", "127.0.0.1:0", "--scheduler-file",
+             str(sched_file)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        deadline = time.monotonic() + 60
+        while not sched_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        import json
+
+        address = json.loads(sched_file.read_text())["address"]
+        worker = subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
+             "--no-nanny", "--no-dashboard", "--host", "127.0.0.1"], env=env,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        procs.append(worker)
+        out = tmp_path / "out"
+        ckdir = checkpoint.checkpoint_dir(out)
+        sweep_proc = subprocess.Popen(
+            [sys.executable, "-m", "scjax.sweep", *SMALL, "--out", str(out), "--quiet",
+             "--scheduler", address, "--worker-timeout", "4"], env=env,
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        procs.append(sweep_proc)
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and sweep_proc.poll() is None:
+            if len(list(ckdir.glob("*.npz"))) >= 2:
+                break
+            time.sleep(0.05)
+        assert sweep_proc.poll() is None, sweep_proc.stderr.read()[-2000:]
+        os.kill(worker.pid, signal.SIGKILL)
+        killed_at = time.monotonic()
+        err = sweep_proc.communicate(timeout=120)[1]
+        waited = time.monotonic() - killed_at
+    finally:
+        _stop(procs)
+    assert sweep_proc.returncode == 1, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "no worker connected to scheduler" in lines[0], err
+    assert "--worker-timeout" in lines[0] and "tasks not finished" in lines[0]
+    assert 4 <= waited < 60 and not out.exists()
+
+
+@pytest.mark.parametrize("how", ["garbage", "nothing_listening", "not_dask"])
+def test_a_scheduler_that_is_not_one_is_one_line_exit_2_in_bounded_time(tmp_path, how):
+    pytest.importorskip("distributed")
+    import socket
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+    if how == "not_dask":
+        server.listen(4)  # accepts (the kernel's backlog), never speaks dask
+    address = {"garbage": "garbage", "nothing_listening": f"tcp://127.0.0.1:{port}",
+               "not_dask": f"tcp://127.0.0.1:{port}"}[how]
+    try:
+        t0 = time.monotonic()
+        res = subprocess.run([sys.executable, "-m", "scjax.sweep", *POINT, "--quiet", "--out",
+                              str(tmp_path / "o"), "--scheduler", address], env=_env(),
+                             capture_output=True, text=True, timeout=120)
+        took = time.monotonic() - t0
+    finally:
+        server.close()
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(
+        f"python -m scjax.sweep: error: --scheduler={address}: "), res.stderr
+    assert took < 60 and not (tmp_path / "o").exists()
+
+
+def test_workers_beyond_the_machine_are_refused_before_any_process_starts(tmp_path):
+    pytest.importorskip("distributed")
+    from scjax.sweep import executor
+
+    res = subprocess.run([sys.executable, "-m", "scjax.sweep", *POINT, "--quiet", "--out",
+                          str(tmp_path / "o"), "--workers", "1000"], env=_env(),
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    bound = executor.max_local_workers()
+    assert res.stderr.strip().splitlines() == [
+        f"python -m scjax.sweep: error: --workers=1000: at most {bound} on this machine (one "
+        f"per CPU, 1 GiB of available memory each)"]
+    helped = subprocess.run([sys.executable, "-m", "scjax.sweep", "--help"], env=_env(),
+                            capture_output=True, text=True, timeout=120).stdout
+    assert "--worker-timeout" in helped and "per 1 GiB of available memory" in " ".join(
+        helped.split())

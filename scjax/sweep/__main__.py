@@ -38,6 +38,10 @@ def _on_signal(signum: int) -> None:
         abandon = getattr(files, "abandon_stages", None)
         if abandon is not None:
             committed = abandon()
+        executor = sys.modules.get("scjax.sweep.executor")
+        abandon_logs = getattr(executor, "abandon_logs", None)  # dask's log files
+        if abandon_logs is not None:
+            abandon_logs()
         if committed is not None:  # the signal came after the files moved into place
             msg = f"{_PROG}: interrupted after the outputs were written to {committed}/\n"
         else:

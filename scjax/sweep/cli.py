@@ -108,7 +108,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "with `dask scheduler`, and `dask worker ADDRESS` on each machine)")
     p.add_argument("--workers", metavar="N", type=int, default=None,
                    help="start a local dask cluster of N worker processes on 127.0.0.1 "
-                        "(--executor dask alone: one per CPU)")
+                        "(--executor dask alone: one per CPU); at most one per CPU and one "
+                        f"per {executor.WORKER_MEMORY_BYTES >> 30} GiB of available memory "
+                        f"(here, now: {executor.max_local_workers()})")
+    p.add_argument("--worker-timeout", metavar="S", type=float, default=None,
+                   help="with dask: fail (exit 1) when no worker has been connected to the "
+                        "scheduler for S seconds, instead of waiting forever (default "
+                        f"{executor.WORKER_TIMEOUT_S:g}: a worker restarted by its nanny is "
+                        "back in seconds, a cluster manager's replacement in well under a "
+                        "minute)")
     p.add_argument("--resume", action="store_true",
                    help="reuse the chunks that a killed run into the same --out finished (kept "
                         "in .OUT.checkpoints/ beside it); without it a run starts afresh")
@@ -181,7 +189,8 @@ def _run(plan: config.Plan, args: argparse.Namespace) -> int:
             try:
                 with executor.make_executor(args.executor, scheduler=args.scheduler,
                                             workers=args.workers, threads=args.threads,
-                                            compilation_cache=not args.no_cache) as ex:
+                                            compilation_cache=not args.no_cache,
+                                            worker_timeout_s=args.worker_timeout) as ex:
                     runner = pipeline.Runner(plan, executor=ex, checkpoints=ck)
                     runner.load_tables()  # a bad table fails here, before any work
                     with tqdm(total=runner.total_chunks(), desc=f"sweep {plan.name}",

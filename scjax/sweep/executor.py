@@ -18,7 +18,11 @@ other instructions, hence other rounding, on another CPU).
   scheduler (``dask scheduler`` and ``dask worker ADDRESS`` on other machines, or a
   cluster manager such as dask-jobqueue or dask-kubernetes); ``workers=N`` starts a local
   cluster of ``N`` worker processes bound to 127.0.0.1 (one thread each, no dashboard) and
-  closes it when done. A worker lost mid-run is replaced and dask reruns its tasks.
+  closes it when done, ``N`` at most :func:`max_local_workers`. A worker lost mid-run is
+  replaced and dask reruns its tasks; with no worker left for ``--worker-timeout``
+  seconds the run fails with one line (exit 1) instead of waiting forever. A scheduler
+  address is checked before any work: malformed, nothing listening, or a server that
+  does not answer dask's handshake in time, each one line (exit 2).
 
 Workers turn on JAX's persistent compilation cache (``scjax.enable_cache``, when this
 version of scjax has it) before their first task, so the kernels are compiled once per
@@ -32,8 +36,11 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
+import contextlib
+import math
 import os
 import sys
+import time
 import warnings
 from collections.abc import Callable, Hashable, Iterable, Iterator
 from typing import Any
@@ -46,8 +53,12 @@ __all__ = [
     "Executor",
     "SerialExecutor",
     "ThreadExecutor",
+    "WORKER_TIMEOUT_S",
+    "abandon_logs",
+    "check_scheduler_address",
     "default_threads",
     "make_executor",
+    "max_local_workers",
 ]
 
 #: The executor names ``--executor`` accepts.
@@ -60,6 +71,22 @@ _MAX_DEFAULT_THREADS = 8
 _INSTALL = "pip install 'scjax[distributed]'"
 _QUIET_TRACKER = "ignore:resource_tracker:UserWarning"
 _CONNECT_TIMEOUT_S = 30
+#: How long a server that accepted the connection has to answer dask's handshake: a
+#: scheduler answers in milliseconds; a server that is no dask scheduler never does.
+_HANDSHAKE_TIMEOUT_S = 10.0
+#: ``--worker-timeout``'s default, seconds: how long a sweep waits with no worker
+#: connected to the scheduler before it fails. A worker restarted by its nanny is back in
+#: a few seconds and a cluster manager's replacement on an idle cluster in well under a
+#: minute; a sweep nobody can run fails in a minute instead of waiting forever.
+WORKER_TIMEOUT_S = 60.0
+#: Memory one local worker process may take: JAX, the compiled kernels and a chunk's
+#: arrays (0.42 GiB resident at most, measured on the default point sweep with
+#: ``--workers 2``), with headroom for larger chunks and other sweeps' kernels.
+WORKER_MEMORY_BYTES = 1 << 30
+#: How often the task loop looks at the cluster while no task finishes, seconds.
+_POLL_S = 1.0
+#: The scheduler address schemes of dask's comms.
+_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx", "inproc")
 
 Progress = Callable[[Hashable], None]
 
@@ -105,6 +132,99 @@ class SerialExecutor(Executor):
             if progress is not None:
                 progress(key)
             yield key, result
+
+
+def max_local_workers() -> int:
+    """The most worker processes ``--workers`` may start here: one per CPU this process
+    may use, and no more than the available memory holds at
+    :data:`WORKER_MEMORY_BYTES` each (at least 1)."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on Linux
+        cpus = os.cpu_count() or 1
+    try:
+        import psutil  # comes with dask.distributed
+
+        by_memory = int(psutil.virtual_memory().available // WORKER_MEMORY_BYTES)
+    except (ImportError, OSError, AttributeError):
+        by_memory = cpus
+    return max(1, min(cpus, by_memory))
+
+
+def check_scheduler_address(address: str) -> str:
+    """``address`` as dask writes it (``tcp://HOST:PORT``; a bare ``HOST:PORT`` is TCP).
+
+    Raises:
+        InputError: no host, no port, a port outside 1-65535, or a scheme dask has no
+            comm for (one line naming the value).
+    """
+    text = address.strip()
+    scheme, sep, rest = text.partition("://")
+    if not sep:
+        scheme, rest = "tcp", text
+    what = f"--scheduler={_short(address)}"
+    if scheme not in _SCHEMES:
+        raise InputError(f"{what}: unknown scheme {scheme!r} (known: {', '.join(_SCHEMES)}; "
+                         "e.g. tcp://HOST:8786)")
+    if scheme == "inproc":
+        return f"{scheme}://{rest}"
+    host, colon, port = rest.rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if not colon or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise InputError(f"{what}: not an address (expected tcp://HOST:PORT, the port 1-65535)")
+    return f"{scheme}://{rest}"
+
+
+def _short(text: str, limit: int = 120) -> str:
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def _probe_scheduler(address: str, connect_timeout_s: float, handshake_timeout_s: float) -> None:
+    """Connect to ``address`` and ask for its identity, every step bounded in time.
+
+    Raises:
+        InputError: nothing listens there, the host does not resolve, or the server does not
+            answer as a dask scheduler within ``handshake_timeout_s`` (one line).
+    """
+    import asyncio
+    import socket
+
+    scheme, _, rest = address.partition("://")
+    if scheme != "tcp":  # (tls and the others need their own security settings)
+        return
+    host, _, port = rest.rpartition(":")
+    host = host.strip("[]")
+    try:
+        socket.create_connection((host, int(port)), timeout=connect_timeout_s).close()
+    except socket.gaierror as exc:
+        raise InputError(f"--scheduler={address}: cannot resolve {host!r} ({exc.strerror})"
+                         ) from None
+    except TimeoutError:
+        raise InputError(f"--scheduler={address}: cannot connect (no answer in "
+                         f"{connect_timeout_s:g} s)") from None
+    except OSError as exc:
+        raise InputError(f"--scheduler={address}: cannot connect "
+                         f"({exc.strerror or exc}: is a dask scheduler running there?)") from None
+
+    async def identity():
+        from distributed.comm import connect
+
+        comm = await asyncio.wait_for(connect(address, timeout=handshake_timeout_s),
+                                      handshake_timeout_s)
+        try:
+            await asyncio.wait_for(comm.write({"op": "identity", "reply": True}),
+                                   handshake_timeout_s)
+            return await asyncio.wait_for(comm.read(), handshake_timeout_s)
+        finally:
+            comm.abort()
+
+    try:
+        reply = asyncio.run(identity())
+    except Exception:  # noqa: BLE001 (a timeout, a closed or garbled connection)
+        reply = None
+    if not isinstance(reply, dict) or reply.get("type") != "Scheduler":
+        raise InputError(f"--scheduler={address}: not a dask scheduler (no dask handshake in "
+                         f"{handshake_timeout_s:g} s)")
 
 
 def default_threads() -> int:
@@ -196,17 +316,29 @@ class DaskExecutor(Executor):
         cache_path: the cache's folder, passed to ``scjax.enable_cache``; ``None`` is its
             default. Name one only where every worker sees the same file system.
         connect_timeout_s: how long to try to reach the scheduler.
+        handshake_timeout_s: how long a server that accepted the connection has to answer
+            as a dask scheduler.
+        worker_timeout_s: how long :meth:`map` waits with no worker connected (or no
+            answer from the scheduler) before it raises :class:`~scjax.errors.ScjaxError`
+            (``--worker-timeout``, default :data:`WORKER_TIMEOUT_S`).
+
+    While it lives, dask's logging (this process's and the local workers') goes to a file
+    in the temporary directory (:attr:`log_path`), not to stderr; it is removed on close,
+    and kept, named in the message, when the tasks could not finish.
 
     Raises:
-        InputError: dask.distributed is not installed, ``workers`` < 1, or the scheduler
-            cannot be reached.
+        InputError: dask.distributed is not installed, ``workers`` < 1 or more than
+            :func:`max_local_workers`, a malformed address, nothing listening there, or a
+            server that does not answer as a dask scheduler (each one line).
     """
 
     name = "dask"
 
     def __init__(self, scheduler: str | None = None, workers: int | None = None, *,
                  compilation_cache: bool = True, cache_path: str | None = None,
-                 connect_timeout_s: float = _CONNECT_TIMEOUT_S):
+                 connect_timeout_s: float = _CONNECT_TIMEOUT_S,
+                 handshake_timeout_s: float = _HANDSHAKE_TIMEOUT_S,
+                 worker_timeout_s: float = WORKER_TIMEOUT_S):
         distributed = _import_distributed()
         if scheduler is not None and workers is not None:
             raise InputError(f"--workers={workers}: only without --scheduler (the scheduler's "
@@ -214,11 +346,23 @@ class DaskExecutor(Executor):
         if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                     or workers < 1):
             raise InputError(f"--workers={workers!r}: must be an integer >= 1")
+        check_worker_timeout(worker_timeout_s)
+        bound = max_local_workers()
+        if scheduler is None and workers is not None and workers > bound:
+            raise InputError(f"--workers={workers}: at most {bound} on this machine (one per "
+                             f"CPU, {WORKER_MEMORY_BYTES >> 30} GiB of available memory each)")
         self._cache = (compilation_cache, cache_path)
+        self.worker_timeout_s = float(worker_timeout_s)
         self.scheduler = scheduler
-        self.cluster = None
+        self.cluster = self.client = None
+        self.log_path: str | None = None  # where dask's logging goes while this runs
+        self._routed: list = []
+        if scheduler is not None:
+            scheduler = self.scheduler = check_scheduler_address(scheduler)
+            _probe_scheduler(scheduler, connect_timeout_s, handshake_timeout_s)
+        self._route_logs()
         if scheduler is None:
-            n = workers if workers is not None else (os.cpu_count() or 1)
+            n = workers if workers is not None else bound
             import logging
 
             # A process ended by a signal (os._exit) leaves the cluster's semaphores to
@@ -231,6 +375,7 @@ class DaskExecutor(Executor):
             self.cluster = distributed.LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                 dashboard_address=None, silence_logs=logging.ERROR,
+                preload=[__name__],  # dask_setup: the worker's stderr to the log file
                 # the scheduler's HTTP endpoint (health, metrics) on a free loopback port
                 scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
             )
@@ -246,6 +391,72 @@ class DaskExecutor(Executor):
             self.close()
             raise InputError(f"--scheduler={address}: cannot connect ({exc})") from None
 
+    def _route_logs(self) -> None:
+        """dask's logging and warnings, of this process and of the local workers, go to a
+        file in the temporary directory while the executor lives, not to stderr: the
+        command's stderr is its own lines (a worker that logs while a signal ends the run
+        wrote after "interrupted; nothing written"). The file is removed on close, and
+        kept, named in the error, when the tasks could not finish."""
+        import logging
+        import tempfile
+
+        fd, path = tempfile.mkstemp(prefix=f"scjax-dask-{os.getpid()}-", suffix=".log")
+        os.close(fd)
+        self.log_path = path
+        _LOGS.add(path)
+        handler = logging.FileHandler(path, encoding="utf-8", delay=True)
+        handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+        for name in ("distributed", "tornado", "asyncio"):
+            logger = logging.getLogger(name)
+            self._routed.append((logger, list(logger.handlers), logger.propagate))
+            logger.handlers = [handler]
+            logger.propagate = False
+        # the local workers (and a nanny's replacements) read these when they start
+        config = {"version": 1, "incremental": False, "disable_existing_loggers": False,
+                  "handlers": {"file": {"class": "logging.FileHandler", "filename": path,
+                                        "level": "WARNING"}},
+                  "loggers": {n: {"handlers": ["file"], "level": "WARNING", "propagate": False}
+                              for n in ("distributed", "tornado", "asyncio")}}
+        self._environ = {k: os.environ.get(k)
+                         for k in ("DASK_LOGGING", "PYTHONWARNINGS", _LOG_ENV)}
+        os.environ["DASK_LOGGING"] = repr(config)
+        os.environ["PYTHONWARNINGS"] = "ignore"
+        os.environ[_LOG_ENV] = path  # the workers' stderr too (dask_setup, below)
+        # dask's own warnings in this process (the nannies' scratch directories, say)
+        shown = warnings.showwarning
+        self._shown = shown
+
+        def showwarning(message, category, filename, lineno, file=None, line=None):
+            if any(f"{os.sep}{lib}{os.sep}" in str(filename)
+                   for lib in ("distributed", "tornado", "dask")):
+                handler.emit(logging.makeLogRecord({
+                    "name": "py.warnings", "levelname": "WARNING", "levelno": logging.WARNING,
+                    "msg": warnings.formatwarning(message, category, filename, lineno, line)}))
+                return
+            shown(message, category, filename, lineno, file, line)
+
+        warnings.showwarning = showwarning
+
+    def _restore_logs(self, keep: bool) -> None:
+        if getattr(self, "_shown", None) is not None:
+            warnings.showwarning = self._shown
+            self._shown = None
+        for logger, handlers, propagate in self._routed:
+            for h in logger.handlers:
+                h.close()
+            logger.handlers, logger.propagate = handlers, propagate
+        self._routed = []
+        for key, value in getattr(self, "_environ", {}).items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+        self._environ = {}
+        if self.log_path is not None and not keep:
+            _LOGS.discard(self.log_path)
+            with contextlib.suppress(OSError):
+                os.unlink(self.log_path)
+
     def describe(self) -> str:
         if self.cluster is not None:
             return f"dask, {self.workers} local worker processes"
@@ -255,6 +466,17 @@ class DaskExecutor(Executor):
     def worker_pids(self) -> dict[str, int]:
         """``{worker address: process id}`` of the workers now connected."""
         return self.client.run(os.getpid)
+
+    def _workers_now(self) -> int | None:
+        """Workers connected to the scheduler now (asked, not cached); None when the
+        scheduler does not answer within a few seconds."""
+        import asyncio
+
+        try:
+            return len(self.client.sync(
+                lambda: asyncio.wait_for(self.client.scheduler.ncores(), 5.0)))
+        except Exception:  # noqa: BLE001 (the connection closed, a timeout)
+            return None
 
     def map(self, fn, keys, *, ordered=True, progress=None):
         import distributed
@@ -270,46 +492,130 @@ class DaskExecutor(Executor):
         lost = {distributed.KilledWorker: "every worker that ran it died",
                 distributed.comm.core.CommClosedError: "the connection to the scheduler closed",
                 distributed.client.FutureCancelledError: "the cluster cancelled it"}
+        pending = set(futures)
+        alone_since = None  # when the scheduler was first seen without a worker
+        reachable = True
         try:
-            for fut in distributed.as_completed(futures, loop=self.client.loop):
-                i = index[fut.key]
+            while pending:
                 try:
-                    result = fut.result()  # a task's own exception is raised here as it is
-                except tuple(lost) as exc:
-                    why = next(v for k, v in lost.items() if isinstance(exc, k))
-                    raise ScjaxError(f"dask: task {i} of {len(keys)} could not finish "
-                                     f"({type(exc).__name__}: {why}; see the workers' logs)"
-                                     ) from None
-                fut.release()
-                futures[i] = None
-                if not ordered:
+                    with self.client.as_current():  # (not the default client)
+                        finished, _ = distributed.wait(list(pending), timeout=_POLL_S,
+                                                       return_when="FIRST_COMPLETED")
+                except TimeoutError:  # (dask's is Python's since 3.11)
+                    finished = ()
+                if not finished:  # nothing finished for a while: is anyone there?
+                    n = self._workers_now()
+                    reachable = n is not None
+                    if n:
+                        alone_since = None
+                        continue
+                    now = time.monotonic()
+                    alone_since = now if alone_since is None else alone_since
+                    if now - alone_since >= self.worker_timeout_s:
+                        raise ScjaxError(self._no_workers(len(pending), len(keys), reachable))
+                    continue
+                alone_since = None
+                for fut in sorted(finished, key=lambda f: index[f.key]):
+                    pending.discard(fut)
+                    i = index[fut.key]
+                    try:
+                        result = fut.result()  # a task's own exception is raised as it is
+                    except tuple(lost) as exc:
+                        why = next(v for k, v in lost.items() if isinstance(exc, k))
+                        raise ScjaxError(f"dask: task {i} of {len(keys)} could not finish "
+                                         f"({type(exc).__name__}: {why}; {self._logs_hint()})"
+                                         ) from None
+                    fut.release()
+                    futures[i] = None
+                    if not ordered:
+                        if progress is not None:
+                            progress(keys[i])
+                        yield keys[i], result
+                        continue
+                    done[i] = result
                     if progress is not None:
                         progress(keys[i])
-                    yield keys[i], result
-                    continue
-                done[i] = result
-                if progress is not None:
-                    progress(keys[i])
-                while nxt in done:
-                    yield keys[nxt], done.pop(nxt)
-                    nxt += 1
+                    while nxt in done:
+                        yield keys[nxt], done.pop(nxt)
+                        nxt += 1
+        except ScjaxError:
+            self._failed = True
+            raise
         finally:  # an error, an interrupt or an abandoned generator cancels what is left
             left = [f for f in futures if f is not None]
-            if left:
-                self.client.cancel(left)
+            if left and reachable:
+                with contextlib.suppress(Exception):
+                    self.client.cancel(left)
+
+    def _no_workers(self, left: int, total: int, reachable: bool) -> str:
+        where = (f"scheduler {self.scheduler}" if self.scheduler is not None
+                 else "the local cluster")
+        state = ("no worker connected to" if reachable else "no answer from")
+        return (f"dask: {state} {where} for {self.worker_timeout_s:g} s (--worker-timeout); "
+                f"{left} of {total} tasks not finished ({self._logs_hint()})")
+
+    def _logs_hint(self) -> str:
+        if self.cluster is not None and self.log_path is not None:
+            return f"the workers' log: {self.log_path}"
+        return "see the workers' logs"
 
     def close(self) -> None:
-        client, cluster = getattr(self, "client", None), self.cluster
+        client, cluster = getattr(self, "client", None), getattr(self, "cluster", None)
         self.client = self.cluster = None
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
+        try:
+            if client is not None:
+                with contextlib.suppress(Exception):
+                    client.close(timeout=10)
+            if cluster is not None:
+                with contextlib.suppress(Exception):
+                    cluster.close(timeout=10)
+        finally:
+            self._restore_logs(keep=getattr(self, "_failed", False))
+
+
+def check_worker_timeout(seconds) -> float:
+    """``--worker-timeout``: a number of seconds > 0 (InputError otherwise)."""
+    if isinstance(seconds, bool) or not isinstance(seconds, int | float) \
+            or not math.isfinite(seconds) or seconds <= 0:
+        raise InputError(f"--worker-timeout={seconds!r}: must be a number of seconds > 0")
+    return float(seconds)
+
+
+#: The environment variable that names the log file to a local worker.
+_LOG_ENV = "SCJAX_DASK_LOG"
+
+
+def dask_setup(worker) -> None:
+    """dask's preload hook, run in each local worker process as it starts: its stderr
+    (what bypasses logging: a traceback printed at exit) goes to the executor's log file."""
+    path = os.environ.get(_LOG_ENV)
+    if not path:
+        return
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o600)
+    except OSError:
+        return
+    sys.stderr.flush()
+    os.dup2(fd, 2)
+    os.close(fd)
+
+
+#: The log files of executors alive in this process (:func:`abandon_logs` removes them).
+_LOGS: set[str] = set()
+
+
+def abandon_logs() -> None:
+    """Remove the dask log files of this process (a signal ends it: no close runs)."""
+    for path in list(_LOGS):
+        with contextlib.suppress(OSError):
+            os.unlink(path)
+    _LOGS.clear()
 
 
 def make_executor(executor: str | None = None, *, scheduler: str | None = None,
                   workers: int | None = None, threads: int | None = None,
-                  compilation_cache: bool = True) -> Executor:
+                  compilation_cache: bool = True,
+                  worker_timeout_s: float | None = None) -> Executor:
     """The executor the command line asks for (default: ``threads``).
 
     ``--scheduler`` or ``--workers`` alone imply ``--executor dask``; with
@@ -323,6 +629,10 @@ def make_executor(executor: str | None = None, *, scheduler: str | None = None,
         raise InputError(f"--executor={executor}: unknown executor (known: {', '.join(EXECUTORS)})")
     if threads is not None and executor != "threads":
         raise InputError(f"--threads={threads}: needs --executor threads")
+    if worker_timeout_s is not None:
+        check_worker_timeout(worker_timeout_s)
+        if executor != "dask":
+            raise InputError(f"--worker-timeout={worker_timeout_s:g}: needs --executor dask")
     if executor in ("serial", "threads"):
         if scheduler is not None:
             raise InputError(f"--scheduler={scheduler}: needs --executor dask")
@@ -331,7 +641,9 @@ def make_executor(executor: str | None = None, *, scheduler: str | None = None,
         return SerialExecutor() if executor == "serial" else ThreadExecutor(threads)
     if scheduler is not None and not scheduler.strip():
         raise InputError("--scheduler=: empty address")
-    return DaskExecutor(scheduler=scheduler, workers=workers, compilation_cache=compilation_cache)
+    return DaskExecutor(scheduler=scheduler, workers=workers, compilation_cache=compilation_cache,
+                        worker_timeout_s=(WORKER_TIMEOUT_S if worker_timeout_s is None
+                                          else worker_timeout_s))
 
 
 def _import_distributed():
