@@ -205,8 +205,9 @@ def nlosv_loss_mean_db(
 
     ``base + max(0, 15 log10 d - 41)`` with base 9 dB ("below") or 5 dB ("otherwise");
     0 when both antennas are above the blocker (:func:`nlosv_case`). ``distance_m`` any
-    shape, metres.
+    shape, metres (> 0, finite).
     """
+    v.check_positive("distance_m", distance_m)
     case = nlosv_case(antenna_height_m=antenna_height_m, vehicle_height_m=vehicle_height_m)
     base = _NLOSV_TABLE[case][0]
     if units._is_host(distance_m):
@@ -242,8 +243,10 @@ def nlosv_loss_db(
     ``ThreeGppV2vUrbanPropagationLossModel::GetAdditionalNlosvLoss`` draws it:
     ``A = exp(m + s Z)``, ``Z ~ N(0, 1)``, ``m = ln(mu^2 / sqrt(sigma^2 + mu^2))``,
     ``s = sqrt(ln(1 + sigma^2 / mu^2))``, so ``E[A] = mu``, ``sd[A] = sigma`` and A > 0.
-    Exactly 0 when both antennas are above the blocker.
+    Exactly 0 when both antennas are above the blocker. ``distance_m``: metres (> 0,
+    finite).
     """
+    v.check_positive("distance_m", distance_m)
     d = jnp.asarray(distance_m)
     kw = dict(antenna_height_m=antenna_height_m, vehicle_height_m=vehicle_height_m)
     mean_db, sigma_db = nlosv_loss_mean_db(d, **kw), nlosv_loss_sigma_db(**kw)

@@ -716,3 +716,29 @@ def test_weak_links_give_finite_optimal_shares(scale):
                        bandwidth_hz=1.0, weights=w.astype(np.float32),
                        noise_psd_dbm_hz=-90.0, noise_figure_db=0.0)
         assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(res)), name
+
+
+@pytest.mark.parametrize("narrow", [np.float16])
+@pytest.mark.parametrize("scheme", ["TWF", "C-AOL"])
+def test_gains_in_a_narrow_float_are_computed_in_float32(narrow, scheme, recwarn):
+    # float16 ends at 65504: the shares came out all zero, with
+    # NumPy's overflow warnings. The gains it holds are the gains computed with.
+    rng = np.random.default_rng(4)
+    gains = np.asarray((10 ** rng.uniform(-4, -3, (5, 3))).astype(narrow))
+    kw = dict(tx_power_mw=8.0, bandwidth_hz=2e8)
+    got = allocate(scheme, gain_linear=gains, **kw)
+    want = allocate(scheme, gain_linear=gains.astype(np.float32), **kw)
+    assert got.bandwidth_hz.dtype == np.float32 and np.asarray(got.bandwidth_hz).sum() > 0
+    np.testing.assert_array_equal(got.bandwidth_hz, want.bandwidth_hz)
+    np.testing.assert_array_equal(got.capacity_bps, want.capacity_bps)
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+
+
+@pytest.mark.parametrize("scheme", ["TWF", "TWD", "C-AOL", "SmartCooper"])
+@pytest.mark.parametrize("keep, needle", [(np.ones((2, 2), bool), "shape"),
+                                          (np.ones((4, 3)), "dtype")])
+def test_a_keep_mask_of_the_wrong_shape_or_type_is_refused_by_every_scheme(scheme, keep,
+                                                                           needle):
+    gains = np.full((4, 3), 1e-9)
+    with pytest.raises(InputError, match=rf"^keep must be .*{needle}"):
+        allocate(scheme, gain_linear=gains, tx_power_mw=8.0, bandwidth_hz=2e8, keep=keep)

@@ -615,3 +615,15 @@ def test_link_gain_equals_the_formulation_in_float64(x64):
     # 64-bit words: the blockage's uniforms and every normal in float64
     _link_gain_case(jax.random.PRNGKey(8), (50, 4), jnp.float64,
                     channel.ChannelConfig(blockage="probabilistic"))
+
+
+@pytest.mark.parametrize("bad, needle", [(0.0, "> 0"), (-1.0, "> 0"), (math.nan, "finite"),
+                                         (1e39, "at most"), (np.array([5.0, 0.0]), "index 1")])
+@pytest.mark.parametrize("which", ["mean", "draw"])
+def test_the_nlosv_loss_refuses_a_distance_the_other_functions_refuse(bad, needle, which):
+    call = (channel.nlosv_loss_mean_db if which == "mean" else
+            functools.partial(channel.nlosv_loss_db, jax.random.key(0)))
+    with pytest.raises(InputError, match=rf"^distance_m must .*{needle}"):
+        call(bad)
+    with pytest.raises(InputError, match=rf"^distance_m must .*{needle}"):
+        channel.path_loss_db(bad)  # the same rule, the same words

@@ -197,9 +197,12 @@ def cvx_programs():
 
 
 def float_dtype(gain_linear) -> np.dtype:
-    """float64 when the caller enabled x64 and passes float64 data, else float32."""
+    """float64 when the caller enabled x64 and passes float64 data, else float32: never
+    a narrower float (float16, bfloat16), whose range ends at 65504 (a bandwidth in Hz,
+    a rate in bit/s overflow it) and whose smallest normal is 6e-5 (a link gain is
+    1e-13..1e-3): the gains it holds are computed with in float32."""
     dt = np.asarray(gain_linear).dtype
-    if not np.issubdtype(dt, np.floating):
+    if not np.issubdtype(dt, np.floating) or dt.itemsize < 4:
         dt = np.dtype(float)
     return np.dtype(jax.dtypes.canonicalize_dtype(dt))
 
@@ -339,7 +342,9 @@ def link_inputs(scheme, solver, gain_linear, tx_power_mw, weights, keep, frame_b
     shape = gain.shape
     power = broadcast_gk("tx_power_mw", tx_power_mw, shape)
     weights = broadcast_gk("weights", weights, shape, default=1.0)
-    keep = keep_mask(keep, shape) if scheme.uses_judger else np.ones(shape, bool)
+    keep = keep_mask(keep, shape)  # checked for every scheme, used by the judger's only
+    if not scheme.uses_judger:
+        keep = np.ones(shape, bool)
     check_positive_scalar("frame_bits", frame_bits)
     check_positive_scalar("frame_interval_s", frame_interval_s)
     return gain, power, weights, keep, float_dtype(gain_linear)
