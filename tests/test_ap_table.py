@@ -20,9 +20,11 @@ from ap_synthetic import (
     probe_fn,
     worth_ref,
 )
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from scjax import ap_table
-from scjax.errors import TableError
+from scjax.errors import InputError, TableError
 from scjax.perception import opencood
 
 FIXTURE = Path(__file__).parent / "fixtures" / "opencood"
@@ -335,3 +337,115 @@ def test_import_errors(tmp_path):
         opencood.import_runs(tmp_path / "oc" / "manifest.csv")
     with pytest.raises(TableError, match="does not exist"):
         opencood.import_runs(tmp_path / "nope.csv")
+
+
+# --- bad arguments and files the tool reads back --------------------------------------
+
+
+@pytest.mark.parametrize("bad", [None, 3, ["default"], b"default"])
+def test_load_of_something_that_is_no_name_or_path_is_one_line(bad):
+    with pytest.raises(InputError, match=r"^AP table: name_or_path must be a") as e:
+        ap_table.load(bad)
+    assert "\n" not in str(e.value)
+
+
+def test_a_provenance_nested_too_deeply_is_one_line_naming_the_file(tmp_path, table_dir):
+    shutil.copytree(table_dir, tmp_path / "t")
+    p = tmp_path / "t" / "provenance.json"
+    p.write_text("[" * 100_000 + "]" * 100_000)  # a RecursionError traceback before
+    with pytest.raises(TableError, match="nested too deeply") as e:
+        ap_table.load(tmp_path / "t")
+    assert str(p) in str(e.value)
+
+
+@pytest.mark.parametrize("value", [np.nan, -0.25, 1.5, "lots"])
+def test_a_resealed_table_with_a_bad_alpha_used_names_the_file_and_column(tmp_path, value):
+    # A NaN was skipped by the curve's mean and moved the transmit columns; a negative one
+    # failed later naming neither the file nor the column.
+    frame = mitigated_frame()
+    frame["alpha_used"] = frame["alpha_used"].astype(object)
+    row = int(np.flatnonzero(frame["role"].eq("probe"))[3])
+    frame.loc[row, "alpha_used"] = value
+    ap_table.write(frame, PROV, tmp_path / "t")  # re-sealed: the checksum matches
+    with pytest.raises(TableError, match=rf"column alpha_used, line {row + 2}: ") as e:
+        ap_table.load(tmp_path / "t")
+    assert str(tmp_path / "t" / "table.csv") in str(e.value) and "[0, 1]" in str(e.value)
+
+
+_SHIPPED: dict = {}
+
+
+def _shipped():
+    """The default table's frame, provenance and its predictions under every convention."""
+    if not _SHIPPED:
+        from scjax.ap_table import files
+
+        root = files.default_path()
+        table = ap_table.load(root)
+        _SHIPPED.update(frame=pd.read_csv(root / "table.csv"),
+                        prov=json.loads((root / "provenance.json").read_text()),
+                        predictions=_predictions(table))
+    return _SHIPPED
+
+
+def _predictions(table) -> dict:
+    rng = np.random.default_rng(5)
+    g, k = 6, 4
+    query = dict(fused=rng.random((g, k)) < 0.6, alpha=rng.choice([0.0132, 0.2, 0.7, 1.0], (g, k)),
+                 latency_ms=rng.choice([0.0, 100.0, 250.0], (g, k)),
+                 distance_m=rng.uniform(5.0, 100.0, (g, k)))
+    out = {}
+    for name in table.conventions:
+        got = table.with_convention(name).predict(**query)
+        out[name] = [np.asarray(x).tobytes() for x in (got if isinstance(got, tuple) else [got])]
+    return out
+
+
+_INVALID = [np.nan, -1.0, -1e-9, 1e300, "x", "inf", ""]
+
+
+def _perturbed_table_gives_an_error_naming_it_or_the_same_predictions(tmp_path, frame, prov,
+                                                                      names):
+    ap_table.write(frame, {k: v for k, v in prov.items() if k != "sha256"}, tmp_path)
+    shipped = _shipped()
+    try:
+        table = ap_table.load(tmp_path)
+        got = _predictions(table)
+    except TableError as exc:
+        text = str(exc)
+        assert "\n" not in text and str(tmp_path) in text, text
+        assert any(n in text for n in names), (names, text)
+        return
+    assert got == shipped["predictions"], names  # the value was in a column no AP reads
+
+
+@settings(max_examples=20, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_a_table_with_one_cell_made_invalid_names_file_and_column_or_predicts_the_same(
+        tmp_path_factory, data):
+    shipped = _shipped()
+    frame = shipped["frame"].copy()
+    column = data.draw(st.sampled_from(list(frame.columns)))
+    row = data.draw(st.integers(0, len(frame) - 1))
+    value = data.draw(st.sampled_from(_INVALID))
+    frame[column] = frame[column].astype(object)
+    frame.loc[row, column] = value
+    # the message names the column, or the cell by its key columns (a bin's both edges)
+    names = [column] + (["distance_m=", "distance_lo_m"] if column.startswith("distance")
+                        else []) + (["row", "cell"] if column in ("role", "n_collaborators")
+                                    else [])
+    _perturbed_table_gives_an_error_naming_it_or_the_same_predictions(
+        tmp_path_factory.mktemp("t"), frame, shipped["prov"], names)
+
+
+@settings(max_examples=15, deadline=None)
+@given(data=st.data())
+def test_a_table_with_one_provenance_field_made_invalid_names_file_and_field_or_predicts_the_same(
+        tmp_path_factory, data):
+    shipped = _shipped()
+    prov = dict(shipped["prov"])
+    field = data.draw(st.sampled_from(sorted(k for k in prov if k != "sha256")))
+    prov[field] = data.draw(st.sampled_from([None, -1, "x", [], {}, 1e300, ["nope"]]))
+    _perturbed_table_gives_an_error_naming_it_or_the_same_predictions(
+        tmp_path_factory.mktemp("t"), shipped["frame"], prov, [field, "provenance"])

@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from importlib import resources
 from pathlib import Path
 
 import pandas as pd
 
-from scjax.errors import TableError
+from scjax.errors import InputError, TableError
 
 __all__ = ["NAMED_TABLES", "PROVENANCE_FILE", "REQUIRED_PROVENANCE", "TABLE_FILE",
            "default_path", "named_path", "read", "sha256_of", "write"]
@@ -58,7 +59,13 @@ def table_dir(name_or_path: str | Path) -> Path:
     Raises:
         TableError: neither (one line; a named table not installed says so).
     """
-    s = str(name_or_path)
+    if not isinstance(name_or_path, str | os.PathLike):
+        raise InputError(f"AP table: name_or_path must be a table name ({', '.join(NAMED_TABLES)}) "
+                         f"or a path, got {_short(repr(name_or_path))} "
+                         f"({type(name_or_path).__name__})")
+    s = os.fspath(name_or_path)
+    if isinstance(s, bytes):
+        raise InputError(f"AP table: name_or_path must be a str path, got bytes {_short(s)!r}")
     if s in NAMED_TABLES:
         root = named_path(s)
         if not root.is_dir():
@@ -92,11 +99,15 @@ def read(name_or_path: str | Path = "default") -> tuple[pd.DataFrame, dict, Path
         prov = json.loads(prov_path.read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise TableError(f"{prov_path}: not valid JSON ({exc})") from None
+    except RecursionError:  # Python's parser recurses once per nesting level
+        raise TableError(f"{prov_path}: not a provenance file (JSON nested too deeply to "
+                         "read)") from None
     if not isinstance(prov, dict):
         raise TableError(f"{prov_path}: not a JSON object")
     missing = [k for k in REQUIRED_PROVENANCE if k not in prov]
     if missing:
         raise TableError(f"{prov_path}: missing provenance fields {missing}")
+    _check_names(prov, prov_path)
     digest = sha256_of(table_path)
     if digest != prov["sha256"]:
         raise TableError(f"{table_path}: checksum mismatch (sha256 {digest}, provenance "
@@ -108,6 +119,20 @@ def read(name_or_path: str | Path = "default") -> tuple[pd.DataFrame, dict, Path
                          f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})"
                          ) from None
     return frame, prov, table_path
+
+
+def _check_names(prov: dict, prov_path: Path) -> None:
+    """The provenance fields that name things the library looks up are names: a list or
+    a number there raised a bare TypeError deep in the lookup."""
+    for key in ("join_rule", "sha256", "ap_convention"):  # (a table of no convention
+        if key in prov and not isinstance(prov[key], str):  # omits ap_convention)
+            raise TableError(f"{prov_path}: provenance field {key} must be a string, got "
+                             f"{_short(json.dumps(prov[key]))}")
+    listed = prov.get("ap_conventions")
+    if "ap_conventions" in prov and not (
+            isinstance(listed, list) and all(isinstance(c, str) for c in listed)):
+        raise TableError(f"{prov_path}: provenance field ap_conventions must be a list of "
+                         f"names, got {_short(json.dumps(listed))}")
 
 
 def write(frame: pd.DataFrame, provenance: dict, out_dir: str | Path) -> Path:

@@ -47,6 +47,7 @@ class APTable:
         self._rule_cls = join_rule or rules.get(provenance["join_rule"], path)
         self.join_rule = self._rule_cls.name
         conventions.check_declared_copy(frame, declared, path)
+        _check_alpha_used(frame, path)
         self.cells: Cells = build_cells(frame, conventions.ap_columns(self.convention, declared),
                                         path, binned_distance=self._rule_cls.binned_distance)
         self.rule = self._rule_cls.fit(self.cells)
@@ -200,6 +201,24 @@ def from_frame(frame: pd.DataFrame, provenance: dict, path: str | Path = "<memor
     implementing :class:`~scjax.ap_table.rules.base.JoinRule`, e.g. a benchmark's).
     """
     return APTable(frame, dict(provenance), Path(path), join_rule=join_rule)
+
+
+def _check_alpha_used(frame: pd.DataFrame, path) -> None:
+    """Each probe and uniform cell's ``alpha_used`` (when the table has the column) is a
+    fraction of the raw bits, in [0, 1]: a NaN was skipped by the mean and moved the
+    transmit columns, a negative one failed downstream naming neither file nor column."""
+    if "alpha_used" not in frame or "role" not in frame:
+        return
+    used = frame.loc[frame["role"].isin(("probe", "uniform")), "alpha_used"]
+    values = pd.to_numeric(used, errors="coerce").to_numpy(float)
+    bad = ~((values >= 0.0) & (values <= 1.0))  # NaN (empty, text) included
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        row = used.index[i]
+        raw = str(used.iloc[i])[:40]
+        line = f", line {row + 2}" if isinstance(row, int | np.integer) else ""
+        raise TableError(f"{path}: column alpha_used{line}: {raw!r} is not a fraction of the "
+                         "raw bits in [0, 1]")
 
 
 def load(name_or_path: str | Path = "default") -> APTable:
