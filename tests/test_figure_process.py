@@ -253,3 +253,25 @@ def test_the_command_launches_the_helper_unless_asked_for_help(argv, draws):
     from scjax.sweep import __main__ as command
 
     assert command._may_draw(argv) is draws
+
+
+def test_a_read_only_home_leaves_no_matplotlib_folder_in_the_temporary_directory(tmp_path):
+    # matplotlib makes a temporary config folder where HOME cannot be written, and removes
+    # it at exit; the command and its helper leave with os._exit: one folder a run was left.
+    blocker = tmp_path / "file"
+    blocker.write_text("HOME below a file: nothing there can be made, even by root")
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("SCJAX_CACHE_DIR", "XDG_CACHE_HOME", "XDG_CONFIG_HOME", "MPLCONFIGDIR")}
+    env.update(HOME=str(blocker / "home"), TMPDIR=str(tmp), JAX_PLATFORMS="cpu",
+               PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    args = ["--sweep", "default", "geometries=40", "coverage_samples=32", "bootstrap=20",
+            "power=4,8", "bandwidth=200", "--quiet", "--no-cache", "--out", str(tmp_path / "o")]
+    res = subprocess.run([sys.executable, "-m", "scjax.sweep", *args], env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert any(p.suffix == ".png" for p in (tmp_path / "o").iterdir())  # figures were drawn
+    left = sorted(p.name for p in tmp.iterdir())
+    assert not [n for n in left if "matplotlib" in n], left
+    assert "matplotlib" not in res.stderr.lower(), res.stderr[-2000:]

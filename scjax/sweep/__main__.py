@@ -38,10 +38,7 @@ def _on_signal(signum: int) -> None:
         abandon = getattr(files, "abandon_stages", None)
         if abandon is not None:
             committed = abandon()
-        executor = sys.modules.get("scjax.sweep.executor")
-        abandon_logs = getattr(executor, "abandon_logs", None)  # dask's log files
-        if abandon_logs is not None:
-            abandon_logs()
+        _remove_temporaries()
         if committed is not None:  # the signal came after the files moved into place
             msg = f"{_PROG}: interrupted after the outputs were written to {committed}/\n"
         else:
@@ -49,6 +46,19 @@ def _on_signal(signum: int) -> None:
         os.write(2, msg.encode(errors="replace"))
     finally:
         os._exit(128 + signum)
+
+
+def _remove_temporaries() -> None:
+    """What this process made in the temporary directory: dask's log files and the
+    matplotlib folder of a read-only HOME (an ``os._exit`` runs no ``atexit``)."""
+    for module, name in (("scjax.sweep.executor", "abandon_logs"),
+                         ("scjax.sweep.figure_process", "remove_temporary")):
+        remove = getattr(sys.modules.get(module), name, None)  # never import here
+        if remove is not None:
+            try:
+                remove()
+            except Exception:  # noqa: BLE001 (leaving comes first)
+                pass
 
 
 def _watch(read_fd: int, ours: frozenset) -> None:
@@ -87,6 +97,7 @@ def leave(status: int) -> None:
             stream.flush()
         except (BrokenPipeError, ValueError):  # a reader that went away; a closed stream
             pass
+    _remove_temporaries()
     os._exit(status)
 
 

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from scjax._cache import code_fingerprint, write_atomic
-from scjax.errors import OutputError
+from scjax.errors import InputError, OutputError
 from scjax.sweep.executor import Executor, Progress, SerialExecutor
 
 __all__ = [
@@ -125,7 +125,11 @@ class Checkpoints:
     def for_out(cls, out: Path, config: Any = None, *, resume: bool = False,
                 report: Callable[[str], None] | None = None) -> Checkpoints:
         """The checkpoints of the output directory ``out`` (in :func:`checkpoint_dir`)."""
-        ck = cls(checkpoint_dir(out), config, resume=resume, report=report)
+        directory = checkpoint_dir(out)
+        if os.path.lexists(directory) and not directory.is_dir():
+            raise InputError(f"--out={out}: {directory} exists and is not a directory (the "
+                             "run keeps its checkpoints there); move it or choose another --out")
+        ck = cls(directory, config, resume=resume, report=report)
         ck.out = Path(out)
         return ck
 

@@ -31,7 +31,8 @@ import sys
 import threading
 from pathlib import Path
 
-__all__ = ["FigureJob", "FigureProcess", "discard_early", "draw", "serve", "start_early"]
+__all__ = ["FigureJob", "FigureProcess", "discard_early", "draw", "matplotlib_dir",
+           "remove_temporary", "serve", "start_early"]
 
 #: Seconds the command waits for the helper's figures before drawing them itself.
 TIMEOUT_S = 60.0
@@ -89,6 +90,7 @@ class FigureProcess:
     @classmethod
     def launch(cls) -> FigureProcess | None:
         """Launch a helper now (None where no interpreter can be started)."""
+        matplotlib_dir()
         root = str(Path(__file__).resolve().parents[2])  # the folder that holds scjax/
         if not sys.executable:
             return None
@@ -150,6 +152,60 @@ class FigureProcess:
 
 
 _EARLY: list[FigureProcess] = []  # the helper start_early launched, not yet taken
+_TEMPORARY: list[str] = []  # the matplotlib folder matplotlib_dir made in the temporary dir
+
+
+def _usable(path: Path) -> bool:
+    """matplotlib's own test of a config or cache folder: it can be made and written."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return False
+    return os.access(path, os.W_OK) and path.is_dir()
+
+
+def matplotlib_dir() -> None:
+    """Give matplotlib (this process's and the helper's) a folder for its config and font
+    cache where its default ones cannot be written (a read-only HOME): it would make one
+    in the temporary directory each run and remove it at exit, but these processes leave
+    with ``os._exit``, so one ``matplotlib-*`` folder was left per run. The folder is
+    ``matplotlib`` in scjax's cache directory when that can be written (the font cache
+    is then kept), else one made here in the temporary directory and removed by
+    :func:`remove_temporary` (``python -m scjax.sweep`` calls it as it leaves, a signal
+    included). ``MPLCONFIGDIR`` set by the user wins."""
+    if os.environ.get("MPLCONFIGDIR") or _TEMPORARY:
+        return
+    home = Path(os.path.expanduser("~"))
+
+    def xdg(var: str, default: str) -> Path:
+        value = os.environ.get(var, "")
+        return Path(value) if value and os.path.isabs(value) else home / default
+
+    if _usable(xdg("XDG_CONFIG_HOME", ".config") / "matplotlib") and \
+            _usable(xdg("XDG_CACHE_HOME", ".cache") / "matplotlib"):
+        return  # matplotlib's defaults work
+    from scjax._cache import cache_dir
+
+    kept = cache_dir() / "matplotlib"
+    if _usable(kept):
+        os.environ["MPLCONFIGDIR"] = str(kept)
+        return
+    import tempfile
+
+    try:
+        made = tempfile.mkdtemp(prefix="scjax-matplotlib-")
+    except OSError:
+        return
+    _TEMPORARY.append(made)
+    os.environ["MPLCONFIGDIR"] = made
+
+
+def remove_temporary() -> None:
+    """Remove the folder :func:`matplotlib_dir` made in the temporary directory."""
+    import shutil
+
+    while _TEMPORARY:
+        shutil.rmtree(_TEMPORARY.pop(), ignore_errors=True)
 
 
 def start_early() -> None:

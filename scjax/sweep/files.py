@@ -18,6 +18,7 @@ import json
 import os
 import re
 import shutil
+import sys
 import tempfile
 import threading
 import time
@@ -148,6 +149,14 @@ def _check_names(out: Path) -> None:
     where = f"--out={short(out)}"
     if "\0" in str(out):
         raise InputError(f"{where}: contains a NUL character")
+    whole = os.path.abspath(out)
+    try:  # the Parquet writer (pyarrow) takes UTF-8 paths only
+        whole.encode("utf-8")
+    except UnicodeEncodeError:  # bytes this locale could not decode (LC_ALL=C, say)
+        shown = whole.encode("utf-8", "surrogateescape").decode("ascii", "backslashreplace")
+        raise InputError(f"--out={short(shown)}: a name this locale's encoding "
+                         f"({sys.getfilesystemencoding()}) cannot read; use a UTF-8 locale "
+                         "(LC_ALL=C.UTF-8) or an ASCII name") from None
     try:
         name_max = os.pathconf(_existing_anchor(out), "PC_NAME_MAX")
     except (OSError, ValueError):
