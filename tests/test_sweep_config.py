@@ -7,6 +7,7 @@ before any work, with exit code 2, one line naming the key and the value, nothin
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import subprocess
 import sys
@@ -127,8 +128,25 @@ def test_parse_overrides_lists_and_singles():
     assert got == {"power": (4.0, 8.0, 12.0), "seed": (3,), "n_cavs": ((3, 4), (4,))}
 
 
-def test_parse_overrides_drops_repeated_values():
-    assert config.parse_overrides(["power=4,4,8"])["power"] == (4.0, 8.0)
+@pytest.mark.parametrize("arg, shown", [("power=4,4,8", "the value 4 repeats 4"),
+                                        ("power=8,8.0", "the value 8.0 repeats 8"),
+                                        ("n_cavs=3+4,4+3", "the value 4+3 repeats 3+4")])
+def test_a_list_that_repeats_a_value_is_an_error_naming_the_key(arg, shown):
+    # Dropped before, power=8,8 turned the scheme comparison (a list: --sweep point) into
+    # the default sweep without a word.
+    with pytest.raises(InputError) as e:
+        config.parse_overrides([arg])
+    assert str(e.value) == f"{arg}: {shown} (a list's values must differ)"
+
+
+def test_the_same_arguments_in_any_order_are_the_same_sweep(tmp_path):
+    args = ["bandwidth=100,200", "seed=3", "power=4,8", "geometries=40"]
+    plans = [config.resolve(None, order, str(tmp_path / "o"))
+             for order in (args, args[::-1], args[1:] + args[:1])]
+    texts = {json.dumps(p.to_json(), sort_keys=False) for p in plans}
+    assert len(texts) == 1  # config.json's bytes, its points' order included
+    assert plans[0].overrides == ("power=4,8", "bandwidth=100,200", "geometries=40", "seed=3")
+    assert len({config.default_out("point", p.overrides) for p in plans}) == 1
 
 
 @pytest.mark.parametrize(

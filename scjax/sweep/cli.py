@@ -32,7 +32,8 @@ the cartesian product; a key given here replaces that key everywhere in the swee
 given keep the sweep's values or their defaults. Without --sweep the sweep is 'default'
 (all products) when no key has a list and 'point' (the scheme comparison alone) when one
 does, so `power=4,8,12` is the power half of Table II and `bandwidth=100,150,200` the
-bandwidth half."""
+bandwidth half. The arguments' order does not matter (the product runs in the keys'
+order below); a list's values must differ."""
 
 _EPILOG = "keys (default, unit, meaning):\n" + keys.help_table() + """
 

@@ -44,6 +44,7 @@ from scjax.sweep.files import (  # noqa: F401 (sweeps_dir, known_sweeps: re-expo
     default_out,
     find_sweep,
     known_sweeps,
+    short,
     sweeps_dir,
 )
 from scjax.sweep.keys import KEYS, check_point, defaults, format_value, keys_of
@@ -168,8 +169,28 @@ def parse_overrides(args: list[str] | tuple[str, ...]) -> dict[str, tuple]:
         items = text.split(",")
         if any(item.strip() == "" for item in items):
             raise InputError(f"{name}={text}: empty list item")
-        out[name] = _dedupe(KEYS[name].parse(item.strip()) for item in items)
-    return out
+        values = [KEYS[name].parse(item.strip()) for item in items]
+        # A repeated value is an error, not dropped: power=8,8 deduplicated to one value
+        # would silently turn the scheme comparison (a list: --sweep point) into the
+        # default sweep, and a repeat is most likely a typo (8,18).
+        for i, value in enumerate(values):
+            if value in values[:i]:
+                first = items[values.index(value)].strip()
+                raise InputError(f"{name}={short(text, 60)}: the value "
+                                 f"{short(items[i].strip(), 30)} repeats {short(first, 30)} "
+                                 "(a list's values must differ)")
+        out[name] = tuple(values)
+    # The keys' own order, not the command line's: the same arguments in any order are
+    # the same sweep (its points, its outputs and config.json, byte for byte).
+    return {name: out[name] for name in KEYS if name in out}
+
+
+def canonical_overrides(args: list[str] | tuple[str, ...]) -> tuple[str, ...]:
+    """The ``key=value`` arguments in the keys' order (each as given, trimmed): what
+    ``config.json`` records and the default output folder's name hashes."""
+    order = {name: i for i, name in enumerate(KEYS)}
+    return tuple(sorted((a.strip() for a in args),
+                        key=lambda a: order.get(a.partition("=")[0].strip(), len(order))))
 
 
 def _dedupe(values) -> tuple:
@@ -309,6 +330,7 @@ def resolve(sweep: str | None, overrides: list[str] | tuple[str, ...], out: str 
                                      f"{max(options['cavs']) - 1}")
         studies.append(Study(kind, tuple(pts), options, varying))
     name = path.stem
+    overrides = canonical_overrides(overrides)
     out_path = Path(out) if out is not None else default_out(name, overrides)
     check_out_dir(out_path)
     return Plan(
