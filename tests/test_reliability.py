@@ -463,3 +463,33 @@ def test_the_corners_of_the_radio_ranges_run(corner, tmp_path):
                  "--out", str(out)) == 0
     res = pd.read_csv(out / "results.csv")
     assert len(res) == 5 and res.ap50.between(0, 1).all() and res.ap70.between(0, 1).all()
+
+
+def test_a_file_where_the_checkpoints_go_is_refused_before_any_work(tmp_path, capsys,
+                                                                    monkeypatch):
+    # Refused before, but after the tasks had started, with the OS's "File exists".
+    (tmp_path / ".F.checkpoints").write_text("the user's own")
+    ran = []
+    monkeypatch.setattr(pipeline.Runner, "run", lambda self, **kw: ran.append(1))
+    assert _main(*TINY, "--out", str(tmp_path / "F")) == 2
+    _one_line(capsys.readouterr().err, str(tmp_path / ".F.checkpoints"),
+              "is not a directory", "--out")
+    assert not ran and (tmp_path / ".F.checkpoints").read_text() == "the user's own"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".F.checkpoints"]
+
+
+def test_an_out_name_the_locale_cannot_read_is_refused_before_any_work(tmp_path):
+    # LC_ALL=C without Python's UTF-8 mode: the name's bytes are surrogates, which the
+    # Parquet writer refused with a UnicodeEncodeError traceback after all the work.
+    env = {k: v for k, v in os.environ.items() if not k.startswith("LC_")}
+    env.update(LC_ALL="C", LANG="C", PYTHONUTF8="0", JAX_PLATFORMS="cpu",
+               PYTHONPATH=str(ROOT), HOME=str(tmp_path / "home"))
+    env.pop("PYTHONIOENCODING", None)
+    out = tmp_path / "r\u00e9s2"
+    res = subprocess.run([sys.executable, "-X", "utf8=0", "-m", "scjax.sweep", *TINY,
+                          "power=4,8", "--quiet", "--out", os.fsencode(out)], env=env,
+                         capture_output=True, timeout=300)
+    err = res.stderr.decode("ascii", "backslashreplace")
+    assert res.returncode == 2, err
+    _one_line(err, "--out=", "r\\xc3\\xa9s2", "LC_ALL=C.UTF-8")
+    assert not any("s2" in p.name for p in tmp_path.iterdir())
