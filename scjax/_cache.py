@@ -28,7 +28,8 @@ JAX's bytes behind a header with their sha256, written to a temporary file and r
 into place, so readers see it whole or not at all; an entry whose digest does not match
 is deleted before JAX sees a byte of it, one line on stderr says so, and the next compile
 writes it again. A write that fails (a full disk) is one line too, not JAX's warning per
-program.
+program. (A JAX without the internals it is installed through keeps its own cache, and
+with it JAX's own checks only: ``_install`` returns False.)
 """
 
 from __future__ import annotations

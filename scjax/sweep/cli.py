@@ -4,7 +4,8 @@ stdout carries the tables alone (``... > table.md`` captures just the table); th
 line, the progress bar, warnings and errors go to stderr.
 
 Exit codes: 0 done; 2 bad input or an output that cannot be written (one line on stderr
-naming the key, value or file; nothing written); 1 a solver failed (one line); 130
+naming the key, value or file; nothing written); 1 a solver failed, or a dask cluster
+could not finish the tasks (one line); 130
 interrupted by SIGINT, 143 by SIGTERM (nothing written; the signal handling of
 ``python -m scjax.sweep`` is in :mod:`scjax.sweep.__main__`).
 """
@@ -44,7 +45,7 @@ files and still replaces none of them. stdout carries the tables alone (`> table
 just the table); the summary line, progress and errors go to stderr.
 
 exit status: 0 done; 2 bad input or an output that cannot be written (one line, nothing
-written); 1 a solver failed; 130 SIGINT, 143 SIGTERM, 129 SIGHUP (nothing written).
+written); 1 a solver failed, or the dask cluster could not finish the tasks; 130 SIGINT, 143 SIGTERM, 129 SIGHUP (nothing written).
 
 examples:
   python -m scjax.sweep power=4,8,12
