@@ -12,6 +12,7 @@ import signal
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -188,12 +189,18 @@ def test_a_task_that_kills_its_workers_is_one_scjax_error(pickle_here):
         ex = executor.DaskExecutor(workers=1)
     pids = _pids(ex)
     try:
-        with pytest.raises(ScjaxError, match=r"^dask: task \d+ of 20 could not finish \(KilledWorker: every worker"):
+        with pytest.raises(ScjaxError, match=r"^dask: task \d+ of 20 could not finish \(KilledWorker: every worker") as e:
             list(ex.map(_suicide, KEYS))
         pids |= _pids(ex)
     finally:
         ex.close()
     _assert_gone(pids)
+    # dask's logging went to a file, kept and named in the message, not to stderr
+    log = Path(str(e.value).rsplit("the workers' log: ", 1)[1].rstrip(")"))
+    try:
+        assert "died" in log.read_text()
+    finally:
+        log.unlink()
 
 
 def test_checkpoints_with_dask_equal_serial(pickle_here, local2, tmp_path):

@@ -324,7 +324,7 @@ class DaskExecutor(Executor):
 
     While it lives, dask's logging (this process's and the local workers') goes to a file
     in the temporary directory (:attr:`log_path`), not to stderr; it is removed on close,
-    and kept, named in the message, when the tasks could not finish.
+    and kept, named in the message, when the tasks of a local cluster could not finish.
 
     Raises:
         InputError: dask.distributed is not installed, ``workers`` < 1 or more than
@@ -562,6 +562,7 @@ class DaskExecutor(Executor):
     def close(self) -> None:
         client, cluster = getattr(self, "client", None), getattr(self, "cluster", None)
         self.client = self.cluster = None
+        keep = getattr(self, "_failed", False) and cluster is not None  # named in the error
         try:
             if client is not None:
                 with contextlib.suppress(Exception):
@@ -570,7 +571,7 @@ class DaskExecutor(Executor):
                 with contextlib.suppress(Exception):
                     cluster.close(timeout=10)
         finally:
-            self._restore_logs(keep=getattr(self, "_failed", False))
+            self._restore_logs(keep=keep)
 
 
 def check_worker_timeout(seconds) -> float:
