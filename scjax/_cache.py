@@ -179,7 +179,8 @@ class AtomicFileCache:
     that fails (a full disk) says so once on stderr instead of JAX's warning per program.
     :meth:`get` returns ``None`` for an entry that is missing, unreadable or whose digest
     does not match, and deletes a damaged one (one line on stderr), so the next compile
-    writes it again.
+    writes it again; an entry in JAX's own layout (an older scjax wrote it: nothing to
+    check it by) is deleted and compiled again without a word.
 
     Args:
         path: the cache directory (exists).
@@ -204,6 +205,9 @@ class AtomicFileCache:
         except OSError as exc:
             warn_damaged(entry, exc.strerror or str(exc))
             return None
+        if not data.startswith(ENTRY_FORMAT) and _decompresses(self._decompress, data):
+            entry.unlink(missing_ok=True)  # JAX's own layout (an older scjax wrote it): no
+            return None  # digest to trust it by; compiled again, without a word
         try:
             if not data.startswith(ENTRY_FORMAT):
                 raise ValueError("not an entry of this format")
@@ -227,6 +231,14 @@ class AtomicFileCache:
             write_atomic(entry, data, prefix=f".{key}.")
         except OSError as exc:
             warn_unwritable(entry, exc)
+
+
+def _decompresses(decompress, data: bytes) -> bool:
+    try:
+        decompress(data)
+    except Exception:  # noqa: BLE001
+        return False
+    return True
 
 
 def write_atomic(path: Path, data, *, prefix: str | None = None) -> None:

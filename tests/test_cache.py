@@ -141,7 +141,8 @@ def test_atomic_cache_put_is_whole_or_nothing(tmp_path, monkeypatch, capsys):
     assert len(err) == 1 and "No space left on device" in err[0], err
 
 
-def test_atomic_cache_get_drops_a_damaged_entry(tmp_path):
+def test_atomic_cache_get_drops_a_damaged_entry(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(_cache, "_warned", set())
     compress, decompress = _codec()
     store = _cache.AtomicFileCache(tmp_path, decompress)
     assert store.get("missing") is None
@@ -153,6 +154,8 @@ def test_atomic_cache_get_drops_a_damaged_entry(tmp_path):
     (tmp_path / f"raw{_cache.ENTRY_SUFFIX}").write_bytes(good)  # JAX's own layout: no digest
     assert store.get("bad") is None and store.get("junk") is None and store.get("raw") is None
     assert list(tmp_path.iterdir()) == []
+    err = capsys.readouterr().err.splitlines()  # an older scjax's entry: no word of it
+    assert len(err) == 1 and "damaged cache entry" in err[0], err
     store.put("bad", good)
     assert store.get("bad") == good
     with pytest.raises(ValueError, match="key"):
