@@ -204,21 +204,26 @@ def from_frame(frame: pd.DataFrame, provenance: dict, path: str | Path = "<memor
 
 
 def _check_alpha_used(frame: pd.DataFrame, path) -> None:
-    """Each probe and uniform cell's ``alpha_used`` (when the table has the column) is a
-    fraction of the raw bits, in [0, 1]: a NaN was skipped by the mean and moved the
-    transmit columns, a negative one failed downstream naming neither file nor column."""
+    """The probe and uniform cells' ``alpha_used`` (when the table has the column) are
+    fractions of the raw bits, in [0, 1]: a NaN among a role's measured values was skipped
+    by the curve's mean and moved the transmit columns, a negative one failed downstream
+    naming neither file nor column. A role whose cells all lack it (a table that measured
+    it on its probes only) contributes nothing to the curve, as before."""
     if "alpha_used" not in frame or "role" not in frame:
         return
-    used = frame.loc[frame["role"].isin(("probe", "uniform")), "alpha_used"]
-    values = pd.to_numeric(used, errors="coerce").to_numpy(float)
-    bad = ~((values >= 0.0) & (values <= 1.0))  # NaN (empty, text) included
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        row = used.index[i]
-        raw = str(used.iloc[i])[:40]
-        line = f", line {row + 2}" if isinstance(row, int | np.integer) else ""
-        raise TableError(f"{path}: column alpha_used{line}: {raw!r} is not a fraction of the "
-                         "raw bits in [0, 1]")
+    for role in ("probe", "uniform"):
+        used = frame.loc[frame["role"].eq(role), "alpha_used"]
+        values = pd.to_numeric(used, errors="coerce").to_numpy(float)
+        if np.isnan(values).all() and used.isna().all():
+            continue  # not measured for this role
+        bad = ~((values >= 0.0) & (values <= 1.0))  # NaN (empty, text) included
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            row = used.index[i]
+            raw = str(used.iloc[i])[:40]
+            line = f", line {row + 2}" if isinstance(row, int | np.integer) else ""
+            raise TableError(f"{path}: column alpha_used{line}: {raw!r} is not a fraction of "
+                             "the raw bits in [0, 1]")
 
 
 def load(name_or_path: str | Path = "default") -> APTable:
