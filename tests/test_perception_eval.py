@@ -330,3 +330,95 @@ def test_bev_iou_and_rasterize():
     assert 2 * 4 * 2 <= occ.sum() <= 2 * 5 * 2
     assert evaluate.bev_iou(occ, occ) == 1.0
     assert evaluate.bev_iou(np.zeros_like(occ), occ) == 0.0
+
+
+# --- map-view vehicle IoU -----------------------------------------------------------------
+
+def _random_boxes(rng, f, n, *, half_x=50.0, half_y=12.0):
+    """Vehicle-sized boxes at any yaw, some hanging over the grid's edges."""
+    xy = rng.uniform([-half_x - 2, -half_y - 2], [half_x + 2, half_y + 2], (f, n, 2))
+    lw = np.broadcast_to([4.5, 1.9], (f, n, 2)) * rng.uniform(0.6, 1.0, (f, n, 1))
+    yaw = rng.uniform(-np.pi, np.pi, (f, n, 1))
+    return np.concatenate([xy, lw, yaw], -1), rng.uniform(size=(f, n)) < 0.8
+
+
+def test_bev_occupancy_equals_the_dense_raster():
+    """The patch-and-scatter raster marks exactly the pixels the dense one (every box
+    against every pixel centre) marks."""
+    from scjax.perception.scenes import SceneConfig
+
+    grid = evaluate.BevGrid.of_scene(SceneConfig())
+    assert (grid.nx, grid.ny) == (256, 62)
+    boxes, mask = _random_boxes(np.random.default_rng(0), 6, 30)
+    got = np.asarray(evaluate.bev_occupancy(boxes, mask, grid=grid))
+    want = np.asarray(evaluate.rasterize_boxes(boxes.astype(np.float32), mask,
+                                               grid.pixel_centres().astype(np.float32)))
+    np.testing.assert_array_equal(got, want)
+
+
+def test_bev_occupancy_against_shapely():
+    """Reference: shapely polygons of the boxes' corners, their union tested at every pixel
+    centre (``intersects_xy``: the boundary counts); pixels within 1e-4 m of a box edge may
+    go either way in float32."""
+    shapely = pytest.importorskip("shapely")
+    from shapely.ops import unary_union
+
+    grid = evaluate.BevGrid(nx=120, ny=40, resolution_m=0.25, max_box_m=5.0)
+    pix = grid.pixel_centres().reshape(-1, 2)
+    boxes, mask = _random_boxes(np.random.default_rng(1), 4, 12, half_x=15.0, half_y=5.0)
+    got = np.asarray(evaluate.bev_occupancy(boxes, mask, grid=grid)).reshape(4, -1)
+    for fi in range(4):
+        polys = [shapely.Polygon(c) for c in evaluate.box_corners(boxes[fi][mask[fi]])]
+        union = unary_union(polys)
+        want = shapely.intersects_xy(union, pix[:, 0], pix[:, 1])
+        near = shapely.distance(union.boundary, shapely.points(pix)) < 1e-4
+        assert (got[fi] == want)[~near].all()
+        assert want.sum() > 0
+
+
+@pytest.mark.parametrize("res", [0.05, evaluate.BEV_RESOLUTION_M])
+def test_bev_iou_of_two_axis_aligned_boxes_against_the_closed_form(res):
+    """Two axis-aligned boxes: IoU = overlap / (A1 + A2 - overlap) with the overlap the
+    product of the interval overlaps. The raster's area differs from a box's by at most a
+    pixel row along each side, so the IoU agrees to O(perimeter r / area)."""
+    rng = np.random.default_rng(2)
+    grid = evaluate.BevGrid(nx=int(round(20 / res)), ny=int(round(10 / res)), resolution_m=res,
+                            max_box_m=6.0)
+    for _ in range(20):
+        a = np.array([rng.uniform(-3, 3), rng.uniform(-2, 2), 4.5, 1.9, 0.0])
+        b = a + np.array([rng.uniform(-3, 3), rng.uniform(-1.5, 1.5), 0, 0, 0])
+        ox = max(0.0, min(a[0] + 2.25, b[0] + 2.25) - max(a[0] - 2.25, b[0] - 2.25))
+        oy = max(0.0, min(a[1] + 0.95, b[1] + 0.95) - max(a[1] - 0.95, b[1] - 0.95))
+        want = ox * oy / (2 * 4.5 * 1.9 - ox * oy)
+        c = np.asarray(evaluate.bev_overlap_counts(a[None, None], np.ones((1, 1), bool),
+                                                   b[None, None], np.ones((1, 1), bool),
+                                                   grid=grid))
+        got = c[0, 0] / c[0, 1]
+        tol = 2 * (4.5 + 1.9) * res / (4.5 * 1.9) * 2
+        assert got == pytest.approx(want, abs=tol)
+
+
+def test_bev_iou_and_se_against_a_direct_bootstrap():
+    """The mean of the frames' IoUs (frames with nothing on either map left out) and the
+    standard deviation over the very resamples ``ap_and_se`` draws, recomputed frame list by
+    frame list."""
+    rng = np.random.default_rng(3)
+    f = 30
+    union = rng.integers(0, 400, f)
+    union[[4, 11]] = 0
+    inter = (union * rng.uniform(0, 1, f)).astype(int)
+    counts = np.stack([inter, union], 1)
+    iou, se = evaluate.bev_iou_and_se(counts, n_boot=50, seed=7)
+    has = union > 0
+    assert iou == pytest.approx(np.mean(inter[has] / union[has]), abs=1e-12)
+    w = np.random.default_rng(7).multinomial(f, np.full(f, 1.0 / f), size=50)
+    boot = []
+    for b in range(50):
+        pick = np.repeat(np.arange(f), w[b])
+        pick = pick[union[pick] > 0]
+        boot.append(np.mean(inter[pick] / union[pick]))
+    assert se == pytest.approx(np.std(boot, ddof=1), rel=1e-9)
+    assert np.isnan(evaluate.bev_iou_and_se(np.zeros((3, 2)), n_boot=5)[0])
+    assert np.isnan(evaluate.bev_iou_and_se(counts[:1], n_boot=5)[1])
+    # a perfect map is 1 in every frame, with no spread
+    assert evaluate.bev_iou_and_se(np.full((5, 2), 9), n_boot=5) == (1.0, 0.0)

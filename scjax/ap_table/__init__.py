@@ -19,7 +19,10 @@ every load). Rows by ``role``:
     ``alpha`` and ``latency_ms``.
 
 ``ap50``, ``ap70`` (with ``*_se``, their standard errors) are in the table's declared AP
-convention; :mod:`.conventions` says how other conventions are carried, and that a table
+convention; ``bev_iou`` (with ``bev_iou_se``), the map-view vehicle IoU CoBEVT reports, is
+optional: a table that has it predicts it with ``APTable.predict_bev_iou`` by the same join
+rule, and ``APTable.metrics`` says whether it does (tables built before it, and OpenCOOD
+imports, have not, and keep working for AP); :mod:`.conventions` says how other conventions are carried, and that a table
 naming none is read as ``global``. The cells become arrays in :mod:`.grid`, where a
 defective cell is named in one line. The join rule (:mod:`.rules`, by provenance
 ``join_rule``) turns the cells into the AP of a configuration whose collaborators each
@@ -28,7 +31,7 @@ shipped default), ``second_order`` for small noisy built ones whose baselines do
 (``--quick``), ``uniform`` for OpenCOOD imports. Between cells, values are interpolated
 multilinearly (distance at the bin centres, clamped to the outer centres; alpha and
 latency at the grid points) and the AP is clipped to [0, 1]; ages beyond the table clamp
-only with ``clamp_latency``. The rule's error on held-out mixed configurations is
+only with ``clamp_latency`` (``on_clamp`` hears how many, :class:`ClampCount`). The rule's error on held-out mixed configurations is
 ``provenance["join_mae"]`` (``benchmarks/perception_join.py``). ``APTable.alpha_used``
 gives the fraction of the raw frame bits the codec sends at a budget.
 """
@@ -48,10 +51,10 @@ from scjax.ap_table.files import (
 )
 from scjax.ap_table.grid import MAX_COLLABORATORS, REQUIRED_COLUMNS
 from scjax.ap_table.rules import RULES as JOIN_RULES
-from scjax.ap_table.table import APTable, from_frame, load
+from scjax.ap_table.table import BEV_COLUMNS, APTable, ClampCount, from_frame, load
 from scjax.errors import TableError
 
-__all__ = ["CONVENTIONS", "JOIN_RULES", "MAX_COLLABORATORS", "NAMED_TABLES",
+__all__ = ["BEV_COLUMNS", "CONVENTIONS", "JOIN_RULES", "MAX_COLLABORATORS", "NAMED_TABLES",
            "PROVENANCE_FILE", "REQUIRED_COLUMNS", "REQUIRED_PROVENANCE", "TABLE_FILE",
-           "APTable", "TableError", "default_path", "from_frame", "load", "named_path",
+           "APTable", "ClampCount", "TableError", "default_path", "from_frame", "load", "named_path",
            "sha256_of", "write"]

@@ -1,7 +1,10 @@
-"""A loaded AP table: its cells, join rule and AP conventions behind one ``predict``."""
+"""A loaded AP table: its cells, join rule and AP conventions behind one ``predict``, and
+the map-view vehicle IoU behind ``predict_bev_iou`` where the table measured it."""
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -12,9 +15,40 @@ from scjax.ap_table.grid import MAX_COLLABORATORS, Cells, build_cells
 from scjax.ap_table.rules.base import Query
 from scjax.errors import TableError
 
-__all__ = ["APTable", "from_frame", "load"]
+__all__ = ["BEV_COLUMNS", "APTable", "ClampCount", "from_frame", "load"]
 
 _BLOCK = 16_384  # geometries per evaluation block: bounds the temporaries at ~10 MB
+#: The map-view vehicle IoU of a cell and its standard error (optional columns).
+BEV_COLUMNS = ("bev_iou", "bev_iou_se")
+
+
+@dataclasses.dataclass(frozen=True)
+class ClampCount:
+    """Fused links of one or more ``predict`` calls and how many of them were read at the
+    table's largest data age because theirs lay beyond it (``clamp_latency``).
+
+    Counts add (``a + b``), so a sweep sums its chunks' and warns once.
+    """
+
+    links: int = 0
+    latency: int = 0
+    latency_max_ms: float = 0.0  # the table's largest age (where they were read)
+    worst_ms: float = 0.0  # the largest age asked
+
+    def __add__(self, other: ClampCount) -> ClampCount:
+        return ClampCount(self.links + other.links, self.latency + other.latency,
+                          max(self.latency_max_ms, other.latency_max_ms),
+                          max(self.worst_ms, other.worst_ms))
+
+    def warning(self, table: str) -> str | None:
+        """One line for stderr, or None when nothing was clamped."""
+        if not self.latency:
+            return None
+        share = 100.0 * self.latency / max(self.links, 1)
+        worst = "never delivered" if self.worst_ms == np.inf else f"up to {self.worst_ms:g} ms"
+        return (f"warning: AP table {table}: {share:.3g}% of fused links ({self.latency} of "
+                f"{self.links}) had a data age beyond the table's {self.latency_max_ms:g} ms "
+                f"({worst}) and were read at {self.latency_max_ms:g} ms (clamp_latency)")
 
 
 class APTable:
@@ -30,6 +64,9 @@ class APTable:
         conventions: every AP convention the table holds.
         cells: :class:`~scjax.ap_table.grid.Cells` of ``convention``.
         rule: the fitted join rule (e.g. ``rule.harm_cap`` of ``mitigated_count``).
+        metrics: what ``predict`` and ``predict_bev_iou`` give: ``("ap50", "ap70")``, and
+            ``"bev_iou"`` where the table has the columns ``bev_iou``, ``bev_iou_se``
+            (tables built before it was measured, and OpenCOOD imports, have not).
     """
 
     def __init__(self, frame: pd.DataFrame, provenance: dict, path: Path, *,
@@ -51,6 +88,8 @@ class APTable:
                                         path, binned_distance=self._rule_cls.binned_distance)
         self.rule = self._rule_cls.fit(self.cells)
         self._views: dict[str, APTable] = {self.convention: self}
+        has_bev = all(c in frame.columns for c in BEV_COLUMNS)
+        self.metrics = ("ap50", "ap70", "bev_iou") if has_bev else ("ap50", "ap70")
 
     def __repr__(self):
         return (f"APTable(path={str(self.path)!r}, cells={len(self.frame)}, "
@@ -134,7 +173,24 @@ class APTable:
         grid, used = self.alpha_used_curve
         return np.minimum(np.interp(a, grid, used), a)
 
-    def predict(self, *, fused, alpha, latency_ms, distance_m, clamp_latency: bool = False):
+    @functools.cached_property
+    def bev_rule(self):
+        """The join rule fitted to the ``bev_iou`` cells (the same rule as the AP's: both
+        leading entries of its cells are the BEV IoU).
+
+        Raises:
+            TableError: the table has no BEV IoU (says so and how to get one).
+        """
+        if "bev_iou" not in self.metrics:
+            raise TableError(f"AP table {self.path} has no map-view vehicle IoU (columns "
+                             f"{', '.join(BEV_COLUMNS)}): it predates the metric or was "
+                             "imported; rebuild it with python -m scjax.perception.build_table")
+        cells = build_cells(self.frame, ("bev_iou", "bev_iou"), self.path,
+                            binned_distance=self._rule_cls.binned_distance)
+        return self._rule_cls.fit(cells)
+
+    def predict(self, *, fused, alpha, latency_ms, distance_m, clamp_latency: bool = False,
+                on_clamp=None):
         """AP (IoU 0.5, IoU 0.7) of each geometry's fused configuration.
 
         Args:
@@ -145,6 +201,8 @@ class APTable:
             clamp_latency: take ages beyond the table's largest one (``inf`` included) as
                 that one (the collaborator's data is then at least as stale as the stalest
                 measured); off by default, so such a query raises.
+            on_clamp: called with the call's :class:`ClampCount` (every call, clamped or
+                not), so that a caller can say how many links were clamped.
 
         Only the fused entries are checked and used. Returns two float64 arrays ``[G]``,
         clipped to [0, 1].
@@ -152,6 +210,25 @@ class APTable:
         Raises:
             TableError: a fused entry is outside the table's range (names the field).
         """
+        query = self._query(fused, alpha, latency_ms, distance_m, clamp_latency, on_clamp)
+        out = self._run(self.rule, query)
+        return out[0].astype(np.float64), out[1].astype(np.float64)
+
+    def predict_bev_iou(self, *, fused, alpha, latency_ms, distance_m,
+                        clamp_latency: bool = False, on_clamp=None) -> np.ndarray:
+        """Map-view vehicle IoU ``[G]`` (float64, clipped to [0, 1]) of each geometry's
+        fused configuration, by the table's join rule over its ``bev_iou`` cells; the
+        arguments as :meth:`predict`.
+
+        Raises:
+            TableError: as :meth:`predict`, or the table has no BEV IoU (:attr:`metrics`).
+        """
+        rule = self.bev_rule
+        query = self._query(fused, alpha, latency_ms, distance_m, clamp_latency, on_clamp)
+        return self._run(rule, query)[0].astype(np.float64)
+
+    def _query(self, fused, alpha, latency_ms, distance_m, clamp_latency, on_clamp) -> Query:
+        """The checked query (ages clamped when asked; ``on_clamp`` told how many)."""
         fused = np.asarray(fused, bool)
         if fused.ndim != 2 or fused.shape[1] > MAX_COLLABORATORS:
             raise TableError(f"fused must be [G, K] with K <= {MAX_COLLABORATORS}, "
@@ -172,18 +249,27 @@ class APTable:
         lat_lo, lat_hi = self.latency_range_ms
         if clamp_latency:
             self._check_range("latency_ms", lat, fused, lat_lo, np.inf)
-            lat = np.minimum(lat, self.cells.latency_ms[-1])
+            top = self.cells.latency_ms[-1]
+            if on_clamp is not None:
+                over = fused & (lat > top)
+                on_clamp(ClampCount(int(fused.sum()), int(over.sum()), float(top),
+                                    float(lat[over].max()) if over.any() else 0.0))
+            lat = np.minimum(lat, top)
         else:
             self._check_range("latency_ms", lat, fused, lat_lo, lat_hi)
+            if on_clamp is not None:
+                on_clamp(ClampCount(int(fused.sum()), 0, float(lat_hi)))
         self._check_range("distance_m", arrs["distance_m"], fused, *self.distance_range_m)
-        query = Query(fused, arrs["alpha"], lat, arrs["distance_m"])
-        g = fused.shape[0]
-        out = np.concatenate([self.rule.predict(query[i:i + _BLOCK])
+        return Query(fused, arrs["alpha"], lat, arrs["distance_m"])
+
+    def _run(self, rule, query: Query) -> np.ndarray:
+        """``[2, G]`` of a fitted rule, block by block, clipped to [0, 1]."""
+        g = query.fused.shape[0]
+        out = np.concatenate([rule.predict(query[i:i + _BLOCK])
                               for i in range(0, g, _BLOCK)] or [np.zeros((2, 0))], axis=1)
         if np.isnan(out).any():
             raise TableError(f"table {self.path}: a queried cell is missing (NaN)")
-        out = np.clip(out, 0.0, 1.0)
-        return out[0].astype(np.float64), out[1].astype(np.float64)
+        return np.clip(out, 0.0, 1.0)
 
     def _check_range(self, name, a, fused, lo, hi):
         bad = fused & ((a < lo - 1e-9) | (a > hi + 1e-9))

@@ -2,6 +2,11 @@
 
     python -m scjax.perception.build_table --out DIR [--quick] [--seed N]
         [--pose-noise POS_M,YAW_DEG] [--weights FILE] [--ap-convention opencood|global]
+    python -m scjax.perception.build_table --table NAME [--out DIR]
+
+``--table NAME`` builds one of the shipped tables (:data:`TABLES`) as it was built: its pose
+noise and, for the noisy ones, the trained weights of the shipped ``default`` (OpenCOOD's
+robustness protocol), into ``scjax/data/ap_table_<NAME>`` unless ``--out`` says otherwise.
 
 Steps (all on synthetic highway scenes, every number measured here):
  1. render a clean training set (ego + 4 random in-range collaborators per scene);
@@ -10,9 +15,10 @@ Steps (all on synthetic highway scenes, every number measured here):
  3. train the fusion net on clean random subsets of collaborators;
  4. measure the cells (:mod:`.cells`): baseline (n clean random collaborators, n = 0..4),
     probe (n fused, one of them in a distance bin at budget alpha and data age tau) and
-    uniform (all n at the same alpha and tau), every cell in both AP conventions;
+    uniform (all n at the same alpha and tau), every cell in both AP conventions and its
+    map-view vehicle IoU (:func:`scjax.perception.evaluate.bev_iou_and_se`);
  5. validate the join rule of :mod:`scjax.ap_table` on held-out configurations of mixed
-    quality (:mod:`.validation`), record the MAE;
+    quality (:mod:`.validation`), record the MAE (AP@0.5, AP@0.7, BEV IoU);
  6. write ``table.csv``, ``provenance.json`` (:mod:`.provenance`: checksums, seed, grids,
     conventions, pose noise, timings, R-D curve), ``weights.npz``, ``validation.csv``,
     ``rd_curve.csv`` and figures (:mod:`.table_figures`) to DIR.
@@ -49,7 +55,7 @@ from scjax.perception.pipeline import Setup
 from scjax.perception.sensor import SensorConfig
 from scjax.perception.validation import draw_validation_configs, validate
 
-__all__ = ["BuildPlan", "QUICK", "LATENCY_GRID_MS", "alpha_grid", "choose_join_rule",
+__all__ = ["BuildPlan", "QUICK", "TABLES", "LATENCY_GRID_MS", "alpha_grid", "choose_join_rule",
            "cell_groups", "build", "main", "draw_validation_configs", "validate"]
 
 #: Every multiple of the frame interval up to 1 s, milliseconds.
@@ -66,7 +72,7 @@ class BuildPlan:
     fusion_steps: int = 1200
     batch: int = 32
     # Scenes per probe / uniform cell group to start with; a group whose cells' standard
-    # error (any AP column, either convention) exceeds se_target after them is topped up by
+    # error (any AP column, either convention, or the BEV IoU) exceeds se_target after them is topped up by
     # top_up scenes at a time, up to max_cell_scenes (the same key stream continued, so the
     # first n_cell_scenes are unchanged). 320 scenes put 183 of 1776 cells at SE 0.010 to
     # 0.012 (the n = 4 probes and the uniform groups); measuring every group at 480 made
@@ -94,14 +100,27 @@ QUICK = BuildPlan(n_train_scenes=64, codec_steps=25, fusion_steps=40, batch=16,
                   n_boot=30, chunk=32)
 
 
+#: The shipped tables and how each is built (``--table NAME``): the collaborators' pose
+#: noise (sd per axis in metres, on the heading in degrees) and the shipped table whose
+#: trained weights it evaluates (None: it trains its own). ``pose_noise`` is OpenCOOD's
+#: standard setting; ``pose_noise_strong`` the largest error CoAlign evaluates.
+TABLES = {
+    "default": dict(pose_noise=(0.0, 0.0), weights_of=None),
+    "pose_noise": dict(pose_noise=(0.2, 0.2), weights_of="default"),
+    "pose_noise_strong": dict(pose_noise=(0.6, 0.6), weights_of="default"),
+}
+
+
 def choose_join_rule(frame: pd.DataFrame) -> str:
     """The join rule a new table records: ``mitigated_count`` (the best-validated rule, see
     :mod:`scjax.ap_table`) when the clean baselines rise with every added collaborator, as
     the count rules read a collaborator as a point on the baseline curve, and the probe
     cells cover n = 1..N; ``effective_count`` when they rise but rows are missing; else (a
-    noisy small table) ``second_order``, which needs no monotone baseline."""
+    noisy small table) ``second_order``, which needs no monotone baseline. The BEV IoU,
+    where measured, is joined by the same rule, so its baselines must rise too."""
     base = frame[frame["role"] == "baseline"].sort_values("n_collaborators")
-    rising = all((np.diff(base[col].to_numpy(float)) > 0).all() for col in ("ap50", "ap70"))
+    cols = ("ap50", "ap70", "bev_iou") if "bev_iou" in frame else ("ap50", "ap70")
+    rising = all((np.diff(base[col].to_numpy(float)) > 0).all() for col in cols)
     if not rising or len(base) < 2:
         return "second_order"
     probe_n = np.unique(frame.loc[frame["role"] == "probe", "n_collaborators"].astype(int))
@@ -223,6 +242,10 @@ def build(out_dir, *, quick: bool = False, seed: int = 0, plan: BuildPlan | None
     rows = []
     if reuse_cells is not None:
         old = pd.read_csv(Path(reuse_cells))
+        if not set(ap_table.BEV_COLUMNS) <= set(old.columns):
+            raise InputError(f"--reuse-cells {reuse_cells}: its cells have no "
+                             f"{'/'.join(ap_table.BEV_COLUMNS)} (measured before the BEV "
+                             "IoU); measure them again (leave out --reuse-cells)")
         rows = old[old.role.isin(["baseline", "probe"])].to_dict("records")
         if not np.allclose(np.sort(old[old.role == "probe"].alpha.unique()), alphas, atol=1e-4):
             raise InputError(f"--reuse-cells {reuse_cells}: alpha grid differs from this codec's")
@@ -268,6 +291,10 @@ def build(out_dir, *, quick: bool = False, seed: int = 0, plan: BuildPlan | None
     timings["validate_s"] = time.perf_counter() - t0
     err50 = np.abs(val.pred_ap50 - val.ap50)
     err70 = np.abs(val.pred_ap70 - val.ap70)
+    err_bev = np.abs(val.pred_bev_iou - val.bev_iou)
+    prov.update(
+        join_mae_bev_iou=float(err_bev.mean()), join_max_abs_error_bev_iou=float(err_bev.max()),
+        join_noise_floor_bev_iou=float(np.sqrt(2 / np.pi) * val.bev_iou_se.mean()))
     prov.update(
         join_mae=float(max(err50.mean(), err70.mean())),
         join_mae_ap50=float(err50.mean()), join_mae_ap70=float(err70.mean()),
@@ -276,8 +303,9 @@ def build(out_dir, *, quick: bool = False, seed: int = 0, plan: BuildPlan | None
         # MAE that measurement noise alone would give, sqrt(2 / pi) * mean SE (normal errors)
         join_noise_floor=float(np.sqrt(2 / np.pi) * max(val.ap50_se.mean(), val.ap70_se.mean())),
     )
-    _log(f"join rule MAE ({convention}): ap50 {err50.mean():.4f}, ap70 {err70.mean():.4f} over "
-         f"{len(val)} configs (noise floor ~{prov['join_noise_floor']:.4f})")
+    _log(f"join rule MAE ({convention}): ap50 {err50.mean():.4f}, ap70 {err70.mean():.4f}, "
+         f"bev_iou {err_bev.mean():.4f} over {len(val)} configs (noise floor "
+         f"~{prov['join_noise_floor']:.4f}, bev_iou ~{prov['join_noise_floor_bev_iou']:.4f})")
     val.to_csv(out / "validation.csv", index=False, float_format="%.5g")
     pd.DataFrame(rd).to_csv(out / "rd_curve.csv", index=False, float_format="%.6g")
     timings["total_s"] = time.perf_counter() - t_start
@@ -302,10 +330,39 @@ def _pose_noise(text: str) -> tuple[float, float]:
     return pos, yaw
 
 
+def _apply_recipe(args) -> None:
+    """Fill ``args`` from ``--table`` (:data:`TABLES`); without it, ``--out`` is required.
+
+    Raises:
+        InputError: ``--out`` missing, or ``--table`` with a ``--pose-noise`` other than
+            the table's (one line).
+    """
+    if args.table is None:
+        if args.out is None:
+            raise InputError("--out DIR is required (or --table NAME, one of "
+                             f"{', '.join(TABLES)})")
+        args.pose_noise = "0,0" if args.pose_noise is None else args.pose_noise
+        return
+    recipe = TABLES[args.table]
+    want = ",".join(f"{x:g}" for x in recipe["pose_noise"])
+    if args.pose_noise is not None and _pose_noise(args.pose_noise) != recipe["pose_noise"]:
+        raise InputError(f"--pose-noise {args.pose_noise}: --table {args.table} is built with "
+                         f"{want}; leave out one of them")
+    args.pose_noise = want
+    if args.out is None:
+        args.out = str(ap_table.named_path(args.table))
+    if recipe["weights_of"] is not None and args.weights is None:
+        args.weights = str(ap_table.named_path(recipe["weights_of"]) / "weights.npz")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m scjax.perception.build_table",
                                  description=__doc__.split("\n")[0])
-    ap.add_argument("--out", required=True, help="output directory")
+    ap.add_argument("--out", default=None,
+                    help="output directory (with --table: default scjax/data/ap_table_NAME)")
+    ap.add_argument("--table", default=None, choices=tuple(TABLES),
+                    help="build a shipped table as it was built: its pose noise and, for "
+                         "the noisy ones, the shipped default's weights")
     ap.add_argument("--quick", action="store_true", help="tiny build for tests")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-figures", action="store_true")
@@ -318,7 +375,7 @@ def main(argv=None):
                     help="take the fusion net from this weights.npz, train the codec")
     ap.add_argument("--validation-seed", type=int, default=None,
                     help="seed of the held-out configurations (default: seed + 1)")
-    ap.add_argument("--pose-noise", default="0,0", metavar="POS_M,YAW_DEG",
+    ap.add_argument("--pose-noise", default=None, metavar="POS_M,YAW_DEG",
                     help="collaborators' localisation error: Gaussian sd per axis in metres "
                          "and on the heading in degrees, applied when a collaborator's "
                          "raster is placed in the ego frame (OpenCOOD's standard robustness "
@@ -329,6 +386,7 @@ def main(argv=None):
                          "(OpenCOOD's default); global = sorted across frames")
     args = ap.parse_args(argv)
     try:
+        _apply_recipe(args)
         pos, yaw = _pose_noise(args.pose_noise)
         setup = Setup(sensor=SensorConfig(pose_sigma_m=pos, pose_yaw_sigma_deg=yaw))
         for name in ("weights", "reuse_cells", "reuse_fusion"):

@@ -1,7 +1,8 @@
 """Measuring the AP table's cells: one function for every role.
 
-A cell is the AP (both conventions, IoU 0.3 / 0.5 / 0.7, with bootstrap standard errors) of
-the fusion net over a set of scenes in which ``n`` collaborators are fused. The roles differ
+A cell is the AP (both conventions, IoU 0.3 / 0.5 / 0.7) and the map-view vehicle IoU, each
+with its bootstrap standard error, of the fusion net over a set of scenes in which ``n``
+collaborators are fused. The roles differ
 only in which collaborators are degraded and where they stand:
 
 * ``baseline``: n clean collaborators at random in-range distances, nothing degraded;
@@ -13,6 +14,7 @@ only in which collaborators are degraded and where they stand:
 :func:`measure_group` measures every (alpha, tau) cell of one group on common scenes: the
 scenes, the ego's raster and the clean collaborators' rasters are rendered once, each
 degraded collaborator is rendered once per data age and coded once at every budget, and
+the ground truth's BEV occupancy is rasterised once per scene batch, and
 a budget at which every degraded collaborator is dropped (nothing fits) gives the same
 fused input at every age, so it is detected once and its flags serve every age.
 """
@@ -110,7 +112,7 @@ def measure_group(key, group: CellGroup, p_fusion, p_codec, alphas, latencies_ms
         se_target: when set, after the group's ``n_scenes`` the group is topped up by
             ``top_up`` more scenes at a time (the next chunks of the same key stream, so
             the first scenes are unchanged) while any cell's standard error (any AP
-            column, either convention) exceeds it, up to ``max_scenes`` (default
+            column, either convention, or the BEV IoU) exceeds it, up to ``max_scenes`` (default
             ``2 * n_scenes``). Each row's ``n_scenes`` is the count measured.
 
     Returns:
@@ -123,7 +125,7 @@ def measure_group(key, group: CellGroup, p_fusion, p_codec, alphas, latencies_ms
     alphas = np.asarray(alphas, float)
     latencies_ms = np.asarray(latencies_ms, float)
     n_a, n_l = len(alphas), len(latencies_ms)
-    acc = {(li, ai): ([], [], []) for li in range(n_l) for ai in range(n_a)}
+    acc = {(li, ai): ([], [], [], []) for li in range(n_l) for ai in range(n_a)}
     used_acc = np.zeros((n_l, n_a))
     deliv_acc = np.zeros((n_l, n_a))
     dists = []
@@ -141,6 +143,7 @@ def measure_group(key, group: CellGroup, p_fusion, p_codec, alphas, latencies_ms
         d = sb.collab_distance_m
         dists.append(d[:, list(deg)] if deg else d)
         ego = pipeline.render_ego(ke, sb, setup)
+        truth = pipeline.bev_truth(sb.gt_boxes, sb.gt_mask, setup)
         slots = {j: pipeline.render_collaborator(kc[j], sb, j, 0.0, setup) for j in clean_slots}
         dropped_flags = {}  # alpha index -> flags of the input with every degraded slot dropped
         for li, lat in enumerate(latencies_ms):
@@ -162,7 +165,7 @@ def measure_group(key, group: CellGroup, p_fusion, p_codec, alphas, latencies_ms
                 else:
                     x = _fused_input(ego, cols, masks, ai)
                     res = pipeline.detect_pooled(p_fusion, x, sb.gt_boxes, sb.gt_mask,
-                                                 setup=setup)
+                                                 setup=setup, truth=truth)
                     if none_sent:
                         dropped_flags[ai] = res, li
                     src[li, ai].add(li)
@@ -173,7 +176,7 @@ def measure_group(key, group: CellGroup, p_fusion, p_codec, alphas, latencies_ms
         out = {}
         for li in range(n_l):
             for ai in range(n_a):
-                tps, scs, ngs = acc[li, ai]
+                tps, scs, ngs, bevs = acc[li, ai]
                 (first,) = src[li, ai] if len(src[li, ai]) == 1 else (li,)
                 if first != li:  # the very flags of an earlier age: the same AP and resamples
                     out[li, ai] = out[first, ai]
@@ -181,6 +184,8 @@ def measure_group(key, group: CellGroup, p_fusion, p_codec, alphas, latencies_ms
                     out[li, ai] = pipeline.ap_summary(
                         np.concatenate(tps, 1), np.concatenate(scs), np.concatenate(ngs),
                         n_boot=n_boot, convention=convention)
+                    out[li, ai].update(pipeline.bev_summary(np.concatenate(bevs),
+                                                            n_boot=n_boot))
         return out
 
     n_done, ci = 0, 0

@@ -1,4 +1,5 @@
-"""Detection evaluator: AP at BEV IoU thresholds exactly as OpenCOOD computes it, and BEV IoU.
+"""Detection evaluator: AP at BEV IoU thresholds exactly as OpenCOOD computes it, and the
+map-view vehicle IoU CoBEVT reports.
 
 OpenCOOD (``opencood/utils/eval_utils.py``, ``caluclate_tp_fp`` / ``calculate_ap`` /
 ``voc_ap``): in every frame the detections are taken in descending score order and each,
@@ -35,10 +36,17 @@ Routines: :func:`average_precision` (the NumPy reference, one frame at a time, w
 uses: :func:`rotated_iou_jax` (Green's theorem over the clipped edges of both boxes, a
 second exact method), :func:`match_frames` (the greedy matching of many frames at once) and
 :func:`ap_and_se` (AP in both conventions with bootstrap standard errors).
+
+Map-view vehicle IoU (CoBEVT's metric on OPV2V's camera track, the "dynamic objects" IoU of
+its ``inference_camera.py``): here the fused detections are rasterised as boxes
+(:func:`bev_occupancy`, on CoBEVT's 256 x 256 grid over the +-50 m window, :class:`BevGrid`)
+against the ground-truth boxes rasterised the same way, per frame; :func:`bev_iou_and_se`
+averages the frames' IoUs as CoBEVT does and gives the bootstrap standard error.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -47,7 +55,8 @@ import numpy as np
 
 __all__ = ["IOU_THRESHOLDS", "CONVENTIONS", "box_corners", "rotated_iou", "rotated_iou_jax",
            "average_precision", "frame_flags", "voc_ap", "voc_ap_from_flags", "match_frames",
-           "ap_and_se", "bev_iou", "rasterize_boxes"]
+           "ap_and_se", "bev_iou", "rasterize_boxes", "BEV_RESOLUTION_M", "BevGrid",
+           "bev_occupancy", "bev_overlap_counts", "bev_iou_and_se"]
 
 IOU_THRESHOLDS = (0.3, 0.5, 0.7)
 #: AP conventions (see the module docstring); the first is the default.
@@ -440,7 +449,8 @@ def ap_and_se(tp, scores, n_gt_per_frame, *, n_boot: int = 100, seed: int = 0) -
 
 
 def bev_iou(pred_occupancy, true_occupancy, *, threshold: float = 0.5):
-    """Vehicle BEV IoU of occupancy maps [..., H, W] (CoBEVT's dynamic-object IoU)."""
+    """Vehicle BEV IoU of occupancy maps [..., H, W] pooled over every pixel given (a
+    single frame: CoBEVT's dynamic-object IoU of that frame); 0 when both are empty."""
     p = np.asarray(pred_occupancy) >= threshold
     t = np.asarray(true_occupancy) >= 0.5
     inter = np.sum(p & t)
@@ -449,7 +459,9 @@ def bev_iou(pred_occupancy, true_occupancy, *, threshold: float = 0.5):
 
 
 def rasterize_boxes(boxes, mask, pixel_centres):
-    """Occupancy [F, H, W] of rotated boxes [F, N, 5] (mask [F, N]) at pixel centres [H, W, 2]."""
+    """Occupancy [F, H, W] of rotated boxes [F, N, 5] (mask [F, N]) at pixel centres [H, W, 2].
+
+    Dense (every box against every pixel): the reference of :func:`bev_occupancy`."""
     b = jnp.asarray(boxes)
     pts = jnp.asarray(pixel_centres)[None, None]  # [1, 1, H, W, 2]
     c, s = jnp.cos(b[..., 4]), jnp.sin(b[..., 4])
@@ -459,3 +471,132 @@ def rasterize_boxes(boxes, mask, pixel_centres):
     ly = -s[..., None, None] * dx + c[..., None, None] * dy
     inside = (jnp.abs(lx) <= 0.5 * b[..., 2, None, None]) & (jnp.abs(ly) <= 0.5 * b[..., 3, None, None])
     return jnp.any(inside & jnp.asarray(mask)[..., None, None], axis=1)
+
+
+#: CoBEVT's map-view grid: 256 x 256 pixels over its 100 m x 100 m window, metres a pixel.
+BEV_RESOLUTION_M = 100.0 / 256
+
+
+@dataclasses.dataclass(frozen=True)
+class BevGrid:
+    """The map-view grid the vehicle BEV IoU is counted on (hashable: a static argument).
+
+    ``nx`` x ``ny`` square pixels of ``resolution_m`` centred on the ego, x along the road,
+    y across it; pixel (i, j) has its centre at ``((i + 0.5) r - nx r / 2, (j + 0.5) r -
+    ny r / 2)``. ``max_box_m``: the longest box diagonal the grid rasterises (each box is
+    tested against a patch of pixels that covers it; a larger box raises).
+    """
+
+    nx: int
+    ny: int
+    resolution_m: float
+    max_box_m: float
+
+    @classmethod
+    def of_scene(cls, scene_cfg, resolution_m: float = BEV_RESOLUTION_M) -> BevGrid:
+        """The grid over a scene's window: ``window_x_m`` along the road, and across it the
+        rows the raster spans (``raster_y_m``, the road): no vehicle and no detection lies
+        beyond them, so the window's other rows add to neither the intersection nor the
+        union and the IoU is the whole window's."""
+        nx = int(round(scene_cfg.window_x_m / resolution_m))
+        ny = int(np.ceil(min(scene_cfg.raster_y_m, scene_cfg.window_y_m) / resolution_m))
+        ny += ny % 2
+        diag = float(np.hypot(scene_cfg.vehicle_length_m, scene_cfg.vehicle_width_m))
+        return cls(nx, ny, float(resolution_m), diag)
+
+    @property
+    def patch(self) -> int:
+        """Pixels per side of the patch a box is tested on: it holds every pixel centre
+        within max_box_m / 2 of the box's centre wherever the centre falls in its pixel."""
+        return 2 * int(np.ceil(0.5 * self.max_box_m / self.resolution_m)) + 3
+
+    def pixel_centres(self) -> np.ndarray:
+        """``[ny, nx, 2]`` pixel centres, metres."""
+        r = self.resolution_m
+        xs = (np.arange(self.nx) + 0.5) * r - 0.5 * self.nx * r
+        ys = (np.arange(self.ny) + 0.5) * r - 0.5 * self.ny * r
+        return np.stack(np.meshgrid(xs, ys, indexing="xy"), axis=-1)
+
+
+@functools.partial(jax.jit, static_argnames=("grid",))
+def bev_occupancy(boxes, mask, *, grid: BevGrid):
+    """Occupancy ``[F, ny, nx]`` bool of rotated boxes ``[F, N, 5]`` (mask ``[F, N]``) on
+    ``grid``: a pixel is occupied when its centre lies in a box (boundary included).
+
+    Each box is tested against the ``grid.patch`` x ``grid.patch`` pixels around its centre
+    and the hits are scattered into the map, so the cost grows with the boxes, not with
+    boxes x pixels; the same pixels as :func:`rasterize_boxes` for boxes whose diagonal is
+    at most ``grid.max_box_m``.
+    """
+    b = jnp.asarray(boxes, jnp.float32)
+    f, n = b.shape[:2]
+    r = grid.resolution_m
+    half = grid.patch // 2
+    x0, y0 = -0.5 * grid.nx * r, -0.5 * grid.ny * r
+    # the pixel holding the box's centre, then the patch's pixels around it
+    ci = jnp.floor((b[..., 0] - x0) / r).astype(jnp.int32)
+    cj = jnp.floor((b[..., 1] - y0) / r).astype(jnp.int32)
+    off = jnp.arange(grid.patch, dtype=jnp.int32) - half
+    ix = ci[..., None, None] + off[None, None, None, :]  # [F, N, 1, P]
+    iy = cj[..., None, None] + off[None, None, :, None]  # [F, N, P, 1]
+    px = x0 + (ix.astype(jnp.float32) + 0.5) * r
+    py = y0 + (iy.astype(jnp.float32) + 0.5) * r
+    c, s = jnp.cos(b[..., 4])[..., None, None], jnp.sin(b[..., 4])[..., None, None]
+    dx, dy = px - b[..., 0, None, None], py - b[..., 1, None, None]
+    lx = c * dx + s * dy
+    ly = -s * dx + c * dy
+    inside = ((jnp.abs(lx) <= 0.5 * b[..., 2, None, None])
+              & (jnp.abs(ly) <= 0.5 * b[..., 3, None, None])
+              & jnp.asarray(mask)[..., None, None]
+              & (ix >= 0) & (ix < grid.nx) & (iy >= 0) & (iy < grid.ny))
+    dump = grid.nx * grid.ny  # pixels off the map (or outside the box) land here
+    flat = jnp.where(inside, iy * grid.nx + ix, dump).reshape(f, -1)
+    occ = jnp.zeros((f, dump + 1), jnp.int32)
+    occ = occ.at[jnp.arange(f)[:, None], flat].add(1)
+    return (occ[:, :dump] > 0).reshape(f, grid.ny, grid.nx)
+
+
+@functools.partial(jax.jit, static_argnames=("grid",))
+def bev_overlap_counts(det_boxes, det_keep, gt_boxes, gt_mask, *, grid: BevGrid):
+    """Per frame, the pixels of the detections' occupancy and the ground truth's that
+    overlap and that either covers: ``[F, 2]`` int32 (intersection, union).
+
+    det_boxes ``[F, D, 5]`` with det_keep ``[F, D]`` (the detections rasterised),
+    gt_boxes ``[F, G, 5]`` with gt_mask ``[F, G]``.
+    """
+    p = bev_occupancy(det_boxes, det_keep, grid=grid)
+    t = bev_occupancy(gt_boxes, gt_mask, grid=grid)
+    inter = jnp.sum(p & t, axis=(1, 2), dtype=jnp.int32)
+    union = jnp.sum(p | t, axis=(1, 2), dtype=jnp.int32)
+    return jnp.stack([inter, union], axis=-1)
+
+
+def bev_iou_and_se(counts, *, n_boot: int = 100, seed: int = 0) -> tuple[float, float]:
+    """Vehicle BEV IoU of a set of frames and its bootstrap standard error.
+
+    CoBEVT's map-view vehicle IoU (its ``inference_camera.py``: the vehicle class's IoU of
+    every frame, ``cal_iou_training``, averaged over the frames): the mean over frames of
+    intersection / union; a frame whose maps are both empty has no IoU and is left out
+    (CoBEVT's class index fails on one).
+
+    Args:
+        counts: ``[F, 2]`` (intersection, union) pixel counts (:func:`bev_overlap_counts`).
+        n_boot, seed: the resamples of the frames, drawn as :func:`ap_and_se` draws them
+            (the same ``seed`` and frame count give the same resamples).
+
+    Returns:
+        (IoU, SE); NaN IoU when no frame has an IoU, NaN SE with fewer than 2 frames or
+        ``n_boot <= 0``.
+    """
+    c = np.asarray(counts, float).reshape(-1, 2)
+    f = c.shape[0]
+    has = c[:, 1] > 0
+    iou = np.where(has, c[:, 0] / np.maximum(c[:, 1], 1.0), 0.0)
+    mean = float(iou.sum() / has.sum()) if has.any() else float("nan")
+    if n_boot <= 0 or f < 2:
+        return mean, float("nan")
+    rng = np.random.default_rng(seed)
+    w = rng.multinomial(f, np.full(f, 1.0 / f), size=n_boot).astype(np.int32)  # [B, F]
+    den = w @ has.astype(float)
+    boot = (w @ iou) / np.where(den > 0, den, np.nan)
+    return mean, float(np.std(boot, ddof=1))

@@ -5,9 +5,9 @@ Input fusion is order-free and works for any number of collaborators: the collab
 rasters (each in the ego frame) are pooled per pixel into their maximum evidence, their
 union of visibility and their mean evidence over those that see the pixel, stacked with
 the ego's own two channels (5 channels). The head is CenterNet-like at stride 2 (one cell
-per metre at the default 0.5 m raster): a vehicle-centre heatmap trained with the focal
-loss of Law & Deng / Zhou et al. (alpha = 2, beta = 4) and a sub-cell centre offset trained
-with L1. Every vehicle of the scene has the same size and is aligned with the straight road,
+per 2 m at the default 1.0 m raster, ``SceneConfig.resolution_m``): a vehicle-centre
+heatmap trained with the focal loss of Law & Deng / Zhou et al. (alpha = 2, beta = 4) and a
+sub-cell centre offset trained with L1. Every vehicle of the scene has the same size and is aligned with the straight road,
 so a detection's box takes the vehicle's size and the road's heading (yaw 0 in the ego
 frame); the evaluator still treats every box as rotated.
 
@@ -38,8 +38,19 @@ MAX_DETECTIONS = 48
 
 @dataclasses.dataclass(frozen=True)
 class FusionConfig:
+    """The net's width and its post-processing.
+
+    ``score_floor``: detections below it are dropped before AP (OpenCOOD's
+    ``target_args.score_threshold``). ``bev_score_threshold``: the detections rasterised
+    for the map-view vehicle IoU (:func:`scjax.perception.evaluate.bev_overlap_counts`), the
+    0.5 at which a segmentation head's vehicle probability marks a pixel (CoBEVT's
+    ``pred > 0.5``); ``bev_resolution_m``: that IoU's grid, CoBEVT's 256 pixels over 100 m.
+    """
+
     width: int = 24
     score_floor: float = 0.20  # OpenCOOD post-processing target_args.score_threshold
+    bev_score_threshold: float = 0.5
+    bev_resolution_m: float = 100.0 / 256
 
 
 def pool_inputs(ego, collab, collab_mask):

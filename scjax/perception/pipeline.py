@@ -3,12 +3,14 @@
 The pieces the table builder composes: drawing scene batches with collaborators at chosen
 distances, rendering every CAV's raster at its data age, delivering the collaborators'
 rasters through the rate-controlled codec, detecting, matching and measuring AP with its
-bootstrap standard error.
+bootstrap standard error, and the map-view vehicle IoU of the same detections.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -109,20 +111,72 @@ def render_collaborator(key, sb: SceneBatch, slot: int, age_s, setup: Setup = Se
     return quantise8(r)
 
 
-def detect_and_match(p_fusion, ego, collab, mask, gt_boxes, gt_mask, *, setup: Setup = Setup(),
-                     chunk: int = 256):
-    """Fuse, detect and match. ego [S, H, W, 2], collab [S, K, H, W, 2], mask [S, K].
+class Detections(NamedTuple):
+    """Matched detections of S scenes.
 
-    Returns (tp [T, S, D] bool for IoU 0.3 / 0.5 / 0.7 (rotated IoU), scores [S, D], n_gt [S]).
+    tp: ``[T, S, D]`` bool for IoU 0.3 / 0.5 / 0.7 (rotated IoU); scores: ``[S, D]`` (0 =
+    padding); n_gt: ``[S]``; bev: ``[S, 2]`` int, the map-view vehicle occupancy's
+    (intersection, union) pixel counts (:func:`evaluate.bev_overlap_counts`).
     """
+
+    tp: np.ndarray
+    scores: np.ndarray
+    n_gt: np.ndarray
+    bev: np.ndarray
+
+
+def bev_grid(setup: Setup = Setup()) -> evaluate.BevGrid:
+    """The grid of the map-view vehicle IoU (``setup.fusion.bev_resolution_m``)."""
+    return evaluate.BevGrid.of_scene(setup.scene, setup.fusion.bev_resolution_m)
+
+
+def bev_truth(gt_boxes, gt_mask, setup: Setup = Setup()):
+    """Ground-truth vehicle occupancy ``[S, ny, nx]`` on :func:`bev_grid` (one per scene
+    batch: every cell measured on those scenes shares it)."""
+    return evaluate.bev_occupancy(gt_boxes, gt_mask, grid=bev_grid(setup))
+
+
+#: Detections rasterised per frame: the smallest of these that holds every frame's kept ones
+#: (few program shapes; the map is the same whichever of them is used).
+_BEV_SLOTS = (8, 16, 24, 32, fusion.MAX_DETECTIONS)
+
+
+@functools.partial(jax.jit, static_argnames=("grid",))
+def _bev_counts(boxes, keep, truth, *, grid):
+    p = evaluate.bev_occupancy(boxes, keep, grid=grid)
+    inter = jnp.sum(p & truth, axis=(1, 2), dtype=jnp.int32)
+    union = jnp.sum(p | truth, axis=(1, 2), dtype=jnp.int32)
+    return jnp.stack([inter, union], axis=-1)
+
+
+def bev_counts(boxes, scores, truth, setup: Setup = Setup()) -> np.ndarray:
+    """``[S, 2]`` (intersection, union) of the detections scoring at least
+    ``setup.fusion.bev_score_threshold``, rasterised, against ``truth`` (:func:`bev_truth`).
+    """
+    keep = np.asarray(scores) >= setup.fusion.bev_score_threshold
+    need = int(keep.sum(axis=1).max()) if keep.size else 0
+    k = next(n for n in _BEV_SLOTS if n >= need)
+    order = np.argsort(~keep, axis=1, kind="stable")[:, :k]  # the kept ones first
+    b = jnp.take_along_axis(jnp.asarray(boxes), jnp.asarray(order)[..., None], axis=1)
+    return np.asarray(_bev_counts(b, jnp.asarray(np.take_along_axis(keep, order, axis=1)),
+                                  truth, grid=bev_grid(setup)))
+
+
+def detect_and_match(p_fusion, ego, collab, mask, gt_boxes, gt_mask, *, setup: Setup = Setup(),
+                     chunk: int = 256) -> Detections:
+    """Fuse, detect and match. ego [S, H, W, 2], collab [S, K, H, W, 2], mask [S, K]."""
     return detect_pooled(p_fusion, fusion.pool_inputs(ego, collab, mask), gt_boxes, gt_mask,
                          setup=setup, chunk=chunk)
 
 
-def detect_pooled(p_fusion, x, gt_boxes, gt_mask, *, setup: Setup = Setup(), chunk: int = 256):
+def detect_pooled(p_fusion, x, gt_boxes, gt_mask, *, setup: Setup = Setup(), chunk: int = 256,
+                  truth=None) -> Detections:
     """As :func:`detect_and_match` on the pooled fusion input x ``[S, H, W, 5]``
-    (:func:`fusion.pool_inputs`), ``chunk`` scenes at a time."""
-    tps, scs = [], []
+    (:func:`fusion.pool_inputs`), ``chunk`` scenes at a time. ``truth``: the scenes'
+    :func:`bev_truth`, when the caller holds it already."""
+    if truth is None:
+        truth = bev_truth(gt_boxes, gt_mask, setup)
+    tps, scs, bev = [], [], []
     for i in range(0, x.shape[0], chunk):
         sl = slice(i, i + chunk) if x.shape[0] > chunk else slice(None)
         boxes, score = fusion.detect(p_fusion, x[sl], scene_cfg=setup.scene,
@@ -133,14 +187,24 @@ def detect_pooled(p_fusion, x, gt_boxes, gt_mask, *, setup: Setup = Setup(), chu
                                           n_candidates=gt_boxes.shape[1])
         tps.append(tp)
         scs.append(score)
-    return (np.asarray(jnp.concatenate(tps, axis=1)), np.asarray(jnp.concatenate(scs)),
-            np.asarray(gt_mask).sum(axis=1))
+        bev.append(bev_counts(boxes, score, truth[sl], setup))
+    return Detections(np.asarray(jnp.concatenate(tps, axis=1)), np.asarray(jnp.concatenate(scs)),
+                      np.asarray(gt_mask).sum(axis=1), np.concatenate(bev))
 
 
 #: AP columns of a table cell: the declared convention's, then each convention's own.
 AP_COLUMNS = ("ap30", "ap30_se", "ap50", "ap50_se", "ap70", "ap70_se",
               *(f"ap{t}_{c}{se}" for c in evaluate.CONVENTIONS for t in (50, 70)
                 for se in ("", "_se")))
+#: The map-view vehicle IoU columns of a table cell.
+BEV_COLUMNS = ("bev_iou", "bev_iou_se")
+
+
+def bev_summary(bev, *, n_boot: int = 100, seed: int = 0) -> dict:
+    """``{"bev_iou", "bev_iou_se"}`` of the frames' overlap counts ``bev [S, 2]``
+    (:func:`evaluate.bev_iou_and_se`; the resamples :func:`ap_summary` draws with ``seed``)."""
+    iou, se = evaluate.bev_iou_and_se(bev, n_boot=n_boot, seed=seed)
+    return {"bev_iou": iou, "bev_iou_se": se}
 
 
 def ap_summary(tp, scores, n_gt, *, n_boot: int = 100, seed: int = 0,

@@ -1,5 +1,6 @@
 """What a table build records about itself: the code that ran, the model, the plan, the
-experiment's settings and the table's declared AP convention (``provenance.json``)."""
+experiment's settings, the table's declared AP convention and how its BEV IoU was measured
+(``provenance.json``)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import jax
 import scjax
 from scjax.perception import evaluate
 
-__all__ = ["git_commit", "pose_noise", "build_provenance"]
+__all__ = ["git_commit", "pose_noise", "bev_iou", "build_provenance"]
 
 
 def git_commit() -> str:
@@ -29,6 +30,16 @@ def pose_noise(setup) -> dict:
     """The collaborators' localisation error the cells were measured with."""
     return {"position_m": float(setup.sensor.pose_sigma_m),
             "yaw_deg": float(setup.sensor.pose_yaw_sigma_deg)}
+
+
+def bev_iou(setup) -> dict:
+    """How the cells' map-view vehicle IoU (``bev_iou``) was measured."""
+    return {"definition": "CoBEVT's map-view vehicle IoU: per frame, the detections scoring "
+                          "at least score_threshold rasterised as boxes against the ground-"
+                          "truth boxes over the window, averaged over the frames",
+            "score_threshold": float(setup.fusion.bev_score_threshold),
+            "resolution_m": float(setup.fusion.bev_resolution_m),
+            "window_m": [float(setup.scene.window_x_m), float(setup.scene.window_y_m)]}
 
 
 def build_provenance(*, frame, plan, setup, seed, quick, commit, model_sha, alphas, rd,
@@ -52,8 +63,10 @@ def build_provenance(*, frame, plan, setup, seed, quick, commit, model_sha, alph
         distance_edges_m=list(plan.distance_edges_m), rd_curve=rd, weights_file="weights.npz",
         jax_version=jax.__version__, backend=jax.default_backend(),
         ap_convention=convention, ap_conventions=list(evaluate.CONVENTIONS),
-        pose_noise=pose_noise(setup),
+        pose_noise=pose_noise(setup), bev_iou=bev_iou(setup),
+        metrics=["ap50", "ap70", "bev_iou"],
         max_cell_se=dict(ap50=ses.get("ap50_se"), ap70=ses.get("ap70_se"),
+                         bev_iou=ses.get("bev_iou_se"),
                          all=max(ses.values()) if ses else None),
         training_history=history, join_mae=float("nan"), **reused,
     )

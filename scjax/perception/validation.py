@@ -1,4 +1,4 @@
-"""Validating a table's join rule: directly measured vs predicted AP of held-out
+"""Validating a table's join rule: directly measured vs predicted AP (and BEV IoU) of held-out
 configurations of mixed quality (each collaborator its own distance, alpha and data age).
 
 The builder calls :func:`validate` right after the table is fixed (its own seed), and
@@ -47,7 +47,7 @@ def _measure_configs(key, pf, pc, configs, n, s_v, chunk, setup):
     tgt = np.concatenate([np.broadcast_to(c["distance_m"], (s_v, n)) for c in configs])
     alpha = np.concatenate([np.broadcast_to(c["alpha"], (s_v, n)) for c in configs])
     lat = np.concatenate([np.broadcast_to(c["latency_ms"], (s_v, n)) for c in configs])
-    tps, scs, ngts, dists = [], [], [], []
+    tps, scs, ngts, bevs, dists = [], [], [], [], []
     for ci, i in enumerate(range(0, n_tot, chunk)):
         sl = slice(i, min(i + chunk, n_tot))
         s = sl.stop - sl.start
@@ -65,11 +65,12 @@ def _measure_configs(key, pf, pc, configs, n, s_v, chunk, setup):
                                                                 cfg=setup.codec)
             cols.append(rec)
             masks.append(deliv)
-        tp, sc, ng = pipeline.detect_and_match(pf, ego, jnp.stack(cols, 1), jnp.stack(masks, 1),
-                                               sb.gt_boxes, sb.gt_mask, setup=setup)
-        tps.append(tp), scs.append(sc), ngts.append(ng), dists.append(sb.collab_distance_m)
+        det = pipeline.detect_and_match(pf, ego, jnp.stack(cols, 1), jnp.stack(masks, 1),
+                                        sb.gt_boxes, sb.gt_mask, setup=setup)
+        tps.append(det.tp), scs.append(det.scores), ngts.append(det.n_gt)
+        bevs.append(det.bev), dists.append(sb.collab_distance_m)
     return (np.concatenate(tps, 1), np.concatenate(scs), np.concatenate(ngts),
-            np.concatenate(dists))
+            np.concatenate(bevs), np.concatenate(dists))
 
 
 def _query(n, distance_m, alpha, latency_ms):
@@ -91,14 +92,16 @@ def validate(key, table, pf, pc, configs, plan, setup: Setup = Setup(),
     with the same number of collaborators are batched together, and only the collaborators
     a configuration fuses are rendered. ``ap50`` / ``ap70`` are in ``convention`` (the
     table's declared one, which ``table.predict`` reads); both conventions' values are
-    kept as ``ap50_<c>`` / ``ap70_<c>``.
+    kept as ``ap50_<c>`` / ``ap70_<c>``. Where the table has the map-view vehicle IoU
+    (``table.metrics``), ``bev_iou`` / ``bev_iou_se`` are measured on the same detections
+    and ``pred_bev_iou`` predicted.
     """
     s_v = plan.n_validation_scenes
     rows = []
     for n in sorted({c["n"] for c in configs}):
         ids = [c for c in range(len(configs)) if configs[c]["n"] == n]
         sub = [configs[c] for c in ids]
-        tp, sc, ng, dist = _measure_configs(jax.random.fold_in(key, n), pf, pc, sub, n, s_v,
+        tp, sc, ng, bev, dist = _measure_configs(jax.random.fold_in(key, n), pf, pc, sub, n, s_v,
                                             plan.chunk, setup)
         for k, c in enumerate(ids):
             cfg = configs[c]
@@ -108,6 +111,11 @@ def validate(key, table, pf, pc, configs, plan, setup: Setup = Setup(),
             d_mean = dist[sl].mean(axis=0)
             q = _query(n, d_mean, cfg["alpha"], cfg["latency_ms"])
             p50, p70 = table.predict(**q, clamp_latency=False)
+            if "bev_iou" in table.metrics:
+                iou = pipeline.bev_summary(bev[sl], n_boot=plan.n_boot)
+                iou["pred_bev_iou"] = float(table.predict_bev_iou(**q)[0])
+            else:
+                iou = {}
             extra = {k2: meas[k2] for k2 in pipeline.AP_COLUMNS if k2.count("_") >= 1
                      and k2.split("_")[1] in evaluate.CONVENTIONS}
             rows.append(dict(config=c, n_collaborators=n,
@@ -116,5 +124,5 @@ def validate(key, table, pf, pc, configs, plan, setup: Setup = Setup(),
                              latency_ms=" ".join(f"{x:.0f}" for x in cfg["latency_ms"]),
                              ap50=meas["ap50"], ap50_se=meas["ap50_se"], ap70=meas["ap70"],
                              ap70_se=meas["ap70_se"], pred_ap50=float(p50[0]),
-                             pred_ap70=float(p70[0]), **extra))
+                             pred_ap70=float(p70[0]), **iou, **extra))
     return pd.DataFrame(rows).sort_values("config").reset_index(drop=True)
