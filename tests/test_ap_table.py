@@ -315,7 +315,8 @@ def test_import_fixture_and_predict(tmp_path):
     # midway in alpha interpolates linearly; the rule reads the mean alpha and mean age
     mid = t.predict(fused=np.array([[True]]), alpha=np.array([[0.625]]),
                     latency_ms=np.array([[0.0]]), distance_m=np.array([[10.0]]))[0][0]
-    lo = f[(f.role == "probe") & (f.n_collaborators == 1) & (f.latency_ms == 0)]
+    lo = f[(f.role == "probe") & (f.n_collaborators == 1) & (f.latency_ms == 0)
+           & f.alpha.isin([0.25, 1.0])]
     assert mid == pytest.approx(lo.ap50.mean())
     pair = t.predict(fused=np.ones((1, 2), bool), alpha=np.array([[0.25, 1.0]]),
                      latency_ms=np.array([[0.0, 200.0]]), distance_m=np.array([[5.0, 60.0]]))
@@ -335,3 +336,56 @@ def test_import_errors(tmp_path):
         opencood.import_runs(tmp_path / "oc" / "manifest.csv")
     with pytest.raises(TableError, match="does not exist"):
         opencood.import_runs(tmp_path / "nope.csv")
+
+
+# --- the optional BEV IoU metric and clamped ages --------------------------------------------
+
+def _with_bev(frame):
+    """The synthetic cells with a BEV IoU column equal to their AP@0.5."""
+    f = frame.copy()
+    f["bev_iou"], f["bev_iou_se"] = f["ap50"], 0.005
+    return f
+
+
+def test_bev_iou_is_joined_by_the_tables_rule(tmp_path):
+    """A table whose bev_iou cells equal its AP@0.5 cells predicts the BEV IoU equal to
+    AP@0.5 (same rule, same fit) everywhere; the column is checked and named like AP's."""
+    ap_table.write(_with_bev(mitigated_frame()), PROV, tmp_path / "b")
+    t = ap_table.load(tmp_path / "b")
+    assert t.metrics == ("ap50", "ap70", "bev_iou")
+    fused, dist, alpha, lat = mixed_queries(5, 200, 4, p_fused=0.7, p_dropped=0.1)
+    q = dict(fused=fused, distance_m=dist, alpha=alpha, latency_ms=lat)
+    np.testing.assert_array_equal(t.predict_bev_iou(**q), t.predict(**q)[0])
+    bad = _with_bev(mitigated_frame())
+    bad.loc[bad.index[7], "bev_iou"] = np.nan
+    ap_table.write(bad, PROV, tmp_path / "nan")
+    nan = ap_table.load(tmp_path / "nan")  # AP still works
+    nan.predict(**q)
+    with pytest.raises(TableError, match=r"cell role=probe .*: bev_iou is NaN$"):
+        nan.predict_bev_iou(**q)
+
+
+def test_table_without_bev_iou_says_so(table):
+    assert table.metrics == ("ap50", "ap70")
+    with pytest.raises(TableError, match="has no map-view vehicle IoU .*rebuild it") as e:
+        table.predict_bev_iou(fused=np.ones((1, 1), bool), alpha=np.ones((1, 1)),
+                              latency_ms=np.zeros((1, 1)), distance_m=np.full((1, 1), 30.0))
+    assert "\n" not in str(e.value)
+
+
+def test_clamped_ages_are_counted(table):
+    q = dict(alpha=np.ones((1, 3)), distance_m=np.full((1, 3), 30.0))
+    heard = []
+    fused = np.array([[True, True, False]])
+    table.predict(fused=fused, latency_ms=np.array([[5000.0, 100.0, 9e9]]), clamp_latency=True,
+                  on_clamp=heard.append, **q)
+    table.predict(fused=fused, latency_ms=np.array([[np.inf, 600.0, 0.0]]), clamp_latency=True,
+                  on_clamp=heard.append, **q)
+    table.predict(fused=fused, latency_ms=np.zeros((1, 3)), on_clamp=heard.append, **q)
+    total = sum(heard, ap_table.ClampCount())
+    assert (total.links, total.latency) == (6, 3)  # the unfused 9e9 is not a link
+    assert total.latency_max_ms == 500.0 and total.worst_ms == np.inf
+    msg = total.warning("t")
+    assert msg.startswith("warning: AP table t: 50% of fused links (3 of 6)") and "500 ms" in msg
+    assert "\n" not in msg
+    assert ap_table.ClampCount(links=4).warning("t") is None

@@ -36,10 +36,65 @@ def test_outputs_and_provenance(built):
     assert prov["ap_convention"] == "opencood"
     assert prov["ap_conventions"] == list(evaluate.CONVENTIONS)
     assert prov["pose_noise"] == {"position_m": 0.0, "yaw_deg": 0.0}
+    assert prov["metrics"] == ["ap50", "ap70", "bev_iou"]
     assert prov["latency_grid_ms"] == list(build_table.QUICK.latency_ms)
     assert prov["weights_reused"] is False and prov["weights_reused_from"] is None
     params = nn.load_params(built / "weights.npz")
     assert any(k.startswith("codec/") for k in params) and any(k.startswith("fusion/") for k in params)
+
+
+def test_bev_iou_measured_and_validated(built):
+    """Every cell carries the map-view vehicle IoU with its SE; the builder validates its
+    join like AP's, and the table predicts it (validation rows reproduce)."""
+    t = ap_table.load(built)
+    f, prov = t.frame, t.provenance
+    assert t.metrics == ("ap50", "ap70", "bev_iou")
+    assert f.bev_iou.between(0, 1).all() and (f.bev_iou_se >= 0).all()
+    clean = f[(f.role == "baseline")].sort_values("n_collaborators")
+    assert clean.bev_iou.iloc[-1] > clean.bev_iou.iloc[0]  # collaborators add map coverage
+    assert prov["bev_iou"]["score_threshold"] == 0.5
+    assert prov["bev_iou"]["resolution_m"] == pytest.approx(100 / 256)
+    assert prov["max_cell_se"]["bev_iou"] == pytest.approx(f.bev_iou_se.max(), rel=1e-5)
+    val = pd.read_csv(built / "validation.csv")
+    assert {"bev_iou", "bev_iou_se", "pred_bev_iou"} <= set(val.columns)
+    assert prov["join_mae_bev_iou"] == pytest.approx(
+        np.abs(val.pred_bev_iou - val.bev_iou).mean(), abs=1e-4)
+    for _, r in val.iterrows():
+        q = {k: np.array([[float(x) for x in str(r[k]).split()]])
+             for k in ("distance_m", "alpha", "latency_ms")}
+        got = t.predict_bev_iou(fused=np.ones(q["alpha"].shape, bool), **q)
+        assert got[0] == pytest.approx(r.pred_bev_iou, abs=2e-3)  # csv rounds the inputs
+
+
+def test_table_recipes(tmp_path, capsys):
+    """``--table NAME`` sets the shipped table's pose noise and weights; a conflicting
+    ``--pose-noise`` or a missing ``--out`` is one line."""
+    import argparse
+
+    args = argparse.Namespace(table="pose_noise_strong", out=None, pose_noise=None, weights=None)
+    build_table._apply_recipe(args)
+    assert args.pose_noise == "0.6,0.6"
+    assert args.out == str(ap_table.named_path("pose_noise_strong"))
+    assert args.weights == str(ap_table.default_path() / "weights.npz")
+    assert build_table._pose_noise(args.pose_noise) == build_table.TABLES[
+        "pose_noise_strong"]["pose_noise"]
+    assert build_table.main(["--table", "pose_noise_strong", "--pose-noise", "0.2,0.2",
+                             "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--pose-noise 0.2,0.2" in err[0] and "0.6,0.6" in err[0]
+    assert build_table.main(["--quick"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--out" in err[0]
+
+
+def test_reusing_cells_without_bev_iou_is_refused(built, tmp_path, capsys):
+    old = pd.read_csv(built / "table.csv").drop(columns=["bev_iou", "bev_iou_se"])
+    old.to_csv(tmp_path / "old.csv", index=False)
+    assert build_table.main(["--out", str(tmp_path / "t"), "--quick", "--weights",
+                             str(built / "weights.npz"), "--reuse-cells",
+                             str(tmp_path / "old.csv")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--reuse-cells" in err[0] and "bev_iou" in err[0]
 
 
 def test_join_rule_choice_follows_the_baselines():
@@ -150,6 +205,7 @@ def test_measure_group_is_reproducible_and_dropped_cells_shared():
     assert len(rows) == 4 and set(rows.latency_ms) == {0.0, 200.0}
     drop = rows[rows.alpha == 0.0]
     assert (drop.delivered == 0).all() and drop.ap50_global_se.nunique() == 1
+    assert drop.bev_iou.nunique() == 1 and drop.bev_iou_se.nunique() == 1
     assert (rows[rows.alpha == 1.0].delivered == 1).all()
 
 

@@ -280,8 +280,8 @@ def test_flags_of_the_table_build_equal_the_reference():
     col = jnp.stack([pipeline.render_collaborator(jax.random.PRNGKey(7 + j), sb, j, 0.3, setup)
                      for j in range(2)], axis=1)
     mask = jnp.ones((s, 2), bool)
-    tp, sc, ng = pipeline.detect_and_match(pf, ego, col, mask, sb.gt_boxes, sb.gt_mask,
-                                           setup=setup)
+    tp, sc, ng, bev = pipeline.detect_and_match(pf, ego, col, mask, sb.gt_boxes, sb.gt_mask,
+                                                setup=setup)
     boxes, score = fusion.detect(pf, fusion.pool_inputs(ego, col, mask), scene_cfg=setup.scene,
                                  score_floor=setup.fusion.score_floor)
     boxes, gt, gm = np.asarray(boxes), np.asarray(sb.gt_boxes), np.asarray(sb.gt_mask)
@@ -294,6 +294,13 @@ def test_flags_of_the_table_build_equal_the_reference():
             ref, _ = evaluate.frame_flags(dets[f], scs[f], gts[f], thr)
             np.testing.assert_array_equal(tp[ti, f][sc[f] > 0][np.argsort(-scs[f], kind="stable")],
                                           ref)
+    # the map-view IoU's counts: the kept detections and the ground truth rasterised densely
+    pix = pipeline.bev_grid(setup).pixel_centres().astype(np.float32)
+    keep = sc >= setup.fusion.bev_score_threshold
+    assert keep.any() and (~keep & (sc > 0)).any()
+    p = np.asarray(evaluate.rasterize_boxes(boxes, keep, pix))
+    t = np.asarray(evaluate.rasterize_boxes(gt, gm, pix))
+    np.testing.assert_array_equal(bev, np.stack([(p & t).sum((1, 2)), (p | t).sum((1, 2))], 1))
     summ = pipeline.ap_summary(tp, sc, ng, n_boot=10)
     for conv in evaluate.CONVENTIONS:
         for t in (50, 70):
@@ -334,7 +341,7 @@ def test_bev_iou_and_rasterize():
 
 # --- map-view vehicle IoU -----------------------------------------------------------------
 
-def _random_boxes(rng, f, n, *, half_x=50.0, half_y=12.0):
+def _vehicle_boxes(rng, f, n, *, half_x=50.0, half_y=12.0):
     """Vehicle-sized boxes at any yaw, some hanging over the grid's edges."""
     xy = rng.uniform([-half_x - 2, -half_y - 2], [half_x + 2, half_y + 2], (f, n, 2))
     lw = np.broadcast_to([4.5, 1.9], (f, n, 2)) * rng.uniform(0.6, 1.0, (f, n, 1))
@@ -349,7 +356,7 @@ def test_bev_occupancy_equals_the_dense_raster():
 
     grid = evaluate.BevGrid.of_scene(SceneConfig())
     assert (grid.nx, grid.ny) == (256, 62)
-    boxes, mask = _random_boxes(np.random.default_rng(0), 6, 30)
+    boxes, mask = _vehicle_boxes(np.random.default_rng(0), 6, 30)
     got = np.asarray(evaluate.bev_occupancy(boxes, mask, grid=grid))
     want = np.asarray(evaluate.rasterize_boxes(boxes.astype(np.float32), mask,
                                                grid.pixel_centres().astype(np.float32)))
@@ -365,7 +372,7 @@ def test_bev_occupancy_against_shapely():
 
     grid = evaluate.BevGrid(nx=120, ny=40, resolution_m=0.25, max_box_m=5.0)
     pix = grid.pixel_centres().reshape(-1, 2)
-    boxes, mask = _random_boxes(np.random.default_rng(1), 4, 12, half_x=15.0, half_y=5.0)
+    boxes, mask = _vehicle_boxes(np.random.default_rng(1), 4, 12, half_x=15.0, half_y=5.0)
     got = np.asarray(evaluate.bev_occupancy(boxes, mask, grid=grid)).reshape(4, -1)
     for fi in range(4):
         polys = [shapely.Polygon(c) for c in evaluate.box_corners(boxes[fi][mask[fi]])]

@@ -194,6 +194,12 @@ def build(out_dir, *, quick: bool = False, seed: int = 0, plan: BuildPlan | None
         raise InputError(f"convention must be one of {list(evaluate.CONVENTIONS)}, "
                          f"got {convention!r}")
     plan = plan or (QUICK if quick else BuildPlan())
+    if reuse_cells is not None:  # before any work
+        cols = pd.read_csv(Path(reuse_cells), nrows=0).columns
+        if not set(ap_table.BEV_COLUMNS) <= set(cols):
+            raise InputError(f"--reuse-cells {reuse_cells}: its cells have no "
+                             f"{'/'.join(ap_table.BEV_COLUMNS)} (measured before the BEV "
+                             "IoU); measure them again (leave out --reuse-cells)")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -242,10 +248,6 @@ def build(out_dir, *, quick: bool = False, seed: int = 0, plan: BuildPlan | None
     rows = []
     if reuse_cells is not None:
         old = pd.read_csv(Path(reuse_cells))
-        if not set(ap_table.BEV_COLUMNS) <= set(old.columns):
-            raise InputError(f"--reuse-cells {reuse_cells}: its cells have no "
-                             f"{'/'.join(ap_table.BEV_COLUMNS)} (measured before the BEV "
-                             "IoU); measure them again (leave out --reuse-cells)")
         rows = old[old.role.isin(["baseline", "probe"])].to_dict("records")
         if not np.allclose(np.sort(old[old.role == "probe"].alpha.unique()), alphas, atol=1e-4):
             raise InputError(f"--reuse-cells {reuse_cells}: alpha grid differs from this codec's")
