@@ -12,7 +12,8 @@ own ``validation.csv``, overall and by the number of degraded collaborators. ``-
 keeps the fresh measurement (re-running with it only re-scores the rules).
 
 ``--record`` writes the fresh set into the table directory as ``validation_fresh.csv`` and
-makes it the table's reported join error (``join_mae`` and friends in ``provenance.json``;
+makes it the table's reported join error (``join_mae`` and friends in ``provenance.json``,
+and ``join_mae_bev_iou`` where the table has the map-view vehicle IoU;
 the builder's own figures move to ``join_mae_builder_set``). ``table.csv`` and its
 checksum are untouched. The cells are not rebuilt and the model is not retrained.
 """
@@ -115,6 +116,16 @@ def score(val: pd.DataFrame, name: str, root: Path) -> dict:
     return out
 
 
+def _predict_bev(table, val: pd.DataFrame) -> np.ndarray:
+    """The table's BEV IoU of a validation frame's configurations ``[C]``."""
+    out = []
+    for _, r in val.iterrows():
+        q = {k: np.array([[float(x) for x in str(r[k]).split()]])
+             for k in ("distance_m", "alpha", "latency_ms")}
+        out.append(table.predict_bev_iou(fused=np.ones(q["alpha"].shape, bool), **q)[0])
+    return np.array(out)
+
+
 def record(root: Path, fresh: pd.DataFrame, seed: int, n_scenes: int, scores: dict) -> None:
     """Make ``fresh`` the table's reported join error (see the module docstring)."""
     table = ap_table.load(root)
@@ -139,6 +150,15 @@ def record(root: Path, fresh: pd.DataFrame, seed: int, n_scenes: int, scores: di
                               "(benchmarks/perception_join.py --record), configurations never "
                               "seen while the rule was designed"),
         join_mae_other_rules={k: v for k, v in scores.items() if k != "noise_floor"})
+    if "bev_iou" in table.metrics and "bev_iou" in fresh:  # the map-view IoU, where measured
+        pb = _predict_bev(table, fresh)
+        fresh = fresh.assign(pred_bev_iou=pb)
+        eb = np.abs(pb - fresh.bev_iou.to_numpy())
+        prov["join_mae_builder_set"].setdefault("bev_iou", prov.get("join_mae_bev_iou"))
+        prov.update(join_mae_bev_iou=float(eb.mean()), join_max_abs_error_bev_iou=float(eb.max()),
+                    join_noise_floor_bev_iou=float(np.sqrt(2 / np.pi)
+                                                   * fresh.bev_iou_se.mean()))
+        print(f"fresh join MAE bev_iou {eb.mean():.4f}")
     fresh.to_csv(root / "validation_fresh.csv", index=False, float_format="%.5g")
     (root / ap_table.PROVENANCE_FILE).write_text(json.dumps(prov, indent=2, sort_keys=True) + "\n")
     ap_table.load(root)  # the checksum still holds
