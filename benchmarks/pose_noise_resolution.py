@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from scjax import ap_table
-from scjax.perception import fusion, nn, pipeline
+from scjax.perception import nn, pipeline
 from scjax.perception.pipeline import Setup
 from scjax.perception.sensor import SensorConfig
 

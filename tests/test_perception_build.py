@@ -87,6 +87,21 @@ def test_table_recipes(tmp_path, capsys):
     assert len(err) == 1 and "--out" in err[0]
 
 
+def test_pose_noise_strong_recipe_reaches_the_build(tmp_path, monkeypatch):
+    """``--table pose_noise_strong`` hands the build the 0.6 m / 0.6 deg setup and the
+    default's weights; the provenance records the level (``provenance.pose_noise``)."""
+    from scjax.perception import provenance
+
+    seen = {}
+    monkeypatch.setattr(build_table, "build", lambda out, **kw: seen.update(kw, out=out))
+    assert build_table.main(["--table", "pose_noise_strong", "--out", str(tmp_path)]) == 0
+    sensor = seen["setup"].sensor
+    assert (sensor.pose_sigma_m, sensor.pose_yaw_sigma_deg) == (0.6, 0.6)
+    assert seen["weights"] == str(ap_table.default_path() / "weights.npz")
+    assert seen["out"] == str(tmp_path) and seen["seed"] == 0
+    assert provenance.pose_noise(seen["setup"]) == {"position_m": 0.6, "yaw_deg": 0.6}
+
+
 def test_reusing_cells_without_bev_iou_is_refused(built, tmp_path, capsys):
     old = pd.read_csv(built / "table.csv").drop(columns=["bev_iou", "bev_iou_se"])
     old.to_csv(tmp_path / "old.csv", index=False)
