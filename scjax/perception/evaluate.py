@@ -551,9 +551,9 @@ def bev_occupancy(boxes, mask, *, grid: BevGrid):
               & (ix >= 0) & (ix < grid.nx) & (iy >= 0) & (iy < grid.ny))
     dump = grid.nx * grid.ny  # pixels off the map (or outside the box) land here
     flat = jnp.where(inside, iy * grid.nx + ix, dump).reshape(f, -1)
-    occ = jnp.zeros((f, dump + 1), jnp.int32)
-    occ = occ.at[jnp.arange(f)[:, None], flat].add(1)
-    return (occ[:, :dump] > 0).reshape(f, grid.ny, grid.nx)
+    # every write is True, so the order of duplicate writes does not matter
+    occ = jnp.zeros((f, dump + 1), bool).at[jnp.arange(f)[:, None], flat].set(True)
+    return occ[:, :dump].reshape(f, grid.ny, grid.nx)
 
 
 @functools.partial(jax.jit, static_argnames=("grid",))
