@@ -31,7 +31,8 @@ shipped default), ``second_order`` for small noisy built ones whose baselines do
 (``--quick``), ``uniform`` for OpenCOOD imports. Between cells, values are interpolated
 multilinearly (distance at the bin centres, clamped to the outer centres; alpha and
 latency at the grid points) and the AP is clipped to [0, 1]; ages beyond the table clamp
-only with ``clamp_latency`` (``on_clamp`` hears how many, :class:`ClampCount`). The rule's error on held-out mixed configurations is
+with ``clamp_latency`` (by default, :data:`CLAMP_LATENCY`; ``on_clamp`` hears how many,
+:class:`ClampCount`). The rule's error on held-out mixed configurations is
 ``provenance["join_mae"]`` (``benchmarks/perception_join.py``). ``APTable.alpha_used``
 gives the fraction of the raw frame bits the codec sends at a budget.
 """
@@ -51,10 +52,17 @@ from scjax.ap_table.files import (
 )
 from scjax.ap_table.grid import MAX_COLLABORATORS, REQUIRED_COLUMNS
 from scjax.ap_table.rules import RULES as JOIN_RULES
-from scjax.ap_table.table import BEV_COLUMNS, APTable, ClampCount, from_frame, load
+from scjax.ap_table.table import (
+    BEV_COLUMNS,
+    CLAMP_LATENCY,
+    APTable,
+    ClampCount,
+    from_frame,
+    load,
+)
 from scjax.errors import TableError
 
-__all__ = ["BEV_COLUMNS", "CONVENTIONS", "JOIN_RULES", "MAX_COLLABORATORS", "NAMED_TABLES",
-           "PROVENANCE_FILE", "REQUIRED_COLUMNS", "REQUIRED_PROVENANCE", "TABLE_FILE",
-           "APTable", "ClampCount", "TableError", "default_path", "from_frame", "load", "named_path",
-           "sha256_of", "write"]
+__all__ = ["BEV_COLUMNS", "CLAMP_LATENCY", "CONVENTIONS", "JOIN_RULES", "MAX_COLLABORATORS",
+           "NAMED_TABLES", "PROVENANCE_FILE", "REQUIRED_COLUMNS", "REQUIRED_PROVENANCE",
+           "TABLE_FILE", "APTable", "ClampCount", "TableError", "default_path", "from_frame",
+           "load", "named_path", "sha256_of", "write"]

@@ -15,7 +15,11 @@ from scjax.ap_table.grid import MAX_COLLABORATORS, Cells, build_cells
 from scjax.ap_table.rules.base import Query
 from scjax.errors import TableError
 
-__all__ = ["BEV_COLUMNS", "APTable", "ClampCount", "from_frame", "load"]
+__all__ = ["BEV_COLUMNS", "CLAMP_LATENCY", "APTable", "ClampCount", "from_frame", "load"]
+
+#: Whether :meth:`APTable.predict` takes ages beyond the table's largest as that one, by
+#: default (the sweep's key ``clamp_latency`` defaults to it).
+CLAMP_LATENCY = True
 
 _BLOCK = 16_384  # geometries per evaluation block: bounds the temporaries at ~10 MB
 #: The map-view vehicle IoU of a cell and its standard error (optional columns).
@@ -189,8 +193,8 @@ class APTable:
                             binned_distance=self._rule_cls.binned_distance)
         return self._rule_cls.fit(cells)
 
-    def predict(self, *, fused, alpha, latency_ms, distance_m, clamp_latency: bool = False,
-                on_clamp=None):
+    def predict(self, *, fused, alpha, latency_ms, distance_m,
+                clamp_latency: bool | None = None, readings=None, on_clamp=None):
         """AP (IoU 0.5, IoU 0.7) of each geometry's fused configuration.
 
         Args:
@@ -200,7 +204,9 @@ class APTable:
             distance_m: ``[G, K]`` collaborator-to-ego distance, metres.
             clamp_latency: take ages beyond the table's largest one (``inf`` included) as
                 that one (the collaborator's data is then at least as stale as the stalest
-                measured); off by default, so such a query raises.
+                measured); False: such a query raises. Default :data:`CLAMP_LATENCY`, the
+                sweep's (the key ``clamp_latency``).
+            readings: a :class:`scjax.readings.Readings` instead (its ``clamp_latency``).
             on_clamp: called with the call's :class:`ClampCount` (every call, clamped or
                 not), so that a caller can say how many links were clamped.
 
@@ -210,12 +216,14 @@ class APTable:
         Raises:
             TableError: a fused entry is outside the table's range (names the field).
         """
+        clamp_latency = _clamp_of(clamp_latency, readings)
         query = self._query(fused, alpha, latency_ms, distance_m, clamp_latency, on_clamp)
         out = self._run(self.rule, query)
         return out[0].astype(np.float64), out[1].astype(np.float64)
 
     def predict_bev_iou(self, *, fused, alpha, latency_ms, distance_m,
-                        clamp_latency: bool = False, on_clamp=None) -> np.ndarray:
+                        clamp_latency: bool | None = None, readings=None,
+                        on_clamp=None) -> np.ndarray:
         """Map-view vehicle IoU ``[G]`` (float64, clipped to [0, 1]) of each geometry's
         fused configuration, by the table's join rule over its ``bev_iou`` cells; the
         arguments as :meth:`predict`.
@@ -224,7 +232,8 @@ class APTable:
             TableError: as :meth:`predict`, or the table has no BEV IoU (:attr:`metrics`).
         """
         rule = self.bev_rule
-        query = self._query(fused, alpha, latency_ms, distance_m, clamp_latency, on_clamp)
+        query = self._query(fused, alpha, latency_ms, distance_m,
+                            _clamp_of(clamp_latency, readings), on_clamp)
         return self._run(rule, query)[0].astype(np.float64)
 
     def _query(self, fused, alpha, latency_ms, distance_m, clamp_latency, on_clamp) -> Query:
@@ -276,6 +285,15 @@ class APTable:
         if bad.any():
             raise TableError(f"{name}={float(a[bad][0])} is outside the table's range "
                              f"[{lo}, {hi}] (table {self.path})")
+
+
+def _clamp_of(clamp_latency, readings) -> bool:
+    """The clamp a call asks for: ``clamp_latency``, or ``readings.clamp_latency``, or
+    :data:`CLAMP_LATENCY`."""
+    if clamp_latency is not None and readings is not None:
+        raise TableError("clamp_latency and readings: give one (readings.clamp_latency)")
+    return (readings.clamp_latency if readings is not None else CLAMP_LATENCY
+            if clamp_latency is None else clamp_latency)
 
 
 def from_frame(frame: pd.DataFrame, provenance: dict, path: str | Path = "<memory>", *,
