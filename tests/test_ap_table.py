@@ -376,18 +376,23 @@ def test_table_without_bev_iou_says_so(table):
 
 
 def test_clamped_ages_are_counted(table):
-    q = dict(alpha=np.ones((1, 3)), distance_m=np.full((1, 3), 30.0))
-    heard = []
-    fused = np.array([[True, True, False]])
-    table.predict(fused=fused, latency_ms=np.array([[5000.0, 100.0, 9e9]]), clamp_latency=True,
-                  on_clamp=heard.append, **q)
-    table.predict(fused=fused, latency_ms=np.array([[np.inf, 600.0, 0.0]]), clamp_latency=True,
-                  on_clamp=heard.append, **q)
-    table.predict(fused=fused, latency_ms=np.zeros((1, 3)), on_clamp=heard.append, **q)
+    heard = [table.clamp_count(fused=np.array([[True, True, False]]),
+                               latency_ms=np.array([[5000.0, 100.0, 9e9]])),
+             table.clamp_count(fused=np.array([[True, True, False]]),
+                               latency_ms=np.array([[np.inf, 600.0, 0.0]])),
+             table.clamp_count(fused=np.ones((1, 2), bool), latency_ms=500.0)]
     total = sum(heard, ap_table.ClampCount())
     assert (total.links, total.latency) == (6, 3)  # the unfused 9e9 is not a link
     assert total.latency_max_ms == 500.0 and total.worst_ms == np.inf
     msg = total.warning("t")
-    assert msg.startswith("warning: AP table t: 50% of fused links (3 of 6)") and "500 ms" in msg
+    assert msg.startswith("warning: AP table t: 50% of the fused links read from it (3 of 6) "
+                          "had a data age beyond its 500 ms (some never delivered)")
     assert "\n" not in msg
+    late = ap_table.ClampCount(10, 1, 1000.0, 3.8e7).warning("t")
+    assert "(up to 38000 s)" in late
     assert ap_table.ClampCount(links=4).warning("t") is None
+    # the links counted are the ones predict reads at the table's largest age
+    q = dict(fused=np.ones((1, 2), bool), alpha=np.ones((1, 2)), distance_m=np.full((1, 2), 30.0))
+    far = table.predict(latency_ms=np.array([[5000.0, 100.0]]), clamp_latency=True, **q)
+    edge = table.predict(latency_ms=np.array([[500.0, 100.0]]), **q)
+    assert far == edge

@@ -31,8 +31,8 @@ shipped default), ``second_order`` for small noisy built ones whose baselines do
 (``--quick``), ``uniform`` for OpenCOOD imports. Between cells, values are interpolated
 multilinearly (distance at the bin centres, clamped to the outer centres; alpha and
 latency at the grid points) and the AP is clipped to [0, 1]; ages beyond the table clamp
-with ``clamp_latency`` (by default, :data:`CLAMP_LATENCY`; ``on_clamp`` hears how many,
-:class:`ClampCount`). The rule's error on held-out mixed configurations is
+with ``clamp_latency`` (by default, :data:`CLAMP_LATENCY`; ``APTable.clamp_count`` says how
+many, :class:`ClampCount`). The rule's error on held-out mixed configurations is
 ``provenance["join_mae"]`` (``benchmarks/perception_join.py``). ``APTable.alpha_used``
 gives the fraction of the raw frame bits the codec sends at a budget.
 """

@@ -28,8 +28,9 @@ BEV_COLUMNS = ("bev_iou", "bev_iou_se")
 
 @dataclasses.dataclass(frozen=True)
 class ClampCount:
-    """Fused links of one or more ``predict`` calls and how many of them were read at the
-    table's largest data age because theirs lay beyond it (``clamp_latency``).
+    """Fused links of one or more queries and how many of them are read at the table's
+    largest data age because theirs lies beyond it (``clamp_latency``;
+    :meth:`APTable.clamp_count`).
 
     Counts add (``a + b``), so a sweep sums its chunks' and warns once.
     """
@@ -49,10 +50,16 @@ class ClampCount:
         if not self.latency:
             return None
         share = 100.0 * self.latency / max(self.links, 1)
-        worst = "never delivered" if self.worst_ms == np.inf else f"up to {self.worst_ms:g} ms"
-        return (f"warning: AP table {table}: {share:.3g}% of fused links ({self.latency} of "
-                f"{self.links}) had a data age beyond the table's {self.latency_max_ms:g} ms "
-                f"({worst}) and were read at {self.latency_max_ms:g} ms (clamp_latency)")
+        if self.worst_ms == np.inf:
+            worst = "some never delivered"
+        elif self.worst_ms >= 1e4:
+            worst = f"up to {self.worst_ms / 1e3:.0f} s"
+        else:
+            worst = f"up to {self.worst_ms:g} ms"
+        return (f"warning: AP table {table}: {share:.3g}% of the fused links read from it "
+                f"({self.latency} of {self.links}) had a data age beyond its "
+                f"{self.latency_max_ms:g} ms ({worst}) and were read at "
+                f"{self.latency_max_ms:g} ms (clamp_latency)")
 
 
 class APTable:
@@ -194,7 +201,7 @@ class APTable:
         return self._rule_cls.fit(cells)
 
     def predict(self, *, fused, alpha, latency_ms, distance_m,
-                clamp_latency: bool | None = None, readings=None, on_clamp=None):
+                clamp_latency: bool | None = None, readings=None):
         """AP (IoU 0.5, IoU 0.7) of each geometry's fused configuration.
 
         Args:
@@ -207,8 +214,7 @@ class APTable:
                 measured); False: such a query raises. Default :data:`CLAMP_LATENCY`, the
                 sweep's (the key ``clamp_latency``).
             readings: a :class:`scjax.readings.Readings` instead (its ``clamp_latency``).
-            on_clamp: called with the call's :class:`ClampCount` (every call, clamped or
-                not), so that a caller can say how many links were clamped.
+            :meth:`clamp_count` says how many fused links a query clamps.
 
         Only the fused entries are checked and used. Returns two float64 arrays ``[G]``,
         clipped to [0, 1].
@@ -216,14 +222,13 @@ class APTable:
         Raises:
             TableError: a fused entry is outside the table's range (names the field).
         """
-        clamp_latency = _clamp_of(clamp_latency, readings)
-        query = self._query(fused, alpha, latency_ms, distance_m, clamp_latency, on_clamp)
+        query = self._query(fused, alpha, latency_ms, distance_m,
+                            _clamp_of(clamp_latency, readings))
         out = self._run(self.rule, query)
         return out[0].astype(np.float64), out[1].astype(np.float64)
 
     def predict_bev_iou(self, *, fused, alpha, latency_ms, distance_m,
-                        clamp_latency: bool | None = None, readings=None,
-                        on_clamp=None) -> np.ndarray:
+                        clamp_latency: bool | None = None, readings=None) -> np.ndarray:
         """Map-view vehicle IoU ``[G]`` (float64, clipped to [0, 1]) of each geometry's
         fused configuration, by the table's join rule over its ``bev_iou`` cells; the
         arguments as :meth:`predict`.
@@ -233,11 +238,22 @@ class APTable:
         """
         rule = self.bev_rule
         query = self._query(fused, alpha, latency_ms, distance_m,
-                            _clamp_of(clamp_latency, readings), on_clamp)
+                            _clamp_of(clamp_latency, readings))
         return self._run(rule, query)[0].astype(np.float64)
 
-    def _query(self, fused, alpha, latency_ms, distance_m, clamp_latency, on_clamp) -> Query:
-        """The checked query (ages clamped when asked; ``on_clamp`` told how many)."""
+    def clamp_count(self, *, fused, latency_ms) -> ClampCount:
+        """How many of the fused links (``fused [G, K]``) have an age (``latency_ms``,
+        broadcast) beyond the table's largest, so that :meth:`predict` with
+        ``clamp_latency`` reads them at that one."""
+        fused = np.asarray(fused, bool)
+        lat = np.broadcast_to(np.asarray(latency_ms, float), fused.shape)
+        top = float(self.cells.latency_ms[-1])
+        over = fused & (lat > top)
+        return ClampCount(int(fused.sum()), int(over.sum()), top,
+                          float(lat[over].max()) if over.any() else 0.0)
+
+    def _query(self, fused, alpha, latency_ms, distance_m, clamp_latency) -> Query:
+        """The checked query (ages clamped when asked)."""
         fused = np.asarray(fused, bool)
         if fused.ndim != 2 or fused.shape[1] > MAX_COLLABORATORS:
             raise TableError(f"fused must be [G, K] with K <= {MAX_COLLABORATORS}, "
@@ -258,16 +274,9 @@ class APTable:
         lat_lo, lat_hi = self.latency_range_ms
         if clamp_latency:
             self._check_range("latency_ms", lat, fused, lat_lo, np.inf)
-            top = self.cells.latency_ms[-1]
-            if on_clamp is not None:
-                over = fused & (lat > top)
-                on_clamp(ClampCount(int(fused.sum()), int(over.sum()), float(top),
-                                    float(lat[over].max()) if over.any() else 0.0))
-            lat = np.minimum(lat, top)
+            lat = np.minimum(lat, self.cells.latency_ms[-1])
         else:
             self._check_range("latency_ms", lat, fused, lat_lo, lat_hi)
-            if on_clamp is not None:
-                on_clamp(ClampCount(int(fused.sum()), 0, float(lat_hi)))
         self._check_range("distance_m", arrs["distance_m"], fused, *self.distance_range_m)
         return Query(fused, arrs["alpha"], lat, arrs["distance_m"])
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import json
+import math
 import os
 from pathlib import Path
 
@@ -237,6 +238,12 @@ STATISTICS = {
     "reduction_vs_caol_pct": "SmartCooper's rows: 100 (1 - its quantile / C-AOL's), both "
     "over the geometries where both are feasible",
 }
+#: The statistics of the BEV IoU columns (config.json has them only where results.csv does).
+BEV_STATISTICS = {
+    "bev_iou, bev_iou_ci_low, bev_iou_ci_high": "mean over geometries of the per-geometry "
+    "map-view vehicle IoU from the AP table (APTable.predict_bev_iou; only under a table that "
+    "measured it) and its percentile bootstrap interval (the schemes' resamples)",
+}
 
 
 def config_record(plan, results) -> dict:
@@ -248,10 +255,34 @@ def config_record(plan, results) -> dict:
 
     data = plan.to_json()
     data["ap_tables"] = {name: _jsonable_provenance(t) for name, t in sorted(results.tables.items())}
-    data["statistics"] = STATISTICS
+    data["statistics"] = dict(STATISTICS)
+    res = results.results
+    if res is not None and "bev_iou" in res.columns:
+        data["statistics"].update(BEV_STATISTICS)
     data["versions"] = {"scjax": scjax.__version__, "jax": jax.__version__,
                         "numpy": np.__version__, "pandas": pd.__version__}
+    nulls: dict[str, str] = {}
+    data = strict_json(data, "", nulls)
+    if nulls:
+        data["statistics"]["null values"] = nulls
     return data
+
+
+def strict_json(obj, where: str, nulls: dict[str, str]):
+    """``obj`` (dicts, lists, scalars) with every NaN or infinite float replaced by None, so
+    that strict JSON parsers read the file; each replacement's dotted path and why go into
+    ``nulls``."""
+    if isinstance(obj, dict):
+        return {k: strict_json(v, f"{where}.{k}" if where else str(k), nulls)
+                for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [strict_json(v, f"{where}[{i}]", nulls) for i, v in enumerate(obj)]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        what = "NaN" if math.isnan(obj) else "Infinity" if obj > 0 else "-Infinity"
+        nulls[where] = (f"{what} in the source (JSON has none): an undefined value, e.g. an "
+                        "AP table's join error that no held-out configuration measured")
+        return None
+    return obj
 
 
 def _jsonable_provenance(table) -> dict:

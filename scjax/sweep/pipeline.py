@@ -36,6 +36,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import sys
 import uuid
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -222,9 +223,15 @@ class Runner:
                     table = self.table(s.ap_table, s.ap_convention)
                     hi = getattr(table, "distance_range_m", (0.0, math.inf))[1]
                     if s.collaborator_range_m > hi:
+                        r = s.collaborator_range_m
+                        prov = getattr(table, "provenance", None) or {}
+                        extend = (f"import runs that cover {r:g} m with com_range_m={r:g}"
+                                  if "com_range_m" in prov else
+                                  "use a table whose cells reach it")
                         raise InputError(
-                            f"collaborator_range={s.collaborator_range_m:g} (m): beyond the AP "
-                            f"table {s.ap_table!r}, whose cells reach {hi:g} m")
+                            f"collaborator_range={r:g} (m): beyond the AP table "
+                            f"{s.ap_table!r}, whose cells reach {hi:g} m: set "
+                            f"collaborator_range={hi:g}, or {extend}")
 
     @staticmethod
     def chunk_size(point: Point) -> int:
@@ -326,6 +333,7 @@ class Runner:
         products are the same either way.
         """
         self.load_tables()
+        self.context.clamped = {}
         out = Results()
         early = figure_data is not None and early_figures(self.plan)
         figure_products = [p.name for p in PRODUCTS.values()
@@ -359,6 +367,9 @@ class Runner:
             if product.present(self.plan):
                 self._frame(name, out, by_product)
         out.tables = dict(self.tables)
+        for name, count in sorted(self.context.clamped.items()):  # once per sweep and table
+            if (line := count.warning(name)) is not None:
+                print(line, file=sys.stderr)
         return out
 
     def _frame(self, name: str, out: Results, points: dict[str, list[_Point]]) -> None:

@@ -25,11 +25,12 @@ import numpy as np
 
 from scjax import allocation, ap_table, delivery
 from scjax.allocation import SCHEMES
+from scjax.ap_table.table import ClampCount
 from scjax.sweep.keys import Settings, as_settings
 from scjax.sweep.scenes import SceneChunk, links
 
-__all__ = ["RD_METRIC", "Stages", "codec_of", "link_table_of", "nothing_fused", "predict",
-           "table_sha256"]
+__all__ = ["RD_METRIC", "Stages", "clamp_count", "codec_of", "link_table_of", "metrics_of",
+           "nothing_fused", "predict", "table_sha256"]
 
 #: IoU of the AP the ``rd`` adjuster maximises (Table II's AP@0.7).
 RD_METRIC = "ap70"
@@ -44,6 +45,21 @@ def predict(table, scene: SceneChunk, fused, alpha, age_s, *, clamp_latency: boo
     ap50, ap70 = table.predict(fused=fused, alpha=alpha, latency_ms=np.asarray(age_s) * 1e3,
                                distance_m=scene.distance_m, clamp_latency=clamp_latency)
     return np.asarray(ap50, np.float64), np.asarray(ap70, np.float64)
+
+
+def metrics_of(table) -> tuple[str, ...]:
+    """What an AP table predicts (``APTable.metrics``: AP@0.5, AP@0.7 and, where measured,
+    ``bev_iou``); a table that says nothing predicts AP."""
+    return tuple(getattr(table, "metrics", ("ap50", "ap70")))
+
+
+def clamp_count(table, res: dict, n: int) -> ClampCount:
+    """The fused links of a delivery's first ``n`` geometries and how many of them the
+    table reads at its largest age (:meth:`scjax.ap_table.APTable.clamp_count`); none for a
+    table that cannot say."""
+    if not hasattr(table, "clamp_count"):
+        return ClampCount()
+    return table.clamp_count(fused=res["fused"][:n], latency_ms=np.asarray(res["age_s"][:n]) * 1e3)
 
 
 def codec_of(table) -> delivery.Codec:
@@ -219,6 +235,27 @@ class Stages:
         s: Settings = as_settings(point)
         return predict(self.table(s.ap_table, s.ap_convention), scene, res["fused"],
                        res["alpha"], res["age_s"], clamp_latency=s.readings().clamp_latency)
+
+    def metrics(self, point) -> tuple[str, ...]:
+        """What the setting's AP table predicts (:func:`metrics_of`)."""
+        s: Settings = as_settings(point)
+        return metrics_of(self.table(s.ap_table, s.ap_convention))
+
+    def predict_bev_iou(self, point, scene: SceneChunk, res: dict) -> np.ndarray:
+        """Per-geometry map-view vehicle IoU of a delivery under the setting's AP table
+        (one that has it, :meth:`metrics`)."""
+        s: Settings = as_settings(point)
+        return np.asarray(self.table(s.ap_table, s.ap_convention).predict_bev_iou(
+            fused=res["fused"], alpha=res["alpha"], latency_ms=np.asarray(res["age_s"]) * 1e3,
+            distance_m=scene.distance_m, clamp_latency=s.readings().clamp_latency), np.float64)
+
+    def clamped(self, point, res: dict, n: int) -> ClampCount:
+        """:func:`clamp_count` of a delivery under the setting's AP table (none counted
+        when the setting does not clamp: such an age raises instead)."""
+        s: Settings = as_settings(point)
+        if not s.readings().clamp_latency:
+            return ClampCount()
+        return clamp_count(self.table(s.ap_table, s.ap_convention), res, n)
 
     def min_bandwidth_hz(self, point, scheme: str, scene: SceneChunk, keep, reading: str
                          ) -> np.ndarray:

@@ -87,12 +87,22 @@ class Reduction(Protocol):
 class Context:
     """What a product's chunk, reduction and frame may read: the plan, the run's stages
     (AP tables, allocation, delivery), its scene cache, and the frames of the products
-    already done (by name)."""
+    already done (by name). ``clamped``: per AP table name, the
+    :class:`~scjax.ap_table.ClampCount` of the ages read at its largest one, summed by the
+    reductions (:meth:`add_clamped`) and reported once by the runner."""
 
     plan: Plan | None
     stages: Stages
     scenes: SceneCache
     frames: dict[str, Any] = dataclasses.field(default_factory=dict)
+    clamped: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def add_clamped(self, table: str, tree: Mapping | None) -> None:
+        """Add a chunk's clamp count (``dataclasses.asdict`` of a ClampCount; None: none)."""
+        if tree:
+            from scjax.ap_table import ClampCount
+
+            self.clamped[table] = self.clamped.get(table, ClampCount()) + ClampCount(**tree)
 
 
 class Product(Protocol):

@@ -1,6 +1,8 @@
 """The scheme comparison (Table II, ``results.csv``): every scheme's mean AP over the same
 geometries with its 95% paired bootstrap interval, the link statistics, and the paired
-contrasts of :mod:`scjax.sweep.regimes` (``contrasts.csv``)."""
+contrasts of :mod:`scjax.sweep.regimes` (``contrasts.csv``). Under an AP table that has the
+map-view vehicle IoU (``APTable.metrics``), each row also carries ``bev_iou`` with its
+interval (:data:`BEV_COLUMNS`); under one without, the rows are what they always were."""
 
 from __future__ import annotations
 
@@ -11,18 +13,22 @@ import numpy as np
 import pandas as pd
 
 from scjax.allocation import SCHEMES
+from scjax.ap_table.table import ClampCount
 from scjax.sweep import regimes
 from scjax.sweep.keys import KEYS, Settings
 from scjax.sweep.products.base import ChunkResult, Context, Task, key_columns
 from scjax.sweep.scenes import SceneChunk, chunk_size, in_turn, scene_split, task_turn
 from scjax.sweep.stats import ResampleMeans, percentile_interval
 
-__all__ = ["INTERVAL_METRICS", "LINK_COLUMNS", "METRICS", "LinkSums", "SchemeComparison", "SchemesChunk"]
+__all__ = ["BEV_COLUMNS", "INTERVAL_METRICS", "LINK_COLUMNS", "METRICS", "LinkSums",
+           "SchemeComparison", "SchemesChunk"]
 
 #: The AP metrics of a scheme's rows (each with its interval columns).
 METRICS = ("ap50", "ap70")
 #: The metrics whose mean gets a bootstrap interval (``<metric>_ci_low``, ``_ci_high``).
 INTERVAL_METRICS = ("ap50",)
+#: The map-view vehicle IoU's columns, after the AP's, where the table has it.
+BEV_COLUMNS = ("bev_iou", "bev_iou_ci_low", "bev_iou_ci_high")
 #: The link statistics of results.csv, in order (see scjax.sweep.outputs.STATISTICS).
 LINK_COLUMNS = ("mean_alpha", "mean_bits_sent_mbit", "mean_transmit_ms", "late_fraction",
                 "mean_age_ms", "fused_fraction", "bandwidth_used_mhz")
@@ -76,17 +82,22 @@ class LinkSums:
 @dataclasses.dataclass(frozen=True)
 class SchemesChunk(ChunkResult):
     """One chunk of the comparison: per scheme, ``[n_valid]`` per-geometry AP by metric
-    (``ap[metric][scheme]``) and the link statistics' sums."""
+    (``ap[metric][scheme]``; ``bev_iou`` too where the table has it), the link statistics'
+    sums, and the chunk's :class:`~scjax.ClampCount` over every scheme (as a dict;
+    empty: none counted)."""
 
     ap: dict[str, dict[str, np.ndarray]]
     links: dict[str, LinkSums]
+    clamped: dict = dataclasses.field(default_factory=dict)
 
     def to_tree(self) -> dict:
-        return dict(ap=self.ap, links={k: dataclasses.asdict(v) for k, v in self.links.items()})
+        return dict(ap=self.ap, links={k: dataclasses.asdict(v) for k, v in self.links.items()},
+                    clamped=self.clamped)
 
     @classmethod
     def from_tree(cls, tree: dict) -> SchemesChunk:
-        return cls(tree["ap"], {k: LinkSums(**v) for k, v in tree["links"].items()})
+        return cls(tree["ap"], {k: LinkSums(**v) for k, v in tree["links"].items()},
+                   dict(tree.get("clamped") or {}))
 
 
 class _Reduction:
@@ -97,26 +108,30 @@ class _Reduction:
     The bytes are those of reducing every chunk at the end.
 
     The resampled columns: the schemes' AP of the first metric of
-    :data:`INTERVAL_METRICS`, the contrasts, then the schemes' AP of the other metrics."""
+    :data:`INTERVAL_METRICS`, the contrasts, then the schemes' AP of the other metrics
+    (and their BEV IoU last, where the table has it). The contrasts are AP's."""
 
-    def __init__(self, s: Settings, schemes: tuple[str, ...], tasks: list[Task]):
-        self.s, self.schemes = s, schemes
+    def __init__(self, ctx: Context, s: Settings, schemes: tuple[str, ...], tasks: list[Task]):
+        self.ctx, self.s, self.schemes = ctx, s, schemes
+        bev = "bev_iou" in ctx.stages.metrics(s)
+        self.metrics = METRICS + (("bev_iou",) if bev else ())
+        self.interval = INTERVAL_METRICS + (("bev_iou",) if bev else ())
         self.stats = {name: LinkSums() for name in schemes}
-        self.ap: dict[str, list[np.ndarray]] = {m: [] for m in METRICS}
+        self.ap: dict[str, list[np.ndarray]] = {m: [] for m in self.metrics}
         one = np.zeros((1, len(schemes)))
         self.n_contrasts = len(regimes.contrast_columns(dict.fromkeys(METRICS, one), schemes))
         boot = s.view("bootstrap")
         self.boot = ResampleMeans(sum(t.n_valid for t in tasks),
-                                  len(INTERVAL_METRICS) * len(schemes) + self.n_contrasts,
+                                  len(self.interval) * len(schemes) + self.n_contrasts,
                                   bootstrap_resamples=boot.bootstrap_resamples, seed=boot.seed)
 
     def _columns(self, ap: dict, diffs: dict) -> list:
-        first, *rest = INTERVAL_METRICS
+        first, *rest = self.interval
         return [ap[first], *diffs.values(), *(ap[m] for m in rest)]
 
     def _index(self, metric: str, j: int) -> int:
         """The resampled column of scheme ``j``'s ``metric``."""
-        i = INTERVAL_METRICS.index(metric)
+        i = self.interval.index(metric)
         n = len(self.schemes)
         return j if i == 0 else n + self.n_contrasts + (i - 1) * n + j
 
@@ -124,23 +139,24 @@ class _Reduction:
         for name in self.schemes:
             self.stats[name] = self.stats[name] + chunk.links[name]
         ap = {m: np.stack([chunk.ap[m][name] for name in self.schemes], axis=1)
-              for m in METRICS}
-        diffs = regimes.contrast_columns(ap, self.schemes)
+              for m in self.metrics}
+        diffs = regimes.contrast_columns({m: ap[m] for m in METRICS}, self.schemes)
         self.boot.add(np.column_stack(self._columns(ap, diffs)))
         for m in ap:  # the contrasts are not kept: rows() takes them again from these
             self.ap[m].append(ap[m])
+        self.ctx.add_clamped(self.s.ap_table, chunk.clamped)
 
     def rows(self) -> tuple[list[dict], list[dict]]:
         """The setting's rows of results.csv and contrasts.csv (every chunk added)."""
-        ap = {m: np.concatenate(self.ap[m]) for m in METRICS}
-        diffs = regimes.contrast_columns(ap, self.schemes)
+        ap = {m: np.concatenate(self.ap[m]) for m in self.metrics}
+        diffs = regimes.contrast_columns({m: ap[m] for m in METRICS}, self.schemes)
         boot = self.s.view("bootstrap")
         low, high = percentile_interval(self.boot.means(), ci_level=boot.ci_level)
         rows = []
         for j, scheme in enumerate(self.schemes):
             row = dict(scheme=scheme)
-            row.update({m: float(ap[m][:, j].mean()) for m in METRICS})
-            for m in INTERVAL_METRICS:
+            row.update({m: float(ap[m][:, j].mean()) for m in self.metrics})
+            for m in self.interval:
                 row[f"{m}_ci_low"] = float(low[self._index(m, j)])
                 row[f"{m}_ci_high"] = float(high[self._index(m, j)])
             rows.append(row | self.stats[scheme].row())
@@ -187,20 +203,26 @@ class SchemeComparison:
     def chunk(self, ctx: Context, task: Task, scene: SceneChunk) -> SchemesChunk:
         s, n, stages = task.settings, task.n_valid, ctx.stages
         keep = stages.keep(s, scene)
-        ap = {m: dict.fromkeys(task.options) for m in METRICS}  # filled in the task's turn
+        bev = "bev_iou" in stages.metrics(s)
+        metrics = METRICS + (("bev_iou",) if bev else ())
+        ap = {m: dict.fromkeys(task.options) for m in metrics}  # filled in the task's turn
         sums = dict.fromkeys(task.options)
+        clamped = ClampCount()
         for name in in_turn(tuple(task.options), task_turn(task.n_cavs, task.chunk_index)):
             res = stages.delivered(s, name, scene, keep)
             for m, values in zip(METRICS, stages.predict(s, scene, res), strict=True):
                 ap[m][name] = values[:n]
+            if bev:
+                ap["bev_iou"][name] = stages.predict_bev_iou(s, scene, res)[:n]
             sums[name] = LinkSums.of(res, scene.present, n)
-        return SchemesChunk(ap, sums)
+            clamped = clamped + stages.clamped(s, res, n)
+        return SchemesChunk(ap, sums, dataclasses.asdict(clamped) if clamped.links else {})
 
     def decode(self, tree: dict) -> SchemesChunk:
         return SchemesChunk.from_tree(tree)
 
     def reduction(self, ctx: Context, s: Settings, options: tuple, tasks: list[Task]):
-        return _Reduction(s, options, tasks)
+        return _Reduction(ctx, s, options, tasks)
 
     def frame(self, ctx: Context, study, rows: list) -> dict[str, pd.DataFrame]:
         """results.csv's frame, and the paired contrasts of every setting."""
@@ -210,8 +232,10 @@ class SchemeComparison:
             out += [cols | row for row in point_rows]
             contrasts += [cols | row for row in point_contrasts]
         key_names = [KEYS[k].column for k in study.columns]
+        bev = list(BEV_COLUMNS) if any("bev_iou" in r for r in out) else []
         cols = ["scheme", *key_names, *METRICS,
-                *(f"{m}_ci_{end}" for m in INTERVAL_METRICS for end in ("low", "high")), *LINK_COLUMNS]
+                *(f"{m}_ci_{end}" for m in INTERVAL_METRICS for end in ("low", "high")),
+                *bev, *LINK_COLUMNS]
         cframe = pd.DataFrame(contrasts, columns=["contrast", "metric", *key_names,
                                                   "difference", "ci_low", "ci_high"])
         return {"results": pd.DataFrame(out)[cols], "contrasts": cframe}

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from scjax.ap_table.table import ClampCount
 from scjax.errors import InputError
 from scjax.geometry import MAX_CAVS
 from scjax.sweep.keys import KEYS, Settings
@@ -28,15 +29,21 @@ CHANNEL_SCHEME = "C-AOL"
 @dataclasses.dataclass(frozen=True)
 class Table1Chunk(ChunkResult):
     """One chunk: ``n`` valid geometries and, per CAV count (as text: a checkpoint's dict
-    keys are strings) and condition, ``[sum AP@0.5, sum AP@0.7]`` over them."""
+    keys are strings) and condition, ``[sum AP@0.5, sum AP@0.7]`` over them; ``clamped``:
+    the chunk's :class:`~scjax.ClampCount` as a dict (empty: none counted)."""
 
     n: int
     sums: dict[str, dict[str, np.ndarray]]
+    clamped: dict = dataclasses.field(default_factory=dict)
+
+    @classmethod
+    def from_tree(cls, tree: dict) -> Table1Chunk:
+        return cls(tree["n"], tree["sums"], dict(tree.get("clamped") or {}))
 
 
 class _Reduction:
-    def __init__(self, cavs: tuple[int, ...]):
-        self.cavs = cavs
+    def __init__(self, ctx: Context, s: Settings, cavs: tuple[int, ...]):
+        self.ctx, self.s, self.cavs = ctx, s, cavs
         self.sums = {(m, c): np.zeros(2) for m in cavs for c in CONDITIONS}
         self.count = 0
 
@@ -44,6 +51,7 @@ class _Reduction:
         for (m, cond), total in self.sums.items():
             total += chunk.sums[str(m)][cond]
         self.count += chunk.n
+        self.ctx.add_clamped(self.s.ap_table, chunk.clamped)
 
     def rows(self) -> list[dict]:
         return [dict(n_cavs=m, condition=cond, ap50=s50 / self.count, ap70=s70 / self.count)
@@ -97,6 +105,7 @@ class Table1:
     def chunk(self, ctx: Context, task: Task, scene: SceneChunk) -> Table1Chunk:
         s, n, stages = task.settings, task.n_valid, ctx.stages
         sums: dict[str, dict[str, np.ndarray]] = {}
+        clamped = ClampCount()
         for m in task.options:  # one allocation kernel (C-AOL's): no turn
             sub = scene.nearest(m - 1)
             sums[str(m)] = {}
@@ -110,13 +119,14 @@ class Table1:
                     res = stages.delivered(s, CHANNEL_SCHEME, sub, None)
                 a50, a70 = stages.predict(s, sub, res)
                 sums[str(m)][cond] = np.array([a50[:n].sum(), a70[:n].sum()])
-        return Table1Chunk(n, sums)
+                clamped = clamped + stages.clamped(s, res, n)
+        return Table1Chunk(n, sums, dataclasses.asdict(clamped) if clamped.links else {})
 
     def decode(self, tree: dict) -> Table1Chunk:
         return Table1Chunk.from_tree(tree)
 
     def reduction(self, ctx: Context, s: Settings, options: tuple, tasks: list[Task]):
-        return _Reduction(options)
+        return _Reduction(ctx, s, options)
 
     def frame(self, ctx: Context, study, rows: list) -> dict[str, pd.DataFrame]:
         out = []
