@@ -139,3 +139,17 @@ def test_the_example_through_the_cli(tmp_path, capsys):
                           "--com-range-m", "105"]) == 0
     out = capsys.readouterr()
     assert out.err == "" and "distance bins 2 over [0, 105] m" in out.out
+
+
+def test_the_sweep_names_the_key_that_extends_an_imports_reach(tmp_path, capsys):
+    """A sweep whose collaborators reach beyond an imported table stops before any work,
+    in one line naming both ways out: the sweep's range, or the import's com_range_m."""
+    from scjax.sweep import cli
+
+    opencood.import_runs(FIXTURE / "manifest.csv", out_dir=tmp_path / "t", log=lambda m: None)
+    assert cli.main(["geometries=60", f"ap_table={tmp_path / 't'}", "--sweep", "point",
+                     "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "collaborator_range=105 (m): beyond the AP table" in err[0]
+    assert "set collaborator_range=70" in err[0] and "com_range_m=105" in err[0]
+    assert not (tmp_path / "out").exists()
