@@ -41,7 +41,7 @@ def test_results_carry_the_bev_iou(bev_run):
     out, table = bev_run
     res = pd.read_csv(out / "results.csv")
     cols = list(res.columns)
-    i = cols.index("ap50_ci_high")
+    i = cols.index([c for c in cols if c.startswith("ap")][-1])  # right after AP's columns
     assert cols[i + 1:i + 4] == ["bev_iou", "bev_iou_ci_low", "bev_iou_ci_high"]
     assert not res[["bev_iou", "bev_iou_ci_low", "bev_iou_ci_high"]].isna().any().any()
     assert (res.bev_iou_ci_low <= res.bev_iou + 1e-12).all()
