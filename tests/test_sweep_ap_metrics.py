@@ -54,6 +54,17 @@ def test_results_carry_the_bev_iou(bev_run):
     np.testing.assert_allclose(res.bev_iou, res.ap50 - 0.05, atol=1e-9)
 
 
+def test_table2_under_the_bev_iou(bev_run):
+    out, _ = bev_run
+    md = (out / "table2.md").read_text()
+    assert md.count("**Table II, ") == 3 and "**Table II, BEV vehicle IoU**" in md
+    assert "map-view IoU of the vehicles' occupancy" in md
+    res = pd.read_csv(out / "results.csv")
+    sc = res[res.scheme == "SmartCooper"].bev_iou.iloc[0]
+    assert f"| SmartCooper | {100 * sc:.2f} |" in md
+    assert "BEV vehicle IoU" in (out / "table2.tex").read_text()
+
+
 def test_a_clamped_age_warns_once(tmp_path, capsys):
     """TWD sends whole frames: at a narrow bandwidth its ages pass the synthetic table's
     500 ms, and the sweep says so once, with the share of links, on stderr."""

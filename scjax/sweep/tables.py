@@ -19,7 +19,13 @@ from scjax.sweep.keys import KEYS, format_value
 
 __all__ = ["caption", "layout", "table1_markdown", "table2_latex", "table2_markdown"]
 
-_AP_NAMES = {"ap50": "AP@0.5", "ap70": "AP@0.7"}
+_AP_NAMES = {"ap50": "AP@0.5", "ap70": "AP@0.7", "bev_iou": "BEV vehicle IoU"}
+
+
+def _metrics(frame: pd.DataFrame) -> tuple[str, ...]:
+    """Table II's metrics: AP@0.5, AP@0.7, and the map-view vehicle IoU where the results
+    carry it (an AP table that measured it)."""
+    return ("ap50", "ap70") + (("bev_iou",) if "bev_iou" in frame.columns else ())
 
 
 def _num(x: float) -> str:
@@ -92,8 +98,10 @@ def caption(meta: dict, cols, metric: str) -> str:
     mix = str(format_value(meta["n_cavs"])).split("+")
     scenes = (f"{mix[0]}-CAV scenes" if len(mix) == 1
               else " and ".join(str(n) for n in mix) + "-CAV scenes in equal shares")
+    what = ("map-view IoU of the vehicles' occupancy over the +-50 m window, CoBEVT's"
+            if metric == "bev_iou" else f"BEV boxes, IoU threshold 0.{metric[2]}")
     return (
-        f"{_AP_NAMES[metric]} in % (BEV boxes, IoU threshold 0.{metric[2]}), mean over "
+        f"{_AP_NAMES[metric]} in % ({what}), mean over "
         f"{meta['geometries']} geometries per setting, {scenes} (CAV counts include the ego)"
         + "".join(f"; {f}" for f in fixed)
         + f". AP table: {meta['ap_table']} (sha256 {meta['ap_sha256'][:12]}), "
@@ -102,11 +110,12 @@ def caption(meta: dict, cols, metric: str) -> str:
 
 
 def table2_markdown(frame: pd.DataFrame, varying: tuple[str, ...], meta: dict) -> str:
-    """Table II as markdown: one table per AP (and per combination of other varying keys)."""
+    """Table II as markdown: one table per AP (and per combination of other varying keys),
+    and one under the BEV vehicle IoU where the results carry it."""
     out = []
     for title, sub, block_meta in _blocks(frame, varying, meta):
         cols = layout(list(zip(sub.power_mw, sub.bandwidth_mhz, strict=True)))
-        for metric in ("ap50", "ap70"):
+        for metric in _metrics(sub):
             head = f"**Table II, {_AP_NAMES[metric]}**" + (f" ({title})" if title else "")
             out.append(head + ": " + caption(block_meta, cols, metric))
             out.append("")
@@ -132,7 +141,7 @@ def table2_latex(frame: pd.DataFrame, varying: tuple[str, ...], meta: dict) -> s
         cols = layout(list(zip(sub.power_mw, sub.bandwidth_mhz, strict=True)))
         groups = [(g, len(list(items))) for g, items in itertools.groupby(cols, key=lambda c: c[0])]
         spec = "|l|" + "|".join("c" * n for _, n in groups) + "|"
-        for metric in ("ap50", "ap70"):
+        for metric in _metrics(sub):
             cap = caption(block_meta, cols, metric) + (f" Setting: {title}." if title else "")
             out.append(r"\begin{table}")
             out.append(r"\centering")
