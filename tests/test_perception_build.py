@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from scjax import ap_table
+from scjax.errors import InputError
 from scjax.perception import build_table, cells, evaluate, nn, pipeline
 
 
@@ -98,8 +100,36 @@ def test_pose_noise_strong_recipe_reaches_the_build(tmp_path, monkeypatch):
     sensor = seen["setup"].sensor
     assert (sensor.pose_sigma_m, sensor.pose_yaw_sigma_deg) == (0.6, 0.6)
     assert seen["weights"] == str(ap_table.default_path() / "weights.npz")
-    assert seen["out"] == str(tmp_path) and seen["seed"] == 0
+    assert Path(seen["out"]) == tmp_path and seen["seed"] == 0
     assert provenance.pose_noise(seen["setup"]) == {"position_m": 0.6, "yaw_deg": 0.6}
+
+
+def test_a_recipe_replaces_a_table_only_once_it_is_whole(tmp_path, monkeypatch):
+    """``--table`` over an existing table builds beside it and swaps it in at the end (the
+    README kept, the old files gone); a build that fails leaves the old table as it was."""
+    old = tmp_path / "ap_table_pose_noise"
+    (old / "figures").mkdir(parents=True)
+    for name, text in (("table.csv", "old"), ("README.md", "notes"), ("figures/x.png", "x")):
+        (old / name).write_text(text)
+
+    def fake_build(out, **kw):
+        assert Path(out).name == ".ap_table_pose_noise.partial" and not Path(out).exists()
+        Path(out).mkdir()
+        (Path(out) / "table.csv").write_text("new")
+
+    monkeypatch.setattr(build_table, "build", fake_build)
+    assert build_table.main(["--table", "pose_noise", "--out", str(old)]) == 0
+    assert (old / "table.csv").read_text() == "new" and (old / "README.md").read_text() == "notes"
+    assert not (old / "figures").exists() and sorted(p.name for p in tmp_path.iterdir()) == [
+        "ap_table_pose_noise"]
+
+    def failing_build(out, **kw):
+        Path(out).mkdir()
+        raise InputError("stopped")
+
+    monkeypatch.setattr(build_table, "build", failing_build)
+    assert build_table.main(["--table", "pose_noise", "--out", str(old)]) == 2
+    assert (old / "table.csv").read_text() == "new"
 
 
 def test_reusing_cells_without_bev_iou_is_refused(built, tmp_path, capsys):

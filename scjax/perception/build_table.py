@@ -6,7 +6,9 @@
 
 ``--table NAME`` builds one of the shipped tables (:data:`TABLES`) as it was built: its pose
 noise and, for the noisy ones, the trained weights of the shipped ``default`` (OpenCOOD's
-robustness protocol), into ``scjax/data/ap_table_<NAME>`` unless ``--out`` says otherwise.
+robustness protocol), into ``scjax/data/ap_table_<NAME>`` unless ``--out`` says otherwise; a
+table already there is replaced only once the new one is whole (built beside it, then
+swapped in, its ``README.md`` kept).
 
 Steps (all on synthetic highway scenes, every number measured here):
  1. render a clean training set (ego + 4 random in-range collaborators per scene);
@@ -39,6 +41,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -357,6 +361,20 @@ def _apply_recipe(args) -> None:
         args.weights = str(ap_table.named_path(recipe["weights_of"]) / "weights.npz")
 
 
+def _swap_in(new: Path, old: Path) -> None:
+    """Replace the table directory ``old`` by the freshly built ``new``, keeping ``old``'s
+    hand-written ``README.md`` (its numbers are then to be regenerated); everything else of
+    the old table (its fresh validation, the benchmarks' figures) goes with it."""
+    readme = old / "README.md"
+    if readme.is_file() and not (new / "README.md").exists():
+        shutil.copy2(readme, new / "README.md")
+    aside = old.with_name(f".{old.name}.old")
+    shutil.rmtree(aside, ignore_errors=True)
+    os.replace(old, aside)
+    os.replace(new, old)
+    shutil.rmtree(aside, ignore_errors=True)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m scjax.perception.build_table",
                                  description=__doc__.split("\n")[0])
@@ -395,10 +413,18 @@ def main(argv=None):
             path = getattr(args, name)
             if path is not None and not Path(path).is_file():
                 raise InputError(f"--{name.replace('_', '-')}: no file {path}")
-        build(args.out, quick=args.quick, seed=args.seed, figures=not args.no_figures,
+        final = Path(args.out)
+        # a table rebuilt in place is built beside it and swapped in whole at the end
+        staged = args.table is not None and (final / ap_table.TABLE_FILE).is_file()
+        work = final.with_name(f".{final.name}.partial") if staged else final
+        if staged:
+            shutil.rmtree(work, ignore_errors=True)
+        build(work, quick=args.quick, seed=args.seed, figures=not args.no_figures,
               weights=args.weights, reuse_cells=args.reuse_cells,
               validation_seed=args.validation_seed, reuse_fusion=args.reuse_fusion,
               setup=setup, convention=args.ap_convention)
+        if staged:
+            _swap_in(work, final)
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
