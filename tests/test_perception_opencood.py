@@ -55,6 +55,9 @@ GAPS = {
     "beyond the reach": (lambda f: f.assign(distance_hi_m=f.distance_hi_m.replace(105, 120)),
                          r"distance_hi_m=120 is beyond com_range_m=105; import with "
                          r"com_range_m=120$"),
+    "two egos": (lambda f: pd.concat([f.iloc[[0]], f]),
+                 r"runs runs/ego_only and runs/ego_only are both of the ego alone "
+                 r"\(n_collaborators=0\): keep one$"),
     "a bad value": (lambda f: f.assign(alpha=f.alpha.replace(0.1, 1.5)),
                     r"run runs/n1_d0-52\.5_a0\.1_t0: alpha=1\.5 is outside \[0, 1\]$"),
     "half a bin": (lambda f: f.drop(columns="distance_hi_m"),

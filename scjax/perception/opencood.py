@@ -164,6 +164,10 @@ def check_manifest(runs: pd.DataFrame, source, *, com_range_m: float) -> list[st
     if not (n == 0).any():
         bad("no run of the ego alone: add a row 'RUN,0,1,0' (n_collaborators=0, the No "
             "Fusion baseline)")
+    if (n == 0).sum() > 1:
+        i, j = np.flatnonzero(n == 0)[:2]
+        bad(f"runs {label[i]} and {label[j]} are both of the ego alone (n_collaborators=0): "
+            "keep one")
     if not fused.any():
         bad("no run with collaborators (n_collaborators >= 1)")
     a_vals = np.unique(alpha[fused])
