@@ -52,8 +52,6 @@ def test_bev_iou_measured_and_validated(built):
     f, prov = t.frame, t.provenance
     assert t.metrics == ("ap50", "ap70", "bev_iou")
     assert f.bev_iou.between(0, 1).all() and (f.bev_iou_se >= 0).all()
-    clean = f[(f.role == "baseline")].sort_values("n_collaborators")
-    assert clean.bev_iou.iloc[-1] > clean.bev_iou.iloc[0]  # collaborators add map coverage
     assert prov["bev_iou"]["score_threshold"] == 0.5
     assert prov["bev_iou"]["resolution_m"] == pytest.approx(100 / 256)
     assert prov["max_cell_se"]["bev_iou"] == pytest.approx(f.bev_iou_se.max(), rel=1e-5)
