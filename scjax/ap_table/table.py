@@ -1,7 +1,10 @@
-"""A loaded AP table: its cells, join rule and AP conventions behind one ``predict``."""
+"""A loaded AP table: its cells, join rule and AP conventions behind one ``predict``, and
+the map-view vehicle IoU behind ``predict_bev_iou`` where the table measured it."""
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -12,13 +15,51 @@ from scjax.ap_table.grid import MAX_COLLABORATORS, Cells, build_cells
 from scjax.ap_table.rules.base import Query
 from scjax.errors import TableError
 
-__all__ = ["CLAMP_LATENCY", "APTable", "from_frame", "load"]
+__all__ = ["BEV_COLUMNS", "CLAMP_LATENCY", "APTable", "ClampCount", "from_frame", "load"]
 
 #: Whether :meth:`APTable.predict` takes ages beyond the table's largest as that one, by
 #: default (the sweep's key ``clamp_latency`` defaults to it).
 CLAMP_LATENCY = True
 
 _BLOCK = 16_384  # geometries per evaluation block: bounds the temporaries at ~10 MB
+#: The map-view vehicle IoU of a cell and its standard error (optional columns).
+BEV_COLUMNS = ("bev_iou", "bev_iou_se")
+
+
+@dataclasses.dataclass(frozen=True)
+class ClampCount:
+    """Fused links of one or more queries and how many of them are read at the table's
+    largest data age because theirs lies beyond it (``clamp_latency``;
+    :meth:`APTable.clamp_count`).
+
+    Counts add (``a + b``), so a sweep sums its chunks' and warns once.
+    """
+
+    links: int = 0
+    latency: int = 0
+    latency_max_ms: float = 0.0  # the table's largest age (where they were read)
+    worst_ms: float = 0.0  # the largest age asked
+
+    def __add__(self, other: ClampCount) -> ClampCount:
+        return ClampCount(self.links + other.links, self.latency + other.latency,
+                          max(self.latency_max_ms, other.latency_max_ms),
+                          max(self.worst_ms, other.worst_ms))
+
+    def warning(self, table: str) -> str | None:
+        """One line for stderr, or None when nothing was clamped."""
+        if not self.latency:
+            return None
+        share = 100.0 * self.latency / max(self.links, 1)
+        if self.worst_ms == np.inf:
+            worst = "some never delivered"
+        elif self.worst_ms >= 1e4:
+            worst = f"up to {self.worst_ms / 1e3:.0f} s"
+        else:
+            worst = f"up to {self.worst_ms:g} ms"
+        return (f"warning: AP table {table}: {share:.3g}% of the fused links read from it "
+                f"({self.latency} of {self.links}) had a data age beyond its "
+                f"{self.latency_max_ms:g} ms ({worst}) and were read at "
+                f"{self.latency_max_ms:g} ms (clamp_latency)")
 
 
 class APTable:
@@ -34,6 +75,9 @@ class APTable:
         conventions: every AP convention the table holds.
         cells: :class:`~scjax.ap_table.grid.Cells` of ``convention``.
         rule: the fitted join rule (e.g. ``rule.harm_cap`` of ``mitigated_count``).
+        metrics: what ``predict`` and ``predict_bev_iou`` give: ``("ap50", "ap70")``, and
+            ``"bev_iou"`` where the table has the columns ``bev_iou``, ``bev_iou_se``
+            (tables built before it was measured, and OpenCOOD imports, have not).
     """
 
     def __init__(self, frame: pd.DataFrame, provenance: dict, path: Path, *,
@@ -56,6 +100,8 @@ class APTable:
                                         path, binned_distance=self._rule_cls.binned_distance)
         self.rule = self._rule_cls.fit(self.cells)
         self._views: dict[str, APTable] = {self.convention: self}
+        has_bev = all(c in frame.columns for c in BEV_COLUMNS)
+        self.metrics = ("ap50", "ap70", "bev_iou") if has_bev else ("ap50", "ap70")
 
     def __repr__(self):
         return (f"APTable(path={str(self.path)!r}, cells={len(self.frame)}, "
@@ -139,6 +185,22 @@ class APTable:
         grid, used = self.alpha_used_curve
         return np.minimum(np.interp(a, grid, used), a)
 
+    @functools.cached_property
+    def bev_rule(self):
+        """The join rule fitted to the ``bev_iou`` cells (the same rule as the AP's: both
+        leading entries of its cells are the BEV IoU).
+
+        Raises:
+            TableError: the table has no BEV IoU (says so and how to get one).
+        """
+        if "bev_iou" not in self.metrics:
+            raise TableError(f"AP table {self.path} has no map-view vehicle IoU (columns "
+                             f"{', '.join(BEV_COLUMNS)}): it predates the metric or was "
+                             "imported; rebuild it with python -m scjax.perception.build_table")
+        cells = build_cells(self.frame, ("bev_iou", "bev_iou"), self.path,
+                            binned_distance=self._rule_cls.binned_distance)
+        return self._rule_cls.fit(cells)
+
     def predict(self, *, fused, alpha, latency_ms, distance_m,
                 clamp_latency: bool | None = None, readings=None):
         """AP (IoU 0.5, IoU 0.7) of each geometry's fused configuration.
@@ -153,6 +215,7 @@ class APTable:
                 measured); False: such a query raises. Default :data:`CLAMP_LATENCY`, the
                 sweep's (the key ``clamp_latency``).
             readings: a :class:`scjax.readings.Readings` instead (its ``clamp_latency``).
+            :meth:`clamp_count` says how many fused links a query clamps.
 
         Only the fused entries are checked and used. Returns two float64 arrays ``[G]``,
         clipped to [0, 1].
@@ -160,10 +223,38 @@ class APTable:
         Raises:
             TableError: a fused entry is outside the table's range (names the field).
         """
-        if clamp_latency is not None and readings is not None:
-            raise TableError("clamp_latency and readings: give one (readings.clamp_latency)")
-        clamp_latency = (readings.clamp_latency if readings is not None else CLAMP_LATENCY
-                         if clamp_latency is None else clamp_latency)
+        query = self._query(fused, alpha, latency_ms, distance_m,
+                            _clamp_of(clamp_latency, readings))
+        out = self._run(self.rule, query)
+        return out[0].astype(np.float64), out[1].astype(np.float64)
+
+    def predict_bev_iou(self, *, fused, alpha, latency_ms, distance_m,
+                        clamp_latency: bool | None = None, readings=None) -> np.ndarray:
+        """Map-view vehicle IoU ``[G]`` (float64, clipped to [0, 1]) of each geometry's
+        fused configuration, by the table's join rule over its ``bev_iou`` cells; the
+        arguments as :meth:`predict`.
+
+        Raises:
+            TableError: as :meth:`predict`, or the table has no BEV IoU (:attr:`metrics`).
+        """
+        rule = self.bev_rule
+        query = self._query(fused, alpha, latency_ms, distance_m,
+                            _clamp_of(clamp_latency, readings))
+        return self._run(rule, query)[0].astype(np.float64)
+
+    def clamp_count(self, *, fused, latency_ms) -> ClampCount:
+        """How many of the fused links (``fused [G, K]``) have an age (``latency_ms``,
+        broadcast) beyond the table's largest, so that :meth:`predict` with
+        ``clamp_latency`` reads them at that one."""
+        fused = np.asarray(fused, bool)
+        lat = np.broadcast_to(np.asarray(latency_ms, float), fused.shape)
+        top = float(self.cells.latency_ms[-1])
+        over = fused & (lat > top)
+        return ClampCount(int(fused.sum()), int(over.sum()), top,
+                          float(lat[over].max()) if over.any() else 0.0)
+
+    def _query(self, fused, alpha, latency_ms, distance_m, clamp_latency) -> Query:
+        """The checked query (ages clamped when asked)."""
         fused = np.asarray(fused, bool)
         if fused.ndim != 2 or fused.shape[1] > MAX_COLLABORATORS:
             raise TableError(f"fused must be [G, K] with K <= {MAX_COLLABORATORS}, "
@@ -188,20 +279,31 @@ class APTable:
         else:
             self._check_range("latency_ms", lat, fused, lat_lo, lat_hi)
         self._check_range("distance_m", arrs["distance_m"], fused, *self.distance_range_m)
-        query = Query(fused, arrs["alpha"], lat, arrs["distance_m"])
-        g = fused.shape[0]
-        out = np.concatenate([self.rule.predict(query[i:i + _BLOCK])
+        return Query(fused, arrs["alpha"], lat, arrs["distance_m"])
+
+    def _run(self, rule, query: Query) -> np.ndarray:
+        """``[2, G]`` of a fitted rule, block by block, clipped to [0, 1]."""
+        g = query.fused.shape[0]
+        out = np.concatenate([rule.predict(query[i:i + _BLOCK])
                               for i in range(0, g, _BLOCK)] or [np.zeros((2, 0))], axis=1)
         if np.isnan(out).any():
             raise TableError(f"table {self.path}: a queried cell is missing (NaN)")
-        out = np.clip(out, 0.0, 1.0)
-        return out[0].astype(np.float64), out[1].astype(np.float64)
+        return np.clip(out, 0.0, 1.0)
 
     def _check_range(self, name, a, fused, lo, hi):
         bad = fused & ((a < lo - 1e-9) | (a > hi + 1e-9))
         if bad.any():
             raise TableError(f"{name}={float(a[bad][0])} is outside the table's range "
                              f"[{lo}, {hi}] (table {self.path})")
+
+
+def _clamp_of(clamp_latency, readings) -> bool:
+    """The clamp a call asks for: ``clamp_latency``, or ``readings.clamp_latency``, or
+    :data:`CLAMP_LATENCY`."""
+    if clamp_latency is not None and readings is not None:
+        raise TableError("clamp_latency and readings: give one (readings.clamp_latency)")
+    return (readings.clamp_latency if readings is not None else CLAMP_LATENCY
+            if clamp_latency is None else clamp_latency)
 
 
 def from_frame(frame: pd.DataFrame, provenance: dict, path: str | Path = "<memory>", *,
