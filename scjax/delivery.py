@@ -10,9 +10,15 @@ can carry within one interval):
 2. the **codec** sends ``alpha_used(alpha) V <= alpha V`` bits (its rate ladder rarely
    fills the budget: the AP table's ``alpha_used`` column), so the transmit time is
    ``t = alpha_used V / C`` and ``r = t / T = alpha_used / q``;
-3. the **age reading** turns ``t`` into the data age at fusion; the frame is *late* when
-   ``t > T`` (it was not received within its interval);
-4. the **late reading** says whether a late frame is fused.
+3. the **airtime charge** says which bits occupy the channel: ``sent`` (the codec's
+   ``alpha_used V``, ``t = alpha_used V / C``) or ``budget`` (the whole budget ``alpha V``,
+   ``t = alpha V / C``);
+4. a **processing latency** ``L`` (capture, encode, decode, feature backbone; plus, with a
+   jitter ``J``, ``U(0, J)`` per link) is added to every collaborator's airtime: the frame
+   is ready for fusion ``t + L`` after its capture;
+5. the **age reading** turns ``t + L`` into the data age at fusion; the frame is *late*
+   when ``t + L > T`` (it was not ready within its interval);
+6. the **late reading** says whether a late frame is fused.
 
 Readings (each one frozen description, looked up once by name: :data:`AGE_READINGS`,
 :data:`LATE_READINGS`, :data:`ADJUSTERS`):
@@ -24,7 +30,7 @@ Readings (each one frozen description, looked up once by name: :data:`AGE_READIN
   ``opencood/data_utils/datasets/basedataset.py``, ``time_delay_calculation``, whose frame
   index ``retrieve_base_data`` then reads); the two agree except at exact multiples of T,
   where a frame that arrives exactly at the end of its interval still counts as on time.
-* age ``continuous``: the age is the transmit time ``t`` itself.
+* age ``continuous``: the age is the delay ``t + L`` itself.
 * late ``stale`` (default): a late frame is fused at its age. ``drop``: the ego fuses only
   the frames received within the interval.
 * adjuster ``fill`` (default; the paper's Eq. 2): ``alpha* = min(1, C T / V)``, the
@@ -33,10 +39,23 @@ Readings (each one frozen description, looked up once by name: :data:`AGE_READIN
   (``alpha = 1`` included, even where it arrives late), the budget whose predicted AP is
   highest given the age its bits imply (the codec's rate-distortion-latency frontier;
   ``alpha*`` wins ties, so ``rd`` never predicts less than ``fill``).
+  ``deadline`` (beyond the paper): ``alpha = min(1, C (T - L - J) / V)``, Eq. 2 with the
+  interval shortened by the worst-case processing latency, so a compressed frame is ready
+  within its interval whatever ``L`` (``L + J >= T`` leaves no budget: nothing is sent).
+  At ``L = J = 0`` it is ``fill``, bit for bit.
 * :data:`UNCOMPRESSED` (not a key: the budget of a scheme that does not compress, TWD):
   ``alpha = 1``, the raw frame.
+* charge ``sent`` (default: the bits the stand-in codec sends) or ``budget`` (the paper's
+  reading of its adaptive encoder, Sec. III-B: "these trade-off parameters correspond
+  one-to-one to compression ratios", so the encoder sends ``alpha* V`` bits and a
+  compressed frame fills its interval exactly). Under ``budget`` ``fill``'s frame takes
+  exactly ``T`` (``alpha* V / C == T`` without a rounding ulp: ``q / q``), so at ``L = 0``
+  it is on time and the AP is that of ``sent``, bit for bit.
 
-The age is charged for the bits the codec sends at the budget, never for the budget.
+The knife edges. Without latency (``L = J = 0``) a frame is late when ``t / T > 1``, with
+``t / T = charged / q`` (``fill``'s full budget: ``q / q = 1`` exactly). With latency a
+frame is late when ``charged > q (1 - l)`` (``l = (L + u J) / T``, ``u ~ U(0, 1)``), the
+very array ``deadline``'s budget is the minimum of, so its frames are never an ulp late.
 """
 
 from __future__ import annotations
@@ -204,9 +223,11 @@ def _bracket(grid, x):
 
 @dataclasses.dataclass(frozen=True)
 class AgeReading:
-    """How a transmit time becomes the data age at fusion.
+    """How a delay becomes the data age at fusion.
 
-    ``age_intervals(r)``: the age in frame intervals for a transmit time of ``r`` intervals.
+    ``age_intervals(r, late)``: the age in frame intervals of a frame ready ``r`` intervals
+    after its capture (``r = (t + L) / T``); ``late`` says it missed its interval (the
+    kernel decides it, at the knife edge, see the module docstring).
     """
 
     name: str
@@ -238,20 +259,84 @@ class Adjuster:
     needs_link_table: bool = False
 
 
-def _frames(r):
-    return jnp.maximum(jnp.ceil(r) - 1.0, 0.0)
+def _frames(r, late):
+    # late implies r > 1 (so ceil(r) - 1 >= 1) except at a knife edge's rounding: at least 1
+    return jnp.where(late, jnp.maximum(jnp.ceil(r) - 1.0, 1.0), 0.0)
 
 
-def _continuous(r):
+def _continuous(r, late):
     return r
 
 
-FRAMES = AgeReading("frames", "OpenCOOD's convention: a frame received within its interval "
-                    "is synchronous (age 0), a later one ceil(t/T) - 1 whole frames old", _frames)
-CONTINUOUS = AgeReading("continuous", "the age is the transmit time t", _continuous)
+@dataclasses.dataclass(frozen=True)
+class AirtimeCharge:
+    """Which bits occupy the channel: ``charged(alpha, sent)``, fractions of the raw frame."""
+
+    name: str
+    summary: str
+    charged: Callable
+
+
+FRAMES = AgeReading("frames", "OpenCOOD's convention: a frame ready within its interval "
+                    "(t + L <= T) is synchronous (age 0), a later one ceil((t + L)/T) - 1 whole "
+                    "frames old", _frames)
+CONTINUOUS = AgeReading("continuous", "the age is the delay t + L", _continuous)
+SENT = AirtimeCharge("sent", "the airtime of the bits the codec sends, alpha_used V / C",
+                     lambda alpha, sent: sent)
+BUDGET = AirtimeCharge("budget", "the airtime of the whole Eq. 2 budget, alpha V / C (the "
+                       "paper's encoder, whose compression ratio is alpha*)",
+                       lambda alpha, sent: alpha)
 STALE = LateReading("stale", "a late frame (t > T) is fused at its age", True)
 DROP = LateReading("drop", "only frames received within the interval (t <= T) are fused",
                    False)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Latency:
+    """A link's processing latency in frame intervals (scalars, or ``[G, K]`` with jitter).
+
+    Attributes:
+        intervals: ``l = (L + u J) / T``, ``u ~ U(0, 1)`` per link (``L / T`` without jitter).
+        room: ``1 - l``, the share of the interval left for the airtime.
+        worst_room: ``1 - (L + J) / T`` (<= ``room``; the same array when ``J = 0``).
+    """
+
+    intervals: jax.Array
+    room: jax.Array
+    worst_room: jax.Array
+
+    @classmethod
+    def of(cls, timing: Timing, key, shape, dtype) -> _Latency:
+        T = jnp.asarray(timing.frame_interval_s, dtype)
+        L = jnp.asarray(timing.processing_latency_s, dtype)
+        J = jnp.asarray(timing.latency_jitter_s, dtype)
+        worst = (L + J) / T
+        worst_room = 1.0 - worst
+        if timing.latency_jitter_s == 0.0:
+            return cls(worst, worst_room, worst_room)
+        intervals = (L + jax.random.uniform(key, shape, dtype) * J) / T  # <= worst: monotone
+        return cls(intervals, 1.0 - intervals, worst_room)
+
+    def expand(self) -> _Latency:
+        """With a trailing axis of 1 (for an adjuster's candidates ``[..., C]``)."""
+        grow = lambda a: a[..., None] if jnp.ndim(a) else a  # noqa: E731
+        return _Latency(grow(self.intervals), grow(self.room), self.worst_room)
+
+
+def _timeline(timing: Timing, alpha, sent, q, latency: _Latency):
+    """``(charged, r, late, age)``: the fraction of the raw frame on the air, the airtime in
+    intervals ``r = t / T``, whether the frame missed its interval (``t + L > T``) and its
+    age at fusion in intervals (any matching shapes; see the module docstring's knife
+    edges)."""
+    charged = timing.charge.charged(alpha, sent)
+    r = charged / q  # exactly 1 where fill's whole budget is charged
+    if timing.adds_latency:
+        late = charged > q * latency.room  # deadline's own bound: never late by an ulp
+        ready = r + latency.intervals
+    else:
+        late = r > 1.0
+        ready = r
+    return charged, r, late, timing.age.age_intervals(ready, late)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -263,6 +348,7 @@ class _Link:
     link_table: LinkTable | None
     distance_m: jax.Array
     capacity_bps: jax.Array
+    latency: _Latency
 
 
 def _fill(q, link):
@@ -274,15 +360,22 @@ def _uncompressed(q, link):
     return jnp.ones_like(q)
 
 
+def _deadline(q, link):
+    if not link.timing.adds_latency:
+        return _fill(q, link)  # L = J = 0: Eq. 2 itself, bit for bit
+    return jnp.clip(q * link.latency.worst_room, 0.0, 1.0)
+
+
 def _rd(q, link):
     table, timing = link.link_table, link.timing
     grid = jnp.asarray(table.alpha, q.dtype)
     batch = q.shape
     cands = jnp.concatenate([_fill(q, link)[..., None],
                              jnp.broadcast_to(grid, batch + grid.shape)], axis=-1)  # [..., C]
-    r = link.codec.sent_fraction(cands) / q[..., None]  # transmit time in intervals
-    age_ms = 1e3 * timing.frame_interval_s * timing.age.age_intervals(r)
-    fused = (r <= 1.0) | timing.late.fuses_late
+    sent = link.codec.sent_fraction(cands)
+    _, r, late, age = _timeline(timing, cands, sent, q[..., None], link.latency.expand())
+    age_ms = 1e3 * timing.frame_interval_s * age
+    fused = ~late | timing.late.fuses_late
     value = table.value(jnp.broadcast_to(link.distance_m[..., None], cands.shape), cands, age_ms)
     value = jnp.where(fused, value, jnp.asarray(table.ap_alone, q.dtype))
     positive = jnp.concatenate([jnp.ones(batch + (1,), bool),
@@ -293,6 +386,9 @@ def _rd(q, link):
 
 
 FILL = Adjuster("fill", "Eq. 2, the paper's adjuster: alpha* = min(1, C T / V)", _fill)
+DEADLINE = Adjuster("deadline", "beyond the paper: Eq. 2 with the interval shortened by the "
+                    "processing latency, alpha = min(1, C (T - L - J) / V): a compressed frame "
+                    "is ready within its interval whatever L", _deadline)
 RD = Adjuster("rd", "beyond the paper: per link, the budget among alpha* and the AP table's "
               "alpha grid points (1 included) that maximises the single-link AP table's "
               "prediction at the age its bits imply", _rd, needs_link_table=True)
@@ -301,7 +397,11 @@ UNCOMPRESSED = Adjuster("uncompressed", "the raw frame, alpha = 1 (a scheme that
 
 AGE_READINGS: Mapping[str, AgeReading] = {r.name: r for r in (FRAMES, CONTINUOUS)}
 LATE_READINGS: Mapping[str, LateReading] = {r.name: r for r in (STALE, DROP)}
-ADJUSTERS: Mapping[str, Adjuster] = {a.name: a for a in (FILL, RD)}
+ADJUSTERS: Mapping[str, Adjuster] = {a.name: a for a in (FILL, DEADLINE, RD)}
+AGE_CHARGES: Mapping[str, AirtimeCharge] = {c.name: c for c in (SENT, BUDGET)}
+
+#: The largest processing latency and jitter a Timing accepts, s (ten 100 ms frames).
+MAX_LATENCY_S = 1.0
 
 
 def lookup(kind: str, table: Mapping, name: str):
@@ -314,7 +414,17 @@ def lookup(kind: str, table: Mapping, name: str):
 
 @dataclasses.dataclass(frozen=True)
 class Timing:
-    """The static part of a delivery: the three readings, V and T (checked once here).
+    """The static part of a delivery: the readings, V, T and the processing latency (checked
+    once here).
+
+    Attributes:
+        age, late, adjuster, charge: the readings (module docstring).
+        frame_bits: V, bit. frame_interval_s: T, s.
+        processing_latency_s: L, s, in [0, :data:`MAX_LATENCY_S`]: capture, encode, decode
+            and feature backbone, added to every collaborator's airtime.
+        latency_jitter_s: J, s, in [0, :data:`MAX_LATENCY_S`]: each link's latency is
+            ``L + U(0, J)``, drawn from the key handed to :func:`deliver` (OpenCOOD's
+            'real' asynchronous mode draws ``U(0, overhead)``).
 
     Hashable, so :func:`deliver` compiles once per Timing; the codec and the single-link
     table are array arguments of :func:`deliver` instead.
@@ -325,19 +435,35 @@ class Timing:
     adjuster: Adjuster = FILL
     frame_bits: float = 4 * 800 * 600 * 24.0
     frame_interval_s: float = 0.1
+    charge: AirtimeCharge = SENT
+    processing_latency_s: float = 0.0
+    latency_jitter_s: float = 0.0
 
     def __post_init__(self):
         v.check_positive("frame_bits", self.frame_bits)
         v.check_positive("frame_interval_s", self.frame_interval_s)
+        for name in ("processing_latency_s", "latency_jitter_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float, np.floating, np.integer))
+                    and 0.0 <= float(value) <= MAX_LATENCY_S):
+                raise InputError(f"{name} must be a number in [0, {MAX_LATENCY_S:g}] s, "
+                                 f"got {value!r}")
+            object.__setattr__(self, name, float(value))
         object.__setattr__(self, "frame_bits", float(self.frame_bits))
         object.__setattr__(self, "frame_interval_s", float(self.frame_interval_s))
 
+    @property
+    def adds_latency(self) -> bool:
+        """Whether any latency is added to the airtime (``L > 0`` or ``J > 0``)."""
+        return self.processing_latency_s > 0.0 or self.latency_jitter_s > 0.0
+
     @classmethod
     def from_names(cls, *, age: str = "frames", late: str = "stale", adjuster: str = "fill",
-                   **kwargs) -> Timing:
+                   age_charge: str = "sent", **kwargs) -> Timing:
         """The readings by their key names (``InputError`` naming the key otherwise)."""
         return cls(age=lookup("age", AGE_READINGS, age), late=lookup("late", LATE_READINGS, late),
-                   adjuster=lookup("adjuster", ADJUSTERS, adjuster), **kwargs)
+                   adjuster=lookup("adjuster", ADJUSTERS, adjuster),
+                   charge=lookup("age_charge", AGE_CHARGES, age_charge), **kwargs)
 
     def uncompressed(self) -> Timing:
         """The same readings for a scheme that sends raw frames (TWD)."""
@@ -354,10 +480,13 @@ class Delivery:
 
     Attributes:
         alpha: budget set by the adjuster (compressed / raw bits allowed), in [0, 1].
-        bits_sent: bits the codec sends, ``alpha_used(alpha) V <= alpha V``.
-        transmit_time_s: ``bits_sent / C``, s.
-        age_s: data age at fusion under the age reading, s.
-        late: the frame took longer than one interval (``t > T``).
+        bits_sent: bits on the air under the airtime charge: the codec's
+            ``alpha_used(alpha) V <= alpha V`` (``sent``) or the budget ``alpha V``
+            (``budget``).
+        transmit_time_s: the airtime ``t = bits_sent / C``, s (the processing latency not
+            included).
+        age_s: data age at fusion under the age reading (of ``t + L``), s.
+        late: the frame was not ready within its interval (``t + L > T``).
         fused: the ego fuses the frame (the link transmits, its budget fits one of the
             codec's rungs, and it is on time or the late reading fuses late frames).
     """
@@ -379,6 +508,7 @@ def deliver(
     codec: Codec | None = None,
     distance_m: LinkFloats | None = None,
     link_table: LinkTable | None = None,
+    key: jax.Array | None = None,
 ) -> Delivery:
     """Budget, bits sent, transmit time, age at fusion and fused flag of every link.
 
@@ -390,6 +520,8 @@ def deliver(
         codec: the codec's ``alpha_used`` curve (default :meth:`Codec.identity`).
         distance_m: ``[G, K]`` collaborator distance, m (read by the ``rd`` adjuster only).
         link_table: the single-link AP table (the ``rd`` adjuster only).
+        key: PRNG key of the latency jitter ``U(0, J)`` (needed when ``J > 0`` only); the
+            sweep passes its chunk's key, so every scheme sees the same draws.
 
     Any batch shape works in place of ``[G, K]`` (the kernel is elementwise per link).
 
@@ -404,24 +536,28 @@ def deliver(
     if timing.adjuster.needs_link_table and (link_table is None or distance_m is None):
         raise InputError(f"adjuster={timing.adjuster.name!r} needs link_table and distance_m "
                          "(the AP table's single-link prediction at each link's distance)")
+    if timing.latency_jitter_s > 0 and key is None:
+        raise InputError(f"latency_jitter={1e3 * timing.latency_jitter_s:g} (ms) needs a PRNG "
+                         "key (deliver(..., key=...))")
     codec = Codec.identity() if codec is None else codec
     dist = jnp.zeros_like(c) if distance_m is None else jnp.asarray(distance_m, dtype)
     on = jnp.asarray(transmits, bool) & (c > 0)
     T = timing.frame_interval_s
     # raw frames the link carries per interval, in Eq. 2's order of operations
     q = jnp.where(on, c * T / timing.frame_bits, 1.0)
-    alpha = timing.adjuster.choose(q, _Link(timing, codec, link_table, dist, c))
+    latency = _Latency.of(timing, key, c.shape, dtype)
+    alpha = timing.adjuster.choose(q, _Link(timing, codec, link_table, dist, c, latency))
     sent = codec.sent_fraction(alpha)
-    r = sent / q  # t / T; exactly 1 where fill's budget is sent in full
-    late = on & (r > 1.0)
+    charged, r, late, age = _timeline(timing, alpha, sent, q, latency)
+    late = on & late
     # a budget below the codec's lowest rung sends nothing: the ego has nothing to fuse
     fused = on & (sent > 0) & (~late | timing.late.fuses_late)
     zero = jnp.zeros_like(c)
     return Delivery(
         alpha=jnp.where(on, alpha, zero),
-        bits_sent=jnp.where(on, sent * timing.frame_bits, zero),
+        bits_sent=jnp.where(on, charged * timing.frame_bits, zero),
         transmit_time_s=jnp.where(on, r * T, zero),
-        age_s=jnp.where(fused, timing.age.age_intervals(r) * T, zero),
+        age_s=jnp.where(fused, age * T, zero),
         late=late,
         fused=fused,
     )
@@ -429,7 +565,12 @@ def deliver(
 
 __all__ = [
     "ADJUSTERS",
+    "AGE_CHARGES",
     "AGE_READINGS",
+    "BUDGET",
+    "DEADLINE",
+    "MAX_LATENCY_S",
+    "SENT",
     "CONTINUOUS",
     "DROP",
     "FILL",
@@ -440,6 +581,7 @@ __all__ = [
     "UNCOMPRESSED",
     "Adjuster",
     "AgeReading",
+    "AirtimeCharge",
     "Codec",
     "Delivery",
     "LateReading",

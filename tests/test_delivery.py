@@ -329,7 +329,8 @@ def test_rd_needs_its_table():
 # --- names, jit, vmap ----------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("key,value", [("age", "whole"), ("late", "skip"), ("adjuster", "max")])
+@pytest.mark.parametrize("key,value", [("age", "whole"), ("late", "skip"), ("adjuster", "max"),
+                                       ("age_charge", "all")])
 def test_unknown_reading_names_the_key(key, value):
     with pytest.raises(InputError, match=f"{key} must be one of .* got '{value}'"):
         dl.Timing.from_names(**{key: value})
@@ -338,7 +339,8 @@ def test_unknown_reading_names_the_key(key, value):
 def test_readings_are_looked_up_once_by_name():
     assert dl.AGE_READINGS["frames"] is dl.FRAMES and dl.LATE_READINGS["drop"] is dl.DROP
     assert dl.ADJUSTERS["rd"].needs_link_table and not dl.FILL.needs_link_table
-    assert set(dl.ADJUSTERS) == {"fill", "rd"}  # uncompressed is a scheme's, not a key
+    assert set(dl.ADJUSTERS) == {"fill", "deadline", "rd"}  # uncompressed is a scheme's
+    assert dl.AGE_CHARGES["budget"] is dl.BUDGET and set(dl.AGE_CHARGES) == {"sent", "budget"}
 
 
 @pytest.mark.parametrize("adjuster", ["fill", "rd"])
