@@ -45,12 +45,13 @@ Readings (each one frozen description, looked up once by name: :data:`AGE_READIN
   At ``L = J = 0`` it is ``fill``, bit for bit.
 * :data:`UNCOMPRESSED` (not a key: the budget of a scheme that does not compress, TWD):
   ``alpha = 1``, the raw frame.
-* charge ``sent`` (default: the bits the stand-in codec sends) or ``budget`` (the paper's
-  reading of its adaptive encoder, Sec. III-B: "these trade-off parameters correspond
-  one-to-one to compression ratios", so the encoder sends ``alpha* V`` bits and a
-  compressed frame fills its interval exactly). Under ``budget`` ``fill``'s frame takes
-  exactly ``T`` (``alpha* V / C == T`` without a rounding ulp: ``q / q``), so at ``L = 0``
-  it is on time and the AP is that of ``sent``, bit for bit.
+* charge ``budget`` (default; the paper's reading of its adaptive encoder, Sec. III-B:
+  "these trade-off parameters correspond one-to-one to compression ratios", so the encoder
+  sends ``alpha* V`` bits and a compressed frame fills its interval exactly) or ``sent``
+  (the bits the stand-in codec sends, fewer where its rate ladder does not fill the
+  budget). Under ``budget`` ``fill``'s frame takes exactly ``T`` (``alpha* V / C == T``
+  without a rounding ulp: ``q / q``), so at ``L = 0`` it is on time and the AP is that of
+  ``sent``, bit for bit.
 
 The knife edges. Without latency (``L = J = 0``) a frame is late when ``t / T > 1``, with
 ``t / T = charged / q`` (``fill``'s full budget: ``q / q = 1`` exactly). With latency a
@@ -435,7 +436,7 @@ class Timing:
     adjuster: Adjuster = FILL
     frame_bits: float = 4 * 800 * 600 * 24.0
     frame_interval_s: float = 0.1
-    charge: AirtimeCharge = SENT
+    charge: AirtimeCharge = BUDGET
     processing_latency_s: float = 0.0
     latency_jitter_s: float = 0.0
 
@@ -459,7 +460,7 @@ class Timing:
 
     @classmethod
     def from_names(cls, *, age: str = "frames", late: str = "stale", adjuster: str = "fill",
-                   age_charge: str = "sent", **kwargs) -> Timing:
+                   age_charge: str = BUDGET.name, **kwargs) -> Timing:
         """The readings by their key names (``InputError`` naming the key otherwise)."""
         return cls(age=lookup("age", AGE_READINGS, age), late=lookup("late", LATE_READINGS, late),
                    adjuster=lookup("adjuster", ADJUSTERS, adjuster),

@@ -57,9 +57,11 @@ def link_table():
 
 
 def run(c, transmits=None, *, age="frames", late="stale", adjuster="fill", codec=None,
-        distance_m=None, table=None, frame_bits=V, frame_interval_s=T):
+        distance_m=None, table=None, frame_bits=V, frame_interval_s=T, charge="sent"):
+    """A delivery charged (by default) for the bits the codec sends: the budget charge and
+    the latency are tested in test_delivery_latency.py."""
     timing = dl.Timing.from_names(age=age, late=late, adjuster=adjuster, frame_bits=frame_bits,
-                                  frame_interval_s=frame_interval_s)
+                                  frame_interval_s=frame_interval_s, age_charge=charge)
     c = jnp.asarray(c)
     transmits = c > 0 if transmits is None else jnp.asarray(transmits)
     return dl.deliver(c, transmits, timing=timing, codec=codec, distance_m=distance_m,
@@ -189,7 +191,7 @@ def test_fill_with_the_identity_codec_lands_exactly_on_the_interval():
 @given(capacities, st.sampled_from(["fill", "uncompressed"]))
 def test_bits_charged_are_alpha_used_v_and_within_the_budget(c, adjuster):
     with jax.enable_x64(True):
-        timing = dl.Timing(frame_bits=V, frame_interval_s=T)
+        timing = dl.Timing(frame_bits=V, frame_interval_s=T, charge=dl.SENT)
         if adjuster == "uncompressed":
             timing = timing.uncompressed()
         d = dl.deliver(jnp.asarray(c), jnp.asarray(c > 0), timing=timing, codec=CODEC)
@@ -349,7 +351,8 @@ def test_jit_equals_eager_and_vmap_equals_loop(x64, adjuster):
     rng = np.random.default_rng(5)
     c = jnp.asarray(rng.uniform(1e7, 1e9, (G, K)))
     dist = jnp.asarray(rng.uniform(0, 80, (G, K)))
-    timing = dl.Timing.from_names(age="continuous", late="drop", adjuster=adjuster)
+    timing = dl.Timing.from_names(age="continuous", late="drop", adjuster=adjuster,
+                                  age_charge="sent")
     kw = dict(timing=timing, codec=CODEC, distance_m=dist, link_table=table)
     fast = dl.deliver(c, c > 0, **kw)
     with jax.disable_jit():

@@ -45,6 +45,7 @@ MAX_CAVS = geometry.MAX_CAVS  # counting the ego
 # The models' own defaults, so that a sweep without overrides runs the models as shipped.
 _HIGHWAY = geometry.HighwayConfig()
 _CHANNEL = channel.ChannelConfig()
+_TIMING_DEFAULT = delivery.Timing()
 _MC_SAMPLES = inspect.signature(coverage.coverage_scores).parameters["coverage_samples"].default
 
 
@@ -337,6 +338,22 @@ KEYS: dict[str, Key] = {
         Key("frame", units.FRAME_BITS / 1e6, "Mbit", "raw camera frame volume V of one CAV",
             _real(1e-6, 1e6, "1 bit to 1 Tbit"), "frame_mbit", field="frame_bits", to_si=1e6,
             stages=_FRAME),
+        Key("processing_latency", 1e3 * _TIMING_DEFAULT.processing_latency_s, "ms",
+            "processing latency L added to every collaborator's airtime before its age is read "
+            "(capture, encode, decode, feature backbone; V2X-ViT's noisy setting: 10 ms "
+            "backbone delay)", _real(0, 1e3 * delivery.MAX_LATENCY_S, "0-1000 ms: ten frames"),
+            "processing_latency_ms", field="processing_latency_s", to_si=1e-3,
+            stages={"delivery"}),
+        Key("latency_jitter", 1e3 * _TIMING_DEFAULT.latency_jitter_s, "ms",
+            "latency jitter J: each link's latency is L + U(0, J), drawn from its chunk's key "
+            "(OpenCOOD's 'real' asynchronous mode)",
+            _real(0, 1e3 * delivery.MAX_LATENCY_S, "0-1000 ms: ten frames"),
+            "latency_jitter_ms", field="latency_jitter_s", to_si=1e-3, stages={"delivery"}),
+        Key("age_charge", _TIMING_DEFAULT.charge.name, "", "which bits the airtime is charged "
+            "for: budget (the whole Eq. 2 budget alpha V: the paper's encoder, whose "
+            "compression ratio is alpha*, Sec. III-B) or sent (the bits the stand-in codec "
+            "sends)", _choice(*delivery.AGE_CHARGES), "age_charge", field="age_charge",
+            stages={"delivery"}),
         Key("frame_interval", units.FRAME_INTERVAL_S * 1e3, "ms",
             "frame interval T, the latency budget of Eq. 2",
             _real(0.01, 1e5, "10 us to 100 s"), "frame_interval_ms",

@@ -774,8 +774,10 @@ class Runner:
         s = as_settings(point)
         d = s.view("delivery")
         timing = delivery.Timing.from_names(age=d.age, late=d.late, adjuster=d.adjuster,
-                                            frame_bits=d.frame_bits,
-                                            frame_interval_s=d.frame_interval_s)
+                                            age_charge=d.age_charge, frame_bits=d.frame_bits,
+                                            frame_interval_s=d.frame_interval_s,
+                                            processing_latency_s=d.processing_latency_s,
+                                            latency_jitter_s=d.latency_jitter_s)
         if not SCHEMES[scheme].compresses:
             timing = timing.uncompressed()
         table = self.link_table(s.ap_table, s.ap_convention) if timing.adjuster.needs_link_table else None
