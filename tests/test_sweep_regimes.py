@@ -71,3 +71,31 @@ def test_regime_figure_draws_every_panel():
     fig = regimes.regime_figure(regimes.regime_frame(_contrasts(), _minbw()))
     titled = [ax for ax in fig.axes if ax.get_title()]
     assert len(titled) == len(regimes.CONTRASTS) * 2 * 4 + 1
+
+
+def _timeline_contrasts():
+    rows = []
+    for lat, charge, adj, w in itertools.product((0.0, 30.0), ("sent", "budget"),
+                                                 ("fill", "deadline"), (20.0, 200.0)):
+        stale = lat > 0 and charge == "budget" and adj == "fill"
+        for c in regimes.CONTRASTS:
+            d = {"smartcooper_vs_caol": 0.01 if stale else -0.005,
+                 "oracle_vs_caol": 0.02 if stale else 0.003}.get(c.name, 0.0)
+            rows.append(dict(contrast=c.name, metric="ap70", difference=d, ci_low=d - 0.001,
+                             ci_high=d + 0.001, age="frames", allocation="equal",
+                             processing_latency_ms=lat, age_charge=charge, adjuster=adj,
+                             power_mw=8.0, bandwidth_mhz=w))
+    return pd.DataFrame(rows)
+
+
+def test_judger_sentences_name_the_flipping_readings():
+    frame = regimes.regime_frame(_timeline_contrasts(), None)
+    text = "\n".join(regimes.judger_sentences(frame))
+    assert "SmartCooper beats C-AOL (AP@0.7) in 2 of 16 cells, by +1.00 to +1.00 points" in text
+    assert ("age=frames, allocation=equal, processing_latency_ms=30, age_charge=budget, "
+            "adjuster=fill (2 cells)") in text
+    assert "adjuster fill -> deadline at " in text and "processing_latency_ms 30 -> 0 at " in text
+    assert "age_charge budget -> sent at " in text
+    assert "Oracle +2.00 to +2.00 points (holds in 2/2 cells); SmartCooper +1.00 to +1.00" in text
+    # the panels of the heat maps carry the timing keys
+    assert len(regimes._panels(frame[frame.claim != regimes.MINBW_CLAIM])) == 8

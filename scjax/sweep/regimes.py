@@ -15,6 +15,7 @@ reduction is positive.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -43,12 +44,17 @@ CONTRASTS = (
     Contrast("caol_vs_twf", "C-AOL", "TWF", "importance-aware allocation beats fair (TWF)"),
     Contrast("twd_vs_nofusion", "TWD", "No Fusion",
              "uncompressed sending (TWD) still beats the ego alone"),
+    Contrast("oracle_vs_caol", "Oracle", "C-AOL",
+             "a judger can beat C-AOL (the oracle's headroom, beyond the paper)"),
 )
 CONTRAST_BY_NAME = {c.name: c for c in CONTRASTS}
 MINBW_CLAIM = "the judger cuts the minimum bandwidth (SmartCooper vs C-AOL)"
 METRICS = ("ap50", "ap70")
-#: Keys a regime cell is laid out by (rows and columns of the heat maps, panels).
-CELL_COLUMNS = ("age", "allocation", "power_mw", "bandwidth_mhz")
+#: Keys a regime panel is laid out by (one heat map each; a key the sweep does not vary is
+#: NaN and left out of the panel's title).
+PANEL_COLUMNS = ("age", "allocation", "processing_latency_ms", "age_charge", "adjuster")
+#: Keys a regime cell is laid out by (the panels', then the heat maps' rows and columns).
+CELL_COLUMNS = (*PANEL_COLUMNS, "power_mw", "bandwidth_mhz")
 
 
 def contrast_columns(ap: dict[str, np.ndarray], schemes: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -75,8 +81,8 @@ def regime_frame(contrasts: pd.DataFrame, min_bandwidth: pd.DataFrame | None) ->
     ``contrasts``: one row per setting and contrast with columns ``contrast``, ``metric``,
     ``difference``, ``ci_low``, ``ci_high`` and the setting's key columns. ``min_bandwidth``:
     the min_bandwidth.csv frame (``scheme, power_mw, reading, ...``; ``allocation`` when it
-    varies). Returns columns ``claim, quantity, metric, age, allocation, power_mw,
-    bandwidth_mhz, value, ci_low, ci_high, verdict``; values in AP points (x100) for the
+    varies). Returns columns ``claim, quantity, metric``, :data:`CELL_COLUMNS`, ``value,
+    ci_low, ci_high, verdict``; values in AP points (x100) for the
     contrasts and in % for the reduction (``metric`` is then the reading, the interval and
     the bandwidth empty).
     """
@@ -88,8 +94,7 @@ def regime_frame(contrasts: pd.DataFrame, min_bandwidth: pd.DataFrame | None) ->
     for r in c.itertuples(index=False):
         spec = CONTRAST_BY_NAME[r.contrast]
         rows.append(dict(claim=spec.claim, quantity=f"{spec.better} - {spec.base}",
-                         metric=r.metric, age=r.age, allocation=r.allocation,
-                         power_mw=r.power_mw, bandwidth_mhz=r.bandwidth_mhz,
+                         metric=r.metric, **{col: getattr(r, col) for col in CELL_COLUMNS},
                          value=100 * r.difference, ci_low=100 * r.ci_low,
                          ci_high=100 * r.ci_high))
     if min_bandwidth is not None:
@@ -100,8 +105,9 @@ def regime_frame(contrasts: pd.DataFrame, min_bandwidth: pd.DataFrame | None) ->
                                                 dropna=False):
             for p, red in reduction_percent(sub).items():
                 rows.append(dict(claim=MINBW_CLAIM, quantity="SmartCooper vs C-AOL reduction %",
-                                 metric=reading, age=np.nan, allocation=alloc, power_mw=p,
-                                 bandwidth_mhz=np.nan, value=red, ci_low=np.nan, ci_high=np.nan))
+                                 metric=reading, **dict.fromkeys(CELL_COLUMNS, np.nan),
+                                 value=red, ci_low=np.nan, ci_high=np.nan)
+                            | dict(allocation=alloc, power_mw=p))
     frame = pd.DataFrame(rows, columns=["claim", "quantity", "metric", *CELL_COLUMNS, "value",
                                         "ci_low", "ci_high"])
     is_minbw = frame.claim == MINBW_CLAIM
@@ -125,8 +131,21 @@ def reduction_percent(frame: pd.DataFrame, *, better="SmartCooper", base="C-AOL"
 
 
 def _panels(frame: pd.DataFrame) -> list[tuple]:
-    keys = frame[["age", "allocation"]].drop_duplicates()
+    keys = frame[list(PANEL_COLUMNS)].drop_duplicates()
     return [tuple(r) for r in keys.itertuples(index=False)]
+
+
+def _in_panel(frame: pd.DataFrame, panel: tuple) -> pd.Series:
+    mask = pd.Series(True, index=frame.index)
+    for col, value in zip(PANEL_COLUMNS, panel, strict=True):
+        mask &= _eq(frame[col], value)
+    return mask
+
+
+def _panel_label(panel: tuple, sep: str = ", ") -> str:
+    """``age=frames, allocation=equal, processing_latency_ms=10, ...`` (NaN keys left out)."""
+    return sep.join(f"{col}={format_value(v) if isinstance(v, float) else v}"
+                    for col, v in zip(PANEL_COLUMNS, panel, strict=True) if not pd.isna(v))
 
 
 def regime_figure(frame: pd.DataFrame) -> Figure:
@@ -149,10 +168,9 @@ def regime_figure(frame: pd.DataFrame) -> Figure:
         lim = float(np.nanmax(np.abs(row.value))) if len(row) else 1.0
         lim = lim if np.isfinite(lim) and lim > 0 else 1.0  # one symmetric scale per row
         image = None
-        for j, (age, alloc) in enumerate(panels):
+        for j, panel in enumerate(panels):
             ax = axes[i, j]
-            sub = ap[(ap.quantity == qty) & (ap.metric == metric) & _eq(ap.age, age)
-                     & _eq(ap.allocation, alloc)]
+            sub = ap[(ap.quantity == qty) & (ap.metric == metric) & _in_panel(ap, panel)]
             grid = sub.pivot_table(index="power_mw", columns="bandwidth_mhz", values="value")
             und = sub.assign(u=(sub.verdict == "undecided").astype(float)).pivot_table(
                 index="power_mw", columns="bandwidth_mhz", values="u")
@@ -167,7 +185,7 @@ def regime_figure(frame: pd.DataFrame) -> Figure:
             ax.set_yticks(range(grid.shape[0]), [format_value(float(y)) for y in grid.index],
                           fontsize=6)
             metric_text = {"ap50": "AP@0.5", "ap70": "AP@0.7"}.get(metric, metric)
-            ax.set_title(f"{qty}, {metric_text}\nage={age}, allocation={alloc}", fontsize=7)
+            ax.set_title(f"{qty}, {metric_text}\n{_panel_label(panel, chr(10))}", fontsize=6)
             if i == len(quantities) - 1:
                 ax.set_xlabel("bandwidth (MHz)", fontsize=7)
             if j == 0:
@@ -244,11 +262,11 @@ def claim_sentences(frame: pd.DataFrame, *, metric: str = "ap70") -> list[str]:
         if not len(sub):
             continue
         lines = [f"**{c.claim}** ({c.better} - {c.base}, {metric_text}, 95% paired interval):"]
-        for age, alloc in _panels(sub):
-            cell = sub[_eq(sub.age, age) & _eq(sub.allocation, alloc)]
+        for panel in _panels(sub):
+            cell = sub[_in_panel(sub, panel)]
             n = len(cell)
             counts = cell.verdict.value_counts()
-            text = (f"age={age}, allocation={alloc}: holds in {counts.get('holds', 0)}/{n} "
+            text = (f"{_panel_label(panel)}: holds in {counts.get('holds', 0)}/{n} "
                     f"cells, fails in {counts.get('fails', 0)}, undecided in "
                     f"{counts.get('undecided', 0)}; difference {cell.value.min():+.1f} to "
                     f"{cell.value.max():+.1f} points")
@@ -274,5 +292,63 @@ def claim_sentences(frame: pd.DataFrame, *, metric: str = "ap70") -> list[str]:
     return out
 
 
-__all__ = ["CONTRASTS", "METRICS", "MINBW_CLAIM", "Contrast", "claim_sentences",
+def judger_sentences(frame: pd.DataFrame, *, metric: str = "ap70") -> list[str]:
+    """Where SmartCooper beats C-AOL, by how much, the one-reading changes that flip it, and
+    the oracle's headroom (``Oracle - C-AOL``) beside it, computed from the regime frame."""
+    ap = frame[(frame.claim != MINBW_CLAIM) & (frame.metric == metric)]
+    sc = ap[ap.quantity == "SmartCooper - C-AOL"]
+    orc = ap[ap.quantity == "Oracle - C-AOL"]
+    metric_text = {"ap50": "AP@0.5", "ap70": "AP@0.7"}.get(metric, metric)
+    if not len(sc):
+        return []
+    out = []
+    holds = sc[sc.verdict == "holds"]
+    if not len(holds):
+        out.append(f"SmartCooper beats C-AOL ({metric_text}) in none of the {len(sc)} cells "
+                   f"(difference {sc.value.min():+.2f} to {sc.value.max():+.2f} points).")
+    else:
+        top = holds.loc[holds.value.idxmax()]
+        panel = tuple(top[c] for c in PANEL_COLUMNS)
+        out.append(f"SmartCooper beats C-AOL ({metric_text}) in {len(holds)} of {len(sc)} cells, "
+                   f"by {holds.value.min():+.2f} to {holds.value.max():+.2f} points; the largest "
+                   f"at {_panel_label(panel)}, {format_value(float(top.power_mw))} mW, "
+                   f"{format_value(float(top.bandwidth_mhz))} MHz.")
+    panels = _panels(sc)
+    count = {p: int((sc[_in_panel(sc, p)].verdict == "holds").sum()) for p in panels}
+    where = [f"{_panel_label(p)} ({n} cells)" for p, n in count.items() if n]
+    if where:
+        out.append("The readings under which it holds somewhere: " + "; ".join(where) + ".")
+    flips = []
+    for a, b in itertools.combinations(panels, 2):
+        diff = [i for i in range(len(PANEL_COLUMNS)) if not _same(a[i], b[i])]
+        if len(diff) == 1 and (count[a] > 0) != (count[b] > 0):
+            on, off = (a, b) if count[a] else (b, a)
+            i = diff[0]
+            rest = _panel_label(tuple(np.nan if k == i else v for k, v in enumerate(on)))
+            flips.append(f"{PANEL_COLUMNS[i]} {_show(on[i])} -> {_show(off[i])} at {rest}: "
+                         f"{count[on]} -> 0 cells")
+    if flips:
+        out.append("One reading flips it: " + "; ".join(flips) + ".")
+    if len(orc):
+        lines = [f"The oracle's headroom ({metric_text}, Oracle - C-AOL, beside SmartCooper - "
+                 f"C-AOL), by reading:"]
+        for p in _panels(orc):
+            o, c = orc[_in_panel(orc, p)], sc[_in_panel(sc, p)]
+            lines.append(f"  - {_panel_label(p)}: Oracle {o.value.min():+.2f} to "
+                         f"{o.value.max():+.2f} points (holds in "
+                         f"{int((o.verdict == 'holds').sum())}/{len(o)} cells); SmartCooper "
+                         f"{c.value.min():+.2f} to {c.value.max():+.2f}")
+        out.append("\n".join(lines))
+    return out
+
+
+def _same(a, b) -> bool:
+    return (pd.isna(a) and pd.isna(b)) or a == b
+
+
+def _show(v) -> str:
+    return format_value(v) if isinstance(v, float) else str(v)
+
+
+__all__ = ["CONTRASTS", "METRICS", "MINBW_CLAIM", "Contrast", "claim_sentences", "judger_sentences",
            "contrast_columns", "reduction_percent", "regime_figure", "regime_frame", "verdict"]
