@@ -73,10 +73,23 @@ class LinkBins:
             transmit_ms=(1e3 * take(delivered["transmit_time_s"], np.float64)).astype(np.float32),
             age_ms=(1e3 * take(delivered["age_s"], np.float64)).astype(np.float32)))
 
+    def _cat(self) -> dict[str, np.ndarray]:
+        return {k: np.concatenate([p[k] for p in self.parts]) for k in self.parts[0]}
+
+    def medians(self) -> dict[str, float]:
+        """``median_transmit_ms`` (transmitting links) and ``median_age_ms`` (fused links)
+        over every bin: results.csv's timing summaries (NaN where none)."""
+        if not self.parts:
+            return dict(median_transmit_ms=float("nan"), median_age_ms=float("nan"))
+        cat = self._cat()
+        med = lambda x, m: float(np.median(x[m])) if m.any() else float("nan")  # noqa: E731
+        return dict(median_transmit_ms=med(cat["transmit_ms"], cat["transmits"]),
+                    median_age_ms=med(cat["age_ms"], cat["fused"]))
+
     def rows(self) -> list[dict]:
         if not self.parts:
             return []
-        cat = {k: np.concatenate([p[k] for p in self.parts]) for k in self.parts[0]}
+        cat = self._cat()
         n_bins = int(cat["bin"].max(initial=-1)) + 1
         out = []
         for b in range(n_bins):

@@ -31,6 +31,7 @@ KNOWN_OUTPUTS = (
     "results.csv",
     "results.parquet",
     "contrasts.csv",
+    "links.csv",
     "regimes.csv",
     "regimes.png",
     "regimes.pdf",
@@ -48,7 +49,7 @@ KNOWN_OUTPUTS = (
 )
 #: The files each product may write (config.json and the marker come with every run).
 PRODUCT_OUTPUTS = {
-    "schemes": ("results.csv", "results.parquet", "table2.md", "table2.tex"),
+    "schemes": ("results.csv", "results.parquet", "table2.md", "table2.tex", "links.csv"),
     "table1": ("table1.csv", "table1.md"),
     "min_bandwidth": ("min_bandwidth.csv", "min_bandwidth.png", "min_bandwidth.pdf"),
     "score_distance": ("score_distance.csv", "score_distance.png", "score_distance.pdf"),
@@ -212,15 +213,22 @@ STATISTICS = {
     "ap50, ap70": "mean over geometries of the per-geometry AP from the AP table",
     "ap50_ci_low, ap50_ci_high": "percentile bootstrap interval of the mean AP@0.5, resampling "
     "geometries (paired across schemes), level `ci`, `bootstrap` resamples",
-    "mean_alpha, mean_age_ms": "mean over the fused collaborator links of the budget and of "
-    "the data age at fusion (scjax.delivery; NaN when none is fused)",
-    "mean_bits_sent_mbit, mean_transmit_ms": "mean over the transmitting links of the bits "
-    "the codec sends (alpha_used V) and of their transmit time",
-    "late_fraction": "transmitting links whose frame took longer than the frame interval / "
-    "transmitting links",
+    "mean_alpha, median_age_ms": "mean over the fused collaborator links of the budget, median "
+    "of their data age at fusion (scjax.delivery; NaN when none is fused)",
+    "mean_bits_sent_mbit, median_transmit_ms": "mean over the transmitting links of the bits "
+    "on the air (age_charge=budget: alpha V; sent: the codec's alpha_used V), median of "
+    "their airtime (a median: one link of near-zero capacity would dominate a mean)",
+    "late_fraction": "transmitting links whose frame was not ready within the frame interval "
+    "(airtime + processing latency > T) / transmitting links",
     "fused_fraction": "collaborator links fused (after the judger and after lateness) / all "
     "collaborator links",
     "bandwidth_used_mhz": "mean over geometries of the total bandwidth allocated, MHz",
+    "links.csv": "per setting, scheme and 21 m distance bin: links present, fused share, late "
+    "share (of the transmitting links), stale share (of the fused: age > 0), mean budget and "
+    "bits on the air, median airtime and age (scjax.sweep.links)",
+    "Oracle": "beyond the paper: per geometry the subset of collaborators (of at most 2^4) "
+    "whose fusion the AP table predicts best at AP@0.7, allocated with SmartCooper's rule "
+    "(scjax.oracle); its AP@0.7 bounds any judger's; not in Table II",
     "contrasts.csv": "per setting, the mean over geometries of a paired AP difference "
     "(scjax.sweep.regimes.CONTRASTS) and its percentile bootstrap interval (the schemes' "
     "resamples)",
@@ -292,6 +300,8 @@ def render(plan, results, stage: Path, figure_process=None) -> dict[str, str]:
         printed["table2"] = md
     if results.contrasts is not None:
         write_csv(stage / "contrasts.csv", results.contrasts)
+    if results.links is not None:
+        write_csv(stage / "links.csv", results.links)
     if results.regimes is not None:
         write_csv(stage / "regimes.csv", results.regimes)
     if results.table1 is not None:

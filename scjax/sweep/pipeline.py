@@ -58,11 +58,12 @@ from scjax import allocation, ap_table, channel, coverage, delivery, geometry, j
 from scjax._jit import cached_jit
 from scjax.allocation import MIN_BANDWIDTH_READINGS, SCHEMES, allocation_reading
 from scjax.errors import InputError
-from scjax.sweep import regimes
+from scjax.sweep import judgers, regimes
 from scjax.sweep.checkpoint import Checkpoints, run_tasks
 from scjax.sweep.config import PRODUCT_STAGES, Plan, Study
 from scjax.sweep.executor import Executor
 from scjax.sweep.keys import KEYS, SCENE_STAGES, Settings, as_settings, format_value
+from scjax.sweep.links import LinkBins
 from scjax.sweep.stats import ResampleMeans, percentile_interval, quantile_over_geometries
 
 _CACHE_BYTES = 256 << 20
@@ -70,6 +71,9 @@ _DROP_STREAM = 0xD209  # the host-side stream that picks the slots a scene size 
 _SCATTER_PER_SCENE = 1000  # sampled collaborators per scene size in the score figure
 
 Point = Settings | Mapping[str, Any]  # a point of the plan, or its settings
+#: The rows of the scheme comparison: the paper's schemes, then the oracle judger (beyond
+#: the paper; in results.csv, contrasts and the regime map, not in Table II).
+SCHEME_ROWS = (*SCHEMES, judgers.ORACLE)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,6 +92,8 @@ class SceneChunk:
         gain_linear: linear power gain of the ego <- collaborator link.
         score_m2: Eq. 5 coverage score, m^2 (0 where absent).
         score_norm: normalised score in [0, 1] (0 where absent).
+        seed, chunk_index: where the chunk's draws come from (:func:`scene_key`; the
+            latency jitter's key, :func:`latency_key`, is derived from them).
     """
 
     n_cavs: int
@@ -96,6 +102,8 @@ class SceneChunk:
     gain_linear: np.ndarray
     score_m2: np.ndarray
     score_norm: np.ndarray
+    seed: int = 0
+    chunk_index: int = 0
 
     @property
     def nbytes(self) -> int:
@@ -108,7 +116,8 @@ class SceneChunk:
         take = lambda a: np.take_along_axis(a, order, axis=1)  # noqa: E731
         present = take(self.present) & (np.arange(self.present.shape[1]) < k)
         return SceneChunk(k + 1, take(self.distance_m), present, take(self.gain_linear),
-                          take(self.score_m2), take(self.score_norm))
+                          take(self.score_m2), take(self.score_norm), self.seed,
+                          self.chunk_index)
 
 
 #: Collaborator slots of every chunk: the most any scene has (scjax.geometry.MAX_CAVS - 1).
@@ -151,6 +160,16 @@ def channel_config(s) -> channel.ChannelConfig:
 def scene_key(seed: int, n_cavs: int, chunk_index: int):
     """The PRNG key of one chunk of ``n_cavs``-CAV scenes (independent of every other key)."""
     return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), n_cavs), chunk_index)
+
+
+_LATENCY_STREAM = 0x1A7E  # the latency jitter's stream of a chunk's key
+
+
+def latency_key(scene: SceneChunk):
+    """The PRNG key of a chunk's latency jitter, ``fold_in(scene_key, _LATENCY_STREAM)``:
+    one draw per link slot, the same for every scheme (common random numbers)."""
+    return jax.random.fold_in(scene_key(scene.seed, scene.n_cavs, scene.chunk_index),
+                              _LATENCY_STREAM)
 
 
 def task_turn(n_cavs: int, chunk_index: int) -> int:
@@ -218,7 +237,8 @@ def compute_scene_chunk(s, n_cavs: int, chunk_index: int, size: int) -> SceneChu
     gain = done[gains]
     score = np.where(present, np.asarray(done[scores]), 0.0).astype(dist.dtype)
     norm = np.asarray(judger.normalised_score(score, normalisation=s.normalisation, **radii))
-    return SceneChunk(n_cavs, dist, present, gain, score, np.where(present, norm, 0.0))
+    return SceneChunk(n_cavs, dist, present, gain, score, np.where(present, norm, 0.0),
+                      s.seed, chunk_index)
 
 
 def keep_mask(s, scene: SceneChunk) -> np.ndarray:
@@ -277,10 +297,14 @@ def link_table_of(table) -> delivery.LinkTable:
     return delivery.LinkTable.from_callable(one_link, ap_alone=float(alone[col][0]), **grid)
 
 
-def _link_sums(res: dict, present: np.ndarray, n: int) -> dict:
-    """One chunk's sums of the link statistics (its first ``n`` geometries)."""
+def _link_sums(res: dict, scene: SceneChunk, n: int) -> dict:
+    """One chunk's sums of the link statistics (its first ``n`` geometries), and its links'
+    part of the per-distance-bin summary (:class:`~scjax.sweep.links.LinkBins`)."""
+    present = scene.present
     f, t = res["fused"][:n], res["transmits"][:n]
-    return dict(alpha=float(np.sum(res["alpha"][:n], where=f)),
+    bins = LinkBins()
+    bins.add(scene.distance_m[:n], present[:n], {k: np.asarray(v)[:n] for k, v in res.items()})
+    return dict(bins=bins.parts[0], alpha=float(np.sum(res["alpha"][:n], where=f)),
                 age_s=float(np.sum(res["age_s"][:n], where=f)),
                 transmit_s=float(np.sum(res["transmit_time_s"][:n], where=t)),
                 bits=float(np.sum(res["bits_sent"][:n], where=t)),
@@ -300,6 +324,7 @@ class _SchemeReduction:
         self.s, self.schemes, self.keys = s, schemes, keys
         self.n_fed = 0
         self.stats = {name: _LinkStats() for name in schemes}
+        self.bins = {name: LinkBins() for name in schemes}
         self.ap: dict[str, list[np.ndarray]] = {"ap50": [], "ap70": []}
         one = np.zeros((1, len(schemes)))
         n_contrasts = len(regimes.contrast_columns({"ap50": one, "ap70": one}, schemes))
@@ -311,6 +336,7 @@ class _SchemeReduction:
         """The next chunk's task result (in key order)."""
         for name in self.schemes:
             self.stats[name].add(chunk[name])
+            self.bins[name].parts.append(chunk[name]["bins"])
         ap = {m: np.stack([chunk[name][m] for name in self.schemes], axis=1)
               for m in ("ap50", "ap70")}
         diffs = regimes.contrast_columns(ap, self.schemes)
@@ -324,8 +350,9 @@ class _SchemeReduction:
         while self.n_fed < len(self.keys) and self.keys[self.n_fed] in done:
             self.add(done.pop(self.keys[self.n_fed]))
 
-    def rows(self) -> tuple[list[dict], list[dict]]:
-        """The setting's rows of results.csv and contrasts.csv (every chunk added)."""
+    def rows(self) -> tuple[list[dict], list[dict], list[dict]]:
+        """The setting's rows of results.csv, contrasts.csv and links.csv (every chunk
+        added)."""
         a50, a70 = (np.concatenate(self.ap[m]) for m in ("ap50", "ap70"))
         diffs = regimes.contrast_columns({"ap50": a50, "ap70": a70}, self.schemes)
         boot = self.s.view("bootstrap")
@@ -334,13 +361,16 @@ class _SchemeReduction:
         for j, scheme in enumerate(self.schemes):
             rows.append(dict(scheme=scheme, ap50=float(a50[:, j].mean()),
                              ap70=float(a70[:, j].mean()), ap50_ci_low=float(low[j]),
-                             ap50_ci_high=float(high[j]), **self.stats[scheme].row()))
+                             ap50_ci_high=float(high[j]),
+                             **self.stats[scheme].row(self.bins[scheme].medians())))
         contrasts = []
         for j, (name, d) in enumerate(diffs.items(), start=len(self.schemes)):
             contrast, metric = name.split(":")
             contrasts.append(dict(contrast=contrast, metric=metric, difference=float(d.mean()),
                                   ci_low=float(low[j]), ci_high=float(high[j])))
-        return rows, contrasts
+        links = [dict(scheme=scheme, **row) for scheme in self.schemes
+                 for row in self.bins[scheme].rows()]
+        return rows, contrasts, links
 
 
 class _LinkStats:
@@ -358,22 +388,24 @@ class _LinkStats:
         for name in self.FIELDS:
             setattr(self, name, getattr(self, name) + sums[name])
 
-    def row(self) -> dict:
+    def row(self, medians: dict) -> dict:
+        """The link statistics; ``medians``: :meth:`LinkBins.medians` of the same links (a
+        median, not a mean: one link of near-zero capacity takes hours)."""
         nan = float("nan")
         return dict(
             mean_alpha=self.alpha / self.fused if self.fused else nan,
             mean_bits_sent_mbit=self.bits / self.sent / 1e6 if self.sent else nan,
-            mean_transmit_ms=1e3 * self.transmit_s / self.sent if self.sent else nan,
+            median_transmit_ms=medians["median_transmit_ms"],
             late_fraction=self.late / self.sent if self.sent else nan,
-            mean_age_ms=1e3 * self.age_s / self.fused if self.fused else nan,
+            median_age_ms=medians["median_age_ms"],
             fused_fraction=self.fused / self.links if self.links else nan,
             bandwidth_used_mhz=self.bandwidth_hz / self.geometries / 1e6,
         )
 
 
 #: The link statistics of results.csv, in order (see scjax.sweep.outputs.STATISTICS).
-LINK_COLUMNS = ("mean_alpha", "mean_bits_sent_mbit", "mean_transmit_ms", "late_fraction",
-                "mean_age_ms", "fused_fraction", "bandwidth_used_mhz")
+LINK_COLUMNS = ("mean_alpha", "mean_bits_sent_mbit", "median_transmit_ms", "late_fraction",
+                "median_age_ms", "fused_fraction", "bandwidth_used_mhz")
 
 
 # --- Tasks: one (setting, scene size, chunk) each -------------------------------------
@@ -409,7 +441,7 @@ class ChunkKey:
 
 #: The products computed as tasks, and their task options from a study.
 _TASK_OPTIONS: dict[str, Callable[[Study], tuple]] = {
-    "schemes": lambda study: tuple(SCHEMES),
+    "schemes": lambda study: SCHEME_ROWS,
     "table1": lambda study: tuple(study.options["cavs"]),
     "min_bandwidth": lambda study: tuple(study.options["schemes"]),
 }
@@ -474,6 +506,7 @@ class Results:
 
     results: pd.DataFrame | None = None
     contrasts: pd.DataFrame | None = None
+    links: pd.DataFrame | None = None
     regimes: pd.DataFrame | None = None
     table1: pd.DataFrame | None = None
     min_bandwidth: pd.DataFrame | None = None
@@ -624,12 +657,25 @@ class Runner:
         table = self.table(s.ap_table, s.ap_convention)
         keep = keep_mask(s.view("judger"), scene) if scene.n_cavs > 1 else None
         out = dict.fromkeys(schemes)  # filled in the task's turn (task_turn)
+
+        def ap_of(res):
+            return predict(table, scene, res["fused"], res["alpha"], res["age_s"],
+                           clamp_latency=s.clamp_latency)
+
         for name in _in_turn(tuple(schemes), turn):
-            res = (_nothing_fused(scene) if scene.n_cavs == 1
-                   else self.delivered(s, name, scene, keep))
-            a50, a70 = predict(table, scene, res["fused"], res["alpha"], res["age_s"],
-                               clamp_latency=s.clamp_latency)
-            out[name] = dict(ap50=a50[:n], ap70=a70[:n], **_link_sums(res, scene.present, n))
+            if scene.n_cavs == 1:
+                res = _nothing_fused(scene)
+                a50, a70 = ap_of(res)
+            elif name == judgers.ORACLE:  # the one row that is not an allocation scheme
+                best = judgers.oracle_delivery(
+                    scene.present, scene.n_cavs - 1,
+                    lambda mask: self.delivered(s, judgers.BASE, scene, mask), ap_of,
+                    lambda: _nothing_fused(scene))
+                res, a50, a70 = best["delivery"], best["ap50"], best["ap70"]
+            else:
+                res = self.delivered(s, name, scene, keep)
+                a50, a70 = ap_of(res)
+            out[name] = dict(ap50=a50[:n], ap70=a70[:n], **_link_sums(res, scene, n))
         return out
 
     def _table1_chunk(self, s: Settings, scene: SceneChunk, n: int, cavs, *,
@@ -783,7 +829,8 @@ class Runner:
         table = self.link_table(s.ap_table, s.ap_convention) if timing.adjuster.needs_link_table else None
         out = delivery.deliver(jnp.asarray(alloc["capacity_bps"]), jnp.asarray(alloc["transmits"]),
                                timing=timing, codec=self.codec(s.ap_table),
-                               distance_m=jnp.asarray(scene.distance_m), link_table=table)
+                               distance_m=jnp.asarray(scene.distance_m), link_table=table,
+                               key=latency_key(scene) if timing.latency_jitter_s > 0 else None)
         res = {f.name: np.asarray(getattr(out, f.name)) for f in dataclasses.fields(out)}
         return res | dict(transmits=alloc["transmits"], bandwidth_hz=alloc["bandwidth_hz"])
 
@@ -827,7 +874,7 @@ class Runner:
                        then=figures_ready if early else None)
         for study in self.plan.studies:
             if study.kind == "schemes":
-                out.results, out.contrasts = self.run_schemes(study)
+                out.results, out.contrasts, out.links = self.run_schemes(study)
             elif study.kind == "table1":
                 out.table1 = self.run_table1(study)
         self._figure_products(out)
@@ -861,7 +908,8 @@ class Runner:
                                         else self.delivered(s, name, scene, keep))
                                  for name in schemes}
 
-    def scheme_point(self, point: Point, schemes=SCHEMES) -> tuple[list[dict], list[dict]]:
+    def scheme_point(self, point: Point, schemes=SCHEME_ROWS
+                     ) -> tuple[list[dict], list[dict], list[dict]]:
         """The schemes at one setting: one row each (AP, interval, link statistics), and one
         row per paired contrast and metric (:data:`scjax.sweep.regimes.CONTRASTS`: mean
         difference and its bootstrap interval, the same resamples as the schemes')."""
@@ -875,21 +923,25 @@ class Runner:
             reduction.add(chunk)
         return reduction.rows()
 
-    def run_schemes(self, study: Study) -> tuple[pd.DataFrame, pd.DataFrame]:
-        """results.csv's frame, and the paired contrasts of every setting."""
-        rows, contrasts = [], []
+    def run_schemes(self, study: Study) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+        """results.csv's frame, the paired contrasts of every setting, and links.csv's."""
+        rows, contrasts, links = [], [], []
         for values in study.points:
             key_cols = _key_columns(study, values)
-            point_rows, point_contrasts = self.scheme_point(values)
+            point_rows, point_contrasts, point_links = self.scheme_point(values)
             rows += [key_cols | row for row in point_rows]
             contrasts += [key_cols | row for row in point_contrasts]
+            links += [key_cols | row for row in point_links]
         frame = pd.DataFrame(rows)
         key_names = [KEYS[k].column for k in study.columns]
         cols = ["scheme", *key_names, "ap50", "ap70", "ap50_ci_low", "ap50_ci_high",
                 *LINK_COLUMNS]
         cframe = pd.DataFrame(contrasts, columns=["contrast", "metric", *key_names,
                                                   "difference", "ci_low", "ci_high"])
-        return frame[cols], cframe
+        from scjax.sweep.links import COLUMNS as LINK_BIN_COLUMNS
+
+        lframe = pd.DataFrame(links, columns=["scheme", *key_names, *LINK_BIN_COLUMNS])
+        return frame[cols], cframe, lframe
 
     def table1_point(self, point: Point, cavs: tuple[int, ...]) -> list[dict]:
         """Table I at one setting: the nearest n-1 collaborators of max(cavs)-CAV scenes."""

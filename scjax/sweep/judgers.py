@@ -1,0 +1,62 @@
+"""The sweep's judgers beyond the paper's rule: the oracle (a scheme row, ``Oracle``) and
+the honest fit of the rule's thresholds (``--sweep judger_fit``).
+
+Both read the AP of every collaborator subset of a geometry (:mod:`scjax.oracle`): the
+subset's collaborators are allocated with SmartCooper's rule (C-AOL's rule over the kept
+ones), delivered under the setting's timing and read from the setting's AP table, exactly
+as SmartCooper is with its judger's mask. The subsets are run one at a time in the chunk's
+own shape, so every one is the same compiled program as the other schemes' and a subset
+equal to SmartCooper's (or C-AOL's: all of them) gives its AP bit for bit: the oracle's
+AP@0.7 is at least theirs in every geometry.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from scjax import oracle
+
+__all__ = ["BASE", "ORACLE", "oracle_delivery"]
+
+#: The scheme row of the oracle judger, and the scheme whose rule runs over its subset.
+ORACLE = "Oracle"
+BASE = "SmartCooper"
+
+
+def oracle_delivery(present: np.ndarray, members: int,
+                    delivered: Callable[[np.ndarray], dict],
+                    predict: Callable[[dict], tuple[np.ndarray, np.ndarray]],
+                    nothing: Callable[[], dict]) -> dict:
+    """The oracle over one chunk of scenes.
+
+    Args:
+        present: ``[c, K]`` bool, the collaborators of each scene.
+        members: the most collaborators a scene of the chunk has (``n_cavs - 1``).
+        delivered: ``keep [c, K] -> delivery`` (``[c, K]`` arrays: ``fused``, ``alpha``,
+            ``age_s``, ... as :meth:`Runner.delivered` returns them) under :data:`BASE`'s
+            rule with that judger mask.
+        predict: ``delivery -> (ap50, ap70)``, ``[c]`` each, from the setting's AP table.
+        nothing: the delivery of a chunk in which nobody transmits (the empty subset).
+
+    Returns:
+        ``delivery`` (the chosen subset's, per scene), ``ap50``, ``ap70`` (``[c]``),
+        ``subset`` (``[c]``), ``ap70_subsets`` (``[2^members, c]``).
+    """
+    masks = oracle.subset_masks(present, members)
+    runs = []
+    for mask in masks:
+        res = delivered(mask) if mask.any() else nothing()
+        runs.append((res, *predict(res)))
+
+    def evaluate(_masks):
+        return (np.stack([np.asarray(r[1], np.float64) for r in runs]),
+                np.stack([np.asarray(r[2], np.float64) for r in runs]))
+
+    best = oracle.oracle(evaluate, present, members)
+    g = np.arange(present.shape[0])
+    chosen = {k: np.stack([np.asarray(r[0][k]) for r in runs])[best["subset"], g]
+              for k in runs[0][0]}
+    return dict(delivery=chosen, ap50=best["ap50"], ap70=best["ap70"], subset=best["subset"],
+                ap70_subsets=best["ap70_subsets"])
