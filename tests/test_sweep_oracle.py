@@ -73,3 +73,24 @@ def test_oracle_row_links_csv_and_table2(tmp_path):
     # a median airtime, not a mean dominated by a dead link
     twd = res[res.scheme == "TWD"].median_transmit_ms.item()
     assert 0 < twd < 1e4
+
+
+def test_judger_fit_reports_on_a_seed_it_did_not_fit_on(tmp_path):
+    plan = config.resolve(None, ["geometries=80", *TINY[1:], "processing_latency=30"],
+                          str(tmp_path / "o"))
+    runner = pipeline.Runner(plan)
+    point = plan.study("schemes").points[0]
+    rows, grid = judgers.judger_fit_rows(runner, point, report_seed=1,
+                                         thresholds=(0.0, 0.3, 0.6), factors=(0.0, 0.5))
+    paper, fitted = rows
+    assert paper["judger"] == "paper" and paper["threshold_3cav"] == 0.4
+    assert fitted["fit_seed"] == 0 and fitted["report_seed"] == 1
+    # the fit is the grid's best on the fit seed; the paper's point is no better there
+    assert fitted["fit_ap70"] == max(g[3] for g in grid)
+    # on the report seed the contrast is the scheme comparison's of the fitted settings
+    res, con, _ = runner.scheme_point(dict(point, seed=1, **{k: fitted[k] for k in
+                                                             judgers.FIT_KEYS}))
+    want = next(c for c in con if c["contrast"] == "smartcooper_vs_caol" and c["metric"] == "ap70")
+    assert fitted["smartcooper_vs_caol_ap70"] == want["difference"]
+    with pytest.raises(Exception, match="report_seed=0: must differ"):
+        judgers.judger_fit_rows(runner, point, report_seed=0)

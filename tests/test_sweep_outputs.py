@@ -16,11 +16,11 @@ import pandas as pd
 import pytest
 
 from scjax.errors import OutputError
-from scjax.sweep import cli, config, outputs, pipeline, stats, tables
+from scjax.sweep import cli, config, outputs, pipeline, regimes, stats, tables
 
 RESULTS_COLUMNS = ["scheme", "power_mw", "bandwidth_mhz", "ap50", "ap70", "ap50_ci_low",
-                   "ap50_ci_high", "mean_alpha", "mean_bits_sent_mbit", "mean_transmit_ms",
-                   "late_fraction", "mean_age_ms", "fused_fraction", "bandwidth_used_mhz"]
+                   "ap50_ci_high", "mean_alpha", "mean_bits_sent_mbit", "median_transmit_ms",
+                   "late_fraction", "median_age_ms", "fused_fraction", "bandwidth_used_mhz"]
 MIN_BANDWIDTH_COLUMNS = ["scheme", "power_mw", "reading", "min_bandwidth_mhz", "q25_mhz",
                          "q75_mhz", "infeasible_fraction", "reduction_vs_caol_pct"]
 #: What a sweep without a complete power x bandwidth grid writes (no regime map).
@@ -189,7 +189,7 @@ def test_streaming_uses_one_chunk_shape(tmp_path, doubles, monkeypatch):
     # computed once and reused by the 2nd power.
     assert {s for _, _, s in sizes} == {25}
     assert sorted(sizes) == sorted((n, i, 25) for n in (3, 4) for i in range(5))
-    assert len(res.results) == 10
+    assert len(res.results) == 2 * len(pipeline.SCHEME_ROWS)
 
 
 # --- table layout ---------------------------------------------------------------------
@@ -217,7 +217,7 @@ def test_default_sweep_writes_every_product_with_the_spec_columns(tmp_path, doub
     assert names == NO_REGIMES
     res = pd.read_csv(out / "results.csv")
     assert list(res.columns) == RESULTS_COLUMNS
-    assert len(res) == 5 * 5  # five schemes x five distinct settings
+    assert len(res) == len(pipeline.SCHEME_ROWS) * 5  # the scheme rows x five settings
     pq = pd.read_parquet(out / "results.parquet")
     assert list(pq.columns) == RESULTS_COLUMNS and len(pq) == len(res)
     assert (res.ap50_ci_low <= res.ap50 + 1e-12).all() and (res.ap50 <= res.ap50_ci_high + 1e-12).all()
@@ -235,7 +235,7 @@ def test_default_sweep_writes_every_product_with_the_spec_columns(tmp_path, doub
     ct = pd.read_csv(out / "contrasts.csv")
     assert list(ct.columns) == ["contrast", "metric", "power_mw", "bandwidth_mhz", "difference",
                                 "ci_low", "ci_high"]
-    assert len(ct) == 5 * 4 * 2 and (ct.ci_low <= ct.difference + 1e-12).all()
+    assert len(ct) == 5 * len(regimes.CONTRASTS) * 2 and (ct.ci_low <= ct.difference + 1e-12).all()
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["sweep"] == "default" and cfg["overrides"] == TINY
     assert cfg["ap_tables"]["default"]["sha256"] == "f" * 64
@@ -271,7 +271,8 @@ def test_point_sweep_prints_table2_on_stdout_and_the_summary_on_stderr(tmp_path,
     last = captured.err.strip().splitlines()[-1]
     assert last.startswith("scjax.sweep:") and str(out) in last and ".scjax" not in last
     assert sorted(p.name for p in out.iterdir()) == [
-        ".scjax-output", "config.json", "contrasts.csv", "results.csv", "results.parquet",
+        ".scjax-output", "config.json", "contrasts.csv", "links.csv", "results.csv",
+        "results.parquet",
         "table2.md",
         "table2.tex"]
 
@@ -288,9 +289,10 @@ def test_a_complete_grid_writes_the_regime_map(tmp_path, doubles):
     res = pd.read_csv(out / "results.csv")
     assert list(res.columns) == RESULTS_COLUMNS[:3] + ["age"] + RESULTS_COLUMNS[3:]
     reg = pd.read_csv(out / "regimes.csv")
-    assert list(reg.columns) == ["claim", "quantity", "metric", "age", "allocation", "power_mw",
+    assert list(reg.columns) == ["claim", "quantity", "metric", "age", "allocation",
+                                 "processing_latency_ms", "age_charge", "adjuster", "power_mw",
                                  "bandwidth_mhz", "value", "ci_low", "ci_high", "verdict"]
-    assert len(reg) == 2 * 2 * 2 * 4 * 2  # powers x bandwidths x ages x contrasts x metrics
+    assert len(reg) == 2 * 2 * 2 * 5 * 2  # powers x bandwidths x ages x contrasts x metrics
     assert set(reg.verdict) <= {"holds", "fails", "undecided"}
     ct = pd.read_csv(out / "contrasts.csv")
     row = ct[(ct.contrast == "smartcooper_vs_caol") & (ct.metric == "ap50")].iloc[0]

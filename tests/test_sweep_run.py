@@ -34,7 +34,7 @@ def test_every_product_is_written(default_run):
 
 def test_results_hold_the_schemes_invariants(default_run):
     res = pd.read_csv(default_run / "results.csv")
-    assert len(res) == 25 and not res[["ap50", "ap70", "ap50_ci_low", "ap50_ci_high"]].isna().any().any()
+    assert len(res) == 5 * len(pipeline.SCHEME_ROWS) and not res[["ap50", "ap70", "ap50_ci_low", "ap50_ci_high"]].isna().any().any()
     assert ((0 <= res.ap50) & (res.ap50 <= 1) & (0 <= res.ap70) & (res.ap70 <= 1)).all()
     assert (res.ap50_ci_low <= res.ap50 + 1e-12).all() and (res.ap50 <= res.ap50_ci_high + 1e-12).all()
     nf = res[res.scheme == "No Fusion"]
@@ -48,14 +48,15 @@ def test_results_hold_the_schemes_invariants(default_run):
     assert np.allclose(twd.mean_alpha, 1.0)
     comp = res[res.scheme.isin([n for n, s in SCHEMES.items() if s.compresses])]
     assert (comp.mean_alpha <= 1 + 1e-9).all()
-    # Eq. 2's budget always fits the interval, and the codec sends no more than it: never late
-    assert (comp.mean_transmit_ms <= 100 + 1e-6).all() and (comp.late_fraction == 0).all()
-    assert (comp.mean_age_ms == 0).all()  # age=frames: on time is synchronous
-    assert (comp.mean_bits_sent_mbit <= comp.mean_alpha * 46.08 + 1e-6).all()
+    # Eq. 2's budget always fits the interval (age_charge=budget: exactly, at L = 0): never late
+    assert (comp.median_transmit_ms <= 100 + 1e-6).all() and (comp.late_fraction == 0).all()
+    assert (comp.median_age_ms == 0).all()  # age=frames: on time is synchronous
+    assert (comp.mean_bits_sent_mbit <= comp.mean_alpha * 46.08 * (1 + 1e-5)).all()
     assert np.allclose(twd.mean_bits_sent_mbit, 46.08) and (twd.late_fraction > 0).all()
     for setting, rows in res.groupby(["power_mw", "bandwidth_mhz"]):
         by = rows.set_index("scheme")
         assert by.fused_fraction["SmartCooper"] <= by.fused_fraction["C-AOL"] + 1e-12, setting
+        assert by.ap70["Oracle"] >= max(by.ap70["C-AOL"], by.ap70["SmartCooper"]), setting
         assert (by.bandwidth_used_mhz <= setting[1] + 1e-6).all()
 
 

@@ -60,3 +60,77 @@ def oracle_delivery(present: np.ndarray, members: int,
               for k in runs[0][0]}
     return dict(delivery=chosen, ap50=best["ap50"], ap70=best["ap70"], subset=best["subset"],
                 ap70_subsets=best["ap70_subsets"])
+
+
+def fit_scenes(runner, point) -> list:
+    """The fit sample of ``point``'s setting: per scene size of its mix, the judger's inputs
+    and every subset's predicted AP@0.7 (:class:`scjax.judger_fit.FitScenes`), from
+    ``runner`` (a :class:`~scjax.sweep.pipeline.Runner`'s scenes, delivery and table)."""
+    from scjax.judger_fit import FitScenes
+    from scjax.sweep import pipeline
+    from scjax.sweep.keys import as_settings
+
+    s = as_settings(point)
+    table = runner.table(s.ap_table, s.ap_convention)
+    out = []
+    for n_cavs, n_geom in pipeline.scene_split(s.n_geometries, s.n_cavs):
+        if n_cavs == 1:
+            continue  # nothing to judge
+        parts = []
+        for scene, n in runner.scenes(s, n_cavs, n_geom):
+            def ap_of(res, scene=scene):
+                return pipeline.predict(table, scene, res["fused"], res["alpha"], res["age_s"],
+                                        clamp_latency=s.clamp_latency)
+
+            best = oracle_delivery(
+                scene.present, n_cavs - 1,
+                lambda mask, scene=scene: runner.delivered(s, BASE, scene, mask), ap_of,
+                lambda scene=scene: pipeline._nothing_fused(scene))
+            parts.append((scene.score_norm[:n], scene.distance_m[:n], scene.present[:n],
+                          best["ap70_subsets"][:, :n]))
+        out.append(FitScenes(n_cavs, *(np.concatenate([p[i] for p in parts], axis=-1 if i == 3
+                                                      else 0) for i in range(4))))
+    return out
+
+
+#: The judger's keys a fit chooses.
+FIT_KEYS = ("threshold_3cav", "threshold_4cav", "distance_factor")
+
+
+def judger_fit_rows(runner, point, *, report_seed: int, thresholds=None, factors=None
+                    ) -> tuple[list[dict], list[tuple]]:
+    """Fit the judger on ``point``'s seed, report on ``report_seed`` (``!= seed``).
+
+    Returns the rows of ``judger_fit.csv`` (one for the paper's thresholds, one for the
+    fitted ones: the thresholds, their mean SmartCooper AP@0.7 on the fit seed, and on the
+    report seed SmartCooper's AP and the paired contrasts SmartCooper - C-AOL and
+    Oracle - C-AOL with their intervals) and the fit's grid ``(factor, t3, t4, AP@0.7)``.
+    """
+    from scjax import judger_fit
+    from scjax.errors import InputError
+    from scjax.sweep.keys import as_settings
+
+    s = as_settings(point)
+    if report_seed == s.seed:
+        raise InputError(f"report_seed={report_seed}: must differ from the fit seed {s.seed}")
+    grid = {k: v for k, v in (("thresholds", thresholds), ("factors", factors)) if v}
+    scenes = fit_scenes(runner, point)
+    fit = judger_fit.fit(scenes, d_max_m=s.d_max_m, **grid)
+    fitted = {k: fit[k] for k in FIT_KEYS}
+    paper = {k: getattr(s, k) for k in FIT_KEYS}
+    rows = []
+    for which, params in (("paper", paper), ("fitted", fitted)):
+        fit_ap = sum(float(judger_fit.judger_ap(sc, d_max_m=s.d_max_m, **params).sum())
+                     for sc in scenes) / sum(sc.present.shape[0] for sc in scenes)
+        report = dict(point, seed=report_seed, **params)
+        res, contrasts, _ = runner.scheme_point(report)
+        smart = next(r for r in res if r["scheme"] == BASE)
+        row = dict(judger=which, **params, fit_seed=s.seed, report_seed=report_seed,
+                   fit_ap70=fit_ap, report_ap50=smart["ap50"], report_ap70=smart["ap70"])
+        for c in contrasts:
+            if c["contrast"] in ("smartcooper_vs_caol", "oracle_vs_caol"):
+                tag = f"{c['contrast']}_{c['metric']}"
+                row |= {tag: c["difference"], f"{tag}_ci_low": c["ci_low"],
+                        f"{tag}_ci_high": c["ci_high"]}
+        rows.append(row)
+    return rows, fit["grid"]
