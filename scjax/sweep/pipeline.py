@@ -1114,12 +1114,22 @@ def early_figures(plan) -> bool:
 
 
 def is_complete_grid(study: Study) -> bool:
-    """The study's points are the full product of two or more powers, two or more
-    bandwidths and its other varying keys: a regime map (scjax.sweep.regimes) of it has
-    every cell."""
-    cols = ("power", "bandwidth", *study.varying)
-    distinct = [len({format_value(p[k]) for p in study.points}) for k in cols]
-    return distinct[0] > 1 and distinct[1] > 1 and len(study.points) == math.prod(distinct)
+    """The study's points are, for every combination of its other varying keys (a panel of
+    the regime map, scjax.sweep.regimes), the full product of that panel's powers and
+    bandwidths, with two or more bandwidths in every panel and two or more powers in one:
+    each heat map of the regime map has every cell. (The product of two or more powers,
+    bandwidths and the other varying keys is one such study; a union of grids, such as
+    the regime sweep's timing axes at one power beside its power axis, is another.)"""
+    panels: dict[tuple, list[dict]] = {}
+    for p in study.points:
+        panels.setdefault(tuple(format_value(p[k]) for k in study.varying), []).append(p)
+    most_powers = 0
+    for points in panels.values():
+        distinct = [len({format_value(p[k]) for p in points}) for k in ("power", "bandwidth")]
+        if distinct[1] < 2 or len(points) != distinct[0] * distinct[1]:
+            return False
+        most_powers = max(most_powers, distinct[0])
+    return most_powers > 1
 
 
 def _column_value(key: str, value):
