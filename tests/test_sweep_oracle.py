@@ -94,3 +94,14 @@ def test_judger_fit_reports_on_a_seed_it_did_not_fit_on(tmp_path):
     assert fitted["smartcooper_vs_caol_ap70"] == want["difference"]
     with pytest.raises(Exception, match="report_seed=0: must differ"):
         judgers.judger_fit_rows(runner, point, report_seed=0)
+
+
+def test_judger_fit_sweep_writes_its_tables(tmp_path):
+    out = tmp_path / "jf"
+    assert cli.main(["--sweep", "judger_fit", "geometries=40", "coverage_samples=64",
+                     "bootstrap=20", "processing_latency=30", "--out", str(out), "--quiet"]) == 0
+    fit = pd.read_csv(out / "judger_fit.csv")
+    assert list(fit.judger) == ["paper", "fitted"]
+    assert (fit.fit_seed == 0).all() and (fit.report_seed == 1).all()
+    grid = pd.read_csv(out / "judger_fit_grid.csv")
+    assert fit.fit_ap70.iloc[1] == grid.fit_ap70.max() >= fit.fit_ap70.iloc[0]

@@ -48,7 +48,7 @@ from scjax.sweep.files import (  # noqa: F401 (sweeps_dir, known_sweeps: re-expo
 )
 from scjax.sweep.keys import KEYS, check_point, defaults, format_value, keys_of
 
-KINDS = ("schemes", "table1", "min_bandwidth", "score_distance")
+KINDS = ("schemes", "table1", "min_bandwidth", "score_distance", "judger_fit")
 
 #: The stages (:data:`scjax.sweep.keys.STAGES`) each product runs. A key changes a
 #: product's numbers exactly when it declares one of them (``Key.stages``); two settings
@@ -61,6 +61,9 @@ PRODUCT_STAGES = {
     # The curve, and the sampled collaborators of the first setting (positions, scores and
     # the judger's verdict; their link gains are not drawn).
     "score_distance": ("score_curve", "sampling", "scene", "judger"),
+    # The judger's thresholds fitted on the setting's seed, reported on another seed.
+    "judger_fit": ("sampling", "scene", "channel", "judger", "allocation", "delivery",
+                   "ap_table", "bootstrap"),
 }
 #: Product options that are not keys, with their defaults.
 _OPTIONS = {
@@ -68,6 +71,7 @@ _OPTIONS = {
     "table1": {"cavs": (1, 2, 3, 4)},  # the paper's Table I
     "min_bandwidth": {"schemes": tuple(name for name, s in SCHEMES.items() if s.fuses)},
     "score_distance": {"max_distance": None, "n_distances": 121},
+    "judger_fit": {"report_seed": None},  # None: the fit seed + 1
 }
 #: Columns every row of a product carries whatever varies (the other varying keys are added).
 _FIXED_COLUMNS = {
@@ -75,6 +79,7 @@ _FIXED_COLUMNS = {
     "table1": (),
     "min_bandwidth": ("power",),
     "score_distance": (),
+    "judger_fit": ("power", "bandwidth"),
 }
 
 
@@ -218,6 +223,12 @@ def _parse_option(where: str, kind: str, name: str, value):
         if not isinstance(value, int) or isinstance(value, bool) or not 3 <= value <= 10_001:
             raise InputError(f"{where}: n_distances={value!r}: must be an integer in [3, 10001]")
         return value
+    if kind == "judger_fit" and name == "report_seed":
+        try:
+            return KEYS["seed"].parse(value)
+        except InputError:
+            raise InputError(f"{where}: report_seed={value!r}: must be a seed (an integer in "
+                             f"[0, 2^31 - 1])") from None
     raise AssertionError(name)
 
 
@@ -301,6 +312,11 @@ def resolve(sweep: str | None, overrides: list[str] | tuple[str, ...], out: str 
             k for k in relevant_keys(kind)
             if k not in fixed and len({format_value(p[k]) for p in pts}) > 1
         )
+        if kind == "judger_fit":
+            for p in pts:
+                if options["report_seed"] == p["seed"]:
+                    raise InputError(f"judger_fit: report_seed={p['seed']}: must differ from "
+                                     "the seed the thresholds are fitted on")
         if kind == "table1":
             for p in pts:
                 if max(options["cavs"]) - 1 > p["subchannels"]:

@@ -32,6 +32,8 @@ KNOWN_OUTPUTS = (
     "results.parquet",
     "contrasts.csv",
     "links.csv",
+    "judger_fit.csv",
+    "judger_fit_grid.csv",
     "regimes.csv",
     "regimes.png",
     "regimes.pdf",
@@ -50,6 +52,7 @@ KNOWN_OUTPUTS = (
 #: The files each product may write (config.json and the marker come with every run).
 PRODUCT_OUTPUTS = {
     "schemes": ("results.csv", "results.parquet", "table2.md", "table2.tex", "links.csv"),
+    "judger_fit": ("judger_fit.csv", "judger_fit_grid.csv"),
     "table1": ("table1.csv", "table1.md"),
     "min_bandwidth": ("min_bandwidth.csv", "min_bandwidth.png", "min_bandwidth.pdf"),
     "score_distance": ("score_distance.csv", "score_distance.png", "score_distance.pdf"),
@@ -229,6 +232,11 @@ STATISTICS = {
     "Oracle": "beyond the paper: per geometry the subset of collaborators (of at most 2^4) "
     "whose fusion the AP table predicts best at AP@0.7, allocated with SmartCooper's rule "
     "(scjax.oracle); its AP@0.7 bounds any judger's; not in Table II",
+    "judger_fit.csv": "beyond the paper: the judger's threshold_3cav, threshold_4cav and "
+    "distance_factor chosen by grid search on the setting's seed (highest mean SmartCooper "
+    "AP@0.7, scjax.judger_fit) beside the paper's, each reported on a disjoint seed "
+    "(report_seed): SmartCooper's AP, SmartCooper - C-AOL and Oracle - C-AOL with 95% paired "
+    "intervals; judger_fit_grid.csv: the fit seed's mean AP@0.7 at every grid point",
     "contrasts.csv": "per setting, the mean over geometries of a paired AP difference "
     "(scjax.sweep.regimes.CONTRASTS) and its percentile bootstrap interval (the schemes' "
     "resamples)",
@@ -302,6 +310,9 @@ def render(plan, results, stage: Path, figure_process=None) -> dict[str, str]:
         write_csv(stage / "contrasts.csv", results.contrasts)
     if results.links is not None:
         write_csv(stage / "links.csv", results.links)
+    if results.judger_fit is not None:
+        write_csv(stage / "judger_fit.csv", results.judger_fit)
+        write_csv(stage / "judger_fit_grid.csv", results.judger_fit_grid)
     if results.regimes is not None:
         write_csv(stage / "regimes.csv", results.regimes)
     if results.table1 is not None:

@@ -507,6 +507,8 @@ class Results:
     results: pd.DataFrame | None = None
     contrasts: pd.DataFrame | None = None
     links: pd.DataFrame | None = None
+    judger_fit: pd.DataFrame | None = None
+    judger_fit_grid: pd.DataFrame | None = None
     regimes: pd.DataFrame | None = None
     table1: pd.DataFrame | None = None
     min_bandwidth: pd.DataFrame | None = None
@@ -877,6 +879,8 @@ class Runner:
                 out.results, out.contrasts, out.links = self.run_schemes(study)
             elif study.kind == "table1":
                 out.table1 = self.run_table1(study)
+            elif study.kind == "judger_fit":
+                out.judger_fit, out.judger_fit_grid = self.run_judger_fit(study)
         self._figure_products(out)
         if maps_regimes(self.plan):
             out.regimes = regimes.regime_frame(out.contrasts, out.min_bandwidth)
@@ -942,6 +946,20 @@ class Runner:
 
         lframe = pd.DataFrame(links, columns=["scheme", *key_names, *LINK_BIN_COLUMNS])
         return frame[cols], cframe, lframe
+
+    def run_judger_fit(self, study: Study) -> tuple[pd.DataFrame, pd.DataFrame]:
+        """judger_fit.csv (per setting: the paper's and the fitted thresholds, their mean
+        AP@0.7 on the fit seed, the contrasts on the report seed) and the fit's grid."""
+        rows, grids = [], []
+        for values in study.points:
+            cols = _key_columns(study, values)
+            report = study.options["report_seed"]
+            report = values["seed"] + 1 if report is None else report
+            point_rows, grid = judgers.judger_fit_rows(self, values, report_seed=report)
+            rows += [cols | r for r in point_rows]
+            grids += [cols | dict(zip(("distance_factor", "threshold_3cav", "threshold_4cav",
+                                       "fit_ap70"), g, strict=True)) for g in grid]
+        return pd.DataFrame(rows), pd.DataFrame(grids)
 
     def table1_point(self, point: Point, cavs: tuple[int, ...]) -> list[dict]:
         """Table I at one setting: the nearest n-1 collaborators of max(cavs)-CAV scenes."""

@@ -148,47 +148,81 @@ def _panel_label(panel: tuple, sep: str = ", ") -> str:
                     for col, v in zip(PANEL_COLUMNS, panel, strict=True) if not pd.isna(v))
 
 
+#: The metric of the stacked single-power panels in the figure (regimes.csv has both).
+STACK_METRIC = "ap70"
+
+
 def regime_figure(frame: pd.DataFrame) -> Figure:
     """Heat maps: one row per contrast and metric (one symmetric colour scale per row), one
-    column per (age, allocation); in each, bandwidth (x) by power (y), the difference in AP
-    points written in every cell, a hatched cell where the interval contains 0. A last row:
-    the minimum-bandwidth reduction by power for each reading and allocation."""
+    column per panel of several powers (bandwidth (x) by power (y)) and one more for the
+    panels of a single power (the timing readings), stacked as its rows (at
+    :data:`STACK_METRIC` only, which keeps the figure quick to draw); the difference in
+    AP points written in every cell, a hatched cell where the interval contains 0. A last
+    row: the minimum-bandwidth reduction by power for each reading and allocation."""
     from matplotlib.figure import Figure  # imported when a figure is drawn
 
     ap = frame[frame.claim != MINBW_CLAIM]
     mb = frame[frame.claim == MINBW_CLAIM]
     panels = _panels(ap)
+    # a panel of several powers gets a heat map of its own (bandwidth x power); the panels
+    # of one power each (the timing readings at 8 mW) are stacked as the rows of one map
+    multi = [p for p in panels if ap[_in_panel(ap, p)].power_mw.nunique() > 1]
+    single = [p for p in panels if p not in multi]
+    columns = [("grid", [p]) for p in multi] + ([("stack", single)] if single else [])
     quantities = list(dict.fromkeys(zip(ap.quantity, ap.metric, strict=True)))
     n_rows = len(quantities) + (1 if len(mb) else 0)
-    n_cols = max(len(panels), 1)
-    fig = Figure(figsize=(3.1 * n_cols + 0.8, 2.5 * n_rows + 0.6), layout="constrained")
+    n_cols = max(len(columns), 1)
+    tall = max(1.0, len(single) / 12)  # the stacked map's rows need room for their labels
+    fig = Figure(figsize=(3.1 * n_cols + 0.8 + 1.5 * bool(single), 2.5 * tall * n_rows + 0.6),
+                 layout="constrained")
     axes = fig.subplots(n_rows, n_cols, squeeze=False)
+    varying = [k for k, col in enumerate(PANEL_COLUMNS)
+               if len({_show(p[k]) for p in single}) > 1]
     for i, (qty, metric) in enumerate(quantities):
         row = ap[(ap.quantity == qty) & (ap.metric == metric)]
         lim = float(np.nanmax(np.abs(row.value))) if len(row) else 1.0
         lim = lim if np.isfinite(lim) and lim > 0 else 1.0  # one symmetric scale per row
         image = None
-        for j, panel in enumerate(panels):
+        metric_text = {"ap50": "AP@0.5", "ap70": "AP@0.7"}.get(metric, metric)
+        for j, (kind, members) in enumerate(columns):
             ax = axes[i, j]
-            sub = ap[(ap.quantity == qty) & (ap.metric == metric) & _in_panel(ap, panel)]
-            grid = sub.pivot_table(index="power_mw", columns="bandwidth_mhz", values="value")
+            if kind == "stack" and metric != STACK_METRIC:
+                ax.set_visible(False)  # the timing readings at Table II's metric only
+                continue
+            sub = row[np.logical_or.reduce([_in_panel(row, p) for p in members])]
+            if kind == "grid":
+                index, labels = "power_mw", None
+                title = _panel_label(members[0], chr(10))
+            else:
+                sub = sub.assign(reading=[
+                    ", ".join(f"{PANEL_COLUMNS[k]}={_show(getattr(r, PANEL_COLUMNS[k]))}"
+                              for k in varying) + f", {format_value(float(r.power_mw))} mW"
+                    for r in sub.itertuples(index=False)])
+                index = "reading"
+                labels = list(dict.fromkeys(sub.reading))
+                fixed = [k for k in range(len(PANEL_COLUMNS)) if k not in varying]
+                title = _panel_label(tuple(members[0][k] if k in fixed else np.nan
+                                           for k in range(len(PANEL_COLUMNS))), chr(10))
+            grid = sub.pivot_table(index=index, columns="bandwidth_mhz", values="value")
             und = sub.assign(u=(sub.verdict == "undecided").astype(float)).pivot_table(
-                index="power_mw", columns="bandwidth_mhz", values="u")
+                index=index, columns="bandwidth_mhz", values="u")
+            if labels is not None:
+                grid, und = grid.reindex(labels), und.reindex(labels)
             image = ax.imshow(grid.to_numpy(), cmap="RdBu", vmin=-lim, vmax=lim, aspect="auto",
                               origin="lower")
             for (yi, xi), val in np.ndenumerate(grid.to_numpy()):
                 if und.to_numpy()[yi, xi] > 0:
                     ax.add_patch(_hatch(xi, yi))
-                ax.text(xi, yi, f"{val:+.1f}", ha="center", va="center", fontsize=6)
+                ax.text(xi, yi, f"{val:+.1f}", ha="center", va="center", fontsize=5)
             ax.set_xticks(range(grid.shape[1]), [format_value(float(x)) for x in grid.columns],
                           fontsize=6)
-            ax.set_yticks(range(grid.shape[0]), [format_value(float(y)) for y in grid.index],
-                          fontsize=6)
-            metric_text = {"ap50": "AP@0.5", "ap70": "AP@0.7"}.get(metric, metric)
-            ax.set_title(f"{qty}, {metric_text}\n{_panel_label(panel, chr(10))}", fontsize=6)
+            ylabels = (labels if labels is not None
+                       else [format_value(float(y)) for y in grid.index])
+            ax.set_yticks(range(grid.shape[0]), ylabels, fontsize=5 if labels else 6)
+            ax.set_title(f"{qty}, {metric_text}\n{title}", fontsize=6)
             if i == len(quantities) - 1:
                 ax.set_xlabel("bandwidth (MHz)", fontsize=7)
-            if j == 0:
+            if j == 0 and kind == "grid":
                 ax.set_ylabel("power (mW)", fontsize=7)
         if image is not None:
             bar = fig.colorbar(image, ax=axes[i].tolist(), shrink=0.9, pad=0.01)
