@@ -33,10 +33,9 @@ def run(c, *, latency_s=0.0, jitter_s=0.0, key=None, charge="sent", adjuster="fi
     timing = dl.Timing.from_names(age=age, late=late, adjuster=adjuster, age_charge=charge,
                                   frame_bits=frame_bits, frame_interval_s=frame_interval_s,
                                   processing_latency_s=latency_s, latency_jitter_s=jitter_s)
-    if uncompressed:
-        timing = timing.uncompressed()
     c = jnp.asarray(c)
-    return dl.deliver(c, c > 0, timing=timing, codec=codec, key=key, **kw)
+    return dl.deliver(c, c > 0, compresses=not uncompressed, timing=timing, codec=codec,
+                      key=key, **kw)
 
 
 # A codec sending half its budget (binary-exact): the two charges then differ by 2x.
@@ -151,12 +150,14 @@ def test_zero_latency_is_the_old_timeline_bit_for_bit():
     table, _ = link_table()
     dist = jnp.asarray(np.random.default_rng(2).uniform(0, 80, c.shape).astype(np.float32))
     for age in ("frames", "continuous"):
-        base = dl.deliver(c, c > 0, timing=dl.Timing.from_names(age=age), codec=CODEC)
+        base = dl.deliver(c, c > 0, compresses=True, timing=dl.Timing.from_names(age=age, age_charge="sent"),
+                         codec=CODEC)
         zero = run(c, age=age, latency_s=0.0, adjuster="deadline", codec=CODEC)
         for f in ("alpha", "bits_sent", "transmit_time_s", "age_s", "late", "fused"):
             np.testing.assert_array_equal(getattr(zero, f), getattr(base, f))
         rd = run(c, age=age, adjuster="rd", codec=CODEC, distance_m=dist, link_table=table)
-        rd0 = dl.deliver(c, c > 0, timing=dl.Timing.from_names(age=age, adjuster="rd"),
+        rd0 = dl.deliver(c, c > 0, compresses=True, timing=dl.Timing.from_names(age=age, adjuster="rd",
+                                                                    age_charge="sent"),
                          codec=CODEC, distance_m=dist, link_table=table)
         np.testing.assert_array_equal(rd.alpha, rd0.alpha)
 
@@ -253,9 +254,9 @@ def test_jit_equals_eager_with_latency(x64):
     timing = dl.Timing.from_names(adjuster="deadline", age_charge="budget",
                                   processing_latency_s=0.01, latency_jitter_s=0.02)
     key = jax.random.PRNGKey(0)
-    fast = dl.deliver(c, c > 0, timing=timing, codec=CODEC, key=key)
+    fast = dl.deliver(c, c > 0, compresses=True, timing=timing, codec=CODEC, key=key)
     with jax.disable_jit():
-        slow = dl.deliver(c, c > 0, timing=timing, codec=CODEC, key=key)
+        slow = dl.deliver(c, c > 0, compresses=True, timing=timing, codec=CODEC, key=key)
     for f in ("alpha", "bits_sent", "transmit_time_s", "age_s", "late", "fused"):
         np.testing.assert_allclose(np.asarray(getattr(slow, f)), np.asarray(getattr(fast, f)),
                                    rtol=1e-12)

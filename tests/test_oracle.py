@@ -83,7 +83,7 @@ def test_oracle_bounds_c_aol_and_smartcooper_with_the_real_allocation():
         res = allocation.allocate(spec, gain_linear=gain, tx_power_mw=8.0, bandwidth_hz=20e6,
                                   keep=keep, n_subchannels=4)
         d = delivery.deliver(jnp.asarray(res.capacity_bps), jnp.asarray(res.fused) & present,
-                             timing=timing, codec=codec)
+                             compresses=True, timing=timing, codec=codec)
         fused, age = np.asarray(d.fused), np.asarray(d.age_s)
         gain_ap = np.where(fused, 0.1 * np.exp(-dist / 30) - 0.08 * (age > 0) * dist / 70, 0.0)
         ap70 = 0.3 + gain_ap.sum(1)

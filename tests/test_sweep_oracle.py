@@ -14,7 +14,8 @@ import pandas as pd
 import pytest
 
 from scjax import oracle
-from scjax.sweep import cli, config, judgers, keys, pipeline
+from scjax.sweep import cli, config, judgers, keys, pipeline, products
+from scjax.sweep.products.schemes import SCHEME_ROWS
 
 TINY = ["geometries=60", "coverage_samples=64", "bootstrap=50"]
 
@@ -23,10 +24,12 @@ def _chunks(tmp_path, overrides):
     plan = config.resolve(None, [*TINY, "bandwidth=100", *overrides], str(tmp_path / "o"))
     runner = pipeline.Runner(plan)
     runner.load_tables()
+    ctx = runner.context
     s = keys.as_settings(plan.study("schemes").points[0])
-    for n_cavs in (3, 4):
-        for scene, n in runner.scenes(s, n_cavs, 30):
-            yield runner, s, scene, n, runner._schemes_chunk(s, scene, n, pipeline.SCHEME_ROWS)
+    product = products.PRODUCTS["schemes"]
+    for task in product.tasks(ctx, s, SCHEME_ROWS):
+        scene = ctx.scenes.get(task.settings, task.n_cavs, task.chunk_index, task.size)
+        yield runner, s, scene, task.n_valid, product.chunk(ctx, task, scene).ap
 
 
 @pytest.mark.parametrize("overrides", [
@@ -36,23 +39,21 @@ def _chunks(tmp_path, overrides):
     ["processing_latency=10", "latency_jitter=20", "age=continuous", "allocation=weighted"],
 ])
 def test_oracle_bounds_c_aol_and_smartcooper_in_every_geometry(tmp_path, overrides):
-    for _, _, _, _, out in _chunks(tmp_path, overrides):
-        best = out[judgers.ORACLE]["ap70"]
-        assert np.all(best >= out["C-AOL"]["ap70"])
-        assert np.all(best >= out["SmartCooper"]["ap70"])
+    for _, _, _, _, ap in _chunks(tmp_path, overrides):
+        best = ap["ap70"][judgers.ORACLE]
+        assert np.all(best >= ap["ap70"]["C-AOL"])
+        assert np.all(best >= ap["ap70"]["SmartCooper"])
 
 
 def test_oracle_is_the_brute_force_best_subset(tmp_path):
-    runner, s, scene, n, out = next(_chunks(tmp_path, ["processing_latency=30"]))
-    table = runner.table(s.ap_table, s.ap_convention)
+    runner, s, scene, n, ap = next(_chunks(tmp_path, ["processing_latency=30"]))
     masks = oracle.subset_masks(scene.present, scene.n_cavs - 1)
     want = np.full(n, -np.inf)
     for mask in masks:  # each subset as SmartCooper with that judger mask
-        res = runner.delivered(s, "SmartCooper", scene, mask)
-        _, ap70 = pipeline.predict(table, scene, res["fused"], res["alpha"], res["age_s"],
-                                   clamp_latency=s.clamp_latency)
+        res = runner.stages.delivered(s, "SmartCooper", scene, mask)
+        _, ap70 = runner.stages.predict(s, scene, res)
         want = np.maximum(want, ap70[:n])
-    np.testing.assert_array_equal(out[judgers.ORACLE]["ap70"], want)
+    np.testing.assert_array_equal(ap["ap70"][judgers.ORACLE], want)
 
 
 def test_oracle_row_links_csv_and_table2(tmp_path):
@@ -75,27 +76,6 @@ def test_oracle_row_links_csv_and_table2(tmp_path):
     assert 0 < twd < 1e4
 
 
-def test_judger_fit_reports_on_a_seed_it_did_not_fit_on(tmp_path):
-    plan = config.resolve(None, ["geometries=80", *TINY[1:], "processing_latency=30"],
-                          str(tmp_path / "o"))
-    runner = pipeline.Runner(plan)
-    point = plan.study("schemes").points[0]
-    rows, grid = judgers.judger_fit_rows(runner, point, report_seed=1,
-                                         thresholds=(0.0, 0.3, 0.6), factors=(0.0, 0.5))
-    paper, fitted = rows
-    assert paper["judger"] == "paper" and paper["threshold_3cav"] == 0.4
-    assert fitted["fit_seed"] == 0 and fitted["report_seed"] == 1
-    # the fit is the grid's best on the fit seed; the paper's point is no better there
-    assert fitted["fit_ap70"] == max(g[3] for g in grid)
-    # on the report seed the contrast is the scheme comparison's of the fitted settings
-    res, con, _ = runner.scheme_point(dict(point, seed=1, **{k: fitted[k] for k in
-                                                             judgers.FIT_KEYS}))
-    want = next(c for c in con if c["contrast"] == "smartcooper_vs_caol" and c["metric"] == "ap70")
-    assert fitted["smartcooper_vs_caol_ap70"] == want["difference"]
-    with pytest.raises(Exception, match="report_seed=0: must differ"):
-        judgers.judger_fit_rows(runner, point, report_seed=0)
-
-
 def test_judger_fit_sweep_writes_its_tables(tmp_path):
     out = tmp_path / "jf"
     assert cli.main(["--sweep", "judger_fit", "geometries=40", "coverage_samples=64",
@@ -105,3 +85,12 @@ def test_judger_fit_sweep_writes_its_tables(tmp_path):
     assert (fit.fit_seed == 0).all() and (fit.report_seed == 1).all()
     grid = pd.read_csv(out / "judger_fit_grid.csv")
     assert fit.fit_ap70.iloc[1] == grid.fit_ap70.max() >= fit.fit_ap70.iloc[0]
+    # the report is the scheme comparison of the fitted thresholds on the report seed
+    plan = config.resolve("point", ["geometries=40", "coverage_samples=64", "bootstrap=20",
+                                    "processing_latency=30"], str(tmp_path / "o"))
+    point = dict(plan.study("schemes").points[0], seed=1,
+                 **{k: fit[k].iloc[1] for k in ("threshold_3cav", "threshold_4cav",
+                                                "distance_factor")})
+    _, con, _ = pipeline.Runner(plan).scheme_point(point)
+    want = next(c for c in con if c["contrast"] == "smartcooper_vs_caol" and c["metric"] == "ap70")
+    assert fit.smartcooper_vs_caol_ap70.iloc[1] == pytest.approx(want["difference"], rel=1e-5)

@@ -1,0 +1,282 @@
+"""The scheme comparison (Table II, ``results.csv``): every scheme's mean AP over the same
+geometries with its 95% paired bootstrap interval, the link statistics, the paired
+contrasts of :mod:`scjax.sweep.regimes` (``contrasts.csv``) and where the time goes by
+distance (``links.csv``, :mod:`scjax.sweep.links`).
+
+The rows are :data:`SCHEME_ROWS`: the paper's schemes (:data:`scjax.allocation.SCHEMES`),
+then the oracle judger (beyond the paper, :mod:`scjax.sweep.judgers`), which is a row of
+results.csv, contrasts.csv and the regime map but not of Table II. It is not an entry of
+``SCHEMES``: its choice of collaborators reads the AP table, which no allocation stage
+does (it runs SmartCooper's rule over the subset it picks)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from scjax.allocation import SCHEMES
+from scjax.sweep import judgers, regimes
+from scjax.sweep.keys import KEYS, Settings
+from scjax.sweep.links import COLUMNS as LINK_BIN_COLUMNS
+from scjax.sweep.links import LinkBins
+from scjax.sweep.products.base import ChunkResult, Context, Task, key_columns
+from scjax.sweep.scenes import SceneChunk, chunk_size, in_turn, scene_split, task_turn
+from scjax.sweep.stages import nothing_fused
+from scjax.sweep.stats import ResampleMeans, percentile_interval
+
+__all__ = ["INTERVAL_METRICS", "LINK_COLUMNS", "METRICS", "SCHEME_ROWS", "LinkSums",
+           "SchemeComparison", "SchemesChunk"]
+
+#: The rows of the comparison: the paper's schemes, then the oracle judger.
+SCHEME_ROWS = (*SCHEMES, judgers.ORACLE)
+
+#: The AP metrics of a scheme's rows (each with its interval columns).
+METRICS = ("ap50", "ap70")
+#: The metrics whose mean gets a bootstrap interval (``<metric>_ci_low``, ``_ci_high``).
+INTERVAL_METRICS = ("ap50",)
+#: The link statistics of results.csv, in order (see scjax.sweep.outputs.STATISTICS).
+LINK_COLUMNS = ("mean_alpha", "mean_bits_sent_mbit", "median_transmit_ms", "late_fraction",
+                "median_age_ms", "fused_fraction", "bandwidth_used_mhz")
+
+
+@dataclasses.dataclass(frozen=True)
+class LinkSums:
+    """One chunk's sums of the link statistics of one scheme (its valid geometries)."""
+
+    alpha: float = 0.0
+    age_s: float = 0.0
+    transmit_s: float = 0.0
+    bits: float = 0.0
+    bandwidth_hz: float = 0.0
+    fused: int = 0
+    sent: int = 0
+    late: int = 0
+    links: int = 0
+    geometries: int = 0
+
+    @classmethod
+    def of(cls, res: dict, present: np.ndarray, n: int) -> LinkSums:
+        """The sums of a delivery ``res`` (``[c, K]`` each) over its first ``n`` geometries."""
+        f, t = res["fused"][:n], res["transmits"][:n]
+        return cls(alpha=float(np.sum(res["alpha"][:n], where=f)),
+                   age_s=float(np.sum(res["age_s"][:n], where=f)),
+                   transmit_s=float(np.sum(res["transmit_time_s"][:n], where=t)),
+                   bits=float(np.sum(res["bits_sent"][:n], where=t)),
+                   bandwidth_hz=float(np.sum(res["bandwidth_hz"][:n])),
+                   fused=int(f.sum()), sent=int(t.sum()), late=int(res["late"][:n].sum()),
+                   links=int(present[:n].sum()), geometries=n)
+
+    def __add__(self, other: LinkSums) -> LinkSums:
+        """Running sums (chunks in order: float sums are not associative)."""
+        return LinkSums(*(getattr(self, f.name) + getattr(other, f.name)
+                          for f in dataclasses.fields(self)))
+
+    def row(self, medians: dict) -> dict:
+        """The link statistics; ``medians``: :meth:`LinkBins.medians` of the same links (a
+        median, not a mean: one link of near-zero capacity takes hours)."""
+        nan = float("nan")
+        return dict(
+            mean_alpha=self.alpha / self.fused if self.fused else nan,
+            mean_bits_sent_mbit=self.bits / self.sent / 1e6 if self.sent else nan,
+            median_transmit_ms=medians["median_transmit_ms"],
+            late_fraction=self.late / self.sent if self.sent else nan,
+            median_age_ms=medians["median_age_ms"],
+            fused_fraction=self.fused / self.links if self.links else nan,
+            bandwidth_used_mhz=self.bandwidth_hz / self.geometries / 1e6,
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class SchemesChunk(ChunkResult):
+    """One chunk of the comparison: per scheme, ``[n_valid]`` per-geometry AP by metric
+    (``ap[metric][scheme]``), the link statistics' sums and the links' part of the
+    per-distance-bin summary (``bins[scheme]``: :class:`~scjax.sweep.links.LinkBins`'
+    compact arrays)."""
+
+    ap: dict[str, dict[str, np.ndarray]]
+    links: dict[str, LinkSums]
+    bins: dict[str, dict[str, np.ndarray]]
+
+    def to_tree(self) -> dict:
+        return dict(ap=self.ap, links={k: dataclasses.asdict(v) for k, v in self.links.items()},
+                    bins=self.bins)
+
+    @classmethod
+    def from_tree(cls, tree: dict) -> SchemesChunk:
+        return cls(tree["ap"], {k: LinkSums(**v) for k, v in tree["links"].items()},
+                   tree["bins"])
+
+
+class _Reduction:
+    """One setting's comparison, reduced chunk by chunk in the tasks' order: the link
+    statistics, the per-geometry AP (kept for the means) and the bootstrap, whose resampling
+    of each tile of geometries runs as soon as the tile's chunks are in
+    (:class:`~scjax.sweep.stats.ResampleMeans`), while later chunks are still computed.
+    The bytes are those of reducing every chunk at the end.
+
+    The resampled columns: the schemes' AP of the first metric of
+    :data:`INTERVAL_METRICS`, the contrasts, then the schemes' AP of the other metrics."""
+
+    def __init__(self, s: Settings, schemes: tuple[str, ...], tasks: list[Task]):
+        self.s, self.schemes = s, schemes
+        self.stats = {name: LinkSums() for name in schemes}
+        self.bins = {name: LinkBins() for name in schemes}
+        self.ap: dict[str, list[np.ndarray]] = {m: [] for m in METRICS}
+        one = np.zeros((1, len(schemes)))
+        self.n_contrasts = len(regimes.contrast_columns(dict.fromkeys(METRICS, one), schemes))
+        boot = s.view("bootstrap")
+        self.boot = ResampleMeans(sum(t.n_valid for t in tasks),
+                                  len(INTERVAL_METRICS) * len(schemes) + self.n_contrasts,
+                                  bootstrap_resamples=boot.bootstrap_resamples, seed=boot.seed)
+
+    def _columns(self, ap: dict, diffs: dict) -> list:
+        first, *rest = INTERVAL_METRICS
+        return [ap[first], *diffs.values(), *(ap[m] for m in rest)]
+
+    def _index(self, metric: str, j: int) -> int:
+        """The resampled column of scheme ``j``'s ``metric``."""
+        i = INTERVAL_METRICS.index(metric)
+        n = len(self.schemes)
+        return j if i == 0 else n + self.n_contrasts + (i - 1) * n + j
+
+    def add(self, chunk: SchemesChunk) -> None:
+        for name in self.schemes:
+            self.stats[name] = self.stats[name] + chunk.links[name]
+            self.bins[name].parts.append(chunk.bins[name])
+        ap = {m: np.stack([chunk.ap[m][name] for name in self.schemes], axis=1)
+              for m in METRICS}
+        diffs = regimes.contrast_columns(ap, self.schemes)
+        self.boot.add(np.column_stack(self._columns(ap, diffs)))
+        for m in ap:  # the contrasts are not kept: rows() takes them again from these
+            self.ap[m].append(ap[m])
+
+    def rows(self) -> tuple[list[dict], list[dict]]:
+        """The setting's rows of results.csv and contrasts.csv (every chunk added)."""
+        ap = {m: np.concatenate(self.ap[m]) for m in METRICS}
+        diffs = regimes.contrast_columns(ap, self.schemes)
+        boot = self.s.view("bootstrap")
+        low, high = percentile_interval(self.boot.means(), ci_level=boot.ci_level)
+        rows = []
+        for j, scheme in enumerate(self.schemes):
+            row = dict(scheme=scheme)
+            row.update({m: float(ap[m][:, j].mean()) for m in METRICS})
+            for m in INTERVAL_METRICS:
+                row[f"{m}_ci_low"] = float(low[self._index(m, j)])
+                row[f"{m}_ci_high"] = float(high[self._index(m, j)])
+            rows.append(row | self.stats[scheme].row(self.bins[scheme].medians()))
+        contrasts = []
+        for j, ((contrast, metric), d) in enumerate(diffs.items(), start=len(self.schemes)):
+            contrasts.append(dict(contrast=contrast, metric=metric, difference=float(d.mean()),
+                                  ci_low=float(low[j]), ci_high=float(high[j])))
+        links = [dict(scheme=scheme, **row) for scheme in self.schemes
+                 for row in self.bins[scheme].rows()]
+        return rows, contrasts, links
+
+
+class SchemeComparison:
+    """The scheme comparison: one row per scheme and setting (results.csv, Table II)."""
+
+    name = "schemes"
+    stages = ("sampling", "scene", "channel", "judger", "allocation", "delivery", "ap_table",
+              "bootstrap")
+    options: dict = {}
+    fixed_columns = ("power", "bandwidth")
+    outputs = ("results.csv", "results.parquet", "table2.md", "table2.tex", "contrasts.csv",
+               "links.csv")
+    frames = ("results", "contrasts", "links")
+    derived_from = ()
+    draws_figure = False
+    section = True
+
+    def parse_option(self, where, name, value):
+        raise AssertionError(name)
+
+    def check(self, study) -> None:
+        pass
+
+    def present(self, plan) -> bool:
+        return plan.study(self.name) is not None
+
+    def task_options(self, study) -> tuple:
+        return SCHEME_ROWS
+
+    def tasks(self, ctx: Context, s: Settings, options: tuple) -> list[Task]:
+        size = chunk_size(s)
+        sha = ctx.stages.table_sha256(s.ap_table)
+        return [Task(self.name, s, n_cavs, i, size, min(size, n_geom - i * size), options, sha)
+                for n_cavs, n_geom in scene_split(s.n_geometries, s.n_cavs)
+                for i in range(-(-n_geom // size))]
+
+    def chunk(self, ctx: Context, task: Task, scene: SceneChunk) -> SchemesChunk:
+        s, n, stages = task.settings, task.n_valid, ctx.stages
+        keep = stages.keep(s, scene)
+        ap = {m: dict.fromkeys(task.options) for m in METRICS}  # filled in the task's turn
+        sums = dict.fromkeys(task.options)
+        bins = dict.fromkeys(task.options)
+        for name in in_turn(tuple(task.options), task_turn(task.n_cavs, task.chunk_index)):
+            if name == judgers.ORACLE and scene.n_cavs > 1:  # the one row not in SCHEMES
+                best = judgers.oracle_delivery(
+                    scene.present, scene.n_cavs - 1,
+                    lambda mask: stages.delivered(s, judgers.BASE, scene, mask),
+                    lambda res: stages.predict(s, scene, res),
+                    lambda: nothing_fused(scene))
+                res, values = best["delivery"], (best["ap50"], best["ap70"])
+            else:
+                res = stages.delivered(s, judgers.BASE if name == judgers.ORACLE else name,
+                                       scene, keep)
+                values = stages.predict(s, scene, res)
+            for m, v in zip(METRICS, values, strict=True):
+                ap[m][name] = v[:n]
+            sums[name] = LinkSums.of(res, scene.present, n)
+            part = LinkBins()
+            part.add(scene.distance_m[:n], scene.present[:n],
+                     {k: np.asarray(v)[:n] for k, v in res.items()})
+            bins[name] = part.parts[0]
+        return SchemesChunk(ap, sums, bins)
+
+    def decode(self, tree: dict) -> SchemesChunk:
+        return SchemesChunk.from_tree(tree)
+
+    def reduction(self, ctx: Context, s: Settings, options: tuple, tasks: list[Task]):
+        return _Reduction(s, options, tasks)
+
+    def frame(self, ctx: Context, study, rows: list) -> dict[str, pd.DataFrame]:
+        """results.csv's frame, the paired contrasts and links.csv's frame of every setting."""
+        out, contrasts, links = [], [], []
+        for values, (point_rows, point_contrasts, point_links) in zip(study.points, rows,
+                                                                      strict=True):
+            cols = key_columns(study.columns, values)
+            out += [cols | row for row in point_rows]
+            contrasts += [cols | row for row in point_contrasts]
+            links += [cols | row for row in point_links]
+        key_names = [KEYS[k].column for k in study.columns]
+        cols = ["scheme", *key_names, *METRICS,
+                *(f"{m}_ci_{end}" for m in INTERVAL_METRICS for end in ("low", "high")), *LINK_COLUMNS]
+        cframe = pd.DataFrame(contrasts, columns=["contrast", "metric", *key_names,
+                                                  "difference", "ci_low", "ci_high"])
+        lframe = pd.DataFrame(links, columns=["scheme", *key_names, *LINK_BIN_COLUMNS])
+        return {"results": pd.DataFrame(out)[cols], "contrasts": cframe, "links": lframe}
+
+    def write(self, plan, results, stage: Path) -> dict[str, str]:
+        from scjax.sweep import tables
+        from scjax.sweep.outputs import table_meta, write_csv, write_parquet, write_text
+
+        study = plan.study(self.name)
+        write_csv(stage / "results.csv", results.results)
+        write_parquet(stage / "results.parquet", results.results)
+        meta = table_meta(results, study.points[0])
+        md = tables.table2_markdown(results.results, study.varying, meta)
+        write_text(stage / "table2.md", md)
+        write_text(stage / "table2.tex", tables.table2_latex(results.results, study.varying, meta))
+        write_csv(stage / "contrasts.csv", results.contrasts)
+        write_csv(stage / "links.csv", results.links)
+        return {"table2": md}
+
+    def figures(self, plan, results) -> list:
+        return []
+
+
+PRODUCT = SchemeComparison()
