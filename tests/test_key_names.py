@@ -145,9 +145,11 @@ def test_the_sweep_passes_each_field_under_its_own_name():
 def test_every_field_is_read_by_the_sweep():
     read = set()
     for path in _sweep_sources():
-        if path.name == "keys.py":
-            continue
-        for node in ast.walk(ast.parse(path.read_text())):
+        tree = ast.parse(path.read_text())
+        if path.name == "keys.py":  # only where a setting's Readings are built
+            tree = next(n for n in ast.walk(tree)
+                        if isinstance(n, ast.FunctionDef) and n.name == "_readings")
+        for node in ast.walk(tree):
             if isinstance(node, ast.Attribute):
                 read.add(node.attr)
     unread = [f for f in _fields() if f not in read]

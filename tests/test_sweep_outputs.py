@@ -36,7 +36,8 @@ RESULTS_COLUMNS = ["scheme", "power_mw", "bandwidth_mhz", "ap50", "ap70", "ap50_
 MIN_BANDWIDTH_COLUMNS = ["scheme", "power_mw", "reading", "min_bandwidth_mhz", "q25_mhz",
                          "q75_mhz", "infeasible_fraction", "reduction_vs_caol_pct"]
 #: What a sweep without a complete power x bandwidth grid writes (no regime map).
-NO_REGIMES = sorted(set(outputs.KNOWN_OUTPUTS) - {"regimes.csv", "regimes.png", "regimes.pdf"})
+NO_REGIMES = sorted(set(outputs.KNOWN_OUTPUTS) - {"regimes.csv", "regimes.png", "regimes.pdf",
+                                                   "judger_fit.csv", "judger_fit_grid.csv"})
 TINY = ["geometries=60", "coverage_samples=64", "bootstrap=50"]
 
 

@@ -28,6 +28,7 @@ def default_run(tmp_path_factory):
 
 def test_every_product_is_written(default_run):
     regime_map = {"regimes.csv", "regimes.png", "regimes.pdf"}  # a complete grid's only
+    regime_map |= {"judger_fit.csv", "judger_fit_grid.csv"}  # --sweep judger_fit's only
     assert sorted(p.name for p in default_run.iterdir()) == sorted(
         set(outputs.KNOWN_OUTPUTS) - regime_map)
 
