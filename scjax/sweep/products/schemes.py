@@ -217,17 +217,16 @@ class SchemeComparison:
         sums = dict.fromkeys(task.options)
         bins = dict.fromkeys(task.options)
         for name in in_turn(tuple(task.options), task_turn(task.n_cavs, task.chunk_index)):
-            if name == judgers.ORACLE and scene.n_cavs > 1:  # the one row not in SCHEMES
+            if name in SCHEMES:
+                res = stages.delivered(s, name, scene, keep)
+                values = stages.predict(s, scene, res)
+            else:  # the oracle judger, the one row that is not an allocation scheme
                 best = judgers.oracle_delivery(
                     scene.present, scene.n_cavs - 1,
                     lambda mask: stages.delivered(s, judgers.BASE, scene, mask),
                     lambda res: stages.predict(s, scene, res),
                     lambda: nothing_fused(scene))
                 res, values = best["delivery"], (best["ap50"], best["ap70"])
-            else:
-                res = stages.delivered(s, judgers.BASE if name == judgers.ORACLE else name,
-                                       scene, keep)
-                values = stages.predict(s, scene, res)
             for m, v in zip(METRICS, values, strict=True):
                 ap[m][name] = v[:n]
             sums[name] = LinkSums.of(res, scene.present, n)
