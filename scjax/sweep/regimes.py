@@ -354,8 +354,16 @@ def judger_sentences(frame: pd.DataFrame, *, metric: str = "ap70") -> list[str]:
     if where:
         out.append("The readings under which it holds somewhere: " + "; ".join(where) + ".")
     flips = []
+    # the values of each panel key in order: a flip is between neighbours on that axis
+    order = {i: sorted({_show(p[i]) for p in panels if not pd.isna(p[i])},
+                       key=lambda x: (len(x), x) if x.replace(".", "").isdigit() else (0, x))
+             for i in range(len(PANEL_COLUMNS))}
     for a, b in itertools.combinations(panels, 2):
         diff = [i for i in range(len(PANEL_COLUMNS)) if not _same(a[i], b[i])]
+        if len(diff) == 1 and not pd.isna(a[diff[0]]) and not pd.isna(b[diff[0]]) and abs(
+                order[diff[0]].index(_show(a[diff[0]]))
+                - order[diff[0]].index(_show(b[diff[0]]))) != 1:
+            continue
         if len(diff) == 1 and (count[a] > 0) != (count[b] > 0):
             on, off = (a, b) if count[a] else (b, a)
             i = diff[0]
