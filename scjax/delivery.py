@@ -8,11 +8,10 @@ can carry within one interval):
 
 1. the **adjuster** sets the budget ``alpha`` (compressed / raw bits allowed);
 2. the **codec** sends ``alpha_used(alpha) V <= alpha V`` bits (its rate ladder rarely
-   fills the budget: the AP table's ``alpha_used`` column), so the transmit time is
-   ``t = alpha_used V / C`` and ``r = t / T = alpha_used / q``;
+   fills the budget: the AP table's ``alpha_used`` column);
 3. the **airtime charge** says which bits occupy the channel: ``sent`` (the codec's
-   ``alpha_used V``, ``t = alpha_used V / C``) or ``budget`` (the whole budget ``alpha V``,
-   ``t = alpha V / C``);
+   ``alpha_used V``, airtime ``t = alpha_used V / C``) or ``budget`` (the whole budget
+   ``alpha V``, ``t = alpha V / C``); ``r = t / T = charged / q``;
 4. a **processing latency** ``L`` (capture, encode, decode, feature backbone; plus, with a
    jitter ``J``, ``U(0, J)`` per link) is added to every collaborator's airtime: the frame
    is ready for fusion ``t + L`` after its capture;
@@ -21,18 +20,18 @@ can carry within one interval):
 6. the **late reading** says whether a late frame is fused.
 
 Readings (each one frozen description, looked up once by name: :data:`AGE_READINGS`,
-:data:`LATE_READINGS`, :data:`ADJUSTERS`):
+:data:`LATE_READINGS`, :data:`ADJUSTERS`, :data:`AGE_CHARGES`):
 
 * age ``frames`` (default): OpenCOOD's convention, under which the paper's perception
-  results were produced. A frame received within its interval is fused as synchronous
-  (age 0); one that needs longer is ``ceil(t / T) - 1`` whole frames old. OpenCOOD counts a
+  results were produced. A frame ready within its interval is fused as synchronous (age
+  0); one ready later is ``ceil((t + L) / T) - 1`` whole frames old. OpenCOOD counts a
   delay of ``d`` ms as ``d // 100`` frames at 10 Hz (DerrickXuNu/OpenCOOD,
   ``opencood/data_utils/datasets/basedataset.py``, ``time_delay_calculation``, whose frame
   index ``retrieve_base_data`` then reads); the two agree except at exact multiples of T,
   where a frame that arrives exactly at the end of its interval still counts as on time.
 * age ``continuous``: the age is the delay ``t + L`` itself.
 * late ``stale`` (default): a late frame is fused at its age. ``drop``: the ego fuses only
-  the frames received within the interval.
+  the frames ready within the interval.
 * adjuster ``fill`` (default; the paper's Eq. 2): ``alpha* = min(1, C T / V)``, the
   largest budget whose full use still arrives within T. ``rd`` (beyond the paper): per
   link, among ``alpha*`` and the positive alpha grid points of a single-link AP table
