@@ -57,9 +57,11 @@ def link_table():
 
 
 def run(c, transmits=None, *, age="frames", late="stale", adjuster="fill", codec=None,
-        distance_m=None, table=None, frame_bits=V, frame_interval_s=T):
+        distance_m=None, table=None, frame_bits=V, frame_interval_s=T, charge="sent"):
+    """A delivery charged (by default) for the bits the codec sends: the budget charge and
+    the latency are tested in test_delivery_latency.py."""
     timing = dl.Timing.from_names(age=age, late=late, adjuster=adjuster, frame_bits=frame_bits,
-                                  frame_interval_s=frame_interval_s)
+                                  frame_interval_s=frame_interval_s, age_charge=charge)
     c = jnp.asarray(c)
     transmits = c > 0 if transmits is None else jnp.asarray(transmits)
     return dl.deliver(c, transmits, compresses=True, timing=timing, codec=codec, distance_m=distance_m,
@@ -189,7 +191,7 @@ def test_fill_with_the_identity_codec_lands_exactly_on_the_interval():
 @given(capacities, st.sampled_from(["fill", "uncompressed"]))
 def test_bits_charged_are_alpha_used_v_and_within_the_budget(c, adjuster):
     with jax.enable_x64(True):
-        timing = dl.Timing(frame_bits=V, frame_interval_s=T)
+        timing = dl.Timing(frame_bits=V, frame_interval_s=T, charge=dl.SENT)
         if adjuster == "uncompressed":
             timing = timing.uncompressed()
         d = dl.deliver(jnp.asarray(c), jnp.asarray(c > 0), compresses=True, timing=timing, codec=CODEC)
@@ -329,7 +331,8 @@ def test_rd_needs_its_table():
 # --- names, jit, vmap ----------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("key,value", [("age", "whole"), ("late", "skip"), ("adjuster", "max")])
+@pytest.mark.parametrize("key,value", [("age", "whole"), ("late", "skip"), ("adjuster", "max"),
+                                       ("age_charge", "all")])
 def test_unknown_reading_names_the_key(key, value):
     with pytest.raises(InputError, match=f"{key} must be one of .* got '{value}'"):
         dl.Timing.from_names(**{key: value})
@@ -338,7 +341,8 @@ def test_unknown_reading_names_the_key(key, value):
 def test_readings_are_looked_up_once_by_name():
     assert dl.AGE_READINGS["frames"] is dl.FRAMES and dl.LATE_READINGS["drop"] is dl.DROP
     assert dl.ADJUSTERS["rd"].needs_link_table and not dl.FILL.needs_link_table
-    assert set(dl.ADJUSTERS) == {"fill", "rd"}  # uncompressed is a scheme's, not a key
+    assert set(dl.ADJUSTERS) == {"fill", "deadline", "rd"}  # uncompressed is a scheme's
+    assert dl.AGE_CHARGES["budget"] is dl.BUDGET and set(dl.AGE_CHARGES) == {"sent", "budget"}
 
 
 @pytest.mark.parametrize("adjuster", ["fill", "rd"])
@@ -347,7 +351,8 @@ def test_jit_equals_eager_and_vmap_equals_loop(x64, adjuster):
     rng = np.random.default_rng(5)
     c = jnp.asarray(rng.uniform(1e7, 1e9, (G, K)))
     dist = jnp.asarray(rng.uniform(0, 80, (G, K)))
-    timing = dl.Timing.from_names(age="continuous", late="drop", adjuster=adjuster)
+    timing = dl.Timing.from_names(age="continuous", late="drop", adjuster=adjuster,
+                                  age_charge="sent")
     kw = dict(timing=timing, codec=CODEC, distance_m=dist, link_table=table)
     fast = dl.deliver(c, c > 0, compresses=True, **kw)
     with jax.disable_jit():

@@ -340,20 +340,38 @@ KEYS: dict[str, Key] = {
         Key("frame", units.FRAME_BITS / 1e6, "Mbit", "raw camera frame volume V of one CAV",
             _real(1e-6, 1e6, "1 bit to 1 Tbit"), "frame_mbit", field="frame_bits", to_si=1e6,
             stages=_FRAME),
+        Key("processing_latency", 1e3 * _TIMING.processing_latency_s, "ms",
+            "processing latency L added to every collaborator's airtime before its age is read "
+            "(capture, encode, decode, feature backbone; V2X-ViT's noisy setting: 10 ms "
+            "backbone delay)", _real(0, 1e3 * delivery.MAX_LATENCY_S, "0-1000 ms: ten frames"),
+            "processing_latency_ms", field="processing_latency_s", to_si=1e-3,
+            stages={"delivery"}),
+        Key("latency_jitter", 1e3 * _TIMING.latency_jitter_s, "ms",
+            "latency jitter J: each link's latency is L + U(0, J), drawn from its chunk's key "
+            "(OpenCOOD's 'real' asynchronous mode)",
+            _real(0, 1e3 * delivery.MAX_LATENCY_S, "0-1000 ms: ten frames"),
+            "latency_jitter_ms", field="latency_jitter_s", to_si=1e-3, stages={"delivery"}),
+        Key("age_charge", _TIMING.charge.name, "", "which bits the airtime is charged "
+            "for: budget (the whole Eq. 2 budget alpha V: the paper's encoder, whose "
+            "compression ratio is alpha*, Sec. III-B) or sent (the bits the stand-in codec "
+            "sends)", _choice(*delivery.AGE_CHARGES), "age_charge", field="age_charge",
+            stages={"delivery"}),
         Key("frame_interval", units.FRAME_INTERVAL_S * 1e3, "ms",
             "frame interval T, the latency budget of Eq. 2",
             _real(0.01, 1e5, "10 us to 100 s"), "frame_interval_ms",
             field="frame_interval_s", to_si=1e-3, stages=_FRAME),
         Key("age", _TIMING.age.name, "", "data age of a delivered frame: frames (OpenCOOD's convention: "
-            "received within the interval T = age 0, else ceil(t/T) - 1 whole frames) or "
-            "continuous (the transmit time t)", _choice(*delivery.AGE_READINGS), "age",
+            "ready within the interval, t + L <= T, = age 0, else ceil((t + L)/T) - 1 whole "
+            "frames) or continuous (the delay t + L itself)", _choice(*delivery.AGE_READINGS), "age",
             field="age", stages={"delivery"}),
-        Key("late", _TIMING.late.name, "", "a frame received after its interval T: stale (fused at its "
-            "age) or drop (not fused)", _choice(*delivery.LATE_READINGS), "late", field="late",
+        Key("late", _TIMING.late.name, "", "a frame ready after its interval (t + L > T): stale (fused "
+            "at its age) or drop (not fused)", _choice(*delivery.LATE_READINGS), "late", field="late",
             stages={"delivery"}),
         Key("adjuster", _TIMING.adjuster.name, "", "compression budget: fill (Eq. 2, alpha* = min(1, C T / V), "
-            "the paper's) or rd (beyond the paper: the budget among alpha* and the AP table's "
-            "alpha grid, 1 included, with the best single-link AP@0.7 at the age its bits imply)",
+            "the paper's), deadline (beyond the paper: alpha = min(1, C (T - L - J) / V), ready "
+            "within the interval whatever the processing latency) or rd (beyond the paper: the "
+            "budget among alpha* and the AP table's alpha grid, 1 included, with the best "
+            "single-link AP@0.7 at the age its bits imply)",
             _choice(*delivery.ADJUSTERS), "adjuster", field="adjuster", stages={"delivery"}),
         Key("allocation", ALLOCATION_DEFAULT, "", "C-AOL's and SmartCooper's band split: equal (Eq. 1 as "
             "written, W/n to each of n transmitting collaborators) or weighted (importance-"
@@ -466,8 +484,10 @@ assert len({k.field for k in KEYS.values()}) == len(KEYS), "two keys share a fie
 @functools.lru_cache(maxsize=256)
 def _readings(s):
     timing = delivery.Timing.from_names(age=s.age, late=s.late, adjuster=s.adjuster,
-                                        frame_bits=s.frame_bits,
-                                        frame_interval_s=s.frame_interval_s)
+                                        age_charge=s.age_charge, frame_bits=s.frame_bits,
+                                        frame_interval_s=s.frame_interval_s,
+                                        processing_latency_s=s.processing_latency_s,
+                                        latency_jitter_s=s.latency_jitter_s)
     return Readings(allocation=s.allocation,
                     judger=Judger(threshold_3cav=s.threshold_3cav,
                                   threshold_4cav=s.threshold_4cav,

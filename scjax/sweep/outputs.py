@@ -34,6 +34,7 @@ KNOWN_OUTPUTS = (
     "results.csv",
     "results.parquet",
     "contrasts.csv",
+    "links.csv",
     "regimes.csv",
     "regimes.png",
     "regimes.pdf",
@@ -47,6 +48,8 @@ KNOWN_OUTPUTS = (
     "score_distance.csv",
     "score_distance.png",
     "score_distance.pdf",
+    "judger_fit.csv",
+    "judger_fit_grid.csv",
     files.MARKER,
 )
 
@@ -213,15 +216,27 @@ STATISTICS = {
     "ap50, ap70": "mean over geometries of the per-geometry AP from the AP table",
     "ap50_ci_low, ap50_ci_high": "percentile bootstrap interval of the mean AP@0.5, resampling "
     "geometries (paired across schemes), level `ci`, `bootstrap` resamples",
-    "mean_alpha, mean_age_ms": "mean over the fused collaborator links of the budget and of "
-    "the data age at fusion (scjax.delivery; NaN when none is fused)",
-    "mean_bits_sent_mbit, mean_transmit_ms": "mean over the transmitting links of the bits "
-    "the codec sends (alpha_used V) and of their transmit time",
-    "late_fraction": "transmitting links whose frame took longer than the frame interval / "
-    "transmitting links",
+    "mean_alpha, median_age_ms": "mean over the fused collaborator links of the budget, median "
+    "of their data age at fusion (scjax.delivery; NaN when none is fused)",
+    "mean_bits_sent_mbit, median_transmit_ms": "mean over the transmitting links of the bits "
+    "on the air (age_charge=budget: alpha V; sent: the codec's alpha_used V), median of "
+    "their airtime (a median: one link of near-zero capacity would dominate a mean)",
+    "late_fraction": "transmitting links whose frame was not ready within the frame interval "
+    "(airtime + processing latency > T) / transmitting links",
     "fused_fraction": "collaborator links fused (after the judger and after lateness) / all "
     "collaborator links",
     "bandwidth_used_mhz": "mean over geometries of the total bandwidth allocated, MHz",
+    "links.csv": "per setting, scheme and 21 m distance bin: links present, fused share, late "
+    "share (of the transmitting links), stale share (of the fused: age > 0), mean budget and "
+    "bits on the air, median airtime and age (scjax.sweep.links)",
+    "Oracle": "beyond the paper: per geometry the subset of collaborators (of at most 2^4) "
+    "whose fusion the AP table predicts best at AP@0.7, allocated with SmartCooper's rule "
+    "(scjax.oracle); its AP@0.7 bounds any judger's; not in Table II",
+    "judger_fit.csv": "beyond the paper: the judger's threshold_3cav, threshold_4cav and "
+    "distance_factor chosen by grid search on the setting's seed (highest mean SmartCooper "
+    "AP@0.7, scjax.judger_fit) beside the paper's, each reported on a disjoint seed "
+    "(report_seed): SmartCooper's AP, SmartCooper - C-AOL and Oracle - C-AOL with 95% paired "
+    "intervals; judger_fit_grid.csv: the fit seed's mean AP@0.7 at every grid point",
     "contrasts.csv": "per setting, the mean over geometries of a paired AP difference "
     "(scjax.sweep.regimes.CONTRASTS) and its percentile bootstrap interval (the schemes' "
     "resamples)",

@@ -55,6 +55,7 @@ from scjax.sweep.keys import (
     as_settings,
 )
 from scjax.sweep.products import PRODUCTS, Context, Task
+from scjax.sweep.products.schemes import SCHEME_ROWS
 from scjax.sweep.products.score_distance import score_curve  # noqa: F401 (re-exported)
 from scjax.sweep.scenes import (  # noqa: F401 (re-exported: the pipeline's pieces)
     SLOTS,
@@ -302,8 +303,8 @@ class Runner:
             point_.feed(task, result)
         return point_.rows
 
-    def scheme_point(self, point: Point, schemes=SCHEMES):
-        """The scheme comparison at one setting: ``(rows, contrasts)``."""
+    def scheme_point(self, point: Point, schemes=SCHEME_ROWS):
+        """The scheme comparison at one setting: ``(rows, contrasts, links)``."""
         return self.point_rows("schemes", point, tuple(schemes))
 
     def min_bandwidth_point(self, point: Point, schemes):

@@ -15,6 +15,7 @@ reduction is positive.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -43,12 +44,17 @@ CONTRASTS = (
     Contrast("caol_vs_twf", "C-AOL", "TWF", "importance-aware allocation beats fair (TWF)"),
     Contrast("twd_vs_nofusion", "TWD", "No Fusion",
              "uncompressed sending (TWD) still beats the ego alone"),
+    Contrast("oracle_vs_caol", "Oracle", "C-AOL",
+             "a judger can beat C-AOL (the oracle's headroom, beyond the paper)"),
 )
 CONTRAST_BY_NAME = {c.name: c for c in CONTRASTS}
 MINBW_CLAIM = "the judger cuts the minimum bandwidth (SmartCooper vs C-AOL)"
 METRICS = ("ap50", "ap70")
-#: Keys a regime cell is laid out by (rows and columns of the heat maps, panels).
-CELL_COLUMNS = ("age", "allocation", "power_mw", "bandwidth_mhz")
+#: Keys a regime panel is laid out by (one heat map each; a key the sweep does not vary is
+#: NaN and left out of the panel's title).
+PANEL_COLUMNS = ("age", "allocation", "processing_latency_ms", "age_charge", "adjuster")
+#: Keys a regime cell is laid out by (the panels', then the heat maps' rows and columns).
+CELL_COLUMNS = (*PANEL_COLUMNS, "power_mw", "bandwidth_mhz")
 
 
 def contrast_columns(ap: dict[str, np.ndarray], schemes: tuple[str, ...]
@@ -76,8 +82,8 @@ def regime_frame(contrasts: pd.DataFrame, min_bandwidth: pd.DataFrame | None) ->
     ``contrasts``: one row per setting and contrast with columns ``contrast``, ``metric``,
     ``difference``, ``ci_low``, ``ci_high`` and the setting's key columns. ``min_bandwidth``:
     the min_bandwidth.csv frame (``scheme, power_mw, reading, ...``; ``allocation`` when it
-    varies). Returns columns ``claim, quantity, metric, age, allocation, power_mw,
-    bandwidth_mhz, value, ci_low, ci_high, verdict``; values in AP points (x100) for the
+    varies). Returns columns ``claim, quantity, metric``, :data:`CELL_COLUMNS`, ``value,
+    ci_low, ci_high, verdict``; values in AP points (x100) for the
     contrasts and in % for the reduction (``metric`` is then the reading, the interval and
     the bandwidth empty).
     """
@@ -89,8 +95,7 @@ def regime_frame(contrasts: pd.DataFrame, min_bandwidth: pd.DataFrame | None) ->
     for r in c.itertuples(index=False):
         spec = CONTRAST_BY_NAME[r.contrast]
         rows.append(dict(claim=spec.claim, quantity=f"{spec.better} - {spec.base}",
-                         metric=r.metric, age=r.age, allocation=r.allocation,
-                         power_mw=r.power_mw, bandwidth_mhz=r.bandwidth_mhz,
+                         metric=r.metric, **{col: getattr(r, col) for col in CELL_COLUMNS},
                          value=100 * r.difference, ci_low=100 * r.ci_low,
                          ci_high=100 * r.ci_high))
     if min_bandwidth is not None:
@@ -101,8 +106,9 @@ def regime_frame(contrasts: pd.DataFrame, min_bandwidth: pd.DataFrame | None) ->
                                                 dropna=False):
             for p, red in reduction_percent(sub).items():
                 rows.append(dict(claim=MINBW_CLAIM, quantity="SmartCooper vs C-AOL reduction %",
-                                 metric=reading, age=np.nan, allocation=alloc, power_mw=p,
-                                 bandwidth_mhz=np.nan, value=red, ci_low=np.nan, ci_high=np.nan))
+                                 metric=reading, **dict.fromkeys(CELL_COLUMNS, np.nan),
+                                 value=red, ci_low=np.nan, ci_high=np.nan)
+                            | dict(allocation=alloc, power_mw=p))
     frame = pd.DataFrame(rows, columns=["claim", "quantity", "metric", *CELL_COLUMNS, "value",
                                         "ci_low", "ci_high"])
     is_minbw = frame.claim == MINBW_CLAIM
@@ -126,52 +132,98 @@ def reduction_percent(frame: pd.DataFrame, *, better="SmartCooper", base="C-AOL"
 
 
 def _panels(frame: pd.DataFrame) -> list[tuple]:
-    keys = frame[["age", "allocation"]].drop_duplicates()
+    keys = frame[list(PANEL_COLUMNS)].drop_duplicates()
     return [tuple(r) for r in keys.itertuples(index=False)]
+
+
+def _in_panel(frame: pd.DataFrame, panel: tuple) -> pd.Series:
+    mask = pd.Series(True, index=frame.index)
+    for col, value in zip(PANEL_COLUMNS, panel, strict=True):
+        mask &= _eq(frame[col], value)
+    return mask
+
+
+def _panel_label(panel: tuple, sep: str = ", ") -> str:
+    """``age=frames, allocation=equal, processing_latency_ms=10, ...`` (NaN keys left out)."""
+    return sep.join(f"{col}={format_value(v) if isinstance(v, float) else v}"
+                    for col, v in zip(PANEL_COLUMNS, panel, strict=True) if not pd.isna(v))
+
+
+#: The metric of the stacked single-power panels in the figure (regimes.csv has both).
+STACK_METRIC = "ap70"
 
 
 def regime_figure(frame: pd.DataFrame) -> Figure:
     """Heat maps: one row per contrast and metric (one symmetric colour scale per row), one
-    column per (age, allocation); in each, bandwidth (x) by power (y), the difference in AP
-    points written in every cell, a hatched cell where the interval contains 0. A last row:
-    the minimum-bandwidth reduction by power for each reading and allocation."""
+    column per panel of several powers (bandwidth (x) by power (y)) and one more for the
+    panels of a single power (the timing readings), stacked as its rows (at
+    :data:`STACK_METRIC` only, which keeps the figure quick to draw); the difference in
+    AP points written in every cell, a hatched cell where the interval contains 0. A last
+    row: the minimum-bandwidth reduction by power for each reading and allocation."""
     from matplotlib.figure import Figure  # imported when a figure is drawn
 
     ap = frame[frame.claim != MINBW_CLAIM]
     mb = frame[frame.claim == MINBW_CLAIM]
     panels = _panels(ap)
+    # a panel of several powers gets a heat map of its own (bandwidth x power); the panels
+    # of one power each (the timing readings at 8 mW) are stacked as the rows of one map
+    multi = [p for p in panels if ap[_in_panel(ap, p)].power_mw.nunique() > 1]
+    single = [p for p in panels if p not in multi]
+    columns = [("grid", [p]) for p in multi] + ([("stack", single)] if single else [])
     quantities = list(dict.fromkeys(zip(ap.quantity, ap.metric, strict=True)))
     n_rows = len(quantities) + (1 if len(mb) else 0)
-    n_cols = max(len(panels), 1)
-    fig = Figure(figsize=(3.1 * n_cols + 0.8, 2.5 * n_rows + 0.6), layout="constrained")
+    n_cols = max(len(columns), 1)
+    tall = max(1.0, len(single) / 12)  # the stacked map's rows need room for their labels
+    fig = Figure(figsize=(3.1 * n_cols + 0.8 + 1.5 * bool(single), 2.5 * tall * n_rows + 0.6),
+                 layout="constrained")
     axes = fig.subplots(n_rows, n_cols, squeeze=False)
+    varying = [k for k, col in enumerate(PANEL_COLUMNS)
+               if len({_show(p[k]) for p in single}) > 1]
     for i, (qty, metric) in enumerate(quantities):
         row = ap[(ap.quantity == qty) & (ap.metric == metric)]
         lim = float(np.nanmax(np.abs(row.value))) if len(row) else 1.0
         lim = lim if np.isfinite(lim) and lim > 0 else 1.0  # one symmetric scale per row
         image = None
-        for j, (age, alloc) in enumerate(panels):
+        metric_text = {"ap50": "AP@0.5", "ap70": "AP@0.7"}.get(metric, metric)
+        for j, (kind, members) in enumerate(columns):
             ax = axes[i, j]
-            sub = ap[(ap.quantity == qty) & (ap.metric == metric) & _eq(ap.age, age)
-                     & _eq(ap.allocation, alloc)]
-            grid = sub.pivot_table(index="power_mw", columns="bandwidth_mhz", values="value")
+            if kind == "stack" and metric != STACK_METRIC:
+                ax.set_visible(False)  # the timing readings at Table II's metric only
+                continue
+            sub = row[np.logical_or.reduce([_in_panel(row, p) for p in members])]
+            if kind == "grid":
+                index, labels = "power_mw", None
+                title = _panel_label(members[0], chr(10))
+            else:
+                sub = sub.assign(reading=[
+                    ", ".join(f"{PANEL_COLUMNS[k]}={_show(getattr(r, PANEL_COLUMNS[k]))}"
+                              for k in varying) + f", {format_value(float(r.power_mw))} mW"
+                    for r in sub.itertuples(index=False)])
+                index = "reading"
+                labels = list(dict.fromkeys(sub.reading))
+                fixed = [k for k in range(len(PANEL_COLUMNS)) if k not in varying]
+                title = _panel_label(tuple(members[0][k] if k in fixed else np.nan
+                                           for k in range(len(PANEL_COLUMNS))), chr(10))
+            grid = sub.pivot_table(index=index, columns="bandwidth_mhz", values="value")
             und = sub.assign(u=(sub.verdict == "undecided").astype(float)).pivot_table(
-                index="power_mw", columns="bandwidth_mhz", values="u")
+                index=index, columns="bandwidth_mhz", values="u")
+            if labels is not None:
+                grid, und = grid.reindex(labels), und.reindex(labels)
             image = ax.imshow(grid.to_numpy(), cmap="RdBu", vmin=-lim, vmax=lim, aspect="auto",
                               origin="lower")
             for (yi, xi), val in np.ndenumerate(grid.to_numpy()):
                 if und.to_numpy()[yi, xi] > 0:
                     ax.add_patch(_hatch(xi, yi))
-                ax.text(xi, yi, f"{val:+.1f}", ha="center", va="center", fontsize=6)
+                ax.text(xi, yi, f"{val:+.1f}", ha="center", va="center", fontsize=5)
             ax.set_xticks(range(grid.shape[1]), [format_value(float(x)) for x in grid.columns],
                           fontsize=6)
-            ax.set_yticks(range(grid.shape[0]), [format_value(float(y)) for y in grid.index],
-                          fontsize=6)
-            metric_text = {"ap50": "AP@0.5", "ap70": "AP@0.7"}.get(metric, metric)
-            ax.set_title(f"{qty}, {metric_text}\nage={age}, allocation={alloc}", fontsize=7)
+            ylabels = (labels if labels is not None
+                       else [format_value(float(y)) for y in grid.index])
+            ax.set_yticks(range(grid.shape[0]), ylabels, fontsize=5 if labels else 6)
+            ax.set_title(f"{qty}, {metric_text}\n{title}", fontsize=6)
             if i == len(quantities) - 1:
                 ax.set_xlabel("bandwidth (MHz)", fontsize=7)
-            if j == 0:
+            if j == 0 and kind == "grid":
                 ax.set_ylabel("power (mW)", fontsize=7)
         if image is not None:
             bar = fig.colorbar(image, ax=axes[i].tolist(), shrink=0.9, pad=0.01)
@@ -245,11 +297,11 @@ def claim_sentences(frame: pd.DataFrame, *, metric: str = "ap70") -> list[str]:
         if not len(sub):
             continue
         lines = [f"**{c.claim}** ({c.better} - {c.base}, {metric_text}, 95% paired interval):"]
-        for age, alloc in _panels(sub):
-            cell = sub[_eq(sub.age, age) & _eq(sub.allocation, alloc)]
+        for panel in _panels(sub):
+            cell = sub[_in_panel(sub, panel)]
             n = len(cell)
             counts = cell.verdict.value_counts()
-            text = (f"age={age}, allocation={alloc}: holds in {counts.get('holds', 0)}/{n} "
+            text = (f"{_panel_label(panel)}: holds in {counts.get('holds', 0)}/{n} "
                     f"cells, fails in {counts.get('fails', 0)}, undecided in "
                     f"{counts.get('undecided', 0)}; difference {cell.value.min():+.1f} to "
                     f"{cell.value.max():+.1f} points")
@@ -275,5 +327,71 @@ def claim_sentences(frame: pd.DataFrame, *, metric: str = "ap70") -> list[str]:
     return out
 
 
-__all__ = ["CONTRASTS", "METRICS", "MINBW_CLAIM", "Contrast", "claim_sentences",
+def judger_sentences(frame: pd.DataFrame, *, metric: str = "ap70") -> list[str]:
+    """Where SmartCooper beats C-AOL, by how much, the one-reading changes that flip it, and
+    the oracle's headroom (``Oracle - C-AOL``) beside it, computed from the regime frame."""
+    ap = frame[(frame.claim != MINBW_CLAIM) & (frame.metric == metric)]
+    sc = ap[ap.quantity == "SmartCooper - C-AOL"]
+    orc = ap[ap.quantity == "Oracle - C-AOL"]
+    metric_text = {"ap50": "AP@0.5", "ap70": "AP@0.7"}.get(metric, metric)
+    if not len(sc):
+        return []
+    out = []
+    holds = sc[sc.verdict == "holds"]
+    if not len(holds):
+        out.append(f"SmartCooper beats C-AOL ({metric_text}) in none of the {len(sc)} cells "
+                   f"(difference {sc.value.min():+.2f} to {sc.value.max():+.2f} points).")
+    else:
+        top = holds.loc[holds.value.idxmax()]
+        panel = tuple(top[c] for c in PANEL_COLUMNS)
+        out.append(f"SmartCooper beats C-AOL ({metric_text}) in {len(holds)} of {len(sc)} cells, "
+                   f"by {holds.value.min():+.2f} to {holds.value.max():+.2f} points; the largest "
+                   f"at {_panel_label(panel)}, {format_value(float(top.power_mw))} mW, "
+                   f"{format_value(float(top.bandwidth_mhz))} MHz.")
+    panels = _panels(sc)
+    count = {p: int((sc[_in_panel(sc, p)].verdict == "holds").sum()) for p in panels}
+    where = [f"{_panel_label(p)} ({n} cells)" for p, n in count.items() if n]
+    if where:
+        out.append("The readings under which it holds somewhere: " + "; ".join(where) + ".")
+    flips = []
+    # the values of each panel key in order: a flip is between neighbours on that axis
+    order = {i: sorted({_show(p[i]) for p in panels if not pd.isna(p[i])},
+                       key=lambda x: (len(x), x) if x.replace(".", "").isdigit() else (0, x))
+             for i in range(len(PANEL_COLUMNS))}
+    for a, b in itertools.combinations(panels, 2):
+        diff = [i for i in range(len(PANEL_COLUMNS)) if not _same(a[i], b[i])]
+        if len(diff) == 1 and not pd.isna(a[diff[0]]) and not pd.isna(b[diff[0]]) and abs(
+                order[diff[0]].index(_show(a[diff[0]]))
+                - order[diff[0]].index(_show(b[diff[0]]))) != 1:
+            continue
+        if len(diff) == 1 and (count[a] > 0) != (count[b] > 0):
+            on, off = (a, b) if count[a] else (b, a)
+            i = diff[0]
+            rest = _panel_label(tuple(np.nan if k == i else v for k, v in enumerate(on)))
+            flips.append(f"{PANEL_COLUMNS[i]} {_show(on[i])} -> {_show(off[i])} at {rest}: "
+                         f"{count[on]} -> 0 cells")
+    if flips:
+        out.append("One reading flips it: " + "; ".join(flips) + ".")
+    if len(orc):
+        lines = [f"The oracle's headroom ({metric_text}, Oracle - C-AOL, beside SmartCooper - "
+                 f"C-AOL), by reading:"]
+        for p in _panels(orc):
+            o, c = orc[_in_panel(orc, p)], sc[_in_panel(sc, p)]
+            lines.append(f"  - {_panel_label(p)}: Oracle {o.value.min():+.2f} to "
+                         f"{o.value.max():+.2f} points (holds in "
+                         f"{int((o.verdict == 'holds').sum())}/{len(o)} cells); SmartCooper "
+                         f"{c.value.min():+.2f} to {c.value.max():+.2f}")
+        out.append("\n".join(lines))
+    return out
+
+
+def _same(a, b) -> bool:
+    return (pd.isna(a) and pd.isna(b)) or a == b
+
+
+def _show(v) -> str:
+    return format_value(v) if isinstance(v, float) else str(v)
+
+
+__all__ = ["CONTRASTS", "METRICS", "MINBW_CLAIM", "Contrast", "claim_sentences", "judger_sentences",
            "contrast_columns", "reduction_percent", "regime_figure", "regime_frame", "verdict"]

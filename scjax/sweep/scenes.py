@@ -25,7 +25,7 @@ from scjax.sweep.keys import SCENE_STAGES, as_settings
 
 __all__ = ["SCORED_SLOTS", "SLOTS", "SceneCache", "SceneChunk", "balanced_chunk",
            "channel_config", "chunk_size", "compute_scene_chunk", "highway_config", "in_turn",
-           "keep_mask", "links", "scene_key", "scene_split", "task_turn"]
+           "keep_mask", "latency_key", "links", "scene_key", "scene_split", "task_turn"]
 
 #: Bytes of scene chunks a :class:`SceneCache` holds by default.
 CACHE_BYTES = 256 << 20
@@ -48,6 +48,8 @@ class SceneChunk:
         gain_linear: linear power gain of the ego <- collaborator link.
         score_m2: Eq. 5 coverage score, m^2 (0 where absent).
         score_norm: normalised score in [0, 1] (0 where absent).
+        seed, chunk_index: where the chunk's draws come from (:func:`scene_key`; the
+            latency jitter's key, :func:`latency_key`, is derived from them).
     """
 
     n_cavs: int
@@ -56,6 +58,8 @@ class SceneChunk:
     gain_linear: np.ndarray
     score_m2: np.ndarray
     score_norm: np.ndarray
+    seed: int = 0
+    chunk_index: int = 0
 
     @property
     def nbytes(self) -> int:
@@ -68,7 +72,8 @@ class SceneChunk:
         take = lambda a: np.take_along_axis(a, order, axis=1)  # noqa: E731
         present = take(self.present) & (np.arange(self.present.shape[1]) < k)
         return SceneChunk(k + 1, take(self.distance_m), present, take(self.gain_linear),
-                          take(self.score_m2), take(self.score_norm))
+                          take(self.score_m2), take(self.score_norm), self.seed,
+                          self.chunk_index)
 
 
 #: Collaborator slots of every chunk: the most any scene has (scjax.geometry.MAX_CAVS - 1).
@@ -111,6 +116,16 @@ def channel_config(s) -> channel.ChannelConfig:
 def scene_key(seed: int, n_cavs: int, chunk_index: int):
     """The PRNG key of one chunk of ``n_cavs``-CAV scenes (independent of every other key)."""
     return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), n_cavs), chunk_index)
+
+
+_LATENCY_STREAM = 0x1A7E  # the latency jitter's stream of a chunk's key
+
+
+def latency_key(scene: SceneChunk):
+    """The PRNG key of a chunk's latency jitter, ``fold_in(scene_key, _LATENCY_STREAM)``:
+    one draw per link slot, the same for every scheme (common random numbers)."""
+    return jax.random.fold_in(scene_key(scene.seed, scene.n_cavs, scene.chunk_index),
+                              _LATENCY_STREAM)
 
 
 def task_turn(n_cavs: int, chunk_index: int) -> int:
@@ -180,7 +195,8 @@ def compute_scene_chunk(s, n_cavs: int, chunk_index: int, size: int) -> SceneChu
     gain = done[gains]
     score = np.where(present, np.asarray(done[scores]), 0.0).astype(dist.dtype)
     norm = np.asarray(judger.normalised_score(score, normalisation=s.normalisation, **radii))
-    return SceneChunk(n_cavs, dist, present, gain, score, np.where(present, norm, 0.0))
+    return SceneChunk(n_cavs, dist, present, gain, score, np.where(present, norm, 0.0),
+                      s.seed, chunk_index)
 
 
 def keep_mask(s, scene: SceneChunk) -> np.ndarray:

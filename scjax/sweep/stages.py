@@ -27,7 +27,7 @@ from scjax import allocation, ap_table, delivery
 from scjax.allocation import SCHEMES
 from scjax.ap_table.table import ClampCount
 from scjax.sweep.keys import Settings, as_settings
-from scjax.sweep.scenes import SceneChunk, links
+from scjax.sweep.scenes import SceneChunk, latency_key, links
 
 __all__ = ["RD_METRIC", "Stages", "clamp_count", "codec_of", "link_table_of", "metrics_of",
            "nothing_fused", "predict", "table_sha256"]
@@ -219,7 +219,8 @@ class Stages:
         out = delivery.deliver(jnp.asarray(alloc["capacity_bps"]), jnp.asarray(alloc["transmits"]),
                                compresses=SCHEMES[scheme].compresses, timing=timing,
                                codec=self.codec(s.ap_table),
-                               distance_m=jnp.asarray(scene.distance_m), link_table=table)
+                               distance_m=jnp.asarray(scene.distance_m), link_table=table,
+                               key=latency_key(scene) if timing.latency_jitter_s > 0 else None)
         res = {f.name: np.asarray(getattr(out, f.name)) for f in dataclasses.fields(out)}
         return res | dict(transmits=alloc["transmits"], bandwidth_hz=alloc["bandwidth_hz"])
 

@@ -1,8 +1,15 @@
 """The scheme comparison (Table II, ``results.csv``): every scheme's mean AP over the same
-geometries with its 95% paired bootstrap interval, the link statistics, and the paired
-contrasts of :mod:`scjax.sweep.regimes` (``contrasts.csv``). Under an AP table that has the
+geometries with its 95% paired bootstrap interval, the link statistics, the paired
+contrasts of :mod:`scjax.sweep.regimes` (``contrasts.csv``) and where the time goes by
+distance (``links.csv``, :mod:`scjax.sweep.links`). Under an AP table that has the
 map-view vehicle IoU (``APTable.metrics``), each row also carries ``bev_iou`` with its
-interval (:data:`BEV_COLUMNS`); under one without, the rows are what they always were."""
+interval (:data:`BEV_COLUMNS`); under one without, the rows are what they always were.
+
+The rows are :data:`SCHEME_ROWS`: the paper's schemes (:data:`scjax.allocation.SCHEMES`),
+then the oracle judger (beyond the paper, :mod:`scjax.sweep.judgers`), which is a row of
+results.csv, contrasts.csv and the regime map but not of Table II. It is not an entry of
+``SCHEMES``: its choice of collaborators reads the AP table, which no allocation stage
+does (it runs SmartCooper's rule over the subset it picks)."""
 
 from __future__ import annotations
 
@@ -14,14 +21,20 @@ import pandas as pd
 
 from scjax.allocation import SCHEMES
 from scjax.ap_table.table import ClampCount
-from scjax.sweep import regimes
+from scjax.sweep import judgers, regimes
 from scjax.sweep.keys import KEYS, Settings
+from scjax.sweep.links import COLUMNS as LINK_BIN_COLUMNS
+from scjax.sweep.links import LinkBins
 from scjax.sweep.products.base import ChunkResult, Context, Task, key_columns
 from scjax.sweep.scenes import SceneChunk, chunk_size, in_turn, scene_split, task_turn
+from scjax.sweep.stages import nothing_fused
 from scjax.sweep.stats import ResampleMeans, percentile_interval
 
-__all__ = ["BEV_COLUMNS", "INTERVAL_METRICS", "LINK_COLUMNS", "METRICS", "LinkSums",
-           "SchemeComparison", "SchemesChunk"]
+__all__ = ["BEV_COLUMNS", "INTERVAL_METRICS", "LINK_COLUMNS", "METRICS", "SCHEME_ROWS",
+           "LinkSums", "SchemeComparison", "SchemesChunk"]
+
+#: The rows of the comparison: the paper's schemes, then the oracle judger.
+SCHEME_ROWS = (*SCHEMES, judgers.ORACLE)
 
 #: The AP metrics of a scheme's rows (each with its interval columns).
 METRICS = ("ap50", "ap70")
@@ -30,8 +43,8 @@ INTERVAL_METRICS = ("ap50",)
 #: The map-view vehicle IoU's columns, after the AP's, where the table has it.
 BEV_COLUMNS = ("bev_iou", "bev_iou_ci_low", "bev_iou_ci_high")
 #: The link statistics of results.csv, in order (see scjax.sweep.outputs.STATISTICS).
-LINK_COLUMNS = ("mean_alpha", "mean_bits_sent_mbit", "mean_transmit_ms", "late_fraction",
-                "mean_age_ms", "fused_fraction", "bandwidth_used_mhz")
+LINK_COLUMNS = ("mean_alpha", "mean_bits_sent_mbit", "median_transmit_ms", "late_fraction",
+                "median_age_ms", "fused_fraction", "bandwidth_used_mhz")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,14 +79,16 @@ class LinkSums:
         return LinkSums(*(getattr(self, f.name) + getattr(other, f.name)
                           for f in dataclasses.fields(self)))
 
-    def row(self) -> dict:
+    def row(self, medians: dict) -> dict:
+        """The link statistics; ``medians``: :meth:`LinkBins.medians` of the same links (a
+        median, not a mean: one link of near-zero capacity takes hours)."""
         nan = float("nan")
         return dict(
             mean_alpha=self.alpha / self.fused if self.fused else nan,
             mean_bits_sent_mbit=self.bits / self.sent / 1e6 if self.sent else nan,
-            mean_transmit_ms=1e3 * self.transmit_s / self.sent if self.sent else nan,
+            median_transmit_ms=medians["median_transmit_ms"],
             late_fraction=self.late / self.sent if self.sent else nan,
-            mean_age_ms=1e3 * self.age_s / self.fused if self.fused else nan,
+            median_age_ms=medians["median_age_ms"],
             fused_fraction=self.fused / self.links if self.links else nan,
             bandwidth_used_mhz=self.bandwidth_hz / self.geometries / 1e6,
         )
@@ -83,21 +98,23 @@ class LinkSums:
 class SchemesChunk(ChunkResult):
     """One chunk of the comparison: per scheme, ``[n_valid]`` per-geometry AP by metric
     (``ap[metric][scheme]``; ``bev_iou`` too where the table has it), the link statistics'
-    sums, and the chunk's :class:`~scjax.ClampCount` over every scheme (as a dict;
-    empty: none counted)."""
+    sums, the links' part of the per-distance-bin summary (``bins[scheme]``:
+    :class:`~scjax.sweep.links.LinkBins`' compact arrays) and the chunk's
+    :class:`~scjax.ClampCount` over every scheme (as a dict; empty: none counted)."""
 
     ap: dict[str, dict[str, np.ndarray]]
     links: dict[str, LinkSums]
+    bins: dict[str, dict[str, np.ndarray]]
     clamped: dict = dataclasses.field(default_factory=dict)
 
     def to_tree(self) -> dict:
         return dict(ap=self.ap, links={k: dataclasses.asdict(v) for k, v in self.links.items()},
-                    clamped=self.clamped)
+                    bins=self.bins, clamped=self.clamped)
 
     @classmethod
     def from_tree(cls, tree: dict) -> SchemesChunk:
         return cls(tree["ap"], {k: LinkSums(**v) for k, v in tree["links"].items()},
-                   dict(tree.get("clamped") or {}))
+                   tree["bins"], dict(tree.get("clamped") or {}))
 
 
 class _Reduction:
@@ -117,6 +134,7 @@ class _Reduction:
         self.metrics = METRICS + (("bev_iou",) if bev else ())
         self.interval = INTERVAL_METRICS + (("bev_iou",) if bev else ())
         self.stats = {name: LinkSums() for name in schemes}
+        self.bins = {name: LinkBins() for name in schemes}
         self.ap: dict[str, list[np.ndarray]] = {m: [] for m in self.metrics}
         one = np.zeros((1, len(schemes)))
         self.n_contrasts = len(regimes.contrast_columns(dict.fromkeys(METRICS, one), schemes))
@@ -138,6 +156,7 @@ class _Reduction:
     def add(self, chunk: SchemesChunk) -> None:
         for name in self.schemes:
             self.stats[name] = self.stats[name] + chunk.links[name]
+            self.bins[name].parts.append(chunk.bins[name])
         ap = {m: np.stack([chunk.ap[m][name] for name in self.schemes], axis=1)
               for m in self.metrics}
         diffs = regimes.contrast_columns({m: ap[m] for m in METRICS}, self.schemes)
@@ -159,12 +178,14 @@ class _Reduction:
             for m in self.interval:
                 row[f"{m}_ci_low"] = float(low[self._index(m, j)])
                 row[f"{m}_ci_high"] = float(high[self._index(m, j)])
-            rows.append(row | self.stats[scheme].row())
+            rows.append(row | self.stats[scheme].row(self.bins[scheme].medians()))
         contrasts = []
         for j, ((contrast, metric), d) in enumerate(diffs.items(), start=len(self.schemes)):
             contrasts.append(dict(contrast=contrast, metric=metric, difference=float(d.mean()),
                                   ci_low=float(low[j]), ci_high=float(high[j])))
-        return rows, contrasts
+        links = [dict(scheme=scheme, **row) for scheme in self.schemes
+                 for row in self.bins[scheme].rows()]
+        return rows, contrasts, links
 
 
 class SchemeComparison:
@@ -175,8 +196,9 @@ class SchemeComparison:
               "bootstrap")
     options: dict = {}
     fixed_columns = ("power", "bandwidth")
-    outputs = ("results.csv", "results.parquet", "table2.md", "table2.tex", "contrasts.csv")
-    frames = ("results", "contrasts")
+    outputs = ("results.csv", "results.parquet", "table2.md", "table2.tex", "contrasts.csv",
+               "links.csv")
+    frames = ("results", "contrasts", "links")
     derived_from = ()
     draws_figure = False
     section = True
@@ -191,7 +213,7 @@ class SchemeComparison:
         return plan.study(self.name) is not None
 
     def task_options(self, study) -> tuple:
-        return tuple(SCHEMES)
+        return SCHEME_ROWS
 
     def tasks(self, ctx: Context, s: Settings, options: tuple) -> list[Task]:
         size = chunk_size(s)
@@ -207,16 +229,30 @@ class SchemeComparison:
         metrics = METRICS + (("bev_iou",) if bev else ())
         ap = {m: dict.fromkeys(task.options) for m in metrics}  # filled in the task's turn
         sums = dict.fromkeys(task.options)
+        bins = dict.fromkeys(task.options)
         clamped = ClampCount()
         for name in in_turn(tuple(task.options), task_turn(task.n_cavs, task.chunk_index)):
-            res = stages.delivered(s, name, scene, keep)
-            for m, values in zip(METRICS, stages.predict(s, scene, res), strict=True):
-                ap[m][name] = values[:n]
+            if name in SCHEMES:
+                res = stages.delivered(s, name, scene, keep)
+                values = stages.predict(s, scene, res)
+            else:  # the oracle judger, the one row that is not an allocation scheme
+                best = judgers.oracle_delivery(
+                    scene.present, scene.n_cavs - 1,
+                    lambda mask: stages.delivered(s, judgers.BASE, scene, mask),
+                    lambda res: stages.predict(s, scene, res),
+                    lambda: nothing_fused(scene))
+                res, values = best["delivery"], (best["ap50"], best["ap70"])
+            for m, v in zip(METRICS, values, strict=True):
+                ap[m][name] = v[:n]
             if bev:
                 ap["bev_iou"][name] = stages.predict_bev_iou(s, scene, res)[:n]
             sums[name] = LinkSums.of(res, scene.present, n)
             clamped = clamped + stages.clamped(s, res, n)
-        return SchemesChunk(ap, sums, dataclasses.asdict(clamped) if clamped.links else {})
+            part = LinkBins()
+            part.add(scene.distance_m[:n], scene.present[:n],
+                     {k: np.asarray(v)[:n] for k, v in res.items()})
+            bins[name] = part.parts[0]
+        return SchemesChunk(ap, sums, bins, dataclasses.asdict(clamped) if clamped.links else {})
 
     def decode(self, tree: dict) -> SchemesChunk:
         return SchemesChunk.from_tree(tree)
@@ -225,12 +261,14 @@ class SchemeComparison:
         return _Reduction(ctx, s, options, tasks)
 
     def frame(self, ctx: Context, study, rows: list) -> dict[str, pd.DataFrame]:
-        """results.csv's frame, and the paired contrasts of every setting."""
-        out, contrasts = [], []
-        for values, (point_rows, point_contrasts) in zip(study.points, rows, strict=True):
+        """results.csv's frame, the paired contrasts and links.csv's frame of every setting."""
+        out, contrasts, links = [], [], []
+        for values, (point_rows, point_contrasts, point_links) in zip(study.points, rows,
+                                                                      strict=True):
             cols = key_columns(study.columns, values)
             out += [cols | row for row in point_rows]
             contrasts += [cols | row for row in point_contrasts]
+            links += [cols | row for row in point_links]
         key_names = [KEYS[k].column for k in study.columns]
         bev = list(BEV_COLUMNS) if any("bev_iou" in r for r in out) else []
         cols = ["scheme", *key_names, *METRICS,
@@ -238,7 +276,8 @@ class SchemeComparison:
                 *bev, *LINK_COLUMNS]
         cframe = pd.DataFrame(contrasts, columns=["contrast", "metric", *key_names,
                                                   "difference", "ci_low", "ci_high"])
-        return {"results": pd.DataFrame(out)[cols], "contrasts": cframe}
+        lframe = pd.DataFrame(links, columns=["scheme", *key_names, *LINK_BIN_COLUMNS])
+        return {"results": pd.DataFrame(out)[cols], "contrasts": cframe, "links": lframe}
 
     def write(self, plan, results, stage: Path) -> dict[str, str]:
         from scjax.sweep import tables
@@ -252,6 +291,7 @@ class SchemeComparison:
         write_text(stage / "table2.md", md)
         write_text(stage / "table2.tex", tables.table2_latex(results.results, study.varying, meta))
         write_csv(stage / "contrasts.csv", results.contrasts)
+        write_csv(stage / "links.csv", results.links)
         return {"table2": md}
 
     def figures(self, plan, results) -> list:

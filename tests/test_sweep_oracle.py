@@ -1,0 +1,96 @@
+"""The oracle judger in the sweep (scjax.sweep.judgers): its AP@0.7 is at least C-AOL's and
+SmartCooper's in every geometry of every setting tried, by construction; it is a row of
+results.csv and contrasts.csv, not of Table II; links.csv comes with every comparison.
+
+Independent reference: the pipeline's own C-AOL and SmartCooper rows of the same chunk
+(the oracle's candidates include their subsets), and a brute-force loop over the subsets of
+one small chunk, each allocated, delivered and read one geometry at a time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from scjax import oracle
+from scjax.sweep import cli, config, judgers, keys, pipeline, products
+from scjax.sweep.products.schemes import SCHEME_ROWS
+
+TINY = ["geometries=60", "coverage_samples=64", "bootstrap=50"]
+
+
+def _chunks(tmp_path, overrides):
+    plan = config.resolve(None, [*TINY, "bandwidth=100", *overrides], str(tmp_path / "o"))
+    runner = pipeline.Runner(plan)
+    runner.load_tables()
+    ctx = runner.context
+    s = keys.as_settings(plan.study("schemes").points[0])
+    product = products.PRODUCTS["schemes"]
+    for task in product.tasks(ctx, s, SCHEME_ROWS):
+        scene = ctx.scenes.get(task.settings, task.n_cavs, task.chunk_index, task.size)
+        yield runner, s, scene, task.n_valid, product.chunk(ctx, task, scene).ap
+
+
+@pytest.mark.parametrize("overrides", [
+    [],
+    ["processing_latency=30"],
+    ["processing_latency=30", "adjuster=deadline", "age_charge=sent"],
+    ["processing_latency=10", "latency_jitter=20", "age=continuous", "allocation=weighted"],
+])
+def test_oracle_bounds_c_aol_and_smartcooper_in_every_geometry(tmp_path, overrides):
+    for _, _, _, _, ap in _chunks(tmp_path, overrides):
+        best = ap["ap70"][judgers.ORACLE]
+        assert np.all(best >= ap["ap70"]["C-AOL"])
+        assert np.all(best >= ap["ap70"]["SmartCooper"])
+
+
+def test_oracle_is_the_brute_force_best_subset(tmp_path):
+    runner, s, scene, n, ap = next(_chunks(tmp_path, ["processing_latency=30"]))
+    masks = oracle.subset_masks(scene.present, scene.n_cavs - 1)
+    want = np.full(n, -np.inf)
+    for mask in masks:  # each subset as SmartCooper with that judger mask
+        res = runner.stages.delivered(s, "SmartCooper", scene, mask)
+        _, ap70 = runner.stages.predict(s, scene, res)
+        want = np.maximum(want, ap70[:n])
+    np.testing.assert_array_equal(ap["ap70"][judgers.ORACLE], want)
+
+
+def test_oracle_row_links_csv_and_table2(tmp_path):
+    out = tmp_path / "pt"
+    assert cli.main(["--sweep", "point", *TINY, "processing_latency=30", "--out", str(out),
+                     "--quiet"]) == 0
+    res = pd.read_csv(out / "results.csv")
+    assert list(res.scheme)[-1] == judgers.ORACLE
+    assert judgers.ORACLE not in (out / "table2.md").read_text()
+    con = pd.read_csv(out / "contrasts.csv")
+    assert set(con[con.contrast == "oracle_vs_caol"].metric) == {"ap50", "ap70"}
+    links = pd.read_csv(out / "links.csv")
+    assert set(links.scheme) == set(res.scheme)
+    assert (links.bin_high_m - links.bin_low_m == 21).all()
+    # every link counted once per scheme, in the bins of the setting's collaborators
+    counts = links.groupby("scheme").links.sum()
+    assert counts.nunique() == 1
+    # a median airtime, not a mean dominated by a dead link
+    twd = res[res.scheme == "TWD"].median_transmit_ms.item()
+    assert 0 < twd < 1e4
+
+
+def test_judger_fit_sweep_writes_its_tables(tmp_path):
+    out = tmp_path / "jf"
+    assert cli.main(["--sweep", "judger_fit", "geometries=40", "coverage_samples=64",
+                     "bootstrap=20", "processing_latency=30", "--out", str(out), "--quiet"]) == 0
+    fit = pd.read_csv(out / "judger_fit.csv")
+    assert list(fit.judger) == ["paper", "fitted"]
+    assert (fit.fit_seed == 0).all() and (fit.report_seed == 1).all()
+    grid = pd.read_csv(out / "judger_fit_grid.csv")
+    assert fit.fit_ap70.iloc[1] == grid.fit_ap70.max() >= fit.fit_ap70.iloc[0]
+    # the report is the scheme comparison of the fitted thresholds on the report seed
+    plan = config.resolve("point", ["geometries=40", "coverage_samples=64", "bootstrap=20",
+                                    "processing_latency=30"], str(tmp_path / "o"))
+    point = dict(plan.study("schemes").points[0], seed=1,
+                 **{k: fit[k].iloc[1] for k in ("threshold_3cav", "threshold_4cav",
+                                                "distance_factor")})
+    _, con, _ = pipeline.Runner(plan).scheme_point(point)
+    want = next(c for c in con if c["contrast"] == "smartcooper_vs_caol" and c["metric"] == "ap70")
+    assert fit.smartcooper_vs_caol_ap70.iloc[1] == pytest.approx(want["difference"], rel=1e-5)
