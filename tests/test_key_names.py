@@ -70,6 +70,7 @@ CONSUMERS = {
     "bootstrap_resamples": (stats.bootstrap_mean_ci, stats.ResampleMeans),
     "ci_level": (stats.bootstrap_mean_ci, stats.percentile_interval),
     "seed": (stats.bootstrap_mean_ci,),
+    "bootstrap_blocks_above": (stats.bootstrap_mean_ci, stats.ResampleMeans),
 }
 
 #: field -> why no library function takes it as a parameter of that name.

@@ -42,6 +42,7 @@ from scjax.ap_table.table import CLAMP_LATENCY
 from scjax.errors import InputError
 from scjax.readings import Judger, Readings
 from scjax.sweep._format import format_value
+from scjax.sweep.stats import BLOCKS_ABOVE, BOOTSTRAP_BLOCKS
 
 MAX_CAVS = geometry.MAX_CAVS  # counting the ego
 # The models' own defaults, so that a sweep without overrides runs the models as shipped.
@@ -413,6 +414,10 @@ KEYS: dict[str, Key] = {
         Key("ci", 0.95, "", "confidence level of the bootstrap intervals",
             _real(0, 1, "a probability", low_open=True, high_open=True), "ci",
             field="ci_level", stages={"bootstrap"}),
+        Key("bootstrap_blocks_above", BLOCKS_ABOVE, "", "above this many geometries a "
+            f"setting's bootstrap resamples {BOOTSTRAP_BLOCKS} blocks of them (0: always)",
+            _integer(0, 100_000_000), "bootstrap_blocks_above",
+            field="bootstrap_blocks_above", stages={"bootstrap"}),
         Key("chunk", 16_384, "", "geometries per streamed chunk (bounds memory; fixed shapes)",
             _integer(1, 1 << 22), "chunk", field="chunk_size", stages={"sampling"}),
     )

@@ -30,6 +30,23 @@ setting of a sweep has the same three: the counts of the last resample sets are 
 (compact integers, at most :data:`KEPT_COUNTS_BYTES`) and the next setting multiplies them
 without drawing or counting again (82 of a setting's 107 ms at 10,000 geometries).
 
+Above :data:`BLOCKS_ABOVE` geometries (the ``bootstrap_blocks_above`` key) the bootstrap
+resamples fixed *blocks* of geometries instead (:class:`BlockResampleMeans`): the G
+geometries, in the order they are fed, are cut into :data:`BOOTSTRAP_BLOCKS` consecutive
+blocks whose sizes differ by at most one, each block's column sums are taken once, and a
+resample draws ``K`` blocks with replacement, its mean the resampled sums over the
+resampled sizes (the ratio of a cluster bootstrap). The geometries of a setting are iid
+draws, so its block sums are iid too (up to the one-geometry difference in size), and
+the bootstrap over them estimates the same sampling distribution of the mean: its
+variance is ``(K - 1) / K`` of the blocks' spread over ``K``, that is ``s^2 / G`` up to the
+error of estimating it from K block means (about ``sqrt(1 / (2 K))`` relative to the
+interval's width where the block means are near normal, 1.1% at 4,096 blocks; the
+skewness of the mean carries over because a block mean's skewness is the geometries'
+over ``sqrt(G / K)``). Its cost is ``B x K`` counts, whatever G is, and the counts
+depend on K, B and the seed only, so every setting above the threshold shares one set
+(kept as below). With ``K >= G`` a block is one geometry and the draws are those of the
+full bootstrap: the same bytes.
+
 Either way a rerun with the same seed draws the same numbers in the same order and gives
 the same bytes. The products run at one BLAS thread (:func:`one_blas_thread`), so the bytes
 do not depend on how many cores the machine has either.
@@ -44,7 +61,8 @@ import threading
 import numpy as np
 import threadpoolctl
 
-__all__ = ["KEPT_COUNTS_BYTES", "TILE_GEOMETRIES", "ResampleMeans", "bootstrap_mean_ci",
+__all__ = ["BLOCKS_ABOVE", "BOOTSTRAP_BLOCKS", "KEPT_COUNTS_BYTES", "TILE_GEOMETRIES",
+           "BlockResampleMeans", "ResampleMeans", "bootstrap_mean_ci", "resample_means_for",
            "one_blas_thread", "percentile_interval", "quantile_over_geometries"]
 
 _BOOTSTRAP_STREAM = 0xB007  # separates the bootstrap's random stream from the JAX draws
@@ -61,6 +79,20 @@ _BLOCK_CELLS = 1 << 17
 #: 10 MB at the default 10,000 geometries x 1,000 resamples; a set larger than this is
 #: counted block by block as it is used and not kept.
 KEPT_COUNTS_BYTES = 64 << 20
+#: Blocks of geometries the bootstrap resamples above :data:`BLOCKS_ABOVE` geometries
+#: (:class:`BlockResampleMeans`): 4,096, so the spread of the mean is estimated from enough
+#: block means that the interval's width is off by about ``sqrt(1 / (2 K))``, 1.1%
+#: (an endpoint by 0.02 standard errors, a quarter of the Monte Carlo error of a
+#: 1,000-resample percentile endpoint, about ``2.7 / sqrt(B)`` standard errors), while
+#: the ``[B, K]`` counts (4 MB at 1,000 resamples) stay within one tile.
+BOOTSTRAP_BLOCKS = 1 << 12
+#: Geometries per setting above which the bootstrap resamples blocks (the default of the
+#: ``bootstrap_blocks_above`` key): above every shipped sweep (the default sweep's 10,000,
+#: the grids' 4,000), so their intervals keep their bytes, and where a block holds 24
+#: geometries or more, so the block means are already close to normal and the interval
+#: is the full bootstrap's within its Monte Carlo error (tests/test_stats.py); above it
+#: the full bootstrap's ``G x B`` draws grow with G, the blocks' ``K x B`` do not.
+BLOCKS_ABOVE = 100_000
 _KEPT: collections.OrderedDict = collections.OrderedDict()  # (G, B, seed, tile) -> blocks
 _KEPT_LOCK = threading.Lock()
 
@@ -185,17 +217,25 @@ class ResampleMeans:
     Above one tile (:data:`TILE_GEOMETRIES`) each tile is counted and multiplied as soon
     as its rows are in (the draws are taken tile by tile, :func:`_resample_draws`), and
     only the rows of the tile being filled are held; up to one tile nothing can start
-    before the last row (every draw ranges over all G). Either way :meth:`means` returns
-    the same bytes as feeding all of ``x`` at once.
+    before the last row (every draw ranges over all G). Above ``bootstrap_blocks_above``
+    rows it is :class:`BlockResampleMeans` (the module docstring). Either way :meth:`means`
+    returns the same bytes as feeding all of ``x`` at once.
 
     Args:
         n: rows G in all. n_columns: S. bootstrap_resamples: B. seed: the bootstrap's seed.
+        bootstrap_blocks_above: resample :data:`BOOTSTRAP_BLOCKS` blocks of rows where
+            ``n`` exceeds it (default :data:`BLOCKS_ABOVE`; 0: always).
     """
 
     def __init__(self, n: int, n_columns: int, *, bootstrap_resamples: int, seed: int,
-                 tile: int = TILE_GEOMETRIES):
+                 tile: int = TILE_GEOMETRIES, bootstrap_blocks_above: int = BLOCKS_ABOVE):
         self.n, self.tile = n, tile
         b = bootstrap_resamples
+        self._by_block = (BlockResampleMeans(n, n_columns, bootstrap_resamples=b, seed=seed,
+                                             tile=tile)
+                          if n > bootstrap_blocks_above else None)
+        if self._by_block is not None:
+            return
         # up to one tile the counts (kept for the next setting); above it the draws
         self._draws = (_one_tile_counts(n, b, seed, tile) if n <= tile else
                        _resample_draws(n, b, _bootstrap_rng(seed), tile))
@@ -209,6 +249,8 @@ class ResampleMeans:
     def add(self, rows) -> None:
         """The next rows of ``x``, ``[m, S]`` (float64; used as given, not copied: leave
         them unchanged)."""
+        if self._by_block is not None:
+            return self._by_block.add(rows)
         rows = np.asarray(rows, np.float64)
         if self._fed + len(rows) > self.n:
             raise ValueError(f"{self._fed + len(rows)} rows fed, {self.n} expected")
@@ -219,6 +261,8 @@ class ResampleMeans:
 
     def means(self) -> np.ndarray:
         """``[B, S]`` means over the resamples (every row fed)."""
+        if self._by_block is not None:
+            return self._by_block.means()
         if self._fed != self.n:
             raise ValueError(f"{self._fed} rows fed, {self.n} expected")
         if self.n <= self.tile and self._next is None:  # the counts, now that x is whole
@@ -249,10 +293,72 @@ class ResampleMeans:
             self._next = next(self._draws, None)
 
 
-def _resample_means(x, n_resamples: int, seed: int, tile: int = TILE_GEOMETRIES):
+class BlockResampleMeans:
+    """The block bootstrap's resample means of ``x [G, S]`` (the module docstring), fed its
+    rows in order like :class:`ResampleMeans`: each block's column sums are taken as soon
+    as its rows are in, and only the rows of the block being filled are held. The bytes do
+    not depend on how the rows are split into calls of :meth:`add`.
+
+    Args:
+        n: rows G in all. n_columns: S. bootstrap_resamples: B. seed: the bootstrap's seed.
+        blocks: K, at most ``n`` (default :data:`BOOTSTRAP_BLOCKS`, or ``n`` where fewer).
+    """
+
+    def __init__(self, n: int, n_columns: int, *, bootstrap_resamples: int, seed: int,
+                 tile: int = TILE_GEOMETRIES, blocks: int | None = None):
+        k = min(n, BOOTSTRAP_BLOCKS) if blocks is None else blocks
+        if not 1 <= k <= n:
+            raise ValueError(f"blocks={k}: must be 1 to the {n} rows")
+        self.n, self.n_resamples, self.seed = n, bootstrap_resamples, seed
+        self.tile = max(tile, k)  # the counts of K blocks: one tile (kept for the next setting)
+        #: ``[K + 1]`` first row of each block (and n): sizes differ by at most one
+        self.bounds = np.arange(k + 1, dtype=np.int64) * n // k
+        self.sizes = np.diff(self.bounds).astype(np.float64)
+        self._sums = np.zeros((k, n_columns))
+        self._rows = np.empty((0, n_columns))  # fed, not yet summed: from row self._start
+        self._start = 0
+        self._done = 0  # blocks summed
+
+    def add(self, rows) -> None:
+        """The next rows of ``x``, ``[m, S]`` (float64)."""
+        rows = np.asarray(rows, np.float64)
+        fed = self._start + len(self._rows) + len(rows)
+        if fed > self.n:
+            raise ValueError(f"{fed} rows fed, {self.n} expected")
+        buf = np.concatenate([self._rows, rows]) if len(self._rows) else rows
+        whole = int(np.searchsorted(self.bounds, fed, side="right")) - 1  # blocks all in
+        if whole > self._done:
+            end = int(self.bounds[whole]) - self._start
+            # one row sum per block, each from its own rows in order: the same bytes
+            # however the rows arrived
+            self._sums[self._done:whole] = np.add.reduceat(
+                buf[:end], self.bounds[self._done:whole] - self._start, axis=0)
+            buf = buf[end:]
+            self._start, self._done = int(self.bounds[whole]), whole
+        self._rows = buf.copy()  # less than a block; the caller may reuse its array
+
+    def means(self) -> np.ndarray:
+        """``[B, S]`` means over the resamples: resampled block sums over resampled sizes."""
+        k = len(self.sizes)
+        if self._done != k:
+            raise ValueError(f"{self._start + len(self._rows)} rows fed, {self.n} expected")
+        sums = np.empty((self.n_resamples, self._sums.shape[1]))
+        sizes = np.empty(self.n_resamples)
+        counts = np.empty(_block_resamples(k, self.n_resamples, self.tile) * k)
+        with one_blas_thread():
+            for b0, m, _, _, c in _one_tile_counts(k, self.n_resamples, self.seed, self.tile):
+                f = counts[: m * k].reshape(m, k)
+                f[...] = c
+                sums[b0 : b0 + m] = f @ self._sums
+                sizes[b0 : b0 + m] = f @ self.sizes
+        return sums / sizes[:, None]
+
+
+def _resample_means(x, n_resamples: int, seed: int, tile: int = TILE_GEOMETRIES,
+                    bootstrap_blocks_above: int = BLOCKS_ABOVE):
     """``[B, S]`` means of ``x [G, S]`` (float64) over the bootstrap resamples."""
     acc = ResampleMeans(x.shape[0], x.shape[1], bootstrap_resamples=n_resamples, seed=seed,
-                        tile=tile)
+                        tile=tile, bootstrap_blocks_above=bootstrap_blocks_above)
     acc.add(x)
     return acc.means()
 
@@ -263,7 +369,8 @@ def percentile_interval(means, *, ci_level: float) -> tuple[np.ndarray, np.ndarr
     return np.quantile(means, tail, axis=0), np.quantile(means, 1.0 - tail, axis=0)
 
 
-def bootstrap_mean_ci(samples, *, bootstrap_resamples: int, ci_level: float, seed: int):
+def bootstrap_mean_ci(samples, *, bootstrap_resamples: int, ci_level: float, seed: int,
+                      bootstrap_blocks_above: int = BLOCKS_ABOVE):
     """Percentile bootstrap interval of the mean of every column.
 
     Args:
@@ -271,6 +378,8 @@ def bootstrap_mean_ci(samples, *, bootstrap_resamples: int, ci_level: float, see
         bootstrap_resamples: bootstrap resamples B.
         ci_level: confidence level in (0, 1), e.g. 0.95.
         seed: seeds the resampling (a rerun gives the same interval).
+        bootstrap_blocks_above: above this many rows, resample :data:`BOOTSTRAP_BLOCKS`
+            blocks of rows (:class:`BlockResampleMeans`).
 
     Returns:
         ``(low, high)``, each ``[S]``.
@@ -278,8 +387,17 @@ def bootstrap_mean_ci(samples, *, bootstrap_resamples: int, ci_level: float, see
     x = np.asarray(samples, dtype=np.float64)
     if x.ndim == 1:
         x = x[:, None]
-    return percentile_interval(_resample_means(np.ascontiguousarray(x), bootstrap_resamples,
-                                               seed), ci_level=ci_level)
+    means = _resample_means(np.ascontiguousarray(x), bootstrap_resamples, seed,
+                            bootstrap_blocks_above=bootstrap_blocks_above)
+    return percentile_interval(means, ci_level=ci_level)
+
+
+def resample_means_for(boot, n: int, n_columns: int) -> ResampleMeans:
+    """The :class:`ResampleMeans` of ``n`` rows and ``n_columns`` columns that the
+    bootstrap settings ``boot`` (``Settings.view("bootstrap")``) ask for: their
+    resamples, seed and block threshold."""
+    return ResampleMeans(n, n_columns, bootstrap_resamples=boot.bootstrap_resamples,
+                         seed=boot.seed, bootstrap_blocks_above=boot.bootstrap_blocks_above)
 
 
 def quantile_over_geometries(values, q: float) -> float:
