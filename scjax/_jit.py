@@ -43,12 +43,14 @@ compiled again and replaced, with one line on stderr (once per process). Later c
 executable ``jax.jit`` would run, so the results are the same bytes with the cache on or
 off (tests/test_jit_cache.py).
 
-Every kernel is compiled with :data:`COMPILER_OPTIONS`, with the cache on or off and from
-any entry point (the command line, a notebook, a dask worker), so a kernel gives the same
-bytes wherever it is called from (inside another ``jax.jit``, where JAX takes no options,
-it is compiled as part of that program): XLA's CPU backend generates its loops with the
-classic elemental emitters instead of the newer fusion emitters. Measured on the cold default
-sweep (2-core CPU, 15 programs): 11.3-13.7 s of compile time -> 7.8-9.2 s, the kernels
+On the CPU backend every kernel is compiled with :data:`COMPILER_OPTIONS`, with the cache
+on or off and from any entry point (the command line, a notebook, a dask worker); on any
+other backend (a GPU) a kernel is its plain ``jax.jit``, neither the options nor the
+executables on disk (tests/test_jit_cache.py forces the backend's name). On the CPU a
+kernel gives the same bytes wherever it is called from (inside another ``jax.jit``, where
+JAX takes no options, it is compiled as part of that program): XLA's CPU backend
+generates its loops with the classic elemental emitters instead of the newer fusion
+emitters. Measured on the cold default sweep (2-core CPU, 15 programs): 11.3-13.7 s of compile time -> 7.8-9.2 s, the kernels
 half as long to compile (``_jax_allocate`` 2.8 -> 1.3 s, ``deliver`` 1.0 -> 0.5 s, the
 coverage scores 0.8 -> 0.4 s), and the same compute time (a 300,000-geometry setting 9.3
 -10.7 s either way). Not the same bits: the two emitters round the Rician link gain's
@@ -215,11 +217,15 @@ class CachedJit:
 
     @property
     def _jit(self):
-        """The kernel's ``jax.jit``: with :data:`COMPILER_OPTIONS` unless XLA rejected them."""
-        return self._with_options if _STATE["options"] else self._without
+        """The kernel's ``jax.jit``: with :data:`COMPILER_OPTIONS` on the CPU backend unless
+        XLA rejected them; on any other backend without them (they are CPU code-generation
+        options, tested there only)."""
+        return self._with_options if _STATE["options"] and _on_cpu() else self._without
 
     def __getattr__(self, name):
-        return getattr(self._jit, name)
+        # a dunder (inspect's __signature__, ...) is the same on both jits: looked up
+        # without asking for the backend, which would start it at import time
+        return getattr(self._without if name.startswith("__") else self._jit, name)
 
     def __call__(self, *args, **kwargs):
         if _STATE["dir"] is None or self._plain or not _on_cpu() or jax.config.jax_disable_jit:

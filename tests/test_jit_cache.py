@@ -459,3 +459,65 @@ def test_any_byte_of_an_executable_changed_gives_the_same_result(cache_dir, wher
     data[int(where * len(data))] = value
     path.write_bytes(bytes(data))
     assert _bytes(_make(static_argnames=("n",))(x, y, n=3)) == good
+
+
+def _another_backend(monkeypatch, name="gpu"):
+    """What _jit reads to decide the backend, answering ``name`` (its memo forgotten; both
+    restored after the test)."""
+    monkeypatch.setattr(jax, "default_backend", lambda: name)
+    monkeypatch.setitem(_jit._STATE, "cpu", None)
+    monkeypatch.delitem(_jit._STATE, "cpu")
+
+
+@pytest.mark.parametrize("cache", ["off", "on"])
+def test_on_another_backend_it_is_plain_jax_jit_without_the_cpu_options_or_the_store(
+        cache, tmp_path, monkeypatch):
+    x = _gain_input()
+    on_cpu = _bytes(_make(_gain_kernel)(*x))  # the CPU path: with the options
+    plain = _bytes(jax.jit(_gain_kernel)(*x))
+    assert on_cpu == _bytes(_with_options(_gain_kernel)(*x)) and on_cpu != plain
+    monkeypatch.setitem(_jit._STATE, "dir", None if cache == "off" else tmp_path)
+    _another_backend(monkeypatch)
+
+    def store(*args, **kwargs):
+        raise AssertionError("the executable store was used off the CPU")
+
+    monkeypatch.setattr(_jit, "_load", store)
+    monkeypatch.setattr(_jit, "_save", store)
+    monkeypatch.setattr(_jit, "_host", store)
+    f = _make(_gain_kernel)
+
+    class NoOptions:
+        def __getattr__(self, name):
+            raise AssertionError(f"the CPU options' jit was used off the CPU ({name})")
+
+        def __call__(self, *args, **kwargs):
+            raise AssertionError("the CPU options' jit was called off the CPU")
+
+    f._with_options = NoOptions()
+    assert f._jit is f._without
+    assert _bytes(f(*x)) == plain  # the plain jax.jit's executable
+    assert _bytes(f.lower(*x).compile()(*x)) == plain  # jax.jit's attributes: the same
+    keys, d = jax.random.split(x[0], 2), jnp.stack([x[1], x[1]])
+    assert _bytes(jax.vmap(f)(keys, d)) == _bytes(jax.jit(jax.vmap(_gain_kernel))(keys, d))
+    assert not any(tmp_path.iterdir())
+    assert _jit._STATE["cpu"] is False  # it did ask the backend
+    # the results equal the CPU path's within float32 round-off (the options only move
+    # the last bit of the Rician gain on some links)
+    for a, b in zip(jax.tree.leaves(f(*x)), jax.tree.leaves(_with_options(_gain_kernel)(*x)),
+                    strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=4e-7, atol=0)
+
+
+def test_a_dunder_lookup_does_not_ask_for_the_backend(monkeypatch):
+    _another_backend(monkeypatch)
+
+    def no_backend():
+        raise AssertionError("asked for the backend")
+
+    monkeypatch.setattr(jax, "default_backend", no_backend)
+    f = _make(_gain_kernel)
+    assert not hasattr(f, "__no_such_dunder__")
+    import inspect
+
+    assert list(inspect.signature(f).parameters) == ["key", "distance_m"]
