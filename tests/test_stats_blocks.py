@@ -132,3 +132,18 @@ def test_block_interval_covers_the_known_mean(dist):
         hits += int(lo[0] <= mean <= hi[0])
     sd = np.sqrt(CI * (1 - CI) / trials)
     assert abs(hits / trials - CI) < 4 * sd, hits / trials
+
+
+def test_the_bootstrap_settings_carry_the_threshold_to_the_resampler():
+    from scjax.sweep.keys import KEYS, Settings, defaults
+
+    assert KEYS["bootstrap_blocks_above"].default == stats.BLOCKS_ABOVE
+    assert KEYS["bootstrap_blocks_above"].parse("0") == 0
+    for above, by_block in ((0, True), (5_000, False)):
+        s = Settings.from_values(defaults() | {"bootstrap_blocks_above": above, "bootstrap": 20})
+        acc = stats.resample_means_for(s.view("bootstrap"), 5_000, 2)
+        assert (acc._by_block is not None) is by_block
+        x = np.random.default_rng(6).uniform(size=(5_000, 2))
+        acc.add(x)
+        ref = stats._resample_means(x, 20, seed=s.seed, bootstrap_blocks_above=above)
+        assert acc.means().tobytes() == ref.tobytes()
