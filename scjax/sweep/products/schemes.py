@@ -28,7 +28,7 @@ from scjax.sweep.links import LinkBins
 from scjax.sweep.products.base import ChunkResult, Context, Task, key_columns
 from scjax.sweep.scenes import SceneChunk, chunk_size, in_turn, scene_split, task_turn
 from scjax.sweep.stages import nothing_fused
-from scjax.sweep.stats import ResampleMeans, percentile_interval
+from scjax.sweep.stats import percentile_interval, resample_means_for
 
 __all__ = ["BEV_COLUMNS", "INTERVAL_METRICS", "LINK_COLUMNS", "METRICS", "SCHEME_ROWS",
            "LinkSums", "SchemeComparison", "SchemesChunk"]
@@ -139,9 +139,8 @@ class _Reduction:
         one = np.zeros((1, len(schemes)))
         self.n_contrasts = len(regimes.contrast_columns(dict.fromkeys(METRICS, one), schemes))
         boot = s.view("bootstrap")
-        self.boot = ResampleMeans(sum(t.n_valid for t in tasks),
-                                  len(self.interval) * len(schemes) + self.n_contrasts,
-                                  bootstrap_resamples=boot.bootstrap_resamples, seed=boot.seed)
+        self.boot = resample_means_for(boot, sum(t.n_valid for t in tasks),
+                                       len(self.interval) * len(schemes) + self.n_contrasts)
 
     def _columns(self, ap: dict, diffs: dict) -> list:
         first, *rest = self.interval
