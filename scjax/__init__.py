@@ -7,6 +7,10 @@ stack) and ``scjax.sweep`` are imported on demand (cvxpy only when the cvxpy sol
 asked for, matplotlib only when a figure is drawn). ``scjax.enable_cache()`` keeps the
 compiled XLA programs on disk across runs and ``scjax.fast_compile()`` compiles them
 faster on the CPU (:mod:`scjax._cache`).
+
+The Python API: ``scjax.run(power=[4, 8])`` runs a sweep and returns its
+:class:`~scjax.sweep.api.Results`; ``scjax.evaluate_scene(distances_m=...)`` reads
+hand-made geometries exactly as the sweep does (:mod:`scjax.sweep.api`).
 """
 
 import importlib
@@ -19,9 +23,15 @@ from scjax.errors import InfeasibleError, InputError, ScjaxError, SolverError, T
 _KERNELS = ("channel", "compression", "coverage", "geometry", "judger", "units")
 
 
+#: The Python API (scjax.sweep.api), loaded on first use.
+_API = ("Results", "evaluate_scene", "run")
+
+
 def __getattr__(name):
     if name in _KERNELS:
         return importlib.import_module(f"scjax.{name}")
+    if name in _API:
+        return getattr(importlib.import_module("scjax.sweep.api"), name)
     raise AttributeError(f"module 'scjax' has no attribute {name!r}")
 
 
@@ -32,6 +42,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "InfeasibleError",
+    "Results",
     "InputError",
     "ScjaxError",
     "SolverError",
@@ -41,8 +52,10 @@ __all__ = [
     "compression",
     "coverage",
     "enable_cache",
+    "evaluate_scene",
     "fast_compile",
     "geometry",
     "judger",
+    "run",
     "units",
 ]

@@ -20,8 +20,9 @@ from scjax.errors import OutputError
 from scjax.sweep import cli, config, outputs, pipeline, products, scenes, stages, stats, tables
 
 RESULTS_COLUMNS = ["scheme", "power_mw", "bandwidth_mhz", "ap50", "ap70", "ap50_ci_low",
-                   "ap50_ci_high", "mean_alpha", "mean_bits_sent_mbit", "mean_transmit_ms",
-                   "late_fraction", "mean_age_ms", "fused_fraction", "bandwidth_used_mhz"]
+                   "ap50_ci_high", "ap70_ci_low", "ap70_ci_high", "mean_alpha",
+                   "mean_bits_sent_mbit", "mean_transmit_ms", "late_fraction", "mean_age_ms",
+                   "fused_fraction", "bandwidth_used_mhz"]
 MIN_BANDWIDTH_COLUMNS = ["scheme", "power_mw", "reading", "min_bandwidth_mhz", "q25_mhz",
                          "q75_mhz", "infeasible_fraction", "reduction_vs_caol_pct"]
 #: What a sweep without a complete power x bandwidth grid writes (no regime map).

@@ -37,6 +37,9 @@ def test_results_hold_the_schemes_invariants(default_run):
     assert len(res) == 25 and not res[["ap50", "ap70", "ap50_ci_low", "ap50_ci_high"]].isna().any().any()
     assert ((0 <= res.ap50) & (res.ap50 <= 1) & (0 <= res.ap70) & (res.ap70 <= 1)).all()
     assert (res.ap50_ci_low <= res.ap50 + 1e-12).all() and (res.ap50 <= res.ap50_ci_high + 1e-12).all()
+    # every metric has its interval (AP@0.7 too), from the same paired resamples
+    assert (res.ap70_ci_low <= res.ap70 + 1e-12).all() and (res.ap70 <= res.ap70_ci_high + 1e-12).all()
+    assert not res[["ap70_ci_low", "ap70_ci_high"]].isna().any().any()
     nf = res[res.scheme == "No Fusion"]
     assert nf.ap50.nunique() == 1 and (nf.fused_fraction == 0).all()
     # No Fusion is the table's ego-alone baseline.

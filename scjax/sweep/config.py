@@ -29,6 +29,7 @@ does, so ``power=4,8,12`` is exactly the power half of Table II.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import hashlib
 import itertools
 from pathlib import Path
@@ -140,7 +141,8 @@ def parse_overrides(args: list[str] | tuple[str, ...]) -> dict[str, tuple]:
         if not sep or not name:
             raise InputError(f"{arg}: expected key=value or key=a,b,c")
         if name not in KEYS:
-            raise InputError(f"{arg}: unknown key {name!r} (--help lists the keys)")
+            raise InputError(f"{arg}: unknown key {name!r}{did_you_mean(name)} (--help lists "
+                             "the keys)")
         if name in out:
             raise InputError(f"{arg}: key {name!r} given twice")
         if text.strip() == "":
@@ -150,6 +152,13 @@ def parse_overrides(args: list[str] | tuple[str, ...]) -> dict[str, tuple]:
             raise InputError(f"{name}={text}: empty list item")
         out[name] = _dedupe(KEYS[name].parse(item.strip()) for item in items)
     return out
+
+
+def did_you_mean(name: str) -> str:
+    """``"; did you mean `power`?"`` for the key nearest an unknown name (nothing when no
+    key is near)."""
+    close = difflib.get_close_matches(str(name).strip().lower(), KEYS, n=1, cutoff=0.7)
+    return f"; did you mean `{close[0]}`?" if close else ""
 
 
 def _dedupe(values) -> tuple:
@@ -165,7 +174,7 @@ def _dedupe(values) -> tuple:
 
 def _parse_values(where: str, name: str, value, *, allow_list: bool) -> tuple:
     if name not in KEYS:
-        raise InputError(f"{where}: unknown key {name!r}")
+        raise InputError(f"{where}: unknown key {name!r}{did_you_mean(name)}")
     items = value if isinstance(value, list) else [value]
     if isinstance(value, list) and not allow_list:
         raise InputError(f"{where}: {name} must be a single value in [settings], got a list")
@@ -237,8 +246,12 @@ def _points(kind: str, grids: list[dict], base: dict, cli: dict[str, tuple]) -> 
     return points
 
 
-def resolve(sweep: str | None, overrides: list[str] | tuple[str, ...], out: str | None = None) -> Plan:
-    """Resolve and validate a sweep: the only place settings are combined."""
+def resolve(sweep: str | None, overrides: list[str] | tuple[str, ...], out: str | None = None,
+            *, check_out: bool = True) -> Plan:
+    """Resolve and validate a sweep: the only place settings are combined.
+
+    ``check_out``: check now that the output directory can be written (the command line;
+    the Python API writes nothing unless asked, and checks then)."""
     cli = parse_overrides(overrides)
     if sweep is None:
         sweep = "point" if any(len(v) > 1 for v in cli.values()) else "default"
@@ -262,7 +275,8 @@ def resolve(sweep: str | None, overrides: list[str] | tuple[str, ...], out: str 
         studies.append(Study(kind, tuple(pts), options, varying))
     name = path.stem
     out_path = Path(out) if out is not None else default_out(name, overrides)
-    check_out_dir(out_path)
+    if check_out:
+        check_out_dir(out_path)
     return Plan(
         name=name,
         source=_display_path(path),

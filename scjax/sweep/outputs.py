@@ -210,8 +210,9 @@ def save_figure(fig, stem: Path) -> list[str]:
 
 STATISTICS = {
     "ap50, ap70": "mean over geometries of the per-geometry AP from the AP table",
-    "ap50_ci_low, ap50_ci_high": "percentile bootstrap interval of the mean AP@0.5, resampling "
-    "geometries (paired across schemes), level `ci`, `bootstrap` resamples",
+    "ap50_ci_low, ap50_ci_high, ap70_ci_low, ap70_ci_high": "percentile bootstrap interval "
+    "of the mean AP@0.5 and AP@0.7, resampling geometries (paired across schemes and "
+    "metrics), level `ci`, `bootstrap` resamples",
     "mean_alpha, mean_age_ms": "mean over the fused collaborator links of the budget and of "
     "the data age at fusion (scjax.delivery; NaN when none is fused)",
     "mean_bits_sent_mbit, mean_transmit_ms": "mean over the transmitting links of the bits "

@@ -86,7 +86,7 @@ def nothing_fused(scene: SceneChunk) -> dict:
     shape = scene.distance_m.shape
     zeros, no = np.zeros(shape), np.zeros(shape, bool)
     return dict(fused=no, transmits=no, late=no, alpha=zeros, age_s=zeros, bits_sent=zeros,
-                transmit_time_s=zeros, bandwidth_hz=zeros)
+                transmit_time_s=zeros, bandwidth_hz=zeros, capacity_bps=zeros)
 
 
 def _link_arguments(spec, scene: SceneChunk, keep, s) -> dict:
@@ -195,7 +195,7 @@ class Stages:
     def deliver(self, point, scheme: str, scene: SceneChunk, alloc: dict) -> dict:
         """The delivery of an allocation (:func:`scjax.delivery.deliver`), ``[c, K]`` each:
         ``fused``, ``alpha``, ``bits_sent``, ``transmit_time_s``, ``age_s``, ``late``,
-        plus the allocation's ``transmits`` and ``bandwidth_hz``."""
+        plus the allocation's ``transmits``, ``bandwidth_hz`` and ``capacity_bps``."""
         s = as_settings(point)
         timing = s.readings().timing
         table = (self.link_table(s.ap_table, s.ap_convention)
@@ -205,7 +205,8 @@ class Stages:
                                codec=self.codec(s.ap_table),
                                distance_m=jnp.asarray(scene.distance_m), link_table=table)
         res = {f.name: np.asarray(getattr(out, f.name)) for f in dataclasses.fields(out)}
-        return res | dict(transmits=alloc["transmits"], bandwidth_hz=alloc["bandwidth_hz"])
+        return res | dict(transmits=alloc["transmits"], bandwidth_hz=alloc["bandwidth_hz"],
+                          capacity_bps=alloc["capacity_bps"])
 
     def delivered(self, point, scheme: str, scene: SceneChunk, keep: np.ndarray | None
                   ) -> dict:

@@ -101,12 +101,14 @@ def caption(meta: dict, cols, metric: str) -> str:
     )
 
 
-def table2_markdown(frame: pd.DataFrame, varying: tuple[str, ...], meta: dict) -> str:
-    """Table II as markdown: one table per AP (and per combination of other varying keys)."""
+def table2_markdown(frame: pd.DataFrame, varying: tuple[str, ...], meta: dict,
+                    metrics: tuple[str, ...] = ("ap50", "ap70")) -> str:
+    """Table II as markdown: one table per AP of ``metrics`` (and per combination of other
+    varying keys)."""
     out = []
     for title, sub, block_meta in _blocks(frame, varying, meta):
         cols = layout(list(zip(sub.power_mw, sub.bandwidth_mhz, strict=True)))
-        for metric in ("ap50", "ap70"):
+        for metric in metrics:
             head = f"**Table II, {_AP_NAMES[metric]}**" + (f" ({title})" if title else "")
             out.append(head + ": " + caption(block_meta, cols, metric))
             out.append("")

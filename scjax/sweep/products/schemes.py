@@ -22,7 +22,7 @@ __all__ = ["INTERVAL_METRICS", "LINK_COLUMNS", "METRICS", "LinkSums", "SchemeCom
 #: The AP metrics of a scheme's rows (each with its interval columns).
 METRICS = ("ap50", "ap70")
 #: The metrics whose mean gets a bootstrap interval (``<metric>_ci_low``, ``_ci_high``).
-INTERVAL_METRICS = ("ap50",)
+INTERVAL_METRICS = ("ap50", "ap70")
 #: The link statistics of results.csv, in order (see scjax.sweep.outputs.STATISTICS).
 LINK_COLUMNS = ("mean_alpha", "mean_bits_sent_mbit", "mean_transmit_ms", "late_fraction",
                 "mean_age_ms", "fused_fraction", "bandwidth_used_mhz")
