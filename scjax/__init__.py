@@ -16,6 +16,7 @@ hand-made geometries exactly as the sweep does (:mod:`scjax.sweep.api`).
 import importlib
 
 from scjax._cache import enable_cache, fast_compile
+from scjax._version import __version__
 from scjax.errors import InfeasibleError, InputError, ScjaxError, SolverError, TableError
 
 # The kernels (and with them JAX) load on first use, so that `python -m scjax.sweep` sets
@@ -38,7 +39,6 @@ def __getattr__(name):
 def __dir__():
     return sorted(__all__)
 
-__version__ = "0.1.0"
 
 __all__ = [
     "InfeasibleError",

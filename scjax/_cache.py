@@ -28,12 +28,11 @@ read as a miss, so the next compile writes it again.
 
 from __future__ import annotations
 
-import functools
-import hashlib
 import os
 import sys
-import tempfile
 from pathlib import Path
+
+from scjax._files import code_fingerprint, write_atomic  # noqa: F401 (re-exported)
 
 __all__ = ["AtomicFileCache", "cache_dir", "code_fingerprint", "enable_cache", "fast_compile",
            "write_atomic"]
@@ -114,21 +113,6 @@ def enable_cache(path: str | os.PathLike | None = None) -> Path | None:
     return target
 
 
-@functools.cache
-def code_fingerprint() -> str:
-    """sha256 over the source files of the installed ``scjax`` package (paths and bytes):
-    a result (a checkpoint) or an executable (:mod:`scjax._jit`) made by other code is
-    never reused. Computed once per process."""
-    import scjax
-
-    root = Path(scjax.__file__).resolve().parent
-    h = hashlib.sha256(scjax.__version__.encode())
-    for path in sorted(root.rglob("*.py")):
-        h.update(path.relative_to(root).as_posix().encode() + b"\0")
-        h.update(path.read_bytes())
-    return h.hexdigest()
-
-
 #: What JAX appends to a cache key to name its file (``jax/_src/lru_cache.py``).
 ENTRY_SUFFIX = "-cache"
 
@@ -174,24 +158,6 @@ class AtomicFileCache:
         if entry.exists():
             return
         write_atomic(entry, value, prefix=f".{key}.")
-
-
-def write_atomic(path: Path, data, *, prefix: str | None = None) -> None:
-    """Write ``data`` (bytes-like) to ``path`` whole or not at all: into a temporary file
-    in the same folder (``prefix``, default ``.<stem>.``; suffix ``.tmp``), renamed over
-    ``path`` (``os.replace`` is atomic on POSIX and Windows). The temporary file is
-    removed on any failure, which is raised. The cache's entries, the executables and the
-    sweep's checkpoints are all written by it."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=prefix or f".{path.stem}.",
-                               suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _install(cc, target: Path) -> bool:

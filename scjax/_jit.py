@@ -75,7 +75,7 @@ from pathlib import Path
 
 import jax
 
-from scjax._cache import code_fingerprint, write_atomic
+from scjax._files import code_fingerprint, write_atomic
 
 __all__ = ["cached_jit", "directory", "set_directory"]
 

@@ -23,7 +23,7 @@ import pandas as pd
 import pytest
 from test_sweep_outputs import TINY, FakeAllocationModule, FakeTableModule
 
-from scjax.sweep import cli, files, outputs, pipeline
+from scjax.sweep import cli, files, outputs, stages
 
 ROOT = Path(__file__).resolve().parents[1]
 ONE_LINE_PREFIX = "python -m scjax.sweep: error: "
@@ -31,8 +31,8 @@ ONE_LINE_PREFIX = "python -m scjax.sweep: error: "
 
 @pytest.fixture
 def stand_ins(monkeypatch):
-    monkeypatch.setattr(pipeline, "allocation", FakeAllocationModule())
-    monkeypatch.setattr(pipeline, "ap_table", FakeTableModule())
+    monkeypatch.setattr(stages, "allocation", FakeAllocationModule())
+    monkeypatch.setattr(stages, "ap_table", FakeTableModule())
 
 
 def _main(*argv) -> int:
@@ -330,12 +330,12 @@ _CHILD = textwrap.dedent("""
                 fire()
         jax.monitoring.register_event_duration_secs_listener(listener)
     elif when == "write":
-        from scjax.sweep import outputs
-        real = outputs.write_csv
+        from scjax.sweep import writers
+        real = writers.write_csv
         def write_csv(path, frame):
             real(path, frame)
             fire()
-        outputs.write_csv = write_csv
+        writers.write_csv = write_csv
     sys.argv = ["scjax.sweep", *sys.argv[1:]]
     runpy.run_module("scjax.sweep", run_name="__main__", alter_sys=True)
 """)

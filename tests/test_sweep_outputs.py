@@ -17,7 +17,18 @@ import pytest
 
 from scjax import allocation
 from scjax.errors import OutputError
-from scjax.sweep import cli, config, outputs, pipeline, products, scenes, stages, stats, tables
+from scjax.sweep import (
+    cli,
+    config,
+    outputs,
+    pipeline,
+    products,
+    scenes,
+    stages,
+    stats,
+    tables,
+    writers,
+)
 
 RESULTS_COLUMNS = ["scheme", "power_mw", "bandwidth_mhz", "ap50", "ap70", "ap50_ci_low",
                    "ap50_ci_high", "ap70_ci_low", "ap70_ci_high", "mean_alpha",
@@ -391,7 +402,7 @@ def test_failure_while_writing_leaves_previous_outputs(tmp_path, doubles, monkey
     def broken(path, frame):
         raise OSError("disk full")
 
-    monkeypatch.setattr(outputs, "write_parquet", broken)
+    monkeypatch.setattr(writers, "write_parquet", broken)
     assert cli.main(["power=4,12", *TINY, "--out", str(out), "--quiet"]) == 2
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert _no_partials(tmp_path)

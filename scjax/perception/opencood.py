@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-import scjax
 from scjax import ap_table
+from scjax._version import __version__ as SCJAX_VERSION
 from scjax.ap_table.conventions import CONVENTIONS
 from scjax.errors import TableError
 
@@ -155,7 +155,7 @@ def import_runs(manifest: str | Path, *, out_dir: str | Path | None = None,
         manifest=str(manifest.name),
         join_mae=float("nan"), seed=seed, model_sha256=model_sha256,
         n_scenes=int(n_sc.sum()) if n_sc.notna().any() else None,
-        code_version=f"scjax {scjax.__version__}",
+        code_version=f"scjax {SCJAX_VERSION}",
         date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         sha256="",
     )

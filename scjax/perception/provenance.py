@@ -10,7 +10,7 @@ from pathlib import Path
 
 import jax
 
-import scjax
+from scjax._version import __version__ as SCJAX_VERSION
 from scjax.perception import evaluate
 
 __all__ = ["git_commit", "pose_noise", "build_provenance"]
@@ -45,7 +45,7 @@ def build_provenance(*, frame, plan, setup, seed, quick, commit, model_sha, alph
         se_target=plan.se_target,
         n_scenes_per_cell_max=int(frame.loc[frame["role"] != "baseline", "n_scenes"].max()
                                   if (frame["role"] != "baseline").any() else 0),
-        code_version=f"scjax {scjax.__version__} (git {commit or 'unknown'})",
+        code_version=f"scjax {SCJAX_VERSION} (git {commit or 'unknown'})",
         date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         quick=bool(quick), plan=dataclasses.asdict(plan), setup=setup.as_dict(),
         alpha_grid=[float(a) for a in alphas], latency_grid_ms=list(plan.latency_ms),

@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from scjax._cache import code_fingerprint, write_atomic
+from scjax._files import code_fingerprint, write_atomic
 from scjax.errors import OutputError
 from scjax.sweep.executor import Executor, Progress, SerialExecutor
 

@@ -12,7 +12,7 @@ the figures (:class:`FigureJob`: the function that builds one, its arguments and
 of its files in the staging folder) and writes the tables meanwhile.
 
 The helper draws with the very functions the command would call (``scjax.sweep.figures``,
-``scjax.sweep.regimes`` and :func:`scjax.sweep.outputs.save_figure`), so the files are the
+``scjax.sweep.regimes`` and :func:`scjax.sweep.writers.save_figure`), so the files are the
 same bytes. When it cannot be started, dies, times out or reports an error, the figures it
 did not finish are drawn in this process, as without it (an error then surfaces from
 there, with its usual message). It ends with its parent: it exits after one batch of
@@ -48,7 +48,7 @@ _BOOT = ("import sys; sys.path.insert(0, sys.argv[1]); "
 @dataclasses.dataclass(frozen=True)
 class FigureJob:
     """One figure: ``target`` ("module:function") builds it from ``args``/``kwargs`` and
-    :func:`scjax.sweep.outputs.save_figure` writes ``stem.png`` and ``stem.pdf``."""
+    :func:`scjax.sweep.writers.save_figure` writes ``stem.png`` and ``stem.pdf``."""
 
     target: str
     args: tuple
@@ -58,7 +58,7 @@ class FigureJob:
 
 def draw(job: FigureJob) -> list[str]:
     """Build and save one figure in this process; the names of the files written."""
-    from scjax.sweep.outputs import save_figure
+    from scjax.sweep.writers import save_figure
 
     module, name = job.target.split(":")
     fig = getattr(importlib.import_module(module), name)(*job.args, **job.kwargs)
@@ -223,8 +223,8 @@ def serve(parent_pid: int) -> None:
     try:
         _warm_up()
         import scjax.sweep.figures  # noqa: F401  (the modules the jobs name, imported early;
-        import scjax.sweep.outputs  # noqa: F401   neither imports JAX)
-        import scjax.sweep.regimes  # noqa: F401
+        import scjax.sweep.regimes  # noqa: F401   none imports JAX)
+        import scjax.sweep.writers  # noqa: F401
     except Exception:  # drawing fails here as it would there: the parent draws them itself
         pass
     try:

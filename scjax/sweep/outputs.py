@@ -24,6 +24,15 @@ import pandas as pd
 
 from scjax.errors import OutputError
 from scjax.sweep import files
+from scjax.sweep.writers import (  # noqa: F401 (re-exported: the file writers)
+    FLOAT_FORMAT,
+    save_figure,
+    table_meta,
+    write_csv,
+    write_json,
+    write_parquet,
+    write_text,
+)
 
 #: Every file name this package writes into an output directory (its marker included):
 #: config.json, the marker and every product's ``outputs`` (tests/test_sweep_outputs.py
@@ -50,7 +59,6 @@ KNOWN_OUTPUTS = (
 )
 
 
-_FLOAT_FORMAT = "%.6g"
 _NEXT_MARKER = files.MARKER + ".next"
 
 
@@ -162,50 +170,6 @@ def _umask() -> int:
     return mask
 
 
-@contextlib.contextmanager
-def _writing(path: Path):
-    """Turn an OS error while writing ``path`` into one :class:`OutputError` naming it."""
-    try:
-        yield
-    except OSError as exc:
-        raise OutputError(f"cannot write {files.short(path, 160)}: {exc.strerror or exc}") from None
-
-
-def write_json(path: Path, data) -> None:
-    with _writing(path), open(path, "w", encoding="utf-8") as fh:
-        json.dump(data, fh, indent=2, sort_keys=False, allow_nan=True)
-        fh.write("\n")
-
-
-def write_text(path: Path, text: str) -> None:
-    with _writing(path), open(path, "w", encoding="utf-8") as fh:
-        fh.write(text)
-
-
-def write_csv(path: Path, frame: pd.DataFrame) -> None:
-    with _writing(path):
-        frame.to_csv(path, index=False, float_format=_FLOAT_FORMAT, lineterminator="\n")
-
-
-def write_parquet(path: Path, frame: pd.DataFrame) -> None:
-    with _writing(path):
-        frame.to_parquet(path, index=False, engine="pyarrow")
-
-
-def save_figure(fig, stem: Path) -> list[str]:
-    """Write ``stem.png`` and ``stem.pdf`` without dates in their metadata. The layout is
-    computed once, for the PNG, and the PDF keeps it (figure-relative positions: the same
-    page, and half the layout work, the larger part of drawing these figures)."""
-    png, pdf = stem.with_suffix(".png"), stem.with_suffix(".pdf")
-    with _writing(png):
-        fig.savefig(png, dpi=150, metadata={"Software": None})
-    fig.set_layout_engine("none")
-    with _writing(pdf):
-        fig.savefig(pdf, metadata={"CreationDate": None, "ModDate": None, "Producer": None,
-                                   "Creator": None})
-    return [png.name, pdf.name]
-
-
 # --- The whole output set -----------------------------------------------------------
 
 STATISTICS = {
@@ -245,12 +209,12 @@ def config_record(plan, results) -> dict:
     import jax
     import numpy as np
 
-    import scjax
+    from scjax._version import __version__
 
     data = plan.to_json()
     data["ap_tables"] = {name: _jsonable_provenance(t) for name, t in sorted(results.tables.items())}
     data["statistics"] = STATISTICS
-    data["versions"] = {"scjax": scjax.__version__, "jax": jax.__version__,
+    data["versions"] = {"scjax": __version__, "jax": jax.__version__,
                         "numpy": np.__version__, "pandas": pd.__version__}
     return data
 
@@ -261,13 +225,6 @@ def _jsonable_provenance(table) -> dict:
     return json.loads(json.dumps(prov, default=str))
 
 
-def table_meta(results, values) -> dict:
-    """A table's metadata line: the setting's values and its AP table's sha256."""
-    table = results.tables.get(values["ap_table"])
-    sha = str((getattr(table, "provenance", {}) or {}).get("sha256", "")) if table else ""
-    return dict(values, ap_sha256=sha or "unknown")
-
-
 def render(plan, results, stage: Path, figure_process=None) -> dict[str, str]:
     """Write every product of ``results`` into ``stage``; returns printable texts by name.
 
@@ -276,7 +233,7 @@ def render(plan, results, stage: Path, figure_process=None) -> dict[str, str]:
     while the tasks ran, :meth:`scjax.sweep.pipeline.Runner.run`); None: drawn here, one
     after the other. The files are the same bytes either way."""
     from scjax.sweep.figure_process import draw
-    from scjax.sweep.products import PRODUCTS
+    from scjax.sweep.products import PRODUCTS  # the products import JAX: not at import
 
     if figure_process is None:
         jobs = figure_jobs(plan, results, stage)

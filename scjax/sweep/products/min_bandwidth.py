@@ -148,7 +148,7 @@ class MinBandwidth:
         return {"min_bandwidth": pd.DataFrame(out)[cols]}
 
     def write(self, plan, results, stage: Path) -> dict[str, str]:
-        from scjax.sweep.outputs import write_csv
+        from scjax.sweep.writers import write_csv
 
         write_csv(stage / "min_bandwidth.csv", results.min_bandwidth)
         return {}

@@ -56,7 +56,7 @@ class RegimeMap:
                                                 ctx.frames.get("min_bandwidth"))}
 
     def write(self, plan, results, stage: Path) -> dict[str, str]:
-        from scjax.sweep.outputs import write_csv
+        from scjax.sweep.writers import write_csv
 
         write_csv(stage / "regimes.csv", results.regimes)
         return {}

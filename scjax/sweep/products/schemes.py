@@ -218,7 +218,7 @@ class SchemeComparison:
 
     def write(self, plan, results, stage: Path) -> dict[str, str]:
         from scjax.sweep import tables
-        from scjax.sweep.outputs import table_meta, write_csv, write_parquet, write_text
+        from scjax.sweep.writers import table_meta, write_csv, write_parquet, write_text
 
         study = plan.study(self.name)
         write_csv(stage / "results.csv", results.results)

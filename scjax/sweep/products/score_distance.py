@@ -97,7 +97,7 @@ class ScoreDistance:
         return {"score_distance": pd.concat(curves, ignore_index=True), "score_scatter": scat}
 
     def write(self, plan, results, stage: Path) -> dict[str, str]:
-        from scjax.sweep.outputs import write_csv
+        from scjax.sweep.writers import write_csv
 
         write_csv(stage / "score_distance.csv", results.score_distance)
         return {}

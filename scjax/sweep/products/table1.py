@@ -128,7 +128,7 @@ class Table1:
 
     def write(self, plan, results, stage: Path) -> dict[str, str]:
         from scjax.sweep import tables
-        from scjax.sweep.outputs import table_meta, write_csv, write_text
+        from scjax.sweep.writers import table_meta, write_csv, write_text
 
         study = plan.study(self.name)
         write_csv(stage / "table1.csv", results.table1)

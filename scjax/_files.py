@@ -1,0 +1,46 @@
+"""Files the caches and checkpoints share: the fingerprint of scjax's own source, and the
+atomic write every cache entry, executable and checkpoint goes through (layer 0: no
+scjax import but the version)."""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+
+from scjax._version import __version__
+
+__all__ = ["code_fingerprint", "write_atomic"]
+
+
+@functools.cache
+def code_fingerprint() -> str:
+    """sha256 over the source files of the installed ``scjax`` package (paths and bytes):
+    a result (a checkpoint) or an executable (:mod:`scjax._jit`) made by other code is
+    never reused. Computed once per process."""
+    root = Path(__file__).resolve().parent  # the package's own folder
+    h = hashlib.sha256(__version__.encode())
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0")
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def write_atomic(path: Path, data, *, prefix: str | None = None) -> None:
+    """Write ``data`` (bytes-like) to ``path`` whole or not at all: into a temporary file
+    in the same folder (``prefix``, default ``.<stem>.``; suffix ``.tmp``), renamed over
+    ``path`` (``os.replace`` is atomic on POSIX and Windows). The temporary file is
+    removed on any failure, which is raised. The cache's entries, the executables and the
+    sweep's checkpoints are all written by it."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=prefix or f".{path.stem}.",
+                               suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

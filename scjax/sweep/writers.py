@@ -1,0 +1,74 @@
+"""The file writers of a sweep's outputs: CSV, Parquet, JSON, text and figures, each
+turning an OS error into one :class:`~scjax.errors.OutputError` naming the file. Files carry
+no timestamps, so a rerun of the same configuration writes identical bytes.
+
+Imported by the products (their ``write``), by :mod:`scjax.sweep.outputs` and by the
+figures' helper process (:mod:`scjax.sweep.figure_process`), which imports no JAX.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from pathlib import Path
+
+import pandas as pd
+
+from scjax.errors import OutputError
+from scjax.sweep import files
+
+__all__ = ["FLOAT_FORMAT", "save_figure", "table_meta", "write_csv", "write_json",
+           "write_parquet", "write_text", "writing"]
+
+FLOAT_FORMAT = "%.6g"
+
+
+@contextlib.contextmanager
+def writing(path: Path):
+    """Turn an OS error while writing ``path`` into one :class:`OutputError` naming it."""
+    try:
+        yield
+    except OSError as exc:
+        raise OutputError(f"cannot write {files.short(path, 160)}: {exc.strerror or exc}") from None
+
+
+def write_json(path: Path, data) -> None:
+    with writing(path), open(path, "w", encoding="utf-8") as fh:
+        json.dump(data, fh, indent=2, sort_keys=False, allow_nan=True)
+        fh.write("\n")
+
+
+def write_text(path: Path, text: str) -> None:
+    with writing(path), open(path, "w", encoding="utf-8") as fh:
+        fh.write(text)
+
+
+def write_csv(path: Path, frame: pd.DataFrame) -> None:
+    with writing(path):
+        frame.to_csv(path, index=False, float_format=FLOAT_FORMAT, lineterminator="\n")
+
+
+def write_parquet(path: Path, frame: pd.DataFrame) -> None:
+    with writing(path):
+        frame.to_parquet(path, index=False, engine="pyarrow")
+
+
+def save_figure(fig, stem: Path) -> list[str]:
+    """Write ``stem.png`` and ``stem.pdf`` without dates in their metadata. The layout is
+    computed once, for the PNG, and the PDF keeps it (figure-relative positions: the same
+    page, and half the layout work, the larger part of drawing these figures)."""
+    png, pdf = stem.with_suffix(".png"), stem.with_suffix(".pdf")
+    with writing(png):
+        fig.savefig(png, dpi=150, metadata={"Software": None})
+    fig.set_layout_engine("none")
+    with writing(pdf):
+        fig.savefig(pdf, metadata={"CreationDate": None, "ModDate": None, "Producer": None,
+                                   "Creator": None})
+    return [png.name, pdf.name]
+
+
+def table_meta(results, values) -> dict:
+    """A table's metadata line: the setting's values and its AP table's sha256."""
+    table = results.tables.get(values["ap_table"])
+    sha = str((getattr(table, "provenance", {}) or {}).get("sha256", "")) if table else ""
+    return dict(values, ap_sha256=sha or "unknown")
