@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from scjax.sweep._format import format_value  # not keys: the figures import without JAX
-from scjax.sweep.regimes import reduction_percent
+from scjax.sweep.regimes import MINBW_CONTRAST, reduction_percent
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -64,12 +64,13 @@ def min_bandwidth_figure(frame: pd.DataFrame, *, statistic: str, title_extra: st
                     f"{format_value(float(sub.power_mw.iloc[-1]))} mW)"
             ax.plot(sub.power_mw, sub.min_bandwidth_mhz, label=label, **_STYLE.get(names[0], {}))
         red = reduction_percent(part)
-        sc = part[part.scheme == "SmartCooper"].set_index("power_mw").min_bandwidth_mhz
+        judged = MINBW_CONTRAST.better
+        sc = part[part.scheme == judged].set_index("power_mw").min_bandwidth_mhz
         for p, r in red.items():
             if np.isfinite(r) and np.isfinite(sc.get(p, np.nan)):
                 text = f"-{r:.0f}%" if r >= 0 else f"+{-r:.0f}%"
                 ax.annotate(text, (p, sc[p]), textcoords="offset points", xytext=(0, 8),
-                            ha="center", fontsize=8, color=_STYLE["SmartCooper"]["color"])
+                            ha="center", fontsize=8, color=_STYLE.get(judged, {}).get("color"))
         finite_red = red[np.isfinite(red)]
         if reading == "least" and len(finite_red):
             head += (f": SmartCooper needs {finite_red.min():.0f}-{finite_red.max():.0f}% less "

@@ -45,6 +45,8 @@ CONTRASTS = (
              "uncompressed sending (TWD) still beats the ego alone"),
 )
 CONTRAST_BY_NAME = {c.name: c for c in CONTRASTS}
+#: The minimum-bandwidth claim's pair: the judger's scheme against the same without it.
+MINBW_CONTRAST = CONTRAST_BY_NAME["smartcooper_vs_caol"]
 MINBW_CLAIM = "the judger cuts the minimum bandwidth (SmartCooper vs C-AOL)"
 METRICS = ("ap50", "ap70")
 #: Keys a regime cell is laid out by (rows and columns of the heat maps, panels).
@@ -111,13 +113,17 @@ def regime_frame(contrasts: pd.DataFrame, min_bandwidth: pd.DataFrame | None) ->
     return frame
 
 
-def reduction_percent(frame: pd.DataFrame, *, better="SmartCooper", base="C-AOL") -> pd.Series:
-    """``100 (1 - W_better / W_base)`` per power from a min-bandwidth frame of one reading:
-    the column ``reduction_vs_caol_pct`` when present (computed on the geometries where
-    both schemes are feasible), else from the two statistics."""
+def reduction_percent(frame: pd.DataFrame, *, better: str | None = None,
+                      base: str | None = None) -> pd.Series:
+    """``100 (1 - W_better / W_base)`` per power from a min-bandwidth frame of one reading
+    (default: :data:`MINBW_CONTRAST`'s schemes): the column ``reduction_vs_caol_pct`` when
+    present and the pair is that contrast's (computed on the geometries where both
+    schemes are feasible), else from the two statistics."""
+    pair = (MINBW_CONTRAST.better, MINBW_CONTRAST.base)
+    better, base = better or pair[0], base or pair[1]
     b = frame[frame.scheme == better].set_index("power_mw")
     a = frame[frame.scheme == base].set_index("power_mw")
-    if "reduction_vs_caol_pct" in b and base == "C-AOL":
+    if "reduction_vs_caol_pct" in b and (better, base) == pair:
         return b.reduction_vs_caol_pct.sort_index()
     common = a.index.intersection(b.index)
     with np.errstate(divide="ignore", invalid="ignore"):
