@@ -424,7 +424,7 @@ def _field_type(key: Key):
 
 
 class _SettingsMethods:
-    """Methods of :class:`Settings` (a dataclass built from :data:`KEYS`)."""
+    """Methods of :class:`Settings`."""
 
     __slots__ = ()
 
@@ -450,16 +450,69 @@ class _SettingsMethods:
         return cls(**{f.name: getattr(self, f.name) for f in dataclasses.fields(cls)})
 
 
-#: The typed, frozen settings of one sweep point: one field per key (``Key.field``, SI
-#: units), built by :meth:`Settings.from_values` from a point of a resolved plan.
-Settings = dataclasses.make_dataclass(
-    "Settings", [(k.field, _field_type(k)) for k in KEYS.values()], bases=(_SettingsMethods,),
-    frozen=True,
-)
-Settings.__module__ = __name__
-Settings.__doc__ = "One sweep point in SI units. Fields (from the key as typed):\n\n" + "\n".join(
-    f"    {k.field}: ``{k.name}``" + (f" x {k.to_si:g}" if k.to_si != 1.0 else "")
-    + f", {k.help}" for k in KEYS.values())
+@dataclasses.dataclass(frozen=True)
+class Settings(_SettingsMethods):
+    """One sweep point in SI units: one field per key (``Key.field``), built by
+    :meth:`from_values` from a point of a resolved plan. Written out so that type checkers
+    and editors read it; :data:`KEYS` stays the one source of each field's key, unit and
+    meaning (``help(scjax.sweep.KEYS[name])``), and a check at import names any key
+    without its field here (or a field without its key)."""
+
+    tx_power_mw: float
+    bandwidth_hz: float
+    n_geometries: int
+    seed: int
+    n_cavs: tuple[int, ...]
+    n_subchannels: int
+    threshold_3cav: float
+    threshold_4cav: float
+    distance_factor: float
+    d_single_m: float
+    d_max_m: float
+    normalisation: str
+    coverage: str
+    coverage_samples: int
+    ap_table: str
+    ap_convention: str
+    clamp_latency: bool
+    frame_bits: float
+    frame_interval_s: float
+    age: str
+    late: str
+    adjuster: str
+    allocation: str
+    noise_psd_dbm_hz: float
+    noise_figure_db: float
+    fading: str
+    blockage: str
+    shadowing_sigma_db: float
+    antenna_gain_dbi: float
+    antenna_height_m: float
+    vehicle_height_m: float
+    k_factor_sigma_db: float
+    vehicles_per_lane: int
+    collaborator_range_m: float
+    joint_power: bool
+    solver: str
+    alpha_target: float
+    min_bandwidth_quantile: float
+    bootstrap_resamples: int
+    ci_level: float
+    chunk_size: int
+
+
+_declared = [f.name for f in dataclasses.fields(Settings)]
+_wanted = [k.field for k in KEYS.values()]
+if _declared != _wanted:
+    _odd = next(f for f in (*_wanted, *_declared) if (f in _wanted) != (f in _declared)) \
+        if set(_declared) != set(_wanted) else "order"
+    raise ImportError(f"scjax.sweep.keys: Settings' fields must be the keys' fields in KEYS' "
+                      f"order (first difference: {_odd})")
+for _k in KEYS.values():
+    if dataclasses.fields(Settings)[_wanted.index(_k.field)].type != (
+            "tuple[int, ...]" if isinstance(_k.default, tuple) else type(_k.default).__name__):
+        raise ImportError(f"scjax.sweep.keys: Settings.{_k.field} is not typed as key "
+                          f"{_k.name}'s default")
 assert len({k.field for k in KEYS.values()}) == len(KEYS), "two keys share a field"
 
 
