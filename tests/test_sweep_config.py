@@ -10,6 +10,7 @@ import dataclasses
 import os
 import subprocess
 import sys
+import typing
 
 import pytest
 
@@ -86,8 +87,9 @@ def test_settings_are_frozen_typed_and_converted_once():
     assert s.bandwidth_hz == 150e6 and s.frame_bits == 10e6 and s.tx_power_mw == 4.0
     assert s.frame_interval_s == pytest.approx(0.05, rel=1e-15)
     assert s.n_cavs == (3, 4) and s.n_geometries == 10_000 and s.clamp_latency is True
+    hints = typing.get_type_hints(keys.Settings)  # what a type checker reads
     for f in dataclasses.fields(s):
-        kind = tuple if f.type == tuple[int, ...] else f.type
+        kind = tuple if hints[f.name] == tuple[int, ...] else hints[f.name]
         assert isinstance(getattr(s, f.name), kind), f.name
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.tx_power_mw = 8.0
