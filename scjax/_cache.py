@@ -182,10 +182,9 @@ def fast_compile() -> bool:
     """Compile for the CPU with XLA's backend (LLVM) optimisation level 1 instead of its
     default 2, for this process and the ones it starts (``XLA_FLAGS``).
 
-    Measured on the default sweep (2-core CPU, cold, no cache, three runs each): 3.5 s
-    less compilation CPU time (20.4-21.7 s -> 15.6-19.2 s user), the same output bytes,
-    and the same compute time (the kernels' hot loops are vectorised either way). The
-    command line calls it; call it in a notebook before the first JAX computation.
+    Less compilation time for the same output bytes and the same compute time (the kernels'
+    hot loops are vectorised either way; measurements in docs/performance.md). The command
+    line calls it; call it in a notebook before the first JAX computation.
 
     It does nothing, and returns False, when ``XLA_FLAGS`` already names a backend
     optimisation level (the user's choice wins), when JAX's backends are already started

@@ -2,9 +2,8 @@
 
 JAX's persistent compilation cache (:func:`scjax.enable_cache`) saves the compiling, but a
 warm start still traces every kernel into a jaxpr and lowers it to StableHLO before it
-can look the executable up: 1.4 s of the warm default sweep's CPU (0.6 s tracing, 0.8 s
-lowering, for 15 programs), nearly all of it Python holding the interpreter's lock while
-the worker threads wait. :func:`cached_jit` is ``jax.jit`` plus a cache of the compiled
+can look the executable up: most of a warm start's CPU (docs/performance.md), nearly all of
+it Python holding the interpreter's lock while the worker threads wait. :func:`cached_jit` is ``jax.jit`` plus a cache of the compiled
 executable itself, keyed by everything the trace reads, so a warm start loads it without
 tracing or lowering.
 
@@ -43,15 +42,11 @@ Every kernel is compiled with :data:`COMPILER_OPTIONS`, with the cache on or off
 any entry point (the command line, a notebook, a dask worker), so a kernel gives the same
 bytes wherever it is called from (inside another ``jax.jit``, where JAX takes no options,
 it is compiled as part of that program): XLA's CPU backend generates its loops with the
-classic elemental emitters instead of the newer fusion emitters. Measured on the cold default
-sweep (2-core CPU, 15 programs): 11.3-13.7 s of compile time -> 7.8-9.2 s, the kernels
-half as long to compile (``_jax_allocate`` 2.8 -> 1.3 s, ``deliver`` 1.0 -> 0.5 s, the
-coverage scores 0.8 -> 0.4 s), and the same compute time (a 300,000-geometry setting 9.3
--10.7 s either way). Not the same bits: the two emitters round the Rician link gain's
-float32 arithmetic differently in the last bit on about a fifth of the links, so the
-values downstream moved once when this was introduced (the default sweep's AP within
-1.4e-9 relative, its means within 1e-7, one quartile of a minimum bandwidth 7.5e-6, a
-near-infeasible geometry's); the tables print the same. An XLA that does not know an
+classic elemental emitters instead of the newer fusion emitters: the kernels compile in
+about half the time for the same compute time (docs/performance.md). Not the same bits as
+the fusion emitters: they round the Rician link gain's float32 arithmetic differently in
+the last bit on some links, so the values downstream moved once, by float32 round-off,
+when this was introduced; the tables print the same. An XLA that does not know an
 option (an older jaxlib) compiles without it, once told so by its first compile.
 
 The files are Python pickles of XLA executables (``jax.experimental.serialize_executable``):

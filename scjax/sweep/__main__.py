@@ -75,9 +75,9 @@ def install_signal_handlers() -> None:
 
 def leave(status: int) -> None:
     """End the process with ``status`` once its output is flushed, without Python's
-    teardown: unloading JAX, XLA's thread pools, pandas and matplotlib takes 0.4-0.6 s on a
-    2-core machine (measured) and does nothing for a run whose files are written, whose
-    executor is closed and whose threads have finished."""
+    teardown: unloading JAX, XLA's thread pools, pandas and matplotlib takes a noticeable
+    part of a short run (docs/performance.md) and does nothing for a run whose files are
+    written, whose executor is closed and whose threads have finished."""
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()

@@ -7,9 +7,9 @@ The file is written whole under a temporary name and moved into place with
 ``os.replace``, so a checkpoint is either complete or absent, whenever the process dies.
 It is not flushed to the disk (``fsync``): a checkpoint is a result that can be computed
 again, and what a machine's crash can leave (a file short of its data, or zeros in it) is
-rejected on load by the zip format's CRC-32, and that task is recomputed. The fsyncs cost
-the command's process 0.1-0.17 s of a 5 s default sweep (24 checkpoints) on this
-project's development disk, and more on a slow one.
+rejected on load by the zip format's CRC-32, and that task is recomputed. The fsyncs
+would cost the command's process a measurable share of a short sweep, more on a slow disk
+(docs/performance.md).
 
 A run with ``resume`` loads the checkpoints of its own configuration (and says
 ``resumed K of N chunks`` on stderr); a file of another configuration can never

@@ -1,10 +1,10 @@
 """The sweep's figures, drawn by a second Python process while this one computes.
 
 matplotlib holds Python's lock while it draws, and its first figure of a process also
-pays for the import and for building its font and text caches: about 1.8 s of a warm
-default sweep, on one core, after the computing is done. :meth:`FigureProcess.start`
+pays for the import and for building its font and text caches: a large part of a warm
+default sweep, on one core, after the computing is done (docs/performance.md). :meth:`FigureProcess.start`
 launches a helper interpreter when the run starts; it imports matplotlib, its PNG and PDF
-backends and the figures' modules (without JAX: 0.3 s instead of 0.8 s) and loads the
+backends and the figures' modules (without JAX, so it starts fast) and loads the
 default font, then waits. ``python -m scjax.sweep`` launches it before it imports JAX
 (:func:`start_early`), so that the helper's imports run on the core that JAX's import
 leaves idle. :func:`scjax.sweep.outputs.render` hands it
@@ -36,9 +36,8 @@ __all__ = ["FigureJob", "FigureProcess", "discard_early", "draw", "serve", "star
 #: Seconds the command waits for the helper's figures before drawing them itself.
 TIMEOUT_S = 60.0
 #: The helper's scheduling priority, relative to the command's: its imports and warm-up
-#: (about 1 s of CPU) take what the compiling and computing leave idle, yet it draws
-#: while the scheme tasks run (5 rounds against 10: warm default sweep 5.26 -> 5.00 s on
-#: average, cold the same within this machine's drift; 0 slowed the cold run 0.5-1 s).
+#: take what the compiling and computing leave idle, yet it draws while the scheme tasks
+#: run (the values compared: docs/performance.md).
 NICENESS = 5
 
 _BOOT = ("import sys; sys.path.insert(0, sys.argv[1]); "
@@ -155,8 +154,8 @@ _EARLY: list[FigureProcess] = []  # the helper start_early launched, not yet tak
 def start_early() -> None:
     """Launch the helper now, for the :meth:`FigureProcess.start` to come.
 
-    ``python -m scjax.sweep`` calls it first thing: the helper's imports (about 0.9 s of
-    CPU) then run beside the command's own import of JAX, which keeps one core alone busy,
+    ``python -m scjax.sweep`` calls it first thing: the helper's imports then run beside
+    the command's own import of JAX, which keeps one core alone busy,
     instead of beside the sweep's tasks. A run that draws no figure ends it
     (:func:`discard_early`); so does the command's end, which ends the helper with it."""
     if not _EARLY:
@@ -203,9 +202,8 @@ def _die_with_parent(parent_pid: int) -> None:
 
 def _warm_up() -> None:
     """Import matplotlib and both backends the figures are written with (PNG, PDF), and
-    load the default font, before the figures arrive. (A whole throwaway figure, drawn as
-    PNG and PDF, warmed the text caches too, but cost 0.66 s of CPU to save 0.05 s of the
-    real figures' 1.3 s: on two cores that CPU came out of the sweep's own work.)"""
+    load the default font, before the figures arrive. (A whole throwaway figure would warm
+    the text caches too, but costs more CPU than it saves: docs/performance.md.)"""
     from matplotlib import font_manager
     from matplotlib.backends import backend_agg, backend_pdf  # noqa: F401
 

@@ -76,7 +76,7 @@ SLOTS = geometry.MAX_CAVS - 1
 #: Slots the coverage stage scores in scenes of up to SLOTS - 1 collaborators: the kept
 #: ones and the next in line, so that scenes of 2, 3 and 4 CAVs share one compiled program
 #: (a 3-CAV scene scores 3 of its 4 slots, not 4; scoring only its 2 would compile a
-#: program of its own, about 1 s of a cold start's CPU).
+#: program of its own, which a cold start would compile too).
 SCORED_SLOTS = SLOTS - 1
 
 

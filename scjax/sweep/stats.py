@@ -28,7 +28,7 @@ formed; resamples are processed in blocks, many per matrix product, and memory s
 Up to one tile the counts depend on ``G``, ``B``, the seed and nothing else, and every
 setting of a sweep has the same three: the counts of the last resample sets are kept
 (compact integers, at most :data:`KEPT_COUNTS_BYTES`) and the next setting multiplies them
-without drawing or counting again (82 of a setting's 107 ms at 10,000 geometries).
+without drawing or counting again (most of a setting's bootstrap time; docs/performance.md).
 
 Either way a rerun with the same seed draws the same numbers in the same order and gives
 the same bytes. The products run at one BLAS thread (:func:`one_blas_thread`), so the bytes
@@ -50,8 +50,7 @@ __all__ = ["KEPT_COUNTS_BYTES", "TILE_GEOMETRIES", "ResampleMeans", "bootstrap_m
 _BOOTSTRAP_STREAM = 0xB007  # separates the bootstrap's random stream from the JAX draws
 
 #: Geometries per counting tile (``2**14``: its counts, 128 KiB, and its rows of a
-#: ten-column ``x``, 1.3 MiB, stay in cache; 1M geometries x 1,000 resamples: 10.2 s with
-#: tiles of 2**16, 4.9 s with 2**14, 4.6 s with 2**13).
+#: ten-column ``x``, 1.3 MiB, stay in cache; the tile sizes compared: docs/performance.md).
 TILE_GEOMETRIES = 1 << 14
 #: Cells of one block of counts (``[m, G]`` or ``[m, tile]``): 2**17 float64, 1 MiB, so
 #: the counting stays in cache (measured at 2k-1M geometries: 2**15 to 2**17 best below
@@ -74,8 +73,7 @@ def one_blas_thread():
 
     The bootstrap's products ``[m, G] @ [G, S]`` run in the sweep's main thread beside its
     worker threads, and OpenBLAS would start threads of its own for them on the same
-    cores: measured on 2 cores, the bootstrap of a 10,000-geometry setting beside one busy
-    thread took 100 ms with OpenBLAS's threads and 46 ms without. One thread also fixes the
+    cores, and the bootstrap then waits on them (docs/performance.md). One thread also fixes the
     products' rounding: OpenBLAS splits a product over its threads, and a split of another
     size changed the last bit of an interval (so the bytes followed the core count).
     Re-entrant across threads: the first to enter sets the limit, the last to leave
@@ -83,7 +81,7 @@ def one_blas_thread():
     """
     with _BLAS["lock"]:
         if _BLAS["users"] == 0:
-            if _BLAS["controller"] is None:  # finds the loaded BLAS once (1.5 ms; then 15 us)
+            if _BLAS["controller"] is None:  # finds the loaded BLAS once
                 _BLAS["controller"] = threadpoolctl.ThreadpoolController()
             _BLAS["limit"] = _BLAS["controller"].limit(limits=1, user_api="blas")
         _BLAS["users"] += 1
