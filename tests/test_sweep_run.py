@@ -311,3 +311,23 @@ def test_balanced_chunks_pad_little():
             assert chunks * size - n < chunks
     assert balanced_chunk(5000, 16_384) == 5000
     assert balanced_chunk(50_000, 16_384) == 12_500
+
+
+def test_the_scene_cache_is_an_object_the_runner_is_handed(tmp_path, monkeypatch):
+    """No process-wide scene cache: a Runner fills the SceneCache it is handed, and a
+    second Runner handed the same cache computes no scene again (the same results)."""
+    from scjax.sweep import scenes
+
+    plan = config.resolve(None, ["power=4,8", *TINY], str(tmp_path / "o"))
+    cache = scenes.SceneCache()
+    first = pipeline.Runner(plan, scenes=cache).run()
+    assert cache._chunks
+
+    def no_new_scene(*args):
+        raise AssertionError("computed a scene the cache holds")
+
+    monkeypatch.setattr(scenes, "compute_scene_chunk", no_new_scene)
+    again = pipeline.Runner(plan, scenes=cache).run()
+    pd.testing.assert_frame_equal(first.results, again.results)
+    with pytest.raises(AssertionError, match="computed a scene"):
+        pipeline.Runner(plan, scenes=scenes.SceneCache()).run()
