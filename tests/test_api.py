@@ -17,7 +17,7 @@ from scjax.sweep import cli, keys, scenes
 from scjax.sweep.api import overrides_of
 from scjax.sweep.stages import Stages
 
-SMALL = dict(geometries=500, coverage_samples=64, bootstrap=50)
+SMALL = dict(geometries=500)  # the done-when of issue 24, as written
 
 
 @pytest.fixture(scope="module")
@@ -48,8 +48,7 @@ def test_results_frames_and_intervals(power_run):
         assert ((res[f"{m}_ci_low"] <= res[m] + 1e-12) & (res[m] <= res[f"{m}_ci_high"] + 1e-12)).all()
     assert power_run.table1 is None and power_run.min_bandwidth is None
     assert power_run.regimes is None  # one bandwidth: no complete grid
-    assert power_run.config["overrides"] == ["power=4,8", "geometries=500",
-                                             "coverage_samples=64", "bootstrap=50"]
+    assert power_run.config["overrides"] == ["power=4,8", "geometries=500"]
     with pytest.raises(AttributeError, match="frames"):
         power_run.no_such_frame  # noqa: B018
 

@@ -27,11 +27,11 @@ CHANNEL_SCHEME = "C-AOL"
 
 @dataclasses.dataclass(frozen=True)
 class Table1Chunk(ChunkResult):
-    """One chunk: ``n`` valid geometries and, per CAV count (as text: a checkpoint's dict
-    keys are strings) and condition, ``[sum AP@0.5, sum AP@0.7]`` over them."""
+    """One chunk: ``n`` valid geometries and, per CAV count (in the task's options' order)
+    and condition, ``[sum AP@0.5, sum AP@0.7]`` over them."""
 
     n: int
-    sums: dict[str, dict[str, np.ndarray]]
+    sums: list[dict[str, np.ndarray]]
 
 
 class _Reduction:
@@ -41,8 +41,9 @@ class _Reduction:
         self.count = 0
 
     def add(self, chunk: Table1Chunk) -> None:
+        by_cavs = dict(zip(self.cavs, chunk.sums, strict=True))
         for (m, cond), total in self.sums.items():
-            total += chunk.sums[str(m)][cond]
+            total += by_cavs[m][cond]
         self.count += chunk.n
 
     def rows(self) -> list[dict]:
@@ -96,10 +97,10 @@ class Table1:
 
     def chunk(self, ctx: Context, task: Task, scene: SceneChunk) -> Table1Chunk:
         s, n, stages = task.settings, task.n_valid, ctx.stages
-        sums: dict[str, dict[str, np.ndarray]] = {}
+        sums: list[dict[str, np.ndarray]] = []
         for m in task.options:  # one allocation kernel (C-AOL's): no turn
             sub = scene.nearest(m - 1)
-            sums[str(m)] = {}
+            sums.append({})
             for cond in CONDITIONS:
                 if m == 1:
                     res = nothing_fused(sub)
@@ -109,7 +110,7 @@ class Table1:
                 else:
                     res = stages.delivered(s, CHANNEL_SCHEME, sub, None)
                 a50, a70 = stages.predict(s, sub, res)
-                sums[str(m)][cond] = np.array([a50[:n].sum(), a70[:n].sum()])
+                sums[-1][cond] = np.array([a50[:n].sum(), a70[:n].sum()])
         return Table1Chunk(n, sums)
 
     def decode(self, tree: dict) -> Table1Chunk:
