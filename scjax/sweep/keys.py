@@ -36,8 +36,8 @@ import re
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from scjax import channel, coverage, delivery, geometry, judger, units
-from scjax.allocation import ALLOCATION_DEFAULT, ALLOCATION_READINGS
+from scjax import ap_table, channel, coverage, delivery, geometry, judger, units
+from scjax.allocation import ALLOCATION_DEFAULT, ALLOCATION_READINGS, SOLVERS
 from scjax.ap_table.table import CLAMP_LATENCY
 from scjax.errors import InputError
 from scjax.readings import Judger, Readings
@@ -332,7 +332,7 @@ KEYS: dict[str, Key] = {
         Key("ap_convention", "opencood", "", "AP convention of the table's cells: opencood "
             "(each frame's detections in score order, frames concatenated: OpenCOOD's eval.yaml, "
             "what the OPV2V literature reports) or global (sorted across frames)",
-            _choice("opencood", "global"), "ap_convention", field="ap_convention",
+            _choice(*ap_table.CONVENTIONS), "ap_convention", field="ap_convention",
             stages={"ap_table"}),
         Key("clamp_latency", CLAMP_LATENCY, "", "data ages beyond the AP table's largest count as that "
             "one (false: such a setting fails)", _boolean, "clamp_latency", field="clamp_latency",
@@ -398,7 +398,7 @@ KEYS: dict[str, Key] = {
         Key("joint_power", False, "", "allocate power jointly with bandwidth (true/false)",
             _boolean, "joint_power", field="joint_power", stages={"allocation"}),
         Key("solver", "jax", "", "allocation solver: jax (batched) or cvxpy (reference)",
-            _choice("jax", "cvxpy"), "solver", field="solver", stages=_RADIO),
+            _choice(*SOLVERS), "solver", field="solver", stages=_RADIO),
         Key("alpha_target", 1.0, "", "compression ratio a link must reach for the minimum "
             "bandwidth (1 = full-quality data)",
             _real(0, 1, "a compression ratio", low_open=True), "alpha_target",
