@@ -35,12 +35,17 @@ with it JAX's own checks only: ``_install`` returns False.)
 from __future__ import annotations
 
 import contextlib
-import functools
 import hashlib
 import os
 import sys
-import tempfile
 from pathlib import Path
+
+from scjax._files import (  # noqa: F401 (re-exported)
+    code_fingerprint,
+    warn_damaged,
+    warn_unwritable,
+    write_atomic,
+)
 
 __all__ = ["AtomicFileCache", "cache_dir", "code_fingerprint", "enable_cache", "fast_compile",
            "write_atomic"]
@@ -121,21 +126,6 @@ def enable_cache(path: str | os.PathLike | None = None) -> Path | None:
     return target
 
 
-@functools.cache
-def code_fingerprint() -> str:
-    """sha256 over the source files of the installed ``scjax`` package (paths and bytes):
-    a result (a checkpoint) or an executable (:mod:`scjax._jit`) made by other code is
-    never reused. Computed once per process."""
-    import scjax
-
-    root = Path(scjax.__file__).resolve().parent
-    h = hashlib.sha256(scjax.__version__.encode())
-    for path in sorted(root.rglob("*.py")):
-        h.update(path.relative_to(root).as_posix().encode() + b"\0")
-        h.update(path.read_bytes())
-    return h.hexdigest()
-
-
 #: What JAX appends to a cache key to name its file (``jax/_src/lru_cache.py``).
 ENTRY_SUFFIX = "-cache"
 
@@ -143,28 +133,6 @@ ENTRY_SUFFIX = "-cache"
 #: The first line of an entry :class:`AtomicFileCache` writes; then the sha256 of JAX's
 #: bytes (hex) and a newline, then JAX's bytes.
 ENTRY_FORMAT = b"scjax-jax-cache/1\n"
-
-_warned: set[str] = set()  # kinds of cache trouble already reported (one line each)
-
-
-def warn_damaged(path: Path, reason: str) -> None:
-    """One line on stderr, once per process, that a cache entry read back was damaged (or
-    foreign) and was compiled again; later ones are replaced as quietly (each is)."""
-    if "damaged" not in _warned:
-        _warned.add("damaged")
-        print(f"scjax: warning: damaged cache entry {path} ({reason}); compiled again and "
-              "replaced", file=sys.stderr)
-
-
-def warn_unwritable(path: Path, exc: OSError) -> None:
-    """One line on stderr, once per process, that a cache entry could not be written (a
-    full or read-only disk): the run goes on with what it compiled in memory."""
-    if "unwritable" not in _warned:
-        _warned.add("unwritable")
-        reason = exc.strerror or str(exc)
-        print(f"scjax: warning: compilation cache not written ({path.parent}: {reason}); "
-              "the run goes on without it", file=sys.stderr)
-
 
 class AtomicFileCache:
     """JAX's persistent cache on disk, each entry written whole or not at all and checked
@@ -241,24 +209,6 @@ def _decompresses(decompress, data: bytes) -> bool:
     return True
 
 
-def write_atomic(path: Path, data, *, prefix: str | None = None) -> None:
-    """Write ``data`` (bytes-like) to ``path`` whole or not at all: into a temporary file
-    in the same folder (``prefix``, default ``.<stem>.``; suffix ``.tmp``), renamed over
-    ``path`` (``os.replace`` is atomic on POSIX and Windows). The temporary file is
-    removed on any failure, which is raised. The cache's entries, the executables and the
-    sweep's checkpoints are all written by it."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=prefix or f".{path.stem}.",
-                               suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _install(cc, target: Path) -> bool:
     """Make :class:`AtomicFileCache` JAX's cache for this process; False (JAX's own cache
     stays) where this JAX does not have the internals it goes through."""
@@ -281,10 +231,9 @@ def fast_compile() -> bool:
     """Compile for the CPU with XLA's backend (LLVM) optimisation level 1 instead of its
     default 2, for this process and the ones it starts (``XLA_FLAGS``).
 
-    Measured on the default sweep (2-core CPU, cold, no cache, three runs each): 3.5 s
-    less compilation CPU time (20.4-21.7 s -> 15.6-19.2 s user), the same output bytes,
-    and the same compute time (the kernels' hot loops are vectorised either way). The
-    command line calls it; call it in a notebook before the first JAX computation.
+    Less compilation time for the same output bytes and the same compute time (the kernels'
+    hot loops are vectorised either way; measurements in docs/performance.md). The command
+    line calls it; call it in a notebook before the first JAX computation.
 
     It does nothing, and returns False, when ``XLA_FLAGS`` already names a backend
     optimisation level (the user's choice wins), when JAX's backends are already started

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from scjax import _cache
+from scjax import _cache, _files
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -133,7 +133,7 @@ def test_atomic_cache_put_is_whole_or_nothing(tmp_path, monkeypatch, capsys):
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(_cache.os, "replace", failing_replace)
-    monkeypatch.setattr(_cache, "_warned", set())
+    monkeypatch.setattr(_files, "_warned", set())
     store.put("j", value)                               # a full disk: one line, no raise
     store.put("i", value)
     assert sorted(p.name for p in tmp_path.iterdir()) == [entry.name]  # no temp, no "j"
@@ -142,7 +142,7 @@ def test_atomic_cache_put_is_whole_or_nothing(tmp_path, monkeypatch, capsys):
 
 
 def test_atomic_cache_get_drops_a_damaged_entry(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(_cache, "_warned", set())
+    monkeypatch.setattr(_files, "_warned", set())
     compress, decompress = _codec()
     store = _cache.AtomicFileCache(tmp_path, decompress)
     assert store.get("missing") is None

@@ -25,7 +25,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from scjax import _cache, _jit, channel
+from scjax import _cache, _files, _jit, channel
 from scjax.channel import ChannelConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -379,7 +379,7 @@ import jax, jax.numpy as jnp, numpy as np
 from scjax import _cache, _jit
 
 traces, warned = [], []
-_cache.warn_damaged = lambda path, reason: warned.append(reason)
+_jit.warn_damaged = lambda path, reason: warned.append(reason)
 
 def kernel(x, y, *, n):
     traces.append(1)
@@ -433,7 +433,7 @@ def test_a_flipped_bit_anywhere_in_an_executable_is_caught_before_it_is_loaded(t
 
 
 def test_a_damaged_executable_says_so_once_on_stderr(cache_dir, capsys, monkeypatch):
-    monkeypatch.setattr(_cache, "_warned", set())
+    monkeypatch.setattr(_files, "_warned", set())
     x, y = _args()
     good = _bytes(_make(static_argnames=("n",))(x, y, n=3))
     _make(static_argnames=("n",))(x, y, n=4)

@@ -28,11 +28,13 @@ from scjax.sweep import (
     stages,
     stats,
     tables,
+    writers,
 )
 
 RESULTS_COLUMNS = ["scheme", "power_mw", "bandwidth_mhz", "ap50", "ap70", "ap50_ci_low",
-                   "ap50_ci_high", "mean_alpha", "mean_bits_sent_mbit", "median_transmit_ms",
-                   "late_fraction", "median_age_ms", "fused_fraction", "bandwidth_used_mhz"]
+                   "ap50_ci_high", "ap70_ci_low", "ap70_ci_high", "mean_alpha",
+                   "mean_bits_sent_mbit", "median_transmit_ms", "late_fraction",
+                   "median_age_ms", "fused_fraction", "bandwidth_used_mhz"]
 MIN_BANDWIDTH_COLUMNS = ["scheme", "power_mw", "reading", "min_bandwidth_mhz", "q25_mhz",
                          "q75_mhz", "infeasible_fraction", "reduction_vs_caol_pct"]
 #: What a sweep without a complete power x bandwidth grid writes (no regime map).
@@ -404,7 +406,7 @@ def test_failure_while_writing_leaves_previous_outputs(tmp_path, doubles, monkey
     def broken(path, frame):
         raise OSError("disk full")
 
-    monkeypatch.setattr(outputs, "write_parquet", broken)
+    monkeypatch.setattr(writers, "write_parquet", broken)
     assert cli.main(["power=4,12", *TINY, "--out", str(out), "--quiet"]) == 2
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert _no_partials(tmp_path)

@@ -38,6 +38,9 @@ def test_results_hold_the_schemes_invariants(default_run):
     assert len(res) == 5 * len(pipeline.SCHEME_ROWS) and not res[["ap50", "ap70", "ap50_ci_low", "ap50_ci_high"]].isna().any().any()
     assert ((0 <= res.ap50) & (res.ap50 <= 1) & (0 <= res.ap70) & (res.ap70 <= 1)).all()
     assert (res.ap50_ci_low <= res.ap50 + 1e-12).all() and (res.ap50 <= res.ap50_ci_high + 1e-12).all()
+    # every metric has its interval (AP@0.7 too), from the same paired resamples
+    assert (res.ap70_ci_low <= res.ap70 + 1e-12).all() and (res.ap70 <= res.ap70_ci_high + 1e-12).all()
+    assert not res[["ap70_ci_low", "ap70_ci_high"]].isna().any().any()
     nf = res[res.scheme == "No Fusion"]
     assert nf.ap50.nunique() == 1 and (nf.fused_fraction == 0).all()
     # No Fusion is the table's ego-alone baseline.
@@ -310,3 +313,23 @@ def test_balanced_chunks_pad_little():
             assert chunks * size - n < chunks
     assert balanced_chunk(5000, 16_384) == 5000
     assert balanced_chunk(50_000, 16_384) == 12_500
+
+
+def test_the_scene_cache_is_an_object_the_runner_is_handed(tmp_path, monkeypatch):
+    """No process-wide scene cache: a Runner fills the SceneCache it is handed, and a
+    second Runner handed the same cache computes no scene again (the same results)."""
+    from scjax.sweep import scenes
+
+    plan = config.resolve(None, ["power=4,8", *TINY], str(tmp_path / "o"))
+    cache = scenes.SceneCache()
+    first = pipeline.Runner(plan, scenes=cache).run()
+    assert cache._chunks
+
+    def no_new_scene(*args):
+        raise AssertionError("computed a scene the cache holds")
+
+    monkeypatch.setattr(scenes, "compute_scene_chunk", no_new_scene)
+    again = pipeline.Runner(plan, scenes=cache).run()
+    pd.testing.assert_frame_equal(first.results, again.results)
+    with pytest.raises(AssertionError, match="computed a scene"):
+        pipeline.Runner(plan, scenes=scenes.SceneCache()).run()

@@ -33,8 +33,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-import scjax
 from scjax import ap_table, units
+from scjax._version import __version__ as SCJAX_VERSION
 from scjax.ap_table.conventions import CONVENTIONS
 from scjax.errors import TableError
 
@@ -304,7 +304,7 @@ def import_runs(manifest: str | Path, *, out_dir: str | Path | None = None,
         join_mae=None,
         seed=seed, model_sha256=model_sha256,
         n_scenes=int(n_sc.sum()) if n_sc.notna().any() else None,
-        code_version=f"scjax {scjax.__version__}",
+        code_version=f"scjax {SCJAX_VERSION}",
         date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         sha256="",
     )

@@ -109,13 +109,15 @@ def caption(meta: dict, cols, metric: str) -> str:
     )
 
 
-def table2_markdown(frame: pd.DataFrame, varying: tuple[str, ...], meta: dict) -> str:
-    """Table II as markdown: one table per AP (and per combination of other varying keys),
-    and one under the BEV vehicle IoU where the results carry it."""
+def table2_markdown(frame: pd.DataFrame, varying: tuple[str, ...], meta: dict,
+                    metrics: tuple[str, ...] | None = None) -> str:
+    """Table II as markdown: one table per metric of ``metrics`` (default: AP@0.5, AP@0.7,
+    and the BEV vehicle IoU where the results carry it), and per combination of other
+    varying keys."""
     out = []
     for title, sub, block_meta in _blocks(frame, varying, meta):
         cols = layout(list(zip(sub.power_mw, sub.bandwidth_mhz, strict=True)))
-        for metric in _metrics(sub):
+        for metric in (metrics or _metrics(sub)):
             head = f"**Table II, {_AP_NAMES[metric]}**" + (f" ({title})" if title else "")
             out.append(head + ": " + caption(block_meta, cols, metric))
             out.append("")

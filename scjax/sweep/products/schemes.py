@@ -39,7 +39,7 @@ SCHEME_ROWS = (*SCHEMES, judgers.ORACLE)
 #: The AP metrics of a scheme's rows (each with its interval columns).
 METRICS = ("ap50", "ap70")
 #: The metrics whose mean gets a bootstrap interval (``<metric>_ci_low``, ``_ci_high``).
-INTERVAL_METRICS = ("ap50",)
+INTERVAL_METRICS = ("ap50", "ap70")
 #: The map-view vehicle IoU's columns, after the AP's, where the table has it.
 BEV_COLUMNS = ("bev_iou", "bev_iou_ci_low", "bev_iou_ci_high")
 #: The link statistics of results.csv, in order (see scjax.sweep.outputs.STATISTICS).
@@ -280,7 +280,7 @@ class SchemeComparison:
 
     def write(self, plan, results, stage: Path) -> dict[str, str]:
         from scjax.sweep import tables
-        from scjax.sweep.outputs import table_meta, write_csv, write_parquet, write_text
+        from scjax.sweep.writers import table_meta, write_csv, write_parquet, write_text
 
         study = plan.study(self.name)
         write_csv(stage / "results.csv", results.results)

@@ -28,17 +28,17 @@ CHANNEL_SCHEME = "C-AOL"
 
 @dataclasses.dataclass(frozen=True)
 class Table1Chunk(ChunkResult):
-    """One chunk: ``n`` valid geometries and, per CAV count (as text: a checkpoint's dict
-    keys are strings) and condition, ``[sum AP@0.5, sum AP@0.7]`` over them; ``clamped``:
-    the chunk's :class:`~scjax.ClampCount` as a dict (empty: none counted)."""
+    """One chunk: ``n`` valid geometries and, per CAV count (in the task's options' order)
+    and condition, ``[sum AP@0.5, sum AP@0.7]`` over them; ``clamped``: the chunk's
+    :class:`~scjax.ClampCount` as a dict (empty: none counted)."""
 
     n: int
-    sums: dict[str, dict[str, np.ndarray]]
+    sums: list[dict[str, np.ndarray]]
     clamped: dict = dataclasses.field(default_factory=dict)
 
     @classmethod
     def from_tree(cls, tree: dict) -> Table1Chunk:
-        return cls(tree["n"], tree["sums"], dict(tree.get("clamped") or {}))
+        return cls(tree["n"], list(tree["sums"]), dict(tree.get("clamped") or {}))
 
 
 class _Reduction:
@@ -48,8 +48,9 @@ class _Reduction:
         self.count = 0
 
     def add(self, chunk: Table1Chunk) -> None:
+        by_cavs = dict(zip(self.cavs, chunk.sums, strict=True))
         for (m, cond), total in self.sums.items():
-            total += chunk.sums[str(m)][cond]
+            total += by_cavs[m][cond]
         self.count += chunk.n
         self.ctx.add_clamped(self.s.ap_table, chunk.clamped)
 
@@ -104,11 +105,11 @@ class Table1:
 
     def chunk(self, ctx: Context, task: Task, scene: SceneChunk) -> Table1Chunk:
         s, n, stages = task.settings, task.n_valid, ctx.stages
-        sums: dict[str, dict[str, np.ndarray]] = {}
+        sums: list[dict[str, np.ndarray]] = []
         clamped = ClampCount()
         for m in task.options:  # one allocation kernel (C-AOL's): no turn
             sub = scene.nearest(m - 1)
-            sums[str(m)] = {}
+            sums.append({})
             for cond in CONDITIONS:
                 if m == 1:
                     res = nothing_fused(sub)
@@ -118,7 +119,7 @@ class Table1:
                 else:
                     res = stages.delivered(s, CHANNEL_SCHEME, sub, None)
                 a50, a70 = stages.predict(s, sub, res)
-                sums[str(m)][cond] = np.array([a50[:n].sum(), a70[:n].sum()])
+                sums[-1][cond] = np.array([a50[:n].sum(), a70[:n].sum()])
                 clamped = clamped + stages.clamped(s, res, n)
         return Table1Chunk(n, sums, dataclasses.asdict(clamped) if clamped.links else {})
 
@@ -138,7 +139,7 @@ class Table1:
 
     def write(self, plan, results, stage: Path) -> dict[str, str]:
         from scjax.sweep import tables
-        from scjax.sweep.outputs import table_meta, write_csv, write_text
+        from scjax.sweep.writers import table_meta, write_csv, write_text
 
         study = plan.study(self.name)
         write_csv(stage / "table1.csv", results.table1)
