@@ -78,7 +78,7 @@ def test_table2_markdown_and_figures(power_run, tmp_path):
 def test_to_xarray_is_the_grid(power_run):
     pytest.importorskip("xarray")
     ds = power_run.to_xarray()
-    assert ds.sizes["scheme"] == 5 and ds.sizes["power_mw"] == 2
+    assert ds.sizes["scheme"] == 6 and ds.sizes["power_mw"] == 2
     assert ds.ap70.sel(scheme="TWF", power_mw=8.0).item() == pytest.approx(
         power_run.results.query("scheme == 'TWF' and power_mw == 8").ap70.iloc[0])
 
@@ -156,3 +156,25 @@ def test_evaluate_scene_defaults_and_errors():
         scjax.evaluate_scene(distances_m=[10.0], schemes=["Oracle9"])
     with pytest.raises(InputError, match="one value per key"):
         scjax.evaluate_scene(distances_m=[10.0], power=[4, 8])
+
+
+def test_results_carry_the_links_and_the_oracle_row(power_run):
+    links = power_run.links
+    assert isinstance(links, pd.DataFrame) and len(links)
+    assert set(links.scheme) <= set(power_run.results.scheme)
+    assert "Oracle" in set(power_run.results.scheme)
+    assert {"ap70_ci_low", "ap70_ci_high"} <= set(power_run.results.columns)
+
+
+def test_bootstrap_blocks_above_reaches_the_comparison():
+    """Above ``bootstrap_blocks_above`` the intervals come from the block bootstrap (more
+    geometries than its 4,096 blocks, so the blocks hold more than one): the same means,
+    other intervals, of the same width within the Monte Carlo error."""
+    keys = dict(sweep="point", power=8, geometries=4400, coverage_samples=32, bootstrap=40,
+                progress=False, executor="serial")
+    full = scjax.run(**keys).results.set_index("scheme")
+    blocks = scjax.run(bootstrap_blocks_above=0, **keys).results.set_index("scheme")
+    pd.testing.assert_series_equal(full.ap70, blocks.ap70)
+    assert not np.array_equal(full.ap70_ci_low.to_numpy(), blocks.ap70_ci_low.to_numpy())
+    width = lambda r: (r.ap70_ci_high - r.ap70_ci_low).drop("No Fusion")  # noqa: E731
+    np.testing.assert_allclose(width(blocks), width(full), rtol=0.5)

@@ -354,5 +354,6 @@ def test_a_full_disk_under_the_cache_is_one_line(tmp_path):
     proc = subprocess.run([sys.executable, "-c", _FULL, *args], env=env, cwd=ROOT,
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    warnings = [ln for ln in proc.stderr.splitlines() if "warning" in ln.lower()]
+    warnings = [ln for ln in proc.stderr.splitlines()
+                if "warning" in ln.lower() and "AP table" not in ln]  # the clamp note is the table's
     assert len(warnings) == 1 and "No space left on device" in warnings[0], proc.stderr

@@ -499,6 +499,9 @@ class Settings(_SettingsMethods):
     ap_convention: str
     clamp_latency: bool
     frame_bits: float
+    processing_latency_s: float
+    latency_jitter_s: float
+    age_charge: str
     frame_interval_s: float
     age: str
     late: str
@@ -521,6 +524,7 @@ class Settings(_SettingsMethods):
     min_bandwidth_quantile: float
     bootstrap_resamples: int
     ci_level: float
+    bootstrap_blocks_above: int
     chunk_size: int
 
 

@@ -164,7 +164,7 @@ class JudgerFit:
         return {"judger_fit": pd.DataFrame(out), "judger_fit_grid": pd.DataFrame(grids)}
 
     def write(self, plan, results, stage: Path) -> dict[str, str]:
-        from scjax.sweep.outputs import write_csv
+        from scjax.sweep.writers import write_csv
 
         write_csv(stage / "judger_fit.csv", results.judger_fit)
         write_csv(stage / "judger_fit_grid.csv", results.judger_fit_grid)
