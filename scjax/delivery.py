@@ -277,15 +277,23 @@ class AirtimeCharge:
     charged: Callable
 
 
+def _charge_sent(alpha, sent):
+    return sent
+
+
+def _charge_budget(alpha, sent):
+    return alpha
+
+
 FRAMES = AgeReading("frames", "OpenCOOD's convention: a frame ready within its interval "
                     "(t + L <= T) is synchronous (age 0), a later one ceil((t + L)/T) - 1 whole "
                     "frames old", _frames)
 CONTINUOUS = AgeReading("continuous", "the age is the delay t + L", _continuous)
 SENT = AirtimeCharge("sent", "the airtime of the bits the codec sends, alpha_used V / C",
-                     lambda alpha, sent: sent)
+                     _charge_sent)
 BUDGET = AirtimeCharge("budget", "the airtime of the whole Eq. 2 budget, alpha V / C (the "
                        "paper's encoder, whose compression ratio is alpha*)",
-                       lambda alpha, sent: alpha)
+                       _charge_budget)
 STALE = LateReading("stale", "a late frame (t > T) is fused at its age", True)
 DROP = LateReading("drop", "only frames received within the interval (t <= T) are fused",
                    False)

@@ -160,7 +160,8 @@ def test_every_numeric_key_has_a_documented_range():
     # Keys without a range are names, switches and the scene mix, never numbers.
     assert set(KEYS) - set(NUMERIC) == {"n_cavs", "normalisation", "coverage", "ap_table",
                                         "ap_convention", "clamp_latency", "fading", "blockage", "joint_power",
-                                        "solver", "age", "late", "adjuster", "allocation"}
+                                        "solver", "age", "late", "adjuster", "allocation",
+                                        "age_charge"}
 
 
 @pytest.mark.parametrize(("override", "needle"), [

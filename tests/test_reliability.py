@@ -101,7 +101,7 @@ def test_force_writes_beside_the_users_files(tmp_path, stand_ins, capsys):
     assert (mine / "notes.txt").read_text() == "notes\n"
     assert (mine / "results.csv").is_file()
     ours = json.loads((mine / files.MARKER).read_text())["files"]
-    assert ours == ["config.json", "contrasts.csv", "results.csv", "results.parquet", "table2.md",
+    assert ours == ["config.json", "contrasts.csv", "links.csv", "results.csv", "results.parquet", "table2.md",
                     "table2.tex"]
     # Now marked: a later run needs no --force, and still leaves notes.txt alone.
     assert _main("power=4,12", *TINY, "--out", str(mine)) == 0
@@ -462,7 +462,7 @@ def test_the_corners_of_the_radio_ranges_run(corner, tmp_path):
     assert _main("--sweep", "point", *RADIO_CORNERS[corner], "geometries=40",
                  "--out", str(out)) == 0
     res = pd.read_csv(out / "results.csv")
-    assert len(res) == 5 and res.ap50.between(0, 1).all() and res.ap70.between(0, 1).all()
+    assert len(res) == 6 and res.ap50.between(0, 1).all() and res.ap70.between(0, 1).all()
 
 
 def test_a_file_where_the_checkpoints_go_is_refused_before_any_work(tmp_path, capsys,

@@ -210,7 +210,7 @@ def test_a_point_is_reduced_as_its_tasks_finish(tmp_path):
     # ticks come as a task finishes, just before it is fed: the first point has taken 15
     # chunks at the 16th tick, and is reduced by the 17th
     assert fed[0] == [0, 0] and fed[15] == [0, 15] and fed[16] == [0] and fed[31] == [15]
-    assert len(res.results) == 2 * 5
+    assert len(res.results) == 2 * 6  # five schemes and the oracle
     assert all(p.done and p.reduction is None and not p.pending for p in runner.live)
 
 
@@ -287,7 +287,7 @@ def test_the_order_a_task_takes_its_steps_in_changes_no_byte(monkeypatch):
 
     (scenes_a, a), (scenes_b, b) = results(0), results(1)
     assert all(_same_bytes(x, y) for x, y in zip(a, b, strict=True))
-    assert len(a[0]["links"]) == 5  # five schemes
+    assert len(a[0]["links"]) == 6  # five schemes and the oracle
     assert sum(len(v) for v in a[1]["need_hz"].values()) == 8  # four x two readings
     for x, y in zip(scenes_a, scenes_b, strict=True):
         assert all(_same_bytes(getattr(x, f), getattr(y, f))
