@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 from scjax.sweep.keys import KEYS, Settings, format_value
+from scjax.sweep.scenes import chunk_size, scene_split
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -28,8 +29,8 @@ if TYPE_CHECKING:
     from scjax.sweep.scenes import SceneCache, SceneChunk
     from scjax.sweep.stages import Stages
 
-__all__ = ["ChunkResult", "Context", "Product", "Reduction", "Task", "column_value",
-           "key_columns"]
+__all__ = ["ChunkResult", "Context", "Product", "ProductDefaults", "Reduction", "Task",
+           "column_value", "key_columns", "scene_tasks"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,6 +163,34 @@ class Product(Protocol):
 
     def figures(self, plan: Plan, results) -> list[tuple[str, tuple, dict, str]]:
         """Its figures: ``(builder "module:function", args, kwargs, file stem)``."""
+
+
+class ProductDefaults:
+    """What most products share: no options of their own, no checks beyond the keys',
+    present where the plan has their section."""
+
+    name: ClassVar[str]
+
+    def parse_option(self, where: str, name: str, value) -> Any:
+        raise AssertionError(name)  # config offers only the options a product declares
+
+    def check(self, study: Study) -> None:
+        pass
+
+    def present(self, plan: Plan) -> bool:
+        return plan.study(self.name) is not None
+
+
+def scene_tasks(name: str, s: Settings, options: tuple, table_sha256: str = "", *,
+                min_cavs: int = 1) -> list[Task]:
+    """One setting's tasks, in reduction order: every chunk of every scene size of the mix
+    (those of at least ``min_cavs`` CAVs), each carrying ``options`` and the AP table's
+    checksum (empty for a product that reads no table)."""
+    size = chunk_size(s)
+    return [Task(name, s, n_cavs, i, size, min(size, n_geom - i * size), options,
+                 table_sha256)
+            for n_cavs, n_geom in scene_split(s.n_geometries, s.n_cavs) if n_cavs >= min_cavs
+            for i in range(-(-n_geom // size))]
 
 
 def column_value(key: str, value):

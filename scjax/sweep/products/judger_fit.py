@@ -25,8 +25,15 @@ from scjax.errors import InputError
 from scjax.sweep import judgers
 from scjax.sweep.keys import KEYS, Settings
 from scjax.sweep.products import schemes
-from scjax.sweep.products.base import ChunkResult, Context, Task, key_columns
-from scjax.sweep.scenes import SceneChunk, chunk_size, scene_split
+from scjax.sweep.products.base import (
+    ChunkResult,
+    Context,
+    ProductDefaults,
+    Task,
+    key_columns,
+    scene_tasks,
+)
+from scjax.sweep.scenes import SceneChunk
 from scjax.sweep.stages import nothing_fused
 
 __all__ = ["FIT_KEYS", "JudgerFit", "JudgerFitChunk"]
@@ -96,7 +103,7 @@ class _Reduction:
         return out, fit["grid"]
 
 
-class JudgerFit:
+class JudgerFit(ProductDefaults):
     """judger_fit.csv and judger_fit_grid.csv."""
 
     name = "judger_fit"
@@ -125,18 +132,12 @@ class JudgerFit:
                 raise InputError(f"judger_fit: report_seed={p['seed']}: must differ from the "
                                  "seed the thresholds are fitted on")
 
-    def present(self, plan) -> bool:
-        return plan.study(self.name) is not None
-
     def task_options(self, study) -> tuple:
         return (study.options["report_seed"],)
 
     def tasks(self, ctx: Context, s: Settings, options: tuple) -> list[Task]:
-        size = chunk_size(s)
-        sha = ctx.stages.table_sha256(s.ap_table)
-        return [Task(self.name, s, n_cavs, i, size, min(size, n_geom - i * size), options, sha)
-                for n_cavs, n_geom in scene_split(s.n_geometries, s.n_cavs) if n_cavs > 1
-                for i in range(-(-n_geom // size))]
+        return scene_tasks(self.name, s, options, ctx.stages.table_sha256(s.ap_table),
+                           min_cavs=2)
 
     def chunk(self, ctx: Context, task: Task, scene: SceneChunk) -> JudgerFitChunk:
         s, n, stages = task.settings, task.n_valid, ctx.stages

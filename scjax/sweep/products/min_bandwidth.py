@@ -14,8 +14,15 @@ import pandas as pd
 from scjax.allocation import MIN_BANDWIDTH_READINGS, SCHEMES
 from scjax.errors import InputError
 from scjax.sweep.keys import KEYS, Settings, format_value
-from scjax.sweep.products.base import ChunkResult, Context, Task, key_columns
-from scjax.sweep.scenes import SceneChunk, chunk_size, in_turn, scene_split, task_turn
+from scjax.sweep.products.base import (
+    ChunkResult,
+    Context,
+    ProductDefaults,
+    Task,
+    key_columns,
+    scene_tasks,
+)
+from scjax.sweep.scenes import SceneChunk, in_turn, task_turn
 from scjax.sweep.stats import quantile_over_geometries
 
 __all__ = ["COLUMNS", "MinBandwidth", "MinBandwidthChunk", "need_summary",
@@ -89,7 +96,7 @@ class _Reduction:
         return rows
 
 
-class MinBandwidth:
+class MinBandwidth(ProductDefaults):
     """The minimum-bandwidth study (min_bandwidth.csv, its figure)."""
 
     name = "min_bandwidth"
@@ -110,20 +117,11 @@ class MinBandwidth:
             return tuple(s for s in SCHEMES if s in value)
         raise AssertionError(name)
 
-    def check(self, study) -> None:
-        pass
-
-    def present(self, plan) -> bool:
-        return plan.study(self.name) is not None
-
     def task_options(self, study) -> tuple:
         return tuple(study.options["schemes"])
 
     def tasks(self, ctx: Context, s: Settings, options: tuple) -> list[Task]:
-        size = chunk_size(s)
-        return [Task(self.name, s, n_cavs, i, size, min(size, n_geom - i * size), options)
-                for n_cavs, n_geom in scene_split(s.n_geometries, s.n_cavs)
-                for i in range(-(-n_geom // size))]
+        return scene_tasks(self.name, s, options)
 
     def chunk(self, ctx: Context, task: Task, scene: SceneChunk) -> MinBandwidthChunk:
         s, n, stages = task.settings, task.n_valid, ctx.stages

@@ -11,7 +11,7 @@ import pandas as pd
 
 from scjax.sweep import regimes
 from scjax.sweep.keys import format_value
-from scjax.sweep.products.base import Context
+from scjax.sweep.products.base import Context, ProductDefaults
 
 __all__ = ["RegimeMap", "is_complete_grid"]
 
@@ -35,7 +35,7 @@ def is_complete_grid(study) -> bool:
     return most_powers > 1
 
 
-class RegimeMap:
+class RegimeMap(ProductDefaults):
     """The regime map (regimes.csv, its figure)."""
 
     name = "regimes"
@@ -47,12 +47,6 @@ class RegimeMap:
     derived_from = ("schemes", "min_bandwidth")
     draws_figure = True
     section = False  # no section of its own: it maps the scheme comparison
-
-    def parse_option(self, where, name, value):
-        raise AssertionError(name)
-
-    def check(self, study) -> None:
-        pass
 
     def present(self, plan) -> bool:
         schemes = plan.study(self.derived_from[0])

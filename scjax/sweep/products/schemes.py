@@ -25,8 +25,15 @@ from scjax.sweep import judgers, regimes
 from scjax.sweep.keys import KEYS, Settings
 from scjax.sweep.links import COLUMNS as LINK_BIN_COLUMNS
 from scjax.sweep.links import LinkBins
-from scjax.sweep.products.base import ChunkResult, Context, Task, key_columns
-from scjax.sweep.scenes import SceneChunk, chunk_size, in_turn, scene_split, task_turn
+from scjax.sweep.products.base import (
+    ChunkResult,
+    Context,
+    ProductDefaults,
+    Task,
+    key_columns,
+    scene_tasks,
+)
+from scjax.sweep.scenes import SceneChunk, in_turn, task_turn
 from scjax.sweep.stages import nothing_fused
 from scjax.sweep.stats import percentile_interval, resample_means_for
 
@@ -187,7 +194,7 @@ class _Reduction:
         return rows, contrasts, links
 
 
-class SchemeComparison:
+class SchemeComparison(ProductDefaults):
     """The scheme comparison: one row per scheme and setting (results.csv, Table II)."""
 
     name = "schemes"
@@ -202,24 +209,11 @@ class SchemeComparison:
     draws_figure = False
     section = True
 
-    def parse_option(self, where, name, value):
-        raise AssertionError(name)
-
-    def check(self, study) -> None:
-        pass
-
-    def present(self, plan) -> bool:
-        return plan.study(self.name) is not None
-
     def task_options(self, study) -> tuple:
         return SCHEME_ROWS
 
     def tasks(self, ctx: Context, s: Settings, options: tuple) -> list[Task]:
-        size = chunk_size(s)
-        sha = ctx.stages.table_sha256(s.ap_table)
-        return [Task(self.name, s, n_cavs, i, size, min(size, n_geom - i * size), options, sha)
-                for n_cavs, n_geom in scene_split(s.n_geometries, s.n_cavs)
-                for i in range(-(-n_geom // size))]
+        return scene_tasks(self.name, s, options, ctx.stages.table_sha256(s.ap_table))
 
     def chunk(self, ctx: Context, task: Task, scene: SceneChunk) -> SchemesChunk:
         s, n, stages = task.settings, task.n_valid, ctx.stages

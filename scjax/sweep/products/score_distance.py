@@ -12,7 +12,7 @@ import pandas as pd
 from scjax import coverage, judger
 from scjax.errors import InputError
 from scjax.sweep.keys import KEYS, as_settings
-from scjax.sweep.products.base import Context, column_value
+from scjax.sweep.products.base import Context, ProductDefaults, column_value
 from scjax.sweep.scenes import keep_mask, scene_split
 
 __all__ = ["SCATTER_PER_SCENE", "ScoreDistance", "score_curve"]
@@ -34,7 +34,7 @@ def score_curve(point, max_distance: float | None, n_distances: int) -> pd.DataF
     return pd.DataFrame(dict(distance_m=dist, score_m2=exact, score_norm=norm))
 
 
-class ScoreDistance:
+class ScoreDistance(ProductDefaults):
     """The score figure (score_distance.csv, its figure; no tasks)."""
 
     name = "score_distance"
@@ -61,12 +61,6 @@ class ScoreDistance:
                                  "[3, 10001]")
             return value
         raise AssertionError(name)
-
-    def check(self, study) -> None:
-        pass
-
-    def present(self, plan) -> bool:
-        return plan.study(self.name) is not None
 
     def task_options(self, study):
         return None

@@ -14,7 +14,13 @@ from scjax.ap_table.table import ClampCount
 from scjax.errors import InputError
 from scjax.geometry import MAX_CAVS
 from scjax.sweep.keys import KEYS, Settings
-from scjax.sweep.products.base import ChunkResult, Context, Task, column_value
+from scjax.sweep.products.base import (
+    ChunkResult,
+    Context,
+    ProductDefaults,
+    Task,
+    column_value,
+)
 from scjax.sweep.scenes import SceneChunk, chunk_size
 from scjax.sweep.stages import nothing_fused
 
@@ -59,7 +65,7 @@ class _Reduction:
                 for (m, cond), (s50, s70) in self.sums.items()]
 
 
-class Table1:
+class Table1(ProductDefaults):
     """Table I (table1.csv, table1.md)."""
 
     name = "table1"
@@ -89,9 +95,6 @@ class Table1:
             if most - 1 > p["subchannels"]:
                 raise InputError(f"subchannels={p['subchannels']}: Table I's {most}-CAV scenes "
                                  f"need at least {most - 1}")
-
-    def present(self, plan) -> bool:
-        return plan.study(self.name) is not None
 
     def task_options(self, study) -> tuple:
         return tuple(study.options["cavs"])
