@@ -21,7 +21,7 @@ import pandas as pd
 from scjax.errors import InputError, TableError
 
 __all__ = ["NAMED_TABLES", "PROVENANCE_FILE", "REQUIRED_PROVENANCE", "TABLE_FILE",
-           "default_path", "named_path", "read", "sha256_of", "write"]
+           "default_path", "named_path", "read", "read_csv", "sha256_of", "write"]
 
 TABLE_FILE = "table.csv"
 PROVENANCE_FILE = "provenance.json"
@@ -112,13 +112,18 @@ def read(name_or_path: str | Path = "default") -> tuple[pd.DataFrame, dict, Path
     if digest != prov["sha256"]:
         raise TableError(f"{table_path}: checksum mismatch (sha256 {digest}, provenance "
                          f"says {_short(prov['sha256'])})")
+    return read_csv(table_path, "table"), prov, table_path
+
+
+def read_csv(path: Path, what: str) -> pd.DataFrame:
+    """``path`` as a frame, or one-line :class:`TableError` naming it as a CSV ``what``
+    (``table``, ``manifest``) when it is not readable text CSV."""
     try:
-        frame = pd.read_csv(table_path)
+        return pd.read_csv(path)
     except (UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-        raise TableError(f"{table_path}: not a readable CSV table "
+        raise TableError(f"{path}: not a readable CSV {what} "
                          f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})"
                          ) from None
-    return frame, prov, table_path
 
 
 def _check_names(prov: dict, prov_path: Path) -> None:

@@ -35,6 +35,7 @@ import pandas as pd
 
 from scjax import ap_table, units
 from scjax._version import __version__ as SCJAX_VERSION
+from scjax.ap_table import files as ap_table_files
 from scjax.ap_table.conventions import CONVENTIONS
 from scjax.errors import TableError
 
@@ -250,12 +251,7 @@ def import_runs(manifest: str | Path, *, out_dir: str | Path | None = None,
         raise TableError(f"OpenCOOD manifest {manifest} does not exist")
     if not (np.isfinite(com_range_m) and com_range_m > 0):
         raise TableError(f"com_range_m={com_range_m!r} must be a distance > 0 (metres)")
-    try:
-        runs = pd.read_csv(manifest)
-    except (UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-        raise TableError(f"{manifest}: not a readable CSV manifest "
-                         f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})"
-                         ) from None
+    runs = ap_table_files.read_csv(manifest, "manifest")
     missing = [c for c in MANIFEST_COLUMNS if c not in runs.columns]
     if missing:
         raise TableError(f"{manifest}: missing columns {missing}")
