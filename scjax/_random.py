@@ -33,7 +33,7 @@ from jax.extend.random import threefry2x32_p
 
 from scjax.errors import InputError
 
-__all__ = ["bits", "key_words", "normal_from_bits", "randint_from_bits",
+__all__ = ["bits", "key_words", "normal_from_bits", "randint_from_bits", "row_words",
            "split", "uniform_from_bits", "width_of", "words"]
 
 
@@ -89,6 +89,36 @@ def bits(k1, k2, n: int, width: int = 32):
     ``[...]``: ``[..., n]``. A draw of any shape takes these ``n = prod(shape)`` words in
     row-major order."""
     return words(*split(k1, k2, n), width)
+
+
+def row_words(k1, k2, n_rows: int, n_words: int, width: int = 32):
+    """``n_words`` random words for each of ``n_rows`` rows from one key ``(k1, k2)``, in
+    one Threefry call: ``[n_rows, n_words]`` ``uint32`` (``width`` 32) or ``uint64`` (64).
+
+    Row ``r`` is made of the blocks of counters ``r * B .. r * B + B - 1``, where ``B`` is
+    the row's block count, and keeps both words of every block: as 64-bit words these are
+    ``jax.random.bits(key, (n_rows, B), uint64)`` (``B = n_words``); as 32-bit words the
+    high then the low half of each of those words (``B = ceil(n_words / 2)``, the last
+    block's low half unused when ``n_words`` is odd). Row ``r`` depends on the key, ``r``
+    and ``n_words`` alone, so fewer rows are a prefix of more. Counters stay below
+    ``2**32``: ``n_rows * B`` larger than that is a :class:`InputError`."""
+    if width not in (32, 64):
+        raise ValueError(f"width must be 32 or 64, got {width}")
+    if n_rows < 1 or n_words < 1:
+        raise ValueError(f"n_rows and n_words must be >= 1, got {n_rows} and {n_words}")
+    n_blocks = n_words if width == 64 else -(-n_words // 2)
+    if n_rows * n_blocks > 1 << 32:
+        raise InputError(f"n_geometries={n_rows} is more than one draw of {n_blocks} blocks "
+                         f"each can count (2**32 blocks); draw them in chunks")
+    counter = jax.lax.iota(jnp.uint32, n_rows * n_blocks)
+    k1 = jnp.asarray(k1, jnp.uint32)[None]
+    k2 = jnp.asarray(k2, jnp.uint32)[None]
+    w1, w2 = threefry2x32_p.bind(k1, k2, jnp.zeros_like(counter), counter)
+    if width == 64:
+        return words(w1, w2, 64).reshape(n_rows, n_words)
+    # both words of a block leave the fused loop as one array (two outputs would compute
+    # the Threefry twice)
+    return jnp.stack([w1, w2], axis=-1).reshape(n_rows, 2 * n_blocks)[:, :n_words]
 
 
 def width_of(dtype) -> int:

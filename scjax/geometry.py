@@ -213,23 +213,19 @@ def _scene_words(key, n_geometries, config: HighwayConfig):
     vehicles' positions in their lanes, speeds and priorities in the collaborators' draw
     (V each, vehicle by vehicle, lane by lane), and the ego's lane.
 
-    They are the draws of ``keys = jax.random.split(key, G)``, then per scene ``k_pos,
-    k_ego, k_speed, k_pick = jax.random.split(keys[g], 4)``, ``uniform(k_pos, (lanes,
-    m))``, ``randint(k_ego, (), 0, lanes)``, ``uniform(k_speed, (V,))`` and
-    ``uniform(k_pick, (V,))``, bit for bit, in five Threefry calls instead of eight: the
-    draws at one depth of that key tree share one (:mod:`scjax._random`; the sampler's
-    program compiles about a quarter faster). Scene g depends on the key and g alone, so a
+    One Threefry call for the whole batch (:func:`scjax._random.row_words`): scene g takes
+    the ``3 V + 2`` words of row g of ``jax.random.bits(key, (G, B), uint64)`` (with
+    ``B = (3 V + 2) / 2`` blocks, both 32-bit halves of each, high first; under x64
+    ``B = 3 V + 2`` 64-bit words): the positions', the speeds' and the priorities' V words,
+    then the two words of the lane's ``randint``. Each ``jax.random`` call is a Threefry
+    loop XLA compiles on its own, so one call instead of the key tree's five compiles the
+    sampler in about a third of the time. Scene g depends on the key and g alone, so a
     smaller draw is a prefix of a larger one."""
-    n_lanes = 2 * config.n_lanes_per_direction
-    k1, k2 = _random.key_words(key)
-    s1, s2 = _random.split(k1, k2, n_geometries)               # [G]: one key per scene
-    a1, a2 = _random.split(s1, s2, 4)                          # [G, 4]: pos, ego, speed, pick
+    n_lanes, n = 2 * config.n_lanes_per_direction, config.n_vehicles
     width = _random.width_of(jnp.result_type(float))           # 64 under jax_enable_x64
-    draws = np.array([0, 2, 3])
-    words = _random.bits(a1[:, draws], a2[:, draws], config.n_vehicles, width)  # [G, 3, V]
-    e1, e2 = _random.split(a1[:, 1], a2[:, 1], 2)              # randint's split of k_ego
-    lane_bits = _random.bits(e1, e2, 1, width)[..., 0]         # [G, 2]
-    return words, _random.randint_from_bits(lane_bits[:, 0], lane_bits[:, 1], n_lanes)
+    w = _random.row_words(*_random.key_words(key), n_geometries, 3 * n + 2, width)
+    lane = _random.randint_from_bits(w[:, 3 * n], w[:, 3 * n + 1], n_lanes)
+    return w[:, :3 * n].reshape(n_geometries, 3, n), lane
 
 
 def _one_scene(words, ego_lane, n_collab, config: HighwayConfig):

@@ -195,30 +195,52 @@ def test_stable_argsort_small_equals_a_stable_argsort(n):
                                   np.argsort(d, axis=-1, kind="stable"))
 
 
-def _reference_scene(key, n_collab, config):
-    """The sampler written with ``jax.random``'s own calls, XLA's sort, argsort and a gather
-    through the swap permutation: the straightforward formulation the sampler must
-    reproduce bit for bit."""
+def _reference_words(key, n, config, width):
+    """Every scene's uniforms ``(pos [n, lanes, m], speed [n, V], pick [n, V])`` and lane
+    ``[n]`` from ``jax.random.bits(key, (n, B), uint64)`` itself, in NumPy: row g is
+    scene g's words (both 32-bit halves, high first, for float32; the 64-bit words under
+    x64), the first 3 V of them uniforms (the float's mantissa from the top bits, as
+    ``jax.random.uniform`` makes it), the last two ``randint``'s words."""
+    n_lanes, m, v = 2 * config.n_lanes_per_direction, config.vehicles_per_lane, config.n_vehicles
+    n_words = 3 * v + 2
+    n_blocks = n_words if width == 64 else (n_words + 1) // 2
+    with jax.enable_x64(True):
+        raw = np.asarray(jax.random.bits(key, (n, n_blocks), jax.numpy.uint64))
+    if width == 32:
+        w = np.stack([raw >> np.uint64(32), raw & np.uint64(0xFFFFFFFF)], axis=-1)
+        w = w.reshape(n, 2 * n_blocks)[:, :n_words].astype(np.uint32)
+        u = ((w[:, :3 * v] >> np.uint32(9)) | np.uint32(0x3F800000)).view(np.float32) - 1
+    else:
+        w = raw
+        u = ((w[:, :3 * v] >> np.uint64(12)) | np.uint64(0x3FF0000000000000)).view(
+            np.float64) - 1
+    lane = np.array([((int(hi) << width) + int(lo)) % n_lanes
+                     for hi, lo in w[:, 3 * v:]], dtype=np.int32 if width == 32 else np.int64)
+    return u[:, :v].reshape(n, n_lanes, m), u[:, v:2 * v], u[:, 2 * v:], lane
+
+
+def _reference_scene(pos_u, speed_u, pick_u, ego_lane, n_collab, config):
+    """The sampler written with XLA's sort, argsort and a gather through the swap
+    permutation from the scene's uniforms: the straightforward formulation the sampler
+    must reproduce bit for bit."""
     jnp = jax.numpy
     n_lanes, m = 2 * config.n_lanes_per_direction, config.vehicles_per_lane
     spacing = config.vehicle_length_m + config.min_gap_m
-    k_pos, k_ego, k_speed, k_pick = jax.random.split(key, 4)
     free = config.road_length_m - m * spacing
-    u = jnp.sort(jax.random.uniform(k_pos, (n_lanes, m)) * free, axis=1)
+    u = jnp.sort(pos_u * free, axis=1)
     x = u + jnp.arange(m) * spacing + 0.5 * spacing - 0.5 * config.road_length_m
     y = jnp.broadcast_to(geometry.lane_centres_m(config)[:, None], (n_lanes, m))
     heading = jnp.where(y < 0, 0.0, jnp.pi)
-    ego_lane = jax.random.randint(k_ego, (), 0, n_lanes)
     ego_flat = ego_lane * m + jnp.argmin(jnp.abs(x[ego_lane]))
     x, y, heading = x.reshape(-1), y.reshape(-1), heading.reshape(-1)
     x = x - x[ego_flat]
     perm = jnp.arange(n_lanes * m).at[0].set(ego_flat).at[ego_flat].set(0)
     x, y, heading = x[perm], y[perm], heading[perm]
-    speed = jax.random.uniform(k_speed, x.shape) * config.speed_max_kmh * units.KMH_TO_MPS
+    speed = speed_u * config.speed_max_kmh * units.KMH_TO_MPS
     xy = jnp.stack([x, y], axis=-1)
     dist = jnp.linalg.norm(xy - xy[0], axis=-1)
     in_range = (dist <= config.collaborator_range_m) & (jnp.arange(x.shape[0]) > 0)
-    priority = jax.random.uniform(k_pick, x.shape) + jnp.where(in_range, 0.0, 2.0)
+    priority = pick_u + jnp.where(in_range, 0.0, 2.0)
     chosen = jnp.argsort(priority.at[0].set(jnp.inf))[:n_collab]
     chosen = chosen[jnp.argsort(dist[chosen])]
     return xy, heading, speed, chosen.astype(jnp.int32), in_range[chosen]
@@ -231,13 +253,27 @@ def _bytes(a):
 
 def _assert_scenes_equal_reference(key, n, config, n_collab=4):
     geo = geometry.sample_highway(key, n, n_cavs=n_collab + 1, config=config)
-    keys = jax.random.split(key, n)
-    ref = jax.jit(jax.vmap(lambda k: _reference_scene(k, n_collab, config)))(keys)
+    width = 64 if jax.config.jax_enable_x64 else 32
+    draws = _reference_words(key, n, config, width)
+    ref = jax.jit(jax.vmap(lambda *d: _reference_scene(*d, n_collab, config)))(*draws)
     got = (geo.vehicle_xy_m, geo.vehicle_heading_rad, geo.vehicle_speed_mps, geo.cav_index,
            geo.cav_in_range)
     for name, a, b in zip(("xy", "heading", "speed", "index", "in_range"), got, ref,
                           strict=True):
         assert _bytes(a) == _bytes(b), name
+
+
+def test_a_smaller_draw_is_a_prefix_of_a_larger_one():
+    small = geometry.sample_highway(jax.random.key(9), 7, n_cavs=4)
+    large = geometry.sample_highway(jax.random.key(9), 300, n_cavs=4)
+    for a, b in zip(jax.tree.leaves(small), jax.tree.leaves(large), strict=True):
+        assert _bytes(a) == _bytes(np.asarray(b)[:7])
+
+
+def test_row_words_refuses_more_blocks_than_its_counter_holds():
+    from scjax import _random
+    with pytest.raises(InputError, match=r"n_geometries=40000000 .* draw them in chunks"):
+        _random.row_words(np.uint32(0), np.uint32(1), 40_000_000, 218)
 
 
 @pytest.mark.parametrize(("config", "typed_key", "n"), [

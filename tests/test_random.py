@@ -146,3 +146,23 @@ def test_bad_keys_and_arguments():
         _random.split(k1, k2, 1 << 32)
     with pytest.raises(ValueError, match="span must be in"):
         _random.randint_from_bits(jnp.uint32(1), jnp.uint32(2), 0)
+
+
+@pytest.mark.parametrize(("n_rows", "n_words"), [(1, 1), (5, 7), (33, 218)])
+def test_row_words_are_jax_64_bit_bits_in_halves(n_rows, n_words):
+    key = jax.random.key(17)
+    got = np.asarray(jax.jit(lambda k: _random.row_words(*_random.key_words(k), n_rows,
+                                                         n_words))(key))
+    n_blocks = (n_words + 1) // 2
+    with jax.enable_x64(True):
+        ref = np.asarray(jax.random.bits(key, (n_rows, n_blocks), jnp.uint64))
+    halves = np.stack([ref >> np.uint64(32), ref & np.uint64(0xFFFFFFFF)], axis=-1)
+    assert got.dtype == np.uint32 and got.shape == (n_rows, n_words)
+    np.testing.assert_array_equal(got, halves.reshape(n_rows, -1)[:, :n_words])
+
+
+def test_row_words_64_bit_are_jax_bits_under_x64(x64):
+    key = jax.random.key(18)
+    got = _random.row_words(*_random.key_words(key), 9, 13, 64)
+    np.testing.assert_array_equal(np.asarray(got),
+                                  np.asarray(jax.random.bits(key, (9, 13), jnp.uint64)))
