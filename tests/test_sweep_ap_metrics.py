@@ -99,3 +99,42 @@ def test_config_json_is_strict_json(tmp_path):
     assert cfg["ap_tables"][name]["join_mae"] is None
     why = cfg["statistics"]["null values"]
     assert f"ap_tables.{name}.join_mae" in why and "NaN" in why[f"ap_tables.{name}.join_mae"]
+
+
+def test_contrasts_under_the_bev_iou_leave_ap_bytes(bev_run, tmp_path):
+    """Under a table with the BEV IoU every contrast is also taken under it (the regime
+    map's verdict per metric), and the AP contrasts and intervals are the bytes of the same
+    table without the column (its resampled columns come after all of AP's)."""
+    out, _ = bev_run
+    con = pd.read_csv(out / "contrasts.csv")
+    assert set(con.metric) == {"ap50", "ap70", "bev_iou"}
+    res = pd.read_csv(out / "results.csv")
+    bev = con[con.metric == "bev_iou"].set_index("contrast").difference
+    by = res.set_index("scheme").bev_iou
+    # (the CSV's values carry 6 significant digits)
+    assert bev["smartcooper_vs_caol"] == pytest.approx(by["SmartCooper"] - by["C-AOL"],
+                                                       abs=1e-6)
+    ap_table.write(mitigated_frame(), PROV, tmp_path / "table")
+    plain = tmp_path / "out"
+    assert cli.main([*TINY, f"ap_table={tmp_path / 'table'}", "--out", str(plain),
+                     "--quiet"]) == 0
+    base = pd.read_csv(plain / "contrasts.csv")
+    pd.testing.assert_frame_equal(con[con.metric != "bev_iou"].reset_index(drop=True), base)
+    ap_cols = [c for c in pd.read_csv(plain / "results.csv").columns if c.startswith("ap")]
+    pd.testing.assert_frame_equal(res[ap_cols], pd.read_csv(plain / "results.csv")[ap_cols])
+
+
+def test_the_api_contrast_reads_the_bev_iou(tmp_path):
+    import scjax
+
+    f = mitigated_frame()
+    f["bev_iou"], f["bev_iou_se"] = f["ap50"] - 0.05, 0.005
+    ap_table.write(f, PROV, tmp_path / "table")
+    kw = dict(geometries=60, coverage_samples=64, bootstrap=50, collaborator_range=70,
+              ap_convention="global", ap_table=str(tmp_path / "table"))
+    got = scjax.run(**kw).contrast("SmartCooper", "C-AOL", "bev_iou")
+    assert len(got) >= 1 and set(got.metric) == {"bev_iou"}
+    ap_table.write(mitigated_frame(), PROV, tmp_path / "plain")
+    with pytest.raises(scjax.InputError, match="metric='bev_iou': this sweep's AP table has no"):
+        scjax.run(**(kw | dict(ap_table=str(tmp_path / "plain")))).contrast(
+            "SmartCooper", "C-AOL", "bev_iou")

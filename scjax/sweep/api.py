@@ -116,7 +116,8 @@ class Results:
         return outputs.config_record(self.plan, self._raw)
 
     def contrast(self, a: str, b: str, metric: str = "ap70") -> pd.DataFrame:
-        """The paired difference ``a - b`` of mean ``metric`` (``ap50``/``ap70``) per setting,
+        """The paired difference ``a - b`` of mean ``metric`` (``ap50``/``ap70``, or
+        ``bev_iou`` under a table that measured it) per setting,
         with its bootstrap interval (the contrasts of :mod:`scjax.sweep.regimes`; ``b - a``
         is read negated)."""
         from scjax.sweep import regimes
@@ -126,6 +127,9 @@ class Results:
             raise InputError("contrast: this sweep has no scheme comparison")
         if metric not in regimes.METRICS:
             raise InputError(f"metric={metric!r}: must be one of {', '.join(regimes.METRICS)}")
+        if not (frame.metric == metric).any():
+            raise InputError(f"metric={metric!r}: this sweep's AP table has no {metric} "
+                             f"(APTable.metrics)")
         for c in regimes.CONTRASTS:
             for sign, (x, y) in ((1.0, (c.better, c.base)), (-1.0, (c.base, c.better))):
                 if (x, y) == (a, b):

@@ -51,10 +51,14 @@ CONTRAST_BY_NAME = {c.name: c for c in CONTRASTS}
 #: The minimum-bandwidth claim's pair: the judger's scheme against the same without it.
 MINBW_CONTRAST = CONTRAST_BY_NAME["smartcooper_vs_caol"]
 MINBW_CLAIM = "the judger cuts the minimum bandwidth (SmartCooper vs C-AOL)"
-METRICS = ("ap50", "ap70")
+#: The contrasts' metrics, in their order: AP at the two IoU thresholds, then the map-view
+#: vehicle IoU where the sweep's AP table measured it.
+METRICS = ("ap50", "ap70", "bev_iou")
 #: Keys a regime panel is laid out by (one heat map each; a key the sweep does not vary is
 #: NaN and left out of the panel's title).
-PANEL_COLUMNS = ("age", "allocation", "processing_latency_ms", "age_charge", "adjuster")
+PANEL_COLUMNS = ("age", "allocation", "processing_latency_ms", "age_charge", "adjuster",
+                 "ap_table")
+METRIC_TEXT = {"ap50": "AP@0.5", "ap70": "AP@0.7", "bev_iou": "BEV IoU"}
 #: Keys a regime cell is laid out by (the panels', then the heat maps' rows and columns).
 CELL_COLUMNS = (*PANEL_COLUMNS, "power_mw", "bandwidth_mhz")
 
@@ -62,13 +66,15 @@ CELL_COLUMNS = (*PANEL_COLUMNS, "power_mw", "bandwidth_mhz")
 def contrast_columns(ap: dict[str, np.ndarray], schemes: tuple[str, ...]
                      ) -> dict[tuple[str, str], np.ndarray]:
     """Per-geometry differences ``{(contrast, metric): [G]}`` for the contrasts whose two
-    schemes were run (``ap``: metric -> ``[G, S]`` per-geometry AP, columns ``schemes``)."""
+    schemes were run, for each of :data:`METRICS` that ``ap`` has (``ap``: metric ->
+    ``[G, S]`` per-geometry values, columns ``schemes``)."""
     out = {}
     for c in CONTRASTS:
         if c.better in schemes and c.base in schemes:
             i, j = schemes.index(c.better), schemes.index(c.base)
             for m in METRICS:
-                out[c.name, m] = ap[m][:, i] - ap[m][:, j]
+                if m in ap:
+                    out[c.name, m] = ap[m][:, i] - ap[m][:, j]
     return out
 
 
@@ -190,7 +196,7 @@ def regime_figure(frame: pd.DataFrame) -> Figure:
         lim = float(np.nanmax(np.abs(row.value))) if len(row) else 1.0
         lim = lim if np.isfinite(lim) and lim > 0 else 1.0  # one symmetric scale per row
         image = None
-        metric_text = {"ap50": "AP@0.5", "ap70": "AP@0.7"}.get(metric, metric)
+        metric_text = METRIC_TEXT.get(metric, metric)
         for j, (kind, members) in enumerate(columns):
             ax = axes[i, j]
             if kind == "stack" and metric != STACK_METRIC:
@@ -234,7 +240,7 @@ def regime_figure(frame: pd.DataFrame) -> Figure:
         if image is not None:
             bar = fig.colorbar(image, ax=axes[i].tolist(), shrink=0.9, pad=0.01)
             bar.ax.tick_params(labelsize=6)
-            bar.set_label("AP points", fontsize=6)
+            bar.set_label("IoU points" if metric == "bev_iou" else "AP points", fontsize=6)
     if len(mb):
         row = axes[-1]
         for j, ax in enumerate(row):
@@ -297,7 +303,7 @@ def claim_sentences(frame: pd.DataFrame, *, metric: str = "ap70") -> list[str]:
     (age, allocation) panel it holds, fails or is undecided, and where."""
     out = []
     ap = frame[(frame.claim != MINBW_CLAIM) & (frame.metric == metric)]
-    metric_text = {"ap50": "AP@0.5", "ap70": "AP@0.7"}.get(metric, metric)
+    metric_text = METRIC_TEXT.get(metric, metric)
     for c in CONTRASTS:
         sub = ap[ap.quantity == f"{c.better} - {c.base}"]
         if not len(sub):
@@ -339,7 +345,7 @@ def judger_sentences(frame: pd.DataFrame, *, metric: str = "ap70") -> list[str]:
     ap = frame[(frame.claim != MINBW_CLAIM) & (frame.metric == metric)]
     sc = ap[ap.quantity == "SmartCooper - C-AOL"]
     orc = ap[ap.quantity == "Oracle - C-AOL"]
-    metric_text = {"ap50": "AP@0.5", "ap70": "AP@0.7"}.get(metric, metric)
+    metric_text = METRIC_TEXT.get(metric, metric)
     if not len(sc):
         return []
     out = []
@@ -399,5 +405,5 @@ def _show(v) -> str:
     return format_value(v) if isinstance(v, float) else str(v)
 
 
-__all__ = ["CONTRASTS", "METRICS", "MINBW_CLAIM", "Contrast", "claim_sentences", "judger_sentences",
+__all__ = ["CONTRASTS", "METRICS", "METRIC_TEXT", "MINBW_CLAIM", "Contrast", "claim_sentences", "judger_sentences",
            "contrast_columns", "reduction_percent", "regime_figure", "regime_frame", "verdict"]

@@ -132,8 +132,10 @@ class _Reduction:
     The bytes are those of reducing every chunk at the end.
 
     The resampled columns: the schemes' AP of the first metric of
-    :data:`INTERVAL_METRICS`, the contrasts, then the schemes' AP of the other metrics
-    (and their BEV IoU last, where the table has it). The contrasts are AP's."""
+    :data:`INTERVAL_METRICS`, the AP contrasts, the schemes' AP of the other metrics, and
+    where the table has it their BEV IoU and the BEV IoU contrasts last (so that a table
+    with the column leaves every AP column where it was). The contrasts are taken under
+    every metric the setting has (:data:`scjax.sweep.regimes.METRICS`)."""
 
     def __init__(self, ctx: Context, s: Settings, schemes: tuple[str, ...], tasks: list[Task]):
         self.ctx, self.s, self.schemes = ctx, s, schemes
@@ -144,20 +146,27 @@ class _Reduction:
         self.bins = {name: LinkBins() for name in schemes}
         self.ap: dict[str, list[np.ndarray]] = {m: [] for m in self.metrics}
         one = np.zeros((1, len(schemes)))
-        self.n_contrasts = len(regimes.contrast_columns(dict.fromkeys(METRICS, one), schemes))
+        self.contrasts = tuple(regimes.contrast_columns(dict.fromkeys(self.metrics, one),
+                                                        schemes))
+        self.columns = self._layout()
         boot = s.view("bootstrap")
-        self.boot = resample_means_for(boot, sum(t.n_valid for t in tasks),
-                                       len(self.interval) * len(schemes) + self.n_contrasts)
+        self.boot = resample_means_for(boot, sum(t.n_valid for t in tasks), len(self.columns))
 
-    def _columns(self, ap: dict, diffs: dict) -> list:
+    def _layout(self) -> dict[tuple, int]:
+        """Each resampled column's place: ``("scheme", metric, j)`` and ``("contrast",
+        name, metric)`` -> its index in the matrix."""
         first, *rest = self.interval
-        return [ap[first], *diffs.values(), *(ap[m] for m in rest)]
+        n = range(len(self.schemes))
+        order = [("scheme", first, j) for j in n]
+        order += [("contrast", *c) for c in self.contrasts if c[1] != "bev_iou"]
+        order += [("scheme", m, j) for m in rest for j in n]
+        order += [("contrast", *c) for c in self.contrasts if c[1] == "bev_iou"]
+        return {key: i for i, key in enumerate(order)}
 
-    def _index(self, metric: str, j: int) -> int:
-        """The resampled column of scheme ``j``'s ``metric``."""
-        i = self.interval.index(metric)
-        n = len(self.schemes)
-        return j if i == 0 else n + self.n_contrasts + (i - 1) * n + j
+    def _matrix(self, ap: dict, diffs: dict) -> np.ndarray:
+        cols = [ap[key[1]][:, key[2]] if key[0] == "scheme" else diffs[key[1:]]
+                for key in self.columns]
+        return np.column_stack(cols)
 
     def add(self, chunk: SchemesChunk) -> None:
         for name in self.schemes:
@@ -165,8 +174,8 @@ class _Reduction:
             self.bins[name].parts.append(chunk.bins[name])
         ap = {m: np.stack([chunk.ap[m][name] for name in self.schemes], axis=1)
               for m in self.metrics}
-        diffs = regimes.contrast_columns({m: ap[m] for m in METRICS}, self.schemes)
-        self.boot.add(np.column_stack(self._columns(ap, diffs)))
+        diffs = regimes.contrast_columns(ap, self.schemes)
+        self.boot.add(self._matrix(ap, diffs))
         for m in ap:  # the contrasts are not kept: rows() takes them again from these
             self.ap[m].append(ap[m])
         self.ctx.add_clamped(self.s.ap_table, chunk.clamped)
@@ -174,7 +183,7 @@ class _Reduction:
     def rows(self) -> tuple[list[dict], list[dict]]:
         """The setting's rows of results.csv and contrasts.csv (every chunk added)."""
         ap = {m: np.concatenate(self.ap[m]) for m in self.metrics}
-        diffs = regimes.contrast_columns({m: ap[m] for m in METRICS}, self.schemes)
+        diffs = regimes.contrast_columns(ap, self.schemes)
         boot = self.s.view("bootstrap")
         low, high = percentile_interval(self.boot.means(), ci_level=boot.ci_level)
         rows = []
@@ -182,11 +191,12 @@ class _Reduction:
             row = dict(scheme=scheme)
             row.update({m: float(ap[m][:, j].mean()) for m in self.metrics})
             for m in self.interval:
-                row[f"{m}_ci_low"] = float(low[self._index(m, j)])
-                row[f"{m}_ci_high"] = float(high[self._index(m, j)])
+                row[f"{m}_ci_low"] = float(low[self.columns["scheme", m, j]])
+                row[f"{m}_ci_high"] = float(high[self.columns["scheme", m, j]])
             rows.append(row | self.stats[scheme].row(self.bins[scheme].medians()))
         contrasts = []
-        for j, ((contrast, metric), d) in enumerate(diffs.items(), start=len(self.schemes)):
+        for (contrast, metric), d in diffs.items():
+            j = self.columns["contrast", contrast, metric]
             contrasts.append(dict(contrast=contrast, metric=metric, difference=float(d.mean()),
                                   ci_low=float(low[j]), ci_high=float(high[j])))
         links = [dict(scheme=scheme, **row) for scheme in self.schemes
