@@ -328,7 +328,9 @@ KEYS: dict[str, Key] = {
             _choice(*coverage.METHODS), "coverage", field="coverage", stages={"scene"}),
         Key("coverage_samples", _MC_SAMPLES, "", "Monte Carlo points per collaborator",
             _integer(32, 1 << 20), "coverage_samples", field="coverage_samples", stages={"scene"}),
-        Key("ap_table", "default", "", "AP lookup table: default or pose_noise (shipped; pose_noise: OpenCOOD's 0.2 m / 0.2 deg localisation error) or a path",
+        Key("ap_table", "default", "", "AP lookup table: default, pose_noise or "
+            "pose_noise_strong (shipped; Gaussian localisation error on every collaborator's pose: "
+            "pose_noise OpenCOOD's 0.2 m / 0.2 deg, pose_noise_strong 0.6 m / 0.6 deg) or a path",
             _ap_table, "ap_table", field="ap_table", stages={"ap_table"}),
         Key("ap_convention", "opencood", "", "AP convention of the table's cells: opencood "
             "(each frame's detections in score order, frames concatenated: OpenCOOD's eval.yaml, "
