@@ -132,9 +132,14 @@ def test_the_api_contrast_reads_the_bev_iou(tmp_path):
     ap_table.write(f, PROV, tmp_path / "table")
     kw = dict(geometries=60, coverage_samples=64, bootstrap=50, collaborator_range=70,
               ap_convention="global", ap_table=str(tmp_path / "table"))
-    got = scjax.run(**kw).contrast("SmartCooper", "C-AOL", "bev_iou")
+    res = scjax.run(**kw)
+    got = res.contrast("SmartCooper", "C-AOL", "bev_iou")
     assert len(got) >= 1 and set(got.metric) == {"bev_iou"}
+    assert "**Table II, BEV vehicle IoU**" in res.table2("bev_iou")
     ap_table.write(mitigated_frame(), PROV, tmp_path / "plain")
-    with pytest.raises(scjax.InputError, match="metric='bev_iou': this sweep's AP table has no"):
-        scjax.run(**(kw | dict(ap_table=str(tmp_path / "plain")))).contrast(
-            "SmartCooper", "C-AOL", "bev_iou")
+    plain = scjax.run(**(kw | dict(ap_table=str(tmp_path / "plain"))))
+    for call in (lambda: plain.contrast("SmartCooper", "C-AOL", "bev_iou"),
+                 lambda: plain.table2("bev_iou")):
+        with pytest.raises(scjax.InputError,
+                           match="metric='bev_iou': this sweep's AP table has no"):
+            call()

@@ -144,13 +144,17 @@ class Results:
                          f"(pairs, either order: {pairs})")
 
     def table2(self, metric: str = "ap70") -> str:
-        """Table II of ``metric`` (``ap50``/``ap70``) as markdown, as table2.md writes it."""
+        """Table II of ``metric`` (``ap50``/``ap70``, or ``bev_iou`` under a table that
+        measured it) as markdown, as table2.md writes it."""
         from scjax.sweep import tables
 
         if self.results is None:
             raise InputError("table2: this sweep has no scheme comparison")
-        if metric not in ("ap50", "ap70"):
-            raise InputError(f"metric={metric!r}: must be ap50 or ap70")
+        if metric not in ("ap50", "ap70", "bev_iou"):
+            raise InputError(f"metric={metric!r}: must be ap50, ap70 or bev_iou")
+        if metric not in self.results.columns:
+            raise InputError(f"metric={metric!r}: this sweep's AP table has no {metric} "
+                             f"(APTable.metrics)")
         study = self.plan.study("schemes")
         meta = outputs.table_meta(self._raw, study.points[0])
         return tables.table2_markdown(self.results, study.varying, meta, metrics=(metric,))
