@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from scjax import oracle
+from scjax import ap_table, oracle
 from scjax.sweep import cli, config, judgers, keys, pipeline, products
 from scjax.sweep.products.schemes import SCHEME_ROWS
 
@@ -64,7 +64,9 @@ def test_oracle_row_links_csv_and_table2(tmp_path):
     assert list(res.scheme)[-1] == judgers.ORACLE
     assert judgers.ORACLE not in (out / "table2.md").read_text()
     con = pd.read_csv(out / "contrasts.csv")
-    assert set(con[con.contrast == "oracle_vs_caol"].metric) == {"ap50", "ap70"}
+    # every metric the shipped table has (AP@0.5, AP@0.7 and, since its third build, BEV IoU)
+    assert set(con[con.contrast == "oracle_vs_caol"].metric) == set(
+        ap_table.load("default").metrics)
     links = pd.read_csv(out / "links.csv")
     assert set(links.scheme) == set(res.scheme)
     assert (links.bin_high_m - links.bin_low_m == 21).all()

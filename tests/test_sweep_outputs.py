@@ -305,8 +305,9 @@ def test_a_complete_grid_writes_the_regime_map(tmp_path, doubles):
     assert list(res.columns) == RESULTS_COLUMNS[:3] + ["age"] + RESULTS_COLUMNS[3:]
     reg = pd.read_csv(out / "regimes.csv")
     assert list(reg.columns) == ["claim", "quantity", "metric", "age", "allocation",
-                                 "processing_latency_ms", "age_charge", "adjuster", "power_mw",
-                                 "bandwidth_mhz", "value", "ci_low", "ci_high", "verdict"]
+                                 "processing_latency_ms", "age_charge", "adjuster", "ap_table",
+                                 "power_mw", "bandwidth_mhz", "value", "ci_low", "ci_high",
+                                 "verdict"]
     assert len(reg) == 2 * 2 * 2 * 5 * 2  # powers x bandwidths x ages x contrasts x metrics
     assert set(reg.verdict) <= {"holds", "fails", "undecided"}
     ct = pd.read_csv(out / "contrasts.csv")
