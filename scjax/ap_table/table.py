@@ -102,6 +102,9 @@ class APTable:
         self._views: dict[str, APTable] = {self.convention: self}
         has_bev = all(c in frame.columns for c in BEV_COLUMNS)
         self.metrics = ("ap50", "ap70", "bev_iou") if has_bev else ("ap50", "ap70")
+        lo = float(frame["distance_lo_m"].min()) if "distance_lo_m" in frame else 0.0
+        hi = float(frame["distance_hi_m"].max()) if "distance_hi_m" in frame else np.inf
+        self._distance_range_m = (lo, hi)  # read by every query: not from the frame each time
 
     def __repr__(self):
         return (f"APTable(path={str(self.path)!r}, cells={len(self.frame)}, "
@@ -139,10 +142,7 @@ class APTable:
     @property
     def distance_range_m(self) -> tuple[float, float]:
         """Distances the cells cover, metres (the distance bins' outer edges)."""
-        f = self.frame
-        lo = float(f["distance_lo_m"].min()) if "distance_lo_m" in f else 0.0
-        hi = float(f["distance_hi_m"].max()) if "distance_hi_m" in f else np.inf
-        return lo, hi
+        return self._distance_range_m
 
     @property
     def alpha_used_curve(self) -> tuple[np.ndarray, np.ndarray]:

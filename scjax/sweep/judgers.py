@@ -4,10 +4,12 @@ the honest fit of the rule's thresholds (``--sweep judger_fit``).
 Both read the AP of every collaborator subset of a geometry (:mod:`scjax.oracle`): the
 subset's collaborators are allocated with SmartCooper's rule (C-AOL's rule over the kept
 ones), delivered under the setting's timing and read from the setting's AP table, exactly
-as SmartCooper is with its judger's mask. The subsets are run one at a time in the chunk's
-own shape, so every one is the same compiled program as the other schemes' and a subset
-equal to SmartCooper's (or C-AOL's: all of them) gives its AP bit for bit: the oracle's
-AP@0.7 is at least theirs in every geometry.
+as SmartCooper is with its judger's mask. The subsets are allocated and delivered one at a
+time in the chunk's own shape, so every one is the same compiled program as the other
+schemes' and a subset equal to SmartCooper's (or C-AOL's: all of them) gives its AP bit for
+bit: the oracle's AP@0.7 is at least theirs in every geometry. Their AP is read from the
+table in one call over all subsets stacked (the host join is per geometry, so stacking
+changes no value, only the number of calls).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ BASE = "SmartCooper"
 
 def oracle_delivery(present: np.ndarray, members: int,
                     delivered: Callable[[np.ndarray], dict],
-                    predict: Callable[[dict], tuple[np.ndarray, np.ndarray]],
+                    predict: Callable[[list[dict]], tuple[np.ndarray, np.ndarray]],
                     nothing: Callable[[], dict]) -> dict:
     """The oracle over one chunk of scenes.
 
@@ -37,7 +39,8 @@ def oracle_delivery(present: np.ndarray, members: int,
         delivered: ``keep [c, K] -> delivery`` (``[c, K]`` arrays: ``fused``, ``alpha``,
             ``age_s``, ... as :meth:`Runner.delivered` returns them) under :data:`BASE`'s
             rule with that judger mask.
-        predict: ``delivery -> (ap50, ap70)``, ``[c]`` each, from the setting's AP table.
+        predict: ``[delivery] * S -> (ap50, ap70)``, ``[S, c]`` each: the AP of each of
+            ``S`` deliveries from the setting's AP table (one call for all the subsets).
         nothing: the delivery of a chunk in which nobody transmits (the empty subset).
 
     Returns:
@@ -45,19 +48,11 @@ def oracle_delivery(present: np.ndarray, members: int,
         ``subset`` (``[c]``), ``ap70_subsets`` (``[2^members, c]``).
     """
     masks = oracle.subset_masks(present, members)
-    runs = []
-    for mask in masks:
-        res = delivered(mask) if mask.any() else nothing()
-        runs.append((res, *predict(res)))
-
-    def evaluate(_masks):
-        return (np.stack([np.asarray(r[1], np.float64) for r in runs]),
-                np.stack([np.asarray(r[2], np.float64) for r in runs]))
-
-    best = oracle.oracle(evaluate, present, members)
+    runs = [delivered(mask) if mask.any() else nothing() for mask in masks]
+    best = oracle.oracle(lambda _masks: predict(runs), present, members)
     g = np.arange(present.shape[0])
-    chosen = {k: np.stack([np.asarray(r[0][k]) for r in runs])[best["subset"], g]
-              for k in runs[0][0]}
+    chosen = {k: np.stack([np.asarray(r[k]) for r in runs])[best["subset"], g]
+              for k in runs[0]}
     return dict(delivery=chosen, ap50=best["ap50"], ap70=best["ap70"], subset=best["subset"],
                 ap70_subsets=best["ap70_subsets"])
 

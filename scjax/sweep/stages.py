@@ -238,6 +238,22 @@ class Stages:
         return predict(self.table(s.ap_table, s.ap_convention), scene, res["fused"],
                        res["alpha"], res["age_s"], clamp_latency=s.readings().clamp_latency)
 
+    def predict_stacked(self, point, scene: SceneChunk, runs: list[dict]
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """``(ap50, ap70)``, ``[S, c]`` each: :meth:`predict` of ``S`` deliveries over the
+        same chunk, read in one call with the deliveries stacked along the geometries (the
+        table's join is per geometry: the values are :meth:`predict`'s of each)."""
+        s: Settings = as_settings(point)
+        cat = lambda f: np.concatenate([f(r) for r in runs])  # noqa: E731
+        ap50, ap70 = self.table(s.ap_table, s.ap_convention).predict(
+            fused=cat(lambda r: np.asarray(r["fused"])), alpha=cat(lambda r: np.asarray(r["alpha"])),
+            latency_ms=cat(lambda r: np.asarray(r["age_s"]) * 1e3),  # each in its own dtype
+            distance_m=np.tile(scene.distance_m, (len(runs), 1)),
+            clamp_latency=s.readings().clamp_latency)
+        shape = (len(runs), scene.distance_m.shape[0])
+        return (np.asarray(ap50, np.float64).reshape(shape),
+                np.asarray(ap70, np.float64).reshape(shape))
+
     def metrics(self, point) -> tuple[str, ...]:
         """What the setting's AP table predicts (:func:`metrics_of`)."""
         s: Settings = as_settings(point)

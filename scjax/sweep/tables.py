@@ -75,14 +75,15 @@ def _blocks(frame: pd.DataFrame, varying: tuple[str, ...], meta: dict):
 
 
 def _cells(sub: pd.DataFrame, metric: str, cols) -> dict[str, list[str]]:
-    rows = {}
-    for scheme in SCHEMES:
-        line = []
-        for _, _, (p, b) in cols:
-            hit = sub[(sub.scheme == scheme) & (sub.power_mw == p) & (sub.bandwidth_mhz == b)]
-            line.append(_percent(hit[metric].iloc[0]) if len(hit) else "--")
-        rows[scheme] = line
-    return rows
+    """Each scheme's cells, the first row of ``sub`` at each column's setting ("--": none).
+
+    One pass over the rows into a lookup: a filter of the whole frame per cell costs the
+    number of settings squared."""
+    first: dict[tuple, float] = {}
+    for key in zip(sub.scheme, sub.power_mw, sub.bandwidth_mhz, sub[metric], strict=True):
+        first.setdefault(key[:3], key[3])
+    return {scheme: [_percent(first[scheme, p, b]) if (scheme, p, b) in first else "--"
+                     for _, _, (p, b) in cols] for scheme in SCHEMES}
 
 
 def caption(meta: dict, cols, metric: str) -> str:

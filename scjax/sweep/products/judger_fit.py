@@ -144,7 +144,7 @@ class JudgerFit(ProductDefaults):
         best = judgers.oracle_delivery(
             scene.present, scene.n_cavs - 1,
             lambda mask: stages.delivered(s, judgers.BASE, scene, mask),
-            lambda res: stages.predict(s, scene, res), lambda: nothing_fused(scene))
+            lambda runs: stages.predict_stacked(s, scene, runs), lambda: nothing_fused(scene))
         return JudgerFitChunk(scene.n_cavs, scene.score_norm[:n], scene.distance_m[:n],
                               scene.present[:n], best["ap70_subsets"][:, :n])
 

@@ -232,7 +232,7 @@ class SchemeComparison(ProductDefaults):
                 best = judgers.oracle_delivery(
                     scene.present, scene.n_cavs - 1,
                     lambda mask: stages.delivered(s, judgers.BASE, scene, mask),
-                    lambda res: stages.predict(s, scene, res),
+                    lambda runs: stages.predict_stacked(s, scene, runs),
                     lambda: nothing_fused(scene))
                 res, values = best["delivery"], (best["ap50"], best["ap70"])
             for m, v in zip(METRICS, values, strict=True):
