@@ -70,3 +70,32 @@ def test_the_median_is_not_dominated_by_a_dead_link():
     assert row["median_transmit_ms"] == pytest.approx(60.0)
     assert np.isnan(links.link_rows(dist, present, d | dict(
         transmits=~present, fused=~present))[0]["median_transmit_ms"])
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_streamed_means_and_medians_are_those_of_all_links_at_once_bit_for_bit(dtype):
+    """The parts keep each bin's values grouped, some in float32: the means and medians
+    equal numpy's over every link of the bin at once (reference: boolean masks over the
+    concatenated links), exactly, with empty chunks and float64 values float32 cannot hold."""
+    chunks = [_delivery(s, g=g) for s, g in ((2, 40), (3, 0), (4, 17), (5, 55))]
+    acc = links.LinkBins()
+    for dist, present, d in chunks:
+        acc.add(dist, present, {k: v.astype(dtype) if v.dtype.kind == "f" else v
+                                for k, v in d.items()})
+    cat = lambda f: np.concatenate([f(*c) for c in chunks])  # noqa: E731
+    bins = cat(lambda dist, p, d: np.floor(dist[p] / links.BIN_M))
+    pick = lambda key: cat(lambda dist, p, d: (  # noqa: E731
+        d[key].astype(dtype) if d[key].dtype.kind == "f" else d[key])[p])
+    sent, fused = pick("transmits"), pick("fused")
+    ms = lambda key: (1e3 * pick(key).astype(np.float64)).astype(np.float32)  # noqa: E731
+    rows = acc.rows()
+    assert len(rows) == int(bins.max()) + 1
+    for b, row in enumerate(rows):
+        at = bins == b
+        assert row["mean_alpha"] == float(pick("alpha").astype(np.float64)[at & fused].mean())
+        assert row["mean_bits_sent_mbit"] == float(
+            pick("bits_sent").astype(np.float64)[at & sent].mean()) / 1e6
+        assert row["median_transmit_ms"] == float(np.median(ms("transmit_time_s")[at & sent]))
+        assert row["median_age_ms"] == float(np.median(ms("age_s")[at & fused]))
+    assert acc.medians() == dict(median_transmit_ms=float(np.median(ms("transmit_time_s")[sent])),
+                                 median_age_ms=float(np.median(ms("age_s")[fused])))

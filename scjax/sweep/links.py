@@ -12,9 +12,12 @@ For one scheme at one setting, the links are binned by collaborator distance (bi
   near-zero capacity takes hours, and one such link would dominate a mean) of the airtime
   of the transmitting links and of the age at fusion of the fused ones.
 
-Shares and means are NaN where their denominator is 0. The medians are exact: the
-summary keeps each present link's bin, flags and two float32 timings (about 10 bytes a
-link), so a million-geometry setting holds tens of MB per scheme while it runs.
+Shares and means are NaN where their denominator is 0. The medians and means are exact
+(those of all the setting's links at once, bit for bit): a chunk's part keeps each bin's
+counts and, grouped by bin in the links' order, the four values the means and medians
+read, of the links they read (budget and age of the fused links, bits and airtime of the
+transmitting ones), in float32 where that loses nothing: about 12 bytes a fused or
+transmitting link.
 """
 
 from __future__ import annotations
@@ -36,6 +39,12 @@ def _share(num, den) -> float:
     return float(num) / float(den) if den else float("nan")
 
 
+#: The counts of a part, by bin (rows of ``part["counts"]``).
+_COUNTS = ("links", "fused", "sent", "late", "stale")
+#: A part's values: ``(name, the links it keeps)``; each is grouped by bin, in link order.
+_VALUES = (("alpha", "fused"), ("age_ms", "fused"), ("bits", "sent"), ("transmit_ms", "sent"))
+
+
 def link_rows(distance_m, present, delivered: dict, *, bin_m: float = BIN_M) -> list[dict]:
     """The summary rows of one scheme, one per distance bin up to the last bin holding a
     present link.
@@ -52,9 +61,19 @@ def link_rows(distance_m, present, delivered: dict, *, bin_m: float = BIN_M) -> 
     return acc.rows()
 
 
+def _compact(a: np.ndarray) -> np.ndarray:
+    """``a`` (float64) in float32 when every value survives the round trip, else as is."""
+    f = a.astype(np.float32)
+    return f if np.array_equal(f.astype(np.float64), a, equal_nan=True) else a
+
+
 class LinkBins:
     """:func:`link_rows` over a stream of chunks (added in order; the rows are those of
-    the chunks' concatenation, bit for bit)."""
+    the chunks' concatenation, bit for bit).
+
+    ``parts``: one dict of arrays per chunk (:meth:`part`): ``counts`` ``[5, n_bins]``
+    int64 (links, fused, sent, late of the sent, stale of the fused) and the values of
+    :data:`_VALUES`, each ``[n]`` grouped by bin (``n``: its links' count)."""
 
     def __init__(self, bin_m: float = BIN_M):
         if not (isinstance(bin_m, (int, float)) and bin_m > 0):
@@ -62,49 +81,69 @@ class LinkBins:
         self.bin_m = float(bin_m)
         self.parts: list[dict[str, np.ndarray]] = []
 
-    def add(self, distance_m, present, delivered: dict) -> None:
+    def part(self, distance_m, present, delivered: dict) -> dict[str, np.ndarray]:
+        """One chunk's part (``[G, K]`` arguments as :func:`link_rows`'), not added."""
         here = np.asarray(present, bool)
-        take = lambda a, dtype=None: np.asarray(a)[here].astype(dtype) if dtype else np.asarray(a)[here]  # noqa: E731
-        self.parts.append(dict(
-            bin=np.floor(take(distance_m, np.float64) / self.bin_m).astype(np.int32),
-            transmits=take(delivered["transmits"], bool), fused=take(delivered["fused"], bool),
-            late=take(delivered["late"], bool), alpha=take(delivered["alpha"], np.float64),
+        take = lambda a, dtype: np.asarray(a)[here].astype(dtype)  # noqa: E731
+        bins = np.floor(take(distance_m, np.float64) / self.bin_m).astype(np.int64)
+        n_bins = int(bins.max(initial=-1)) + 1
+        sent, fused = take(delivered["transmits"], bool), take(delivered["fused"], bool)
+        age_ms = (1e3 * take(delivered["age_s"], np.float64)).astype(np.float32)
+        flags = dict(links=np.ones(bins.shape, bool), fused=fused, sent=sent,
+                     late=sent & take(delivered["late"], bool), stale=fused & (age_ms > 0))
+        count = lambda m: np.bincount(bins[m], minlength=n_bins)  # noqa: E731
+        out = dict(counts=np.stack([count(flags[k]) for k in _COUNTS]).astype(np.int64)
+                   .reshape(len(_COUNTS), n_bins))
+        values = dict(
+            alpha=take(delivered["alpha"], np.float64), age_ms=age_ms,
             bits=take(delivered["bits_sent"], np.float64),
-            transmit_ms=(1e3 * take(delivered["transmit_time_s"], np.float64)).astype(np.float32),
-            age_ms=(1e3 * take(delivered["age_s"], np.float64)).astype(np.float32)))
+            transmit_ms=(1e3 * take(delivered["transmit_time_s"], np.float64)).astype(np.float32))
+        for name, who in _VALUES:
+            m = flags[who]
+            order = np.argsort(bins[m], kind="stable")  # by bin, in link order within one
+            v = values[name][m][order]
+            out[name] = _compact(v) if v.dtype == np.float64 else v
+        return out
 
-    def _cat(self) -> dict[str, np.ndarray]:
-        return {k: np.concatenate([p[k] for p in self.parts]) for k in self.parts[0]}
+    def add(self, distance_m, present, delivered: dict) -> None:
+        self.parts.append(self.part(distance_m, present, delivered))
+
+    def _values(self, name: str) -> list[list[np.ndarray]]:
+        """Value ``name`` of every part, split by bin: ``[part][bin]``."""
+        who = _COUNTS.index(dict(_VALUES)[name])
+        return [np.split(np.asarray(p[name], np.float64 if name in ("alpha", "bits") else None),
+                         np.cumsum(p["counts"][who])[:-1]) for p in self.parts]
 
     def medians(self) -> dict[str, float]:
         """``median_transmit_ms`` (transmitting links) and ``median_age_ms`` (fused links)
         over every bin: results.csv's timing summaries (NaN where none)."""
-        if not self.parts:
-            return dict(median_transmit_ms=float("nan"), median_age_ms=float("nan"))
-        cat = self._cat()
-        med = lambda x, m: float(np.median(x[m])) if m.any() else float("nan")  # noqa: E731
-        return dict(median_transmit_ms=med(cat["transmit_ms"], cat["transmits"]),
-                    median_age_ms=med(cat["age_ms"], cat["fused"]))
+        med = lambda x: float(np.median(x)) if x.size else float("nan")  # noqa: E731
+        every = lambda name: np.concatenate([np.asarray(p[name]) for p in self.parts]  # noqa: E731
+                                            or [np.zeros(0, np.float32)])
+        return dict(median_transmit_ms=med(every("transmit_ms")),
+                    median_age_ms=med(every("age_ms")))
 
     def rows(self) -> list[dict]:
         if not self.parts:
             return []
-        cat = self._cat()
-        n_bins = int(cat["bin"].max(initial=-1)) + 1
+        n_bins = max(p["counts"].shape[1] for p in self.parts)
+        counts = np.zeros((len(_COUNTS), n_bins), np.int64)
+        for p in self.parts:
+            counts[:, :p["counts"].shape[1]] += p["counts"]
+        split = {name: self._values(name) for name, _ in _VALUES}
+        in_bin = lambda name, b: np.concatenate(  # noqa: E731
+            [bins[b] for bins in split[name] if b < len(bins)] or [np.zeros(0)])
+        med = lambda x: float(np.median(x)) if x.size else float("nan")  # noqa: E731
+        mean = lambda x: float(x.mean()) if x.size else float("nan")  # noqa: E731
         out = []
         for b in range(n_bins):
-            at = cat["bin"] == b
-            sent, fused = at & cat["transmits"], at & cat["fused"]
-            n_sent, n_fused = int(sent.sum()), int(fused.sum())
-            med = lambda x, m: float(np.median(x[m])) if m.any() else float("nan")  # noqa: E731
+            links, n_fused, n_sent, late, stale = (int(c) for c in counts[:, b])
             out.append(dict(
-                bin_low_m=b * self.bin_m, bin_high_m=(b + 1) * self.bin_m, links=int(at.sum()),
-                fused_share=_share(n_fused, at.sum()),
-                late_share=_share((sent & cat["late"]).sum(), n_sent),
-                stale_share=_share((fused & (cat["age_ms"] > 0)).sum(), n_fused),
-                mean_alpha=float(cat["alpha"][fused].mean()) if n_fused else float("nan"),
-                mean_bits_sent_mbit=(float(cat["bits"][sent].mean()) / 1e6 if n_sent
+                bin_low_m=b * self.bin_m, bin_high_m=(b + 1) * self.bin_m, links=links,
+                fused_share=_share(n_fused, links), late_share=_share(late, n_sent),
+                stale_share=_share(stale, n_fused), mean_alpha=mean(in_bin("alpha", b)),
+                mean_bits_sent_mbit=(mean(in_bin("bits", b)) / 1e6 if n_sent
                                      else float("nan")),
-                median_transmit_ms=med(cat["transmit_ms"], sent),
-                median_age_ms=med(cat["age_ms"], fused)))
+                median_transmit_ms=med(in_bin("transmit_ms", b)),
+                median_age_ms=med(in_bin("age_ms", b))))
         return out

@@ -241,10 +241,8 @@ class SchemeComparison(ProductDefaults):
                 ap["bev_iou"][name] = stages.predict_bev_iou(s, scene, res)[:n]
             sums[name] = LinkSums.of(res, scene.present, n)
             clamped = clamped + stages.clamped(s, res, n)
-            part = LinkBins()
-            part.add(scene.distance_m[:n], scene.present[:n],
-                     {k: np.asarray(v)[:n] for k, v in res.items()})
-            bins[name] = part.parts[0]
+            bins[name] = LinkBins().part(scene.distance_m[:n], scene.present[:n],
+                                         {k: np.asarray(v)[:n] for k, v in res.items()})
         return SchemesChunk(ap, sums, bins, dataclasses.asdict(clamped) if clamped.links else {})
 
     def decode(self, tree: dict) -> SchemesChunk:
