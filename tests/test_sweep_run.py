@@ -333,3 +333,39 @@ def test_the_scene_cache_is_an_object_the_runner_is_handed(tmp_path, monkeypatch
     pd.testing.assert_frame_equal(first.results, again.results)
     with pytest.raises(AssertionError, match="computed a scene"):
         pipeline.Runner(plan, scenes=scenes.SceneCache()).run()
+
+
+def test_the_scene_cache_holds_a_chunk_only_while_it_is_announced_again():
+    """SceneCache.expect: a chunk asked for once is never held, one announced twice is held
+    after the first request and let go after the second, one never announced is held."""
+    from scjax.sweep import scenes
+
+    s = keys.as_settings(dict(keys.defaults(), coverage_samples=64))
+    cache = scenes.SceneCache()
+    sig = lambda i: scenes.SceneCache.signature(s, 3, i, 8)  # noqa: E731
+    cache.expect({sig(0): 1, sig(1): 2})
+    a = cache.get(s, 3, 0, 8)
+    assert sig(0) not in cache._chunks
+    b = cache.get(s, 3, 1, 8)
+    assert cache._chunks[sig(1)] is b
+    assert cache.get(s, 3, 1, 8) is b and sig(1) not in cache._chunks
+    cache.get(s, 3, 2, 8)
+    assert sig(2) in cache._chunks
+    np.testing.assert_array_equal(a.gain_linear, cache.get(s, 3, 0, 8).gain_linear)
+    assert cache._bytes == cache._chunks[sig(2)].nbytes + cache._chunks[sig(0)].nbytes
+
+
+def test_a_run_computes_each_scene_chunk_once_and_holds_none_after(tmp_path, monkeypatch):
+    """The default sweep (every product, the score-distance scatter's own read included)
+    computes each chunk once on its own cache and ends holding none that it announced."""
+    from scjax.sweep import scenes
+
+    computed = []
+    compute = scenes.compute_scene_chunk
+    monkeypatch.setattr(scenes, "compute_scene_chunk",
+                        lambda *a: computed.append(a) or compute(*a))
+    plan = config.resolve(None, TINY, str(tmp_path / "o"))
+    runner = pipeline.Runner(plan)
+    runner.run()
+    assert computed and len(computed) == len(set(computed))
+    assert not runner.context.scenes._uses and not runner.context.scenes._chunks

@@ -33,6 +33,7 @@ so a test can hand it stand-ins.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import math
@@ -200,6 +201,7 @@ class Runner:
         self.stages = Stages(allocator, load_table)
         self.executor = executor
         self.checkpoints = checkpoints
+        self._own_scenes = scenes is None  # a cache handed in may serve other runs too
         self.context = Context(plan, self.stages, SceneCache() if scenes is None else scenes)
         self._run_id = uuid.uuid4().hex
         self.live: list[_Point] = []
@@ -358,6 +360,13 @@ class Runner:
                 owners.setdefault(t, []).append(p)
         if early and not waiting:
             figures_ready()
+        if self._own_scenes:  # each scene chunk held only while a task will still read it
+            uses = collections.Counter(
+                SceneCache.signature(t.settings, t.n_cavs, t.chunk_index, t.size)
+                for t in owners)
+            for study in self.plan.studies:
+                uses.update(PRODUCTS[study.kind].frame_scenes(study))
+            self.context.scenes.expect(uses)
         for task, result in self._run(list(owners)):
             for p in owners[task]:
                 p.feed(task, result)

@@ -63,12 +63,19 @@ def contrast_columns(ap: dict[str, np.ndarray], schemes: tuple[str, ...]
                      ) -> dict[tuple[str, str], np.ndarray]:
     """Per-geometry differences ``{(contrast, metric): [G]}`` for the contrasts whose two
     schemes were run (``ap``: metric -> ``[G, S]`` per-geometry AP, columns ``schemes``)."""
+    return {key: ap[key[1]][:, i] - ap[key[1]][:, j]
+            for key, (i, j) in contrast_pairs(schemes).items()}
+
+
+def contrast_pairs(schemes: tuple[str, ...]) -> dict[tuple[str, str], tuple[int, int]]:
+    """``{(contrast, metric): (better, base)}``: the columns of ``schemes`` whose difference
+    each of :func:`contrast_columns`' columns is, in its order."""
     out = {}
     for c in CONTRASTS:
         if c.better in schemes and c.base in schemes:
             i, j = schemes.index(c.better), schemes.index(c.base)
             for m in METRICS:
-                out[c.name, m] = ap[m][:, i] - ap[m][:, j]
+                out[c.name, m] = (i, j)
     return out
 
 
@@ -400,4 +407,4 @@ def _show(v) -> str:
 
 
 __all__ = ["CONTRASTS", "METRICS", "MINBW_CLAIM", "Contrast", "claim_sentences", "judger_sentences",
-           "contrast_columns", "reduction_percent", "regime_figure", "regime_frame", "verdict"]
+           "contrast_columns", "contrast_pairs", "reduction_percent", "regime_figure", "regime_frame", "verdict"]

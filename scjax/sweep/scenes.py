@@ -230,25 +230,51 @@ class SceneCache:
     """Scene chunks of one run, computed once and shared by the settings that agree on
     the scene stages (at most ``max_bytes`` of them held; the rest recomputed on demand).
 
+    A run that knows how often it will ask for each chunk says so (:meth:`expect`): a
+    chunk is then held only while it will be asked for again (a chunk of one setting
+    alone, as in a single large setting, is never held). Chunks it did not announce are
+    held as before.
+
     Safe to share between threads: two threads asking for one missing chunk may both
     compute it (the same arrays), and one of them is kept."""
 
     def __init__(self, max_bytes: int = CACHE_BYTES):
         self.max_bytes = max_bytes
         self._chunks: dict[tuple, SceneChunk] = {}
+        self._uses: dict[tuple, int] = {}  # announced requests not yet made
         self._bytes = 0
         self._lock = threading.Lock()
+
+    @staticmethod
+    def signature(s, n_cavs: int, chunk_index: int, size: int) -> tuple:
+        """What identifies a chunk (``s``: settings, or their scene stages' view)."""
+        return (n_cavs, chunk_index, size, s.view(*SCENE_STAGES) if hasattr(s, "view") else s)
+
+    def expect(self, uses: dict[tuple, int]) -> None:
+        """Announce requests: ``{signature: times it will be asked for}`` (added up)."""
+        with self._lock:
+            for sig, n in uses.items():
+                self._uses[sig] = self._uses.get(sig, 0) + int(n)
 
     def get(self, s, n_cavs: int, chunk_index: int, size: int) -> SceneChunk:
         """:func:`compute_scene_chunk` of ``s = Settings.view(*SCENE_STAGES)`` (or the full
         settings, viewed here), cached."""
-        s = s.view(*SCENE_STAGES) if hasattr(s, "view") else s
-        sig = (n_cavs, chunk_index, size, s)
-        chunk = self._chunks.get(sig)
+        sig = self.signature(s, n_cavs, chunk_index, size)
+        with self._lock:
+            chunk = self._chunks.get(sig)
+            left = self._uses.get(sig)
+            if left is not None:
+                left = self._uses[sig] = left - 1
+                if left <= 0:
+                    del self._uses[sig]
+                    if chunk is not None:  # its last announced use: let it go
+                        del self._chunks[sig]
+                        self._bytes -= chunk.nbytes
         if chunk is None:
-            chunk = compute_scene_chunk(s, n_cavs, chunk_index, size)
+            chunk = compute_scene_chunk(sig[3], n_cavs, chunk_index, size)
             with self._lock:
-                if sig not in self._chunks and self._bytes + chunk.nbytes <= self.max_bytes:
+                if (sig not in self._chunks and (left is None or left > 0)
+                        and self._bytes + chunk.nbytes <= self.max_bytes):
                     self._chunks[sig] = chunk
                     self._bytes += chunk.nbytes
         return chunk

@@ -158,6 +158,11 @@ class Product(Protocol):
         """Its frames (``{name: frame}``) from the rows of each point of the study, in the
         study's order (no rows for a product without tasks)."""
 
+    def frame_scenes(self, study: Study) -> list[tuple]:
+        """The scene chunks :meth:`frame` reads itself, by their signatures
+        (:meth:`~scjax.sweep.scenes.SceneCache.signature`): announced to the run's cache
+        beside the tasks', so that they are held for it."""
+
     def write(self, plan: Plan, results, stage: Path) -> dict[str, str]:
         """Write its files (not figures) into ``stage``; printable texts by name."""
 
@@ -179,6 +184,9 @@ class ProductDefaults:
 
     def present(self, plan: Plan) -> bool:
         return plan.study(self.name) is not None
+
+    def frame_scenes(self, study: Study) -> list[tuple]:
+        return []
 
 
 def scene_tasks(name: str, s: Settings, options: tuple, table_sha256: str = "", *,

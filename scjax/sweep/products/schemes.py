@@ -173,8 +173,9 @@ class _Reduction:
 
     def rows(self) -> tuple[list[dict], list[dict]]:
         """The setting's rows of results.csv and contrasts.csv (every chunk added)."""
-        ap = {m: np.concatenate(self.ap[m]) for m in self.metrics}
-        diffs = regimes.contrast_columns({m: ap[m] for m in METRICS}, self.schemes)
+        ap = {}
+        for m in self.metrics:  # the chunks' arrays let go as each metric is whole
+            ap[m], self.ap[m] = np.concatenate(self.ap[m]), None
         boot = self.s.view("bootstrap")
         low, high = percentile_interval(self.boot.means(), ci_level=boot.ci_level)
         rows = []
@@ -186,7 +187,10 @@ class _Reduction:
                 row[f"{m}_ci_high"] = float(high[self._index(m, j)])
             rows.append(row | self.stats[scheme].row(self.bins[scheme].medians()))
         contrasts = []
-        for j, ((contrast, metric), d) in enumerate(diffs.items(), start=len(self.schemes)):
+        pairs = regimes.contrast_pairs(self.schemes)  # one difference column at a time
+        for j, ((contrast, metric), (better, base)) in enumerate(pairs.items(),
+                                                                start=len(self.schemes)):
+            d = ap[metric][:, better] - ap[metric][:, base]
             contrasts.append(dict(contrast=contrast, metric=metric, difference=float(d.mean()),
                                   ci_low=float(low[j]), ci_high=float(high[j])))
         links = [dict(scheme=scheme, **row) for scheme in self.schemes

@@ -13,7 +13,7 @@ from scjax import coverage, judger
 from scjax.errors import InputError
 from scjax.sweep.keys import KEYS, as_settings
 from scjax.sweep.products.base import Context, ProductDefaults, column_value
-from scjax.sweep.scenes import keep_mask, scene_split
+from scjax.sweep.scenes import SceneCache, chunk_size, keep_mask, scene_split
 
 __all__ = ["SCATTER_PER_SCENE", "ScoreDistance", "score_curve"]
 
@@ -64,6 +64,12 @@ class ScoreDistance(ProductDefaults):
 
     def task_options(self, study):
         return None
+
+    def frame_scenes(self, study) -> list[tuple]:
+        """The first chunk of each scene size of the first setting (the scatter's)."""
+        first = as_settings(study.points[0])
+        return [SceneCache.signature(first, n_cavs, 0, chunk_size(first))
+                for n_cavs, _ in scene_split(first.n_geometries, first.n_cavs) if n_cavs != 1]
 
     def frame(self, ctx: Context, study, rows: list) -> dict[str, pd.DataFrame]:
         """Exact score curve per setting, and the sampled collaborators of the first setting
