@@ -14,9 +14,9 @@ For one scheme at one setting, the links are binned by collaborator distance (bi
 
 Shares and means are NaN where their denominator is 0. The medians and means are exact
 (those of all the setting's links at once, bit for bit): a chunk's part keeps each bin's
-counts and, grouped by bin in the links' order, the four values the means and medians
-read, of the links they read (budget and age of the fused links, bits and airtime of the
-transmitting ones), in float32 where that loses nothing: about 12 bytes a fused or
+counts and, in the links' order, the four values the means and medians read, of the links
+they read (budget and age of the fused links, bits and airtime of the transmitting ones),
+in float32 where that loses nothing, with each link's bin: about 9 bytes a fused or
 transmitting link.
 """
 
@@ -41,8 +41,6 @@ def _share(num, den) -> float:
 
 #: The counts of a part, by bin (rows of ``part["counts"]``).
 _COUNTS = ("links", "fused", "sent", "late", "stale")
-#: A part's values: ``(name, the links it keeps)``; each is grouped by bin, in link order.
-_VALUES = (("alpha", "fused"), ("age_ms", "fused"), ("bits", "sent"), ("transmit_ms", "sent"))
 
 
 def link_rows(distance_m, present, delivered: dict, *, bin_m: float = BIN_M) -> list[dict]:
@@ -62,9 +60,16 @@ def link_rows(distance_m, present, delivered: dict, *, bin_m: float = BIN_M) -> 
 
 
 def _compact(a: np.ndarray) -> np.ndarray:
-    """``a`` (float64) in float32 when every value survives the round trip, else as is."""
+    """``a`` in float32 when every value is one (float32 kept as is), else as it is."""
+    if a.dtype != np.float64:
+        return a
     f = a.astype(np.float32)
-    return f if np.array_equal(f.astype(np.float64), a, equal_nan=True) else a
+    return f if bool((f == a).all()) else a
+
+
+def _ms(a: np.ndarray) -> np.ndarray:
+    """Seconds -> float32 milliseconds, via float64 (the summary's timings)."""
+    return (1e3 * a.astype(np.float64)).astype(np.float32)
 
 
 class LinkBins:
@@ -72,8 +77,9 @@ class LinkBins:
     the chunks' concatenation, bit for bit).
 
     ``parts``: one dict of arrays per chunk (:meth:`part`): ``counts`` ``[5, n_bins]``
-    int64 (links, fused, sent, late of the sent, stale of the fused) and the values of
-    :data:`_VALUES`, each ``[n]`` grouped by bin (``n``: its links' count)."""
+    int64 (links, fused, sent, late of the sent, stale of the fused); ``alpha`` and
+    ``age_ms`` of the fused links with their bins ``fused_bin``, ``bits`` and
+    ``transmit_ms`` of the transmitting ones with ``sent_bin``, each in link order."""
 
     def __init__(self, bin_m: float = BIN_M):
         if not (isinstance(bin_m, (int, float)) and bin_m > 0):
@@ -84,44 +90,38 @@ class LinkBins:
     def part(self, distance_m, present, delivered: dict) -> dict[str, np.ndarray]:
         """One chunk's part (``[G, K]`` arguments as :func:`link_rows`'), not added."""
         here = np.asarray(present, bool)
-        take = lambda a, dtype: np.asarray(a)[here].astype(dtype)  # noqa: E731
-        bins = np.floor(take(distance_m, np.float64) / self.bin_m).astype(np.int64)
-        n_bins = int(bins.max(initial=-1)) + 1
-        sent, fused = take(delivered["transmits"], bool), take(delivered["fused"], bool)
-        age_ms = (1e3 * take(delivered["age_s"], np.float64)).astype(np.float32)
-        flags = dict(links=np.ones(bins.shape, bool), fused=fused, sent=sent,
-                     late=sent & take(delivered["late"], bool), stale=fused & (age_ms > 0))
-        count = lambda m: np.bincount(bins[m], minlength=n_bins)  # noqa: E731
-        out = dict(counts=np.stack([count(flags[k]) for k in _COUNTS]).astype(np.int64)
-                   .reshape(len(_COUNTS), n_bins))
-        values = dict(
-            alpha=take(delivered["alpha"], np.float64), age_ms=age_ms,
-            bits=take(delivered["bits_sent"], np.float64),
-            transmit_ms=(1e3 * take(delivered["transmit_time_s"], np.float64)).astype(np.float32))
-        for name, who in _VALUES:
-            m = flags[who]
-            order = np.argsort(bins[m], kind="stable")  # by bin, in link order within one
-            v = values[name][m][order]
-            out[name] = _compact(v) if v.dtype == np.float64 else v
-        return out
+        dist = np.floor(np.where(here, np.asarray(distance_m, np.float64), 0.0) / self.bin_m)
+        n_bins = int(dist.max(where=here, initial=-1.0)) + 1
+        small = next(t for t in (np.int8, np.int16, np.int64) if n_bins <= np.iinfo(t).max)
+        bins = dist.astype(small)  # [G, K]
+        fused = here & np.asarray(delivered["fused"], bool)
+        sent = here & np.asarray(delivered["transmits"], bool)
+        late = sent & np.asarray(delivered["late"], bool)
+        f_bin, s_bin = bins[fused], bins[sent]
+        age_ms = _ms(np.asarray(delivered["age_s"])[fused])
+        count = lambda b: np.bincount(b, minlength=n_bins)[:n_bins]  # noqa: E731
+        counts = np.stack([count(bins[here]), count(f_bin), count(s_bin), count(bins[late]),
+                           count(f_bin[age_ms > 0])]).astype(np.int64)
+        return dict(counts=counts.reshape(len(_COUNTS), n_bins),
+                    alpha=_compact(np.asarray(delivered["alpha"])[fused]), age_ms=age_ms,
+                    fused_bin=f_bin, bits=_compact(np.asarray(delivered["bits_sent"])[sent]),
+                    transmit_ms=_ms(np.asarray(delivered["transmit_time_s"])[sent]),
+                    sent_bin=s_bin)
 
     def add(self, distance_m, present, delivered: dict) -> None:
         self.parts.append(self.part(distance_m, present, delivered))
 
-    def _values(self, name: str) -> list[list[np.ndarray]]:
-        """Value ``name`` of every part, split by bin: ``[part][bin]``."""
-        who = _COUNTS.index(dict(_VALUES)[name])
-        return [np.split(np.asarray(p[name], np.float64 if name in ("alpha", "bits") else None),
-                         np.cumsum(p["counts"][who])[:-1]) for p in self.parts]
+    def _every(self, name: str) -> np.ndarray:
+        """Value (or bin) ``name`` of every part, concatenated in order."""
+        return np.concatenate([np.asarray(p[name]) for p in self.parts]
+                              or [np.zeros(0, np.float32)])
 
     def medians(self) -> dict[str, float]:
         """``median_transmit_ms`` (transmitting links) and ``median_age_ms`` (fused links)
         over every bin: results.csv's timing summaries (NaN where none)."""
         med = lambda x: float(np.median(x)) if x.size else float("nan")  # noqa: E731
-        every = lambda name: np.concatenate([np.asarray(p[name]) for p in self.parts]  # noqa: E731
-                                            or [np.zeros(0, np.float32)])
-        return dict(median_transmit_ms=med(every("transmit_ms")),
-                    median_age_ms=med(every("age_ms")))
+        return dict(median_transmit_ms=med(self._every("transmit_ms")),
+                    median_age_ms=med(self._every("age_ms")))
 
     def rows(self) -> list[dict]:
         if not self.parts:
@@ -130,20 +130,22 @@ class LinkBins:
         counts = np.zeros((len(_COUNTS), n_bins), np.int64)
         for p in self.parts:
             counts[:, :p["counts"].shape[1]] += p["counts"]
-        split = {name: self._values(name) for name, _ in _VALUES}
-        in_bin = lambda name, b: np.concatenate(  # noqa: E731
-            [bins[b] for bins in split[name] if b < len(bins)] or [np.zeros(0)])
-        med = lambda x: float(np.median(x)) if x.size else float("nan")  # noqa: E731
-        mean = lambda x: float(x.mean()) if x.size else float("nan")  # noqa: E731
+        stat = {}  # (name, bin) -> mean or median, one value array at a time
+        for name, who, f in (("alpha", "fused", np.mean), ("bits", "sent", np.mean),
+                             ("transmit_ms", "sent", np.median), ("age_ms", "fused", np.median)):
+            x, at = self._every(name), self._every(f"{who}_bin")
+            if f is np.mean:
+                x = x.astype(np.float64)
+            for b in range(n_bins):
+                sel = x[at == b]
+                stat[name, b] = float(f(sel)) if sel.size else float("nan")
         out = []
         for b in range(n_bins):
             links, n_fused, n_sent, late, stale = (int(c) for c in counts[:, b])
             out.append(dict(
                 bin_low_m=b * self.bin_m, bin_high_m=(b + 1) * self.bin_m, links=links,
                 fused_share=_share(n_fused, links), late_share=_share(late, n_sent),
-                stale_share=_share(stale, n_fused), mean_alpha=mean(in_bin("alpha", b)),
-                mean_bits_sent_mbit=(mean(in_bin("bits", b)) / 1e6 if n_sent
-                                     else float("nan")),
-                median_transmit_ms=med(in_bin("transmit_ms", b)),
-                median_age_ms=med(in_bin("age_ms", b))))
+                stale_share=_share(stale, n_fused), mean_alpha=stat["alpha", b],
+                mean_bits_sent_mbit=(stat["bits", b] / 1e6 if n_sent else float("nan")),
+                median_transmit_ms=stat["transmit_ms", b], median_age_ms=stat["age_ms", b]))
         return out
