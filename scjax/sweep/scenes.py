@@ -50,6 +50,9 @@ class SceneChunk:
         score_norm: normalised score in [0, 1] (0 where absent).
         seed, chunk_index: where the chunk's draws come from (:func:`scene_key`; the
             latency jitter's key, :func:`latency_key`, is derived from them).
+        source: what :func:`compute_scene_chunk` computed it from (its
+            :meth:`SceneCache.signature`): two chunks of one source hold the same arrays;
+            empty for a chunk made otherwise.
     """
 
     n_cavs: int
@@ -60,6 +63,7 @@ class SceneChunk:
     score_norm: np.ndarray
     seed: int = 0
     chunk_index: int = 0
+    source: tuple = dataclasses.field(default=(), compare=False, repr=False)
 
     @property
     def nbytes(self) -> int:
@@ -196,7 +200,7 @@ def compute_scene_chunk(s, n_cavs: int, chunk_index: int, size: int) -> SceneChu
     score = np.where(present, np.asarray(done[scores]), 0.0).astype(dist.dtype)
     norm = np.asarray(judger.normalised_score(score, normalisation=s.normalisation, **radii))
     return SceneChunk(n_cavs, dist, present, gain, score, np.where(present, norm, 0.0),
-                      s.seed, chunk_index)
+                      s.seed, chunk_index, SceneCache.signature(s, n_cavs, chunk_index, size))
 
 
 def keep_mask(s, scene: SceneChunk) -> np.ndarray:

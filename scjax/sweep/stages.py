@@ -12,6 +12,7 @@ setting's AP table.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import hashlib
 import pickle
@@ -34,6 +35,9 @@ __all__ = ["RD_METRIC", "Stages", "clamp_count", "codec_of", "link_table_of", "m
 
 #: IoU of the AP the ``rd`` adjuster maximises (Table II's AP@0.7).
 RD_METRIC = "ap70"
+#: Bytes of allocations :class:`Stages` holds for the settings that share them (those that
+#: differ only in keys after the allocation, e.g. ``age``).
+ALLOCATION_MEMO_BYTES = 16 << 20
 
 
 def predict(table, scene: SceneChunk, fused, alpha, age_s, *, clamp_latency: bool
@@ -142,6 +146,8 @@ class Stages:
         self._table_sha: dict[str, str] = {}
         self._codecs: dict[str, delivery.Codec] = {}
         self._link_tables: dict[tuple, delivery.LinkTable] = {}
+        self._allocations: collections.OrderedDict[tuple, dict] = collections.OrderedDict()
+        self._allocation_bytes = 0
         self._lock = threading.RLock()  # the derived objects are built once
 
     def table(self, name: str, ap_convention: str | None = None):
@@ -199,14 +205,51 @@ class Stages:
         ``capacity_bps`` and ``bandwidth_hz``, ``[c, K]``."""
         s = as_settings(point).view("allocation")
         spec = self.scheme(point, scheme)
-        res = self.allocator.allocate(
-            spec, **_link_arguments(spec, scene, keep, s), bandwidth_hz=s.bandwidth_hz,
-            n_subchannels=s.n_subchannels, joint_power=s.joint_power)
-        return dict(
+        args = _link_arguments(spec, scene, keep, s) | dict(
+            bandwidth_hz=s.bandwidth_hz, n_subchannels=s.n_subchannels,
+            joint_power=s.joint_power)
+        key = self._allocation_key(spec, scene, args)
+        if key is not None:
+            with self._lock:
+                if (held := self._allocations.get(key)) is not None:
+                    self._allocations.move_to_end(key)
+                    return dict(held)
+        res = self.allocator.allocate(spec, **args)
+        out = dict(
             transmits=np.asarray(res.fused) & scene.present,
             capacity_bps=np.asarray(res.capacity_bps),
             bandwidth_hz=np.asarray(res.bandwidth_hz),
         )
+        if key is not None:
+            self._hold_allocation(key, out)
+        return out
+
+    def _allocation_key(self, spec, scene: SceneChunk, args: dict) -> tuple | None:
+        """What an allocation is a function of (the scene's source, the scheme's rule, the
+        judger mask, the scalar arguments), or None where it is not memoised: a chunk of
+        no known source, or an allocation stage handed in (a stand-in may count calls)."""
+        if not scene.source or self.allocator is not allocation:
+            return None
+        keep = args["keep"]
+        scalars = tuple(sorted((k, v) for k, v in args.items()
+                               if k not in ("gain_linear", "weights", "keep")))
+        return (scene.source, spec, None if keep is None else np.asarray(keep, bool).tobytes(),
+                scalars)
+
+    def _hold_allocation(self, key: tuple, out: dict) -> None:
+        """Hold ``out`` (read-only) for the next setting that asks, least recent first out."""
+        for a in out.values():
+            a.setflags(write=False)
+        size = sum(a.nbytes for a in out.values()) + len(key[2] or b"")
+        with self._lock:
+            if key in self._allocations or size > ALLOCATION_MEMO_BYTES:
+                return
+            self._allocations[key] = out
+            self._allocation_bytes += size
+            while self._allocation_bytes > ALLOCATION_MEMO_BYTES:
+                old_key, old = self._allocations.popitem(last=False)
+                self._allocation_bytes -= (sum(a.nbytes for a in old.values())
+                                           + len(old_key[2] or b""))
 
     def deliver(self, point, scheme: str, scene: SceneChunk, alloc: dict) -> dict:
         """The delivery of an allocation (:func:`scjax.delivery.deliver`), ``[c, K]`` each:

@@ -1,0 +1,66 @@
+"""Tests of scjax.sweep.stages: what the stages share between calls.
+
+Independent reference: the same stage computed afresh (a new :class:`Stages`, or one call
+per delivery), compared bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from scjax import allocation
+from scjax.sweep import keys, scenes
+from scjax.sweep.stages import Stages
+
+
+@pytest.fixture(scope="module")
+def chunk():
+    s = keys.as_settings(dict(keys.defaults(), coverage_samples=64))
+    return s, scenes.compute_scene_chunk(s, 4, 0, 64)
+
+
+def test_settings_that_differ_after_the_allocation_share_its_result(chunk, monkeypatch):
+    """A setting differing only in a later key (``age``) reads the allocation the first
+    computed, without the kernel; another power, another judger mask or a chunk of no
+    known source computes its own; every one equals a fresh computation bit for bit."""
+    s, scene = chunk
+    calls = []
+    real = allocation.allocate
+    monkeypatch.setattr(allocation, "allocate", lambda *a, **k: calls.append(1) or real(*a, **k))
+    stages = Stages()
+    keep = stages.keep(s, scene)
+    first = stages.allocate(s, "SmartCooper", scene, keep)
+    later = keys.as_settings(dict(keys.defaults(), coverage_samples=64, age="continuous"))
+    assert later != s
+    again = stages.allocate(later, "SmartCooper", scene, keep)
+    assert len(calls) == 1 and all(again[k] is first[k] for k in first)
+    stages.allocate(s, "SmartCooper", scene, ~keep & scene.present)
+    stages.allocate(dataclasses.replace(s, tx_power_mw=2.0), "SmartCooper", scene, keep)
+    stages.allocate(s, "SmartCooper", dataclasses.replace(scene, source=()), keep)
+    assert len(calls) == 4
+    fresh = Stages().allocate(s, "SmartCooper", scene, keep)
+    for k in fresh:
+        np.testing.assert_array_equal(again[k], fresh[k])
+    with pytest.raises(ValueError, match="read-only"):
+        again["capacity_bps"][0, 0] = 1.0
+
+
+def test_stacked_predictions_are_each_deliverys_own(chunk):
+    """predict_stacked over the schemes' deliveries (float32 and the float64 of a delivery
+    with nothing sent) equals predict of each, bit for bit (the join is per geometry)."""
+    from scjax.sweep.stages import nothing_fused
+
+    s, scene = chunk
+    stages = Stages()
+    keep = stages.keep(s, scene)
+    runs = [stages.delivered(s, name, scene, keep) for name in allocation.SCHEMES]
+    runs.append(nothing_fused(scene))
+    ap50, ap70 = stages.predict_stacked(s, scene, runs)
+    assert ap50.shape == ap70.shape == (len(runs), scene.distance_m.shape[0])
+    for i, res in enumerate(runs):
+        one50, one70 = stages.predict(s, scene, res)
+        np.testing.assert_array_equal(ap50[i], one50)
+        np.testing.assert_array_equal(ap70[i], one70)
