@@ -9,28 +9,46 @@ time in the chunk's own shape, so every one is the same compiled program as the 
 schemes' and a subset equal to SmartCooper's (or C-AOL's: all of them) gives its AP bit for
 bit: the oracle's AP@0.7 is at least theirs in every geometry. Their AP is read from the
 table in one call over all subsets stacked (the host join is per geometry, so stacking
-changes no value, only the number of calls).
+changes no value, only the number of calls). The subset of every collaborator is C-AOL's
+delivery (:data:`EVERYONE`), taken from the scheme comparison where it has it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import numpy as np
 
 from scjax import oracle
+from scjax.allocation import SCHEMES
 
-__all__ = ["BASE", "ORACLE", "oracle_delivery"]
+__all__ = ["BASE", "EVERYONE", "ORACLE", "oracle_delivery"]
 
 #: The scheme row of the oracle judger, and the scheme whose rule runs over its subset.
 ORACLE = "Oracle"
 BASE = "SmartCooper"
 
 
+def _everyone() -> str | None:
+    """The scheme that is :data:`BASE`'s without its judger (C-AOL): its delivery is
+    :data:`BASE`'s over the subset that keeps every collaborator, the same kernel on the
+    same inputs (an absent slot has no gain, so the mask of the present ones changes
+    nothing), hence the same bits."""
+    base = SCHEMES[BASE]
+    return next((name for name, spec in SCHEMES.items() if not spec.uses_judger
+                 and dataclasses.replace(spec, name=base.name, uses_judger=True) == base), None)
+
+
+#: The scheme whose delivery and AP are the oracle's subset of every collaborator.
+EVERYONE = _everyone()
+
+
 def oracle_delivery(present: np.ndarray, members: int,
                     delivered: Callable[[np.ndarray], dict],
                     predict: Callable[[list[dict]], tuple[np.ndarray, np.ndarray]],
-                    nothing: Callable[[], dict]) -> dict:
+                    nothing: Callable[[], dict],
+                    everyone: tuple[dict, tuple[np.ndarray, np.ndarray]] | None = None) -> dict:
     """The oracle over one chunk of scenes.
 
     Args:
@@ -42,14 +60,28 @@ def oracle_delivery(present: np.ndarray, members: int,
         predict: ``[delivery] * S -> (ap50, ap70)``, ``[S, c]`` each: the AP of each of
             ``S`` deliveries from the setting's AP table (one call for all the subsets).
         nothing: the delivery of a chunk in which nobody transmits (the empty subset).
+        everyone: ``(delivery, (ap50, ap70))`` of the subset that keeps every collaborator
+            when the caller has it (:data:`EVERYONE`'s), used instead of computing it.
 
     Returns:
         ``delivery`` (the chosen subset's, per scene), ``ap50``, ``ap70`` (``[c]``),
         ``subset`` (``[c]``), ``ap70_subsets`` (``[2^members, c]``).
     """
     masks = oracle.subset_masks(present, members)
-    runs = [delivered(mask) if mask.any() else nothing() for mask in masks]
-    best = oracle.oracle(lambda _masks: predict(runs), present, members)
+    last = len(masks) - 1 if everyone is not None else None
+    runs = [everyone[0] if i == last else delivered(mask) if mask.any() else nothing()
+            for i, mask in enumerate(masks)]
+
+    def evaluate(_masks):
+        if last is None:
+            return predict(runs)
+        none = np.zeros((0, present.shape[0]))
+        parts = predict(runs[:last]) if last else (none, none)
+        return tuple(np.concatenate([np.asarray(part, np.float64),
+                                     np.asarray(known, np.float64)[None]])
+                     for part, known in zip(parts, everyone[1], strict=True))
+
+    best = oracle.oracle(evaluate, present, members)
     g = np.arange(present.shape[0])
     chosen = {k: np.stack([np.asarray(r[k]) for r in runs])[best["subset"], g]
               for k in runs[0]}

@@ -228,16 +228,25 @@ class SchemeComparison(ProductDefaults):
         sums = dict.fromkeys(task.options)
         bins = dict.fromkeys(task.options)
         clamped = ClampCount()
+        done: dict[str, tuple] = {}
+
+        def run(name: str) -> tuple[dict, tuple[np.ndarray, np.ndarray]]:
+            """A scheme's delivery and AP, once per chunk (the oracle reads one too)."""
+            if name not in done:
+                res = stages.delivered(s, name, scene, keep)
+                done[name] = (res, stages.predict(s, scene, res))
+            return done[name]
+
         for name in in_turn(tuple(task.options), task_turn(task.n_cavs, task.chunk_index)):
             if name in SCHEMES:
-                res = stages.delivered(s, name, scene, keep)
-                values = stages.predict(s, scene, res)
+                res, values = run(name)
             else:  # the oracle judger, the one row that is not an allocation scheme
                 best = judgers.oracle_delivery(
                     scene.present, scene.n_cavs - 1,
                     lambda mask: stages.delivered(s, judgers.BASE, scene, mask),
                     lambda runs: stages.predict_stacked(s, scene, runs),
-                    lambda: nothing_fused(scene))
+                    lambda: nothing_fused(scene),
+                    everyone=None if judgers.EVERYONE is None else run(judgers.EVERYONE))
                 res, values = best["delivery"], (best["ap50"], best["ap70"])
             for m, v in zip(METRICS, values, strict=True):
                 ap[m][name] = v[:n]
