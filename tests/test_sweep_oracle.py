@@ -100,12 +100,14 @@ def test_judger_fit_sweep_writes_its_tables(tmp_path):
                                                 adjuster="rd", age="continuous")])
 def test_the_subset_of_everyone_is_caols_delivery_bit_for_bit(overrides):
     """The comparison hands the oracle C-AOL's delivery for the subset that keeps every
-    collaborator (judgers.EVERYONE): SmartCooper's rule with the present slots as its mask
-    gives the same arrays, bit for bit, under either allocation reading and jitter."""
+    collaborator (``products.schemes.EVERYONE``): SmartCooper's rule with the present slots
+    as its mask gives the same arrays, bit for bit, under either allocation reading and
+    jitter."""
     from scjax.sweep import scenes
+    from scjax.sweep.products.schemes import EVERYONE
     from scjax.sweep.stages import Stages
 
-    assert judgers.EVERYONE == "C-AOL"
+    assert EVERYONE == "C-AOL"
     s = keys.as_settings(dict(keys.defaults(), coverage_samples=64, **overrides))
     stages = Stages()
     for n_cavs in (2, 3, 4):
@@ -113,7 +115,7 @@ def test_the_subset_of_everyone_is_caols_delivery_bit_for_bit(overrides):
         mask = oracle.subset_masks(scene.present, n_cavs - 1)[-1]
         np.testing.assert_array_equal(mask, scene.present)
         mine = stages.delivered(s, judgers.BASE, scene, mask)
-        theirs = stages.delivered(s, judgers.EVERYONE, scene, stages.keep(s, scene))
+        theirs = stages.delivered(s, EVERYONE, scene, stages.keep(s, scene))
         assert mine.keys() == theirs.keys()
         for k in mine:
             np.testing.assert_array_equal(mine[k], theirs[k], err_msg=f"{n_cavs} CAVs: {k}")

@@ -10,38 +10,23 @@ schemes' and a subset equal to SmartCooper's (or C-AOL's: all of them) gives its
 bit: the oracle's AP@0.7 is at least theirs in every geometry. Their AP is read from the
 table in one call over all subsets stacked (the host join is per geometry, so stacking
 changes no value, only the number of calls). The subset of every collaborator is C-AOL's
-delivery (:data:`EVERYONE`), taken from the scheme comparison where it has it.
+delivery, taken from the scheme comparison's own (``everyone``) where it has it.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 
 import numpy as np
 
 from scjax import oracle
-from scjax.allocation import SCHEMES
 
-__all__ = ["BASE", "EVERYONE", "ORACLE", "oracle_delivery"]
+__all__ = ["BASE", "ORACLE", "oracle_delivery"]
 
 #: The scheme row of the oracle judger, and the scheme whose rule runs over its subset.
 ORACLE = "Oracle"
 BASE = "SmartCooper"
 
-
-def _everyone() -> str | None:
-    """The scheme that is :data:`BASE`'s without its judger (C-AOL): its delivery is
-    :data:`BASE`'s over the subset that keeps every collaborator, the same kernel on the
-    same inputs (an absent slot has no gain, so the mask of the present ones changes
-    nothing), hence the same bits."""
-    base = SCHEMES[BASE]
-    return next((name for name, spec in SCHEMES.items() if not spec.uses_judger
-                 and dataclasses.replace(spec, name=base.name, uses_judger=True) == base), None)
-
-
-#: The scheme whose delivery and AP are the oracle's subset of every collaborator.
-EVERYONE = _everyone()
 
 
 def oracle_delivery(present: np.ndarray, members: int,
@@ -61,7 +46,8 @@ def oracle_delivery(present: np.ndarray, members: int,
             ``S`` deliveries from the setting's AP table (one call for all the subsets).
         nothing: the delivery of a chunk in which nobody transmits (the empty subset).
         everyone: ``(delivery, (ap50, ap70))`` of the subset that keeps every collaborator
-            when the caller has it (:data:`EVERYONE`'s), used instead of computing it.
+            when the caller has it (C-AOL's: :data:`BASE`'s rule without its judger), used
+            instead of computing it.
 
     Returns:
         ``delivery`` (the chosen subset's, per scene), ``ap50``, ``ap70`` (``[c]``),

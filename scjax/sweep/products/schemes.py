@@ -37,11 +37,25 @@ from scjax.sweep.scenes import SceneChunk, in_turn, task_turn
 from scjax.sweep.stages import nothing_fused
 from scjax.sweep.stats import percentile_interval, resample_means_for
 
-__all__ = ["BEV_COLUMNS", "INTERVAL_METRICS", "LINK_COLUMNS", "METRICS", "SCHEME_ROWS",
-           "LinkSums", "SchemeComparison", "SchemesChunk"]
+__all__ = ["BEV_COLUMNS", "EVERYONE", "INTERVAL_METRICS", "LINK_COLUMNS", "METRICS",
+           "SCHEME_ROWS", "LinkSums", "SchemeComparison", "SchemesChunk"]
 
 #: The rows of the comparison: the paper's schemes, then the oracle judger.
 SCHEME_ROWS = (*SCHEMES, judgers.ORACLE)
+
+
+def _everyone() -> str | None:
+    """The scheme that is the oracle's base rule without its judger (C-AOL): its delivery
+    is the oracle's subset that keeps every collaborator, the same kernel on the same inputs
+    (an absent slot has no gain, so the mask of the present ones changes nothing), hence
+    the same bits."""
+    base = SCHEMES[judgers.BASE]
+    return next((name for name, spec in SCHEMES.items() if not spec.uses_judger
+                 and dataclasses.replace(spec, name=base.name, uses_judger=True) == base), None)
+
+
+#: The scheme whose delivery and AP are the oracle's subset of every collaborator.
+EVERYONE = _everyone()
 
 #: The AP metrics of a scheme's rows (each with its interval columns).
 METRICS = ("ap50", "ap70")
@@ -246,7 +260,7 @@ class SchemeComparison(ProductDefaults):
                     lambda mask: stages.delivered(s, judgers.BASE, scene, mask),
                     lambda runs: stages.predict_stacked(s, scene, runs),
                     lambda: nothing_fused(scene),
-                    everyone=None if judgers.EVERYONE is None else run(judgers.EVERYONE))
+                    everyone=None if EVERYONE is None else run(EVERYONE))
                 res, values = best["delivery"], (best["ap50"], best["ap70"])
             for m, v in zip(METRICS, values, strict=True):
                 ap[m][name] = v[:n]
