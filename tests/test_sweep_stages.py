@@ -64,3 +64,25 @@ def test_stacked_predictions_are_each_deliverys_own(chunk):
         one50, one70 = stages.predict(s, scene, res)
         np.testing.assert_array_equal(ap50[i], one50)
         np.testing.assert_array_equal(ap70[i], one70)
+
+
+def test_a_run_whose_tasks_share_no_allocation_holds_none(chunk, monkeypatch):
+    """Stages.expect: tasks that read one chunk under allocation settings differing only
+    in later keys (age) turn the holding on; one setting's tasks alone turn it off."""
+    from types import SimpleNamespace
+
+    s, scene = chunk
+    later = keys.as_settings(dict(keys.defaults(), coverage_samples=64, age="continuous"))
+    task = lambda settings: SimpleNamespace(settings=settings, n_cavs=4, chunk_index=0,  # noqa: E731
+                                            size=64)
+    stages = Stages()
+    keep = stages.keep(s, scene)
+    stages.expect([task(s), task(later)])
+    first = stages.allocate(s, "SmartCooper", scene, keep)
+    assert stages.allocate(later, "SmartCooper", scene, keep)["capacity_bps"] is \
+        first["capacity_bps"]
+    stages.expect([task(s), task(dataclasses.replace(s, tx_power_mw=2.0))])
+    assert not stages._allocations
+    again = stages.allocate(s, "SmartCooper", scene, keep)
+    assert again["capacity_bps"] is not first["capacity_bps"] and not stages._allocations
+    np.testing.assert_array_equal(again["capacity_bps"], first["capacity_bps"])

@@ -367,6 +367,7 @@ class Runner:
             for study in self.plan.studies:
                 uses.update(PRODUCTS[study.kind].frame_scenes(study))
             self.context.scenes.expect(uses)
+        self.stages.expect(owners)  # allocations held only where two tasks share one
         for task, result in self._run(list(owners)):
             for p in owners[task]:
                 p.feed(task, result)

@@ -27,7 +27,7 @@ import numpy as np
 from scjax import allocation, ap_table, delivery
 from scjax.allocation import SCHEMES
 from scjax.ap_table.table import ClampCount
-from scjax.sweep.keys import Settings, as_settings
+from scjax.sweep.keys import SCENE_STAGES, Settings, as_settings
 from scjax.sweep.scenes import SceneChunk, latency_key, links
 
 __all__ = ["RD_METRIC", "Stages", "clamp_count", "codec_of", "link_table_of", "metrics_of",
@@ -148,6 +148,7 @@ class Stages:
         self._link_tables: dict[tuple, delivery.LinkTable] = {}
         self._allocations: collections.OrderedDict[tuple, dict] = collections.OrderedDict()
         self._allocation_bytes = 0
+        self._hold_allocations = True  # until a run says that none of its tasks share one
         self._lock = threading.RLock()  # the derived objects are built once
 
     def table(self, name: str, ap_convention: str | None = None):
@@ -224,11 +225,28 @@ class Stages:
             self._hold_allocation(key, out)
         return out
 
+    def expect(self, tasks) -> None:
+        """A run's tasks (``settings``, ``n_cavs``, ``chunk_index``, ``size`` each):
+        allocations are held only if two of them read one scene chunk under the same
+        allocation settings, the allocation reading aside (else holding them would only
+        cost memory)."""
+        def shared(t) -> tuple:
+            view = as_settings(t.settings).view("allocation")
+            return (t.n_cavs, t.chunk_index, t.size, t.settings.view(*SCENE_STAGES),
+                    dataclasses.replace(view, allocation=None))
+
+        counts = collections.Counter(shared(t) for t in tasks)
+        with self._lock:
+            self._hold_allocations = any(n > 1 for n in counts.values())
+            if not self._hold_allocations:
+                self._allocations.clear()
+                self._allocation_bytes = 0
+
     def _allocation_key(self, spec, scene: SceneChunk, args: dict) -> tuple | None:
         """What an allocation is a function of (the scene's source, the scheme's rule, the
         judger mask, the scalar arguments), or None where it is not memoised: a chunk of
         no known source, or an allocation stage handed in (a stand-in may count calls)."""
-        if not scene.source or self.allocator is not allocation:
+        if not scene.source or self.allocator is not allocation or not self._hold_allocations:
             return None
         keep = args["keep"]
         scalars = tuple(sorted((k, v) for k, v in args.items()
