@@ -46,7 +46,7 @@ def test_verdicts_follow_the_interval():
 def test_regime_frame_is_tidy_with_verdicts():
     frame = regimes.regime_frame(_contrasts(), _minbw())
     ap = frame[frame.claim != regimes.MINBW_CLAIM]
-    assert len(ap) == 2 * 2 * 2 * 3 * len(regimes.CONTRASTS) * 2
+    assert len(ap) == 2 * 2 * 2 * 3 * len(regimes.CONTRASTS) * len(regimes.METRICS)
     sc = ap[(ap.quantity == "SmartCooper - C-AOL") & (ap.metric == "ap70")]
     cell = sc[(sc.age == "frames") & (sc.allocation == "equal") & (sc.power_mw == 8) & (sc.bandwidth_mhz == 200)]
     assert cell.value.item() == pytest.approx(2.0) and cell.verdict.item() == "holds"
@@ -70,7 +70,7 @@ def test_claim_sentences_state_counts_and_ranges():
 def test_regime_figure_draws_every_panel():
     fig = regimes.regime_figure(regimes.regime_frame(_contrasts(), _minbw()))
     titled = [ax for ax in fig.axes if ax.get_title()]
-    assert len(titled) == len(regimes.CONTRASTS) * 2 * 4 + 1
+    assert len(titled) == len(regimes.CONTRASTS) * len(regimes.METRICS) * 4 + 1
 
 
 def _timeline_contrasts():

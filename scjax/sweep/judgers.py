@@ -4,10 +4,13 @@ the honest fit of the rule's thresholds (``--sweep judger_fit``).
 Both read the AP of every collaborator subset of a geometry (:mod:`scjax.oracle`): the
 subset's collaborators are allocated with SmartCooper's rule (C-AOL's rule over the kept
 ones), delivered under the setting's timing and read from the setting's AP table, exactly
-as SmartCooper is with its judger's mask. The subsets are run one at a time in the chunk's
-own shape, so every one is the same compiled program as the other schemes' and a subset
-equal to SmartCooper's (or C-AOL's: all of them) gives its AP bit for bit: the oracle's
-AP@0.7 is at least theirs in every geometry.
+as SmartCooper is with its judger's mask. The subsets are allocated and delivered one at a
+time in the chunk's own shape, so every one is the same compiled program as the other
+schemes' and a subset equal to SmartCooper's (or C-AOL's: all of them) gives its AP bit for
+bit: the oracle's AP@0.7 is at least theirs in every geometry. Their AP is read from the
+table in one call over all subsets stacked (the host join is per geometry, so stacking
+changes no value, only the number of calls). The subset of every collaborator is C-AOL's
+delivery, taken from the scheme comparison's own (``everyone``) where it has it.
 """
 
 from __future__ import annotations
@@ -25,10 +28,12 @@ ORACLE = "Oracle"
 BASE = "SmartCooper"
 
 
+
 def oracle_delivery(present: np.ndarray, members: int,
                     delivered: Callable[[np.ndarray], dict],
-                    predict: Callable[[dict], tuple[np.ndarray, np.ndarray]],
-                    nothing: Callable[[], dict]) -> dict:
+                    predict: Callable[[list[dict]], tuple[np.ndarray, np.ndarray]],
+                    nothing: Callable[[], dict],
+                    everyone: tuple[dict, tuple[np.ndarray, np.ndarray]] | None = None) -> dict:
     """The oracle over one chunk of scenes.
 
     Args:
@@ -37,27 +42,35 @@ def oracle_delivery(present: np.ndarray, members: int,
         delivered: ``keep [c, K] -> delivery`` (``[c, K]`` arrays: ``fused``, ``alpha``,
             ``age_s``, ... as :meth:`Runner.delivered` returns them) under :data:`BASE`'s
             rule with that judger mask.
-        predict: ``delivery -> (ap50, ap70)``, ``[c]`` each, from the setting's AP table.
+        predict: ``[delivery] * S -> (ap50, ap70)``, ``[S, c]`` each: the AP of each of
+            ``S`` deliveries from the setting's AP table (one call for all the subsets).
         nothing: the delivery of a chunk in which nobody transmits (the empty subset).
+        everyone: ``(delivery, (ap50, ap70))`` of the subset that keeps every collaborator
+            when the caller has it (C-AOL's: :data:`BASE`'s rule without its judger), used
+            instead of computing it.
 
     Returns:
         ``delivery`` (the chosen subset's, per scene), ``ap50``, ``ap70`` (``[c]``),
         ``subset`` (``[c]``), ``ap70_subsets`` (``[2^members, c]``).
     """
     masks = oracle.subset_masks(present, members)
-    runs = []
-    for mask in masks:
-        res = delivered(mask) if mask.any() else nothing()
-        runs.append((res, *predict(res)))
+    last = len(masks) - 1 if everyone is not None else None
+    runs = [everyone[0] if i == last else delivered(mask) if mask.any() else nothing()
+            for i, mask in enumerate(masks)]
 
     def evaluate(_masks):
-        return (np.stack([np.asarray(r[1], np.float64) for r in runs]),
-                np.stack([np.asarray(r[2], np.float64) for r in runs]))
+        if last is None:
+            return predict(runs)
+        none = np.zeros((0, present.shape[0]))
+        parts = predict(runs[:last]) if last else (none, none)
+        return tuple(np.concatenate([np.asarray(part, np.float64),
+                                     np.asarray(known, np.float64)[None]])
+                     for part, known in zip(parts, everyone[1], strict=True))
 
     best = oracle.oracle(evaluate, present, members)
     g = np.arange(present.shape[0])
-    chosen = {k: np.stack([np.asarray(r[0][k]) for r in runs])[best["subset"], g]
-              for k in runs[0][0]}
+    chosen = {k: np.stack([np.asarray(r[k]) for r in runs])[best["subset"], g]
+              for k in runs[0]}
     return dict(delivery=chosen, ap50=best["ap50"], ap70=best["ap70"], subset=best["subset"],
                 ap70_subsets=best["ap70_subsets"])
 

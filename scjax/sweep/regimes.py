@@ -68,13 +68,22 @@ def contrast_columns(ap: dict[str, np.ndarray], schemes: tuple[str, ...]
     """Per-geometry differences ``{(contrast, metric): [G]}`` for the contrasts whose two
     schemes were run, for each of :data:`METRICS` that ``ap`` has (``ap``: metric ->
     ``[G, S]`` per-geometry values, columns ``schemes``)."""
+    return {key: ap[key[1]][:, i] - ap[key[1]][:, j]
+            for key, (i, j) in contrast_pairs(schemes, tuple(m for m in METRICS if m in ap)
+                                              ).items()}
+
+
+def contrast_pairs(schemes: tuple[str, ...], metrics: tuple[str, ...]
+                   ) -> dict[tuple[str, str], tuple[int, int]]:
+    """``{(contrast, metric): (better, base)}`` for each of ``metrics``: the columns of
+    ``schemes`` whose difference each of :func:`contrast_columns`' columns is, in its
+    order."""
     out = {}
     for c in CONTRASTS:
         if c.better in schemes and c.base in schemes:
             i, j = schemes.index(c.better), schemes.index(c.base)
-            for m in METRICS:
-                if m in ap:
-                    out[c.name, m] = ap[m][:, i] - ap[m][:, j]
+            for m in metrics:
+                out[c.name, m] = (i, j)
     return out
 
 
@@ -405,5 +414,6 @@ def _show(v) -> str:
     return format_value(v) if isinstance(v, float) else str(v)
 
 
-__all__ = ["CONTRASTS", "METRICS", "METRIC_TEXT", "MINBW_CLAIM", "Contrast", "claim_sentences", "judger_sentences",
-           "contrast_columns", "reduction_percent", "regime_figure", "regime_frame", "verdict"]
+__all__ = ["CONTRASTS", "METRICS", "METRIC_TEXT", "MINBW_CLAIM", "Contrast", "claim_sentences",
+           "contrast_columns", "contrast_pairs", "judger_sentences", "reduction_percent",
+           "regime_figure", "regime_frame", "verdict"]

@@ -50,6 +50,9 @@ class SceneChunk:
         score_norm: normalised score in [0, 1] (0 where absent).
         seed, chunk_index: where the chunk's draws come from (:func:`scene_key`; the
             latency jitter's key, :func:`latency_key`, is derived from them).
+        source: what :func:`compute_scene_chunk` computed it from (its
+            :meth:`SceneCache.signature`): two chunks of one source hold the same arrays;
+            empty for a chunk made otherwise.
     """
 
     n_cavs: int
@@ -60,6 +63,7 @@ class SceneChunk:
     score_norm: np.ndarray
     seed: int = 0
     chunk_index: int = 0
+    source: tuple = dataclasses.field(default=(), compare=False, repr=False)
 
     @property
     def nbytes(self) -> int:
@@ -196,7 +200,7 @@ def compute_scene_chunk(s, n_cavs: int, chunk_index: int, size: int) -> SceneChu
     score = np.where(present, np.asarray(done[scores]), 0.0).astype(dist.dtype)
     norm = np.asarray(judger.normalised_score(score, normalisation=s.normalisation, **radii))
     return SceneChunk(n_cavs, dist, present, gain, score, np.where(present, norm, 0.0),
-                      s.seed, chunk_index)
+                      s.seed, chunk_index, SceneCache.signature(s, n_cavs, chunk_index, size))
 
 
 def keep_mask(s, scene: SceneChunk) -> np.ndarray:
@@ -230,25 +234,51 @@ class SceneCache:
     """Scene chunks of one run, computed once and shared by the settings that agree on
     the scene stages (at most ``max_bytes`` of them held; the rest recomputed on demand).
 
+    A run that knows how often it will ask for each chunk says so (:meth:`expect`): a
+    chunk is then held only while it will be asked for again (a chunk of one setting
+    alone, as in a single large setting, is never held). Chunks it did not announce are
+    held as before.
+
     Safe to share between threads: two threads asking for one missing chunk may both
     compute it (the same arrays), and one of them is kept."""
 
     def __init__(self, max_bytes: int = CACHE_BYTES):
         self.max_bytes = max_bytes
         self._chunks: dict[tuple, SceneChunk] = {}
+        self._uses: dict[tuple, int] = {}  # announced requests not yet made
         self._bytes = 0
         self._lock = threading.Lock()
+
+    @staticmethod
+    def signature(s, n_cavs: int, chunk_index: int, size: int) -> tuple:
+        """What identifies a chunk (``s``: settings, or their scene stages' view)."""
+        return (n_cavs, chunk_index, size, s.view(*SCENE_STAGES) if hasattr(s, "view") else s)
+
+    def expect(self, uses: dict[tuple, int]) -> None:
+        """Announce requests: ``{signature: times it will be asked for}`` (added up)."""
+        with self._lock:
+            for sig, n in uses.items():
+                self._uses[sig] = self._uses.get(sig, 0) + int(n)
 
     def get(self, s, n_cavs: int, chunk_index: int, size: int) -> SceneChunk:
         """:func:`compute_scene_chunk` of ``s = Settings.view(*SCENE_STAGES)`` (or the full
         settings, viewed here), cached."""
-        s = s.view(*SCENE_STAGES) if hasattr(s, "view") else s
-        sig = (n_cavs, chunk_index, size, s)
-        chunk = self._chunks.get(sig)
+        sig = self.signature(s, n_cavs, chunk_index, size)
+        with self._lock:
+            chunk = self._chunks.get(sig)
+            left = self._uses.get(sig)
+            if left is not None:
+                left = self._uses[sig] = left - 1
+                if left <= 0:
+                    del self._uses[sig]
+                    if chunk is not None:  # its last announced use: let it go
+                        del self._chunks[sig]
+                        self._bytes -= chunk.nbytes
         if chunk is None:
-            chunk = compute_scene_chunk(s, n_cavs, chunk_index, size)
+            chunk = compute_scene_chunk(sig[3], n_cavs, chunk_index, size)
             with self._lock:
-                if sig not in self._chunks and self._bytes + chunk.nbytes <= self.max_bytes:
+                if (sig not in self._chunks and (left is None or left > 0)
+                        and self._bytes + chunk.nbytes <= self.max_bytes):
                     self._chunks[sig] = chunk
                     self._bytes += chunk.nbytes
         return chunk

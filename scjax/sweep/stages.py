@@ -12,6 +12,7 @@ setting's AP table.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import hashlib
 import pickle
@@ -26,7 +27,7 @@ import numpy as np
 from scjax import allocation, ap_table, delivery
 from scjax.allocation import SCHEMES
 from scjax.ap_table.table import ClampCount
-from scjax.sweep.keys import Settings, as_settings
+from scjax.sweep.keys import SCENE_STAGES, Settings, as_settings
 from scjax.sweep.scenes import SceneChunk, latency_key, links
 
 __all__ = ["RD_METRIC", "Stages", "clamp_count", "codec_of", "link_table_of", "metrics_of",
@@ -34,6 +35,9 @@ __all__ = ["RD_METRIC", "Stages", "clamp_count", "codec_of", "link_table_of", "m
 
 #: IoU of the AP the ``rd`` adjuster maximises (Table II's AP@0.7).
 RD_METRIC = "ap70"
+#: Bytes of allocations :class:`Stages` holds for the settings that share them (those that
+#: differ only in keys after the allocation, e.g. ``age``).
+ALLOCATION_MEMO_BYTES = 16 << 20
 
 
 def predict(table, scene: SceneChunk, fused, alpha, age_s, *, clamp_latency: bool
@@ -142,6 +146,9 @@ class Stages:
         self._table_sha: dict[str, str] = {}
         self._codecs: dict[str, delivery.Codec] = {}
         self._link_tables: dict[tuple, delivery.LinkTable] = {}
+        self._allocations: collections.OrderedDict[tuple, dict] = collections.OrderedDict()
+        self._allocation_bytes = 0
+        self._hold_allocations = True  # until a run says that none of its tasks share one
         self._lock = threading.RLock()  # the derived objects are built once
 
     def table(self, name: str, ap_convention: str | None = None):
@@ -199,14 +206,68 @@ class Stages:
         ``capacity_bps`` and ``bandwidth_hz``, ``[c, K]``."""
         s = as_settings(point).view("allocation")
         spec = self.scheme(point, scheme)
-        res = self.allocator.allocate(
-            spec, **_link_arguments(spec, scene, keep, s), bandwidth_hz=s.bandwidth_hz,
-            n_subchannels=s.n_subchannels, joint_power=s.joint_power)
-        return dict(
+        args = _link_arguments(spec, scene, keep, s) | dict(
+            bandwidth_hz=s.bandwidth_hz, n_subchannels=s.n_subchannels,
+            joint_power=s.joint_power)
+        key = self._allocation_key(spec, scene, args)
+        if key is not None:
+            with self._lock:
+                if (held := self._allocations.get(key)) is not None:
+                    self._allocations.move_to_end(key)
+                    return dict(held)
+        res = self.allocator.allocate(spec, **args)
+        out = dict(
             transmits=np.asarray(res.fused) & scene.present,
             capacity_bps=np.asarray(res.capacity_bps),
             bandwidth_hz=np.asarray(res.bandwidth_hz),
         )
+        if key is not None:
+            self._hold_allocation(key, out)
+        return out
+
+    def expect(self, tasks) -> None:
+        """A run's tasks (``settings``, ``n_cavs``, ``chunk_index``, ``size`` each):
+        allocations are held only if two of them read one scene chunk under the same
+        allocation settings, the allocation reading aside (else holding them would only
+        cost memory)."""
+        def shared(t) -> tuple:
+            view = as_settings(t.settings).view("allocation")
+            return (t.n_cavs, t.chunk_index, t.size, t.settings.view(*SCENE_STAGES),
+                    dataclasses.replace(view, allocation=None))
+
+        counts = collections.Counter(shared(t) for t in tasks)
+        with self._lock:
+            self._hold_allocations = any(n > 1 for n in counts.values())
+            if not self._hold_allocations:
+                self._allocations.clear()
+                self._allocation_bytes = 0
+
+    def _allocation_key(self, spec, scene: SceneChunk, args: dict) -> tuple | None:
+        """What an allocation is a function of (the scene's source, the scheme's rule, the
+        judger mask, the scalar arguments), or None where it is not memoised: a chunk of
+        no known source, or an allocation stage handed in (a stand-in may count calls)."""
+        if not scene.source or self.allocator is not allocation or not self._hold_allocations:
+            return None
+        keep = args["keep"]
+        scalars = tuple(sorted((k, v) for k, v in args.items()
+                               if k not in ("gain_linear", "weights", "keep")))
+        return (scene.source, spec, None if keep is None else np.asarray(keep, bool).tobytes(),
+                scalars)
+
+    def _hold_allocation(self, key: tuple, out: dict) -> None:
+        """Hold ``out`` (read-only) for the next setting that asks, least recent first out."""
+        for a in out.values():
+            a.setflags(write=False)
+        size = sum(a.nbytes for a in out.values()) + len(key[2] or b"")
+        with self._lock:
+            if key in self._allocations or size > ALLOCATION_MEMO_BYTES:
+                return
+            self._allocations[key] = out
+            self._allocation_bytes += size
+            while self._allocation_bytes > ALLOCATION_MEMO_BYTES:
+                old_key, old = self._allocations.popitem(last=False)
+                self._allocation_bytes -= (sum(a.nbytes for a in old.values())
+                                           + len(old_key[2] or b""))
 
     def deliver(self, point, scheme: str, scene: SceneChunk, alloc: dict) -> dict:
         """The delivery of an allocation (:func:`scjax.delivery.deliver`), ``[c, K]`` each:
@@ -237,6 +298,22 @@ class Stages:
         s: Settings = as_settings(point)
         return predict(self.table(s.ap_table, s.ap_convention), scene, res["fused"],
                        res["alpha"], res["age_s"], clamp_latency=s.readings().clamp_latency)
+
+    def predict_stacked(self, point, scene: SceneChunk, runs: list[dict]
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """``(ap50, ap70)``, ``[S, c]`` each: :meth:`predict` of ``S`` deliveries over the
+        same chunk, read in one call with the deliveries stacked along the geometries (the
+        table's join is per geometry: the values are :meth:`predict`'s of each)."""
+        s: Settings = as_settings(point)
+        cat = lambda f: np.concatenate([f(r) for r in runs])  # noqa: E731
+        ap50, ap70 = self.table(s.ap_table, s.ap_convention).predict(
+            fused=cat(lambda r: np.asarray(r["fused"])), alpha=cat(lambda r: np.asarray(r["alpha"])),
+            latency_ms=cat(lambda r: np.asarray(r["age_s"]) * 1e3),  # each in its own dtype
+            distance_m=np.tile(scene.distance_m, (len(runs), 1)),
+            clamp_latency=s.readings().clamp_latency)
+        shape = (len(runs), scene.distance_m.shape[0])
+        return (np.asarray(ap50, np.float64).reshape(shape),
+                np.asarray(ap70, np.float64).reshape(shape))
 
     def metrics(self, point) -> tuple[str, ...]:
         """What the setting's AP table predicts (:func:`metrics_of`)."""

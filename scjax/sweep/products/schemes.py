@@ -37,11 +37,25 @@ from scjax.sweep.scenes import SceneChunk, in_turn, task_turn
 from scjax.sweep.stages import nothing_fused
 from scjax.sweep.stats import percentile_interval, resample_means_for
 
-__all__ = ["BEV_COLUMNS", "INTERVAL_METRICS", "LINK_COLUMNS", "METRICS", "SCHEME_ROWS",
-           "LinkSums", "SchemeComparison", "SchemesChunk"]
+__all__ = ["BEV_COLUMNS", "EVERYONE", "INTERVAL_METRICS", "LINK_COLUMNS", "METRICS",
+           "SCHEME_ROWS", "LinkSums", "SchemeComparison", "SchemesChunk"]
 
 #: The rows of the comparison: the paper's schemes, then the oracle judger.
 SCHEME_ROWS = (*SCHEMES, judgers.ORACLE)
+
+
+def _everyone() -> str | None:
+    """The scheme that is the oracle's base rule without its judger (C-AOL): its delivery
+    is the oracle's subset that keeps every collaborator, the same kernel on the same inputs
+    (an absent slot has no gain, so the mask of the present ones changes nothing), hence
+    the same bits."""
+    base = SCHEMES[judgers.BASE]
+    return next((name for name, spec in SCHEMES.items() if not spec.uses_judger
+                 and dataclasses.replace(spec, name=base.name, uses_judger=True) == base), None)
+
+
+#: The scheme whose delivery and AP are the oracle's subset of every collaborator.
+EVERYONE = _everyone()
 
 #: The AP metrics of a scheme's rows (each with its interval columns).
 METRICS = ("ap50", "ap70")
@@ -145,9 +159,7 @@ class _Reduction:
         self.stats = {name: LinkSums() for name in schemes}
         self.bins = {name: LinkBins() for name in schemes}
         self.ap: dict[str, list[np.ndarray]] = {m: [] for m in self.metrics}
-        one = np.zeros((1, len(schemes)))
-        self.contrasts = tuple(regimes.contrast_columns(dict.fromkeys(self.metrics, one),
-                                                        schemes))
+        self.contrasts = tuple(regimes.contrast_pairs(schemes, self.metrics))
         self.columns = self._layout()
         boot = s.view("bootstrap")
         self.boot = resample_means_for(boot, sum(t.n_valid for t in tasks), len(self.columns))
@@ -182,8 +194,9 @@ class _Reduction:
 
     def rows(self) -> tuple[list[dict], list[dict]]:
         """The setting's rows of results.csv and contrasts.csv (every chunk added)."""
-        ap = {m: np.concatenate(self.ap[m]) for m in self.metrics}
-        diffs = regimes.contrast_columns(ap, self.schemes)
+        ap = {}
+        for m in self.metrics:  # the chunks' arrays let go as each metric is whole
+            ap[m], self.ap[m] = np.concatenate(self.ap[m]), None
         boot = self.s.view("bootstrap")
         low, high = percentile_interval(self.boot.means(), ci_level=boot.ci_level)
         rows = []
@@ -195,8 +208,11 @@ class _Reduction:
                 row[f"{m}_ci_high"] = float(high[self.columns["scheme", m, j]])
             rows.append(row | self.stats[scheme].row(self.bins[scheme].medians()))
         contrasts = []
-        for (contrast, metric), d in diffs.items():
+        # one difference column at a time
+        for (contrast, metric), (better, base) in regimes.contrast_pairs(
+                self.schemes, self.metrics).items():
             j = self.columns["contrast", contrast, metric]
+            d = ap[metric][:, better] - ap[metric][:, base]
             contrasts.append(dict(contrast=contrast, metric=metric, difference=float(d.mean()),
                                   ci_low=float(low[j]), ci_high=float(high[j])))
         links = [dict(scheme=scheme, **row) for scheme in self.schemes
@@ -234,16 +250,25 @@ class SchemeComparison(ProductDefaults):
         sums = dict.fromkeys(task.options)
         bins = dict.fromkeys(task.options)
         clamped = ClampCount()
+        done: dict[str, tuple] = {}
+
+        def run(name: str) -> tuple[dict, tuple[np.ndarray, np.ndarray]]:
+            """A scheme's delivery and AP, once per chunk (the oracle reads one too)."""
+            if name not in done:
+                res = stages.delivered(s, name, scene, keep)
+                done[name] = (res, stages.predict(s, scene, res))
+            return done[name]
+
         for name in in_turn(tuple(task.options), task_turn(task.n_cavs, task.chunk_index)):
             if name in SCHEMES:
-                res = stages.delivered(s, name, scene, keep)
-                values = stages.predict(s, scene, res)
+                res, values = run(name)
             else:  # the oracle judger, the one row that is not an allocation scheme
                 best = judgers.oracle_delivery(
                     scene.present, scene.n_cavs - 1,
                     lambda mask: stages.delivered(s, judgers.BASE, scene, mask),
-                    lambda res: stages.predict(s, scene, res),
-                    lambda: nothing_fused(scene))
+                    lambda runs: stages.predict_stacked(s, scene, runs),
+                    lambda: nothing_fused(scene),
+                    everyone=None if EVERYONE is None else run(EVERYONE))
                 res, values = best["delivery"], (best["ap50"], best["ap70"])
             for m, v in zip(METRICS, values, strict=True):
                 ap[m][name] = v[:n]
@@ -251,10 +276,8 @@ class SchemeComparison(ProductDefaults):
                 ap["bev_iou"][name] = stages.predict_bev_iou(s, scene, res)[:n]
             sums[name] = LinkSums.of(res, scene.present, n)
             clamped = clamped + stages.clamped(s, res, n)
-            part = LinkBins()
-            part.add(scene.distance_m[:n], scene.present[:n],
-                     {k: np.asarray(v)[:n] for k, v in res.items()})
-            bins[name] = part.parts[0]
+            bins[name] = LinkBins().part(scene.distance_m[:n], scene.present[:n],
+                                         {k: np.asarray(v)[:n] for k, v in res.items()})
         return SchemesChunk(ap, sums, bins, dataclasses.asdict(clamped) if clamped.links else {})
 
     def decode(self, tree: dict) -> SchemesChunk:
