@@ -510,3 +510,29 @@ def test_clamped_ages_are_counted(table):
     far = table.predict(latency_ms=np.array([[5000.0, 100.0]]), clamp_latency=True, **q)
     edge = table.predict(latency_ms=np.array([[500.0, 100.0]]), **q)
     assert far == edge
+
+
+def test_predict_metrics_is_predict_and_predict_bev_iou_bit_for_bit(tmp_path):
+    """One query, one pass of the rule over the three metrics' cells: the values of
+    ``predict`` and ``predict_bev_iou`` (each metric's cells are read on their own)."""
+    f = mitigated_frame()
+    f["bev_iou"], f["bev_iou_se"] = (f["ap50"] * 0.9 + 0.05).clip(0, 1), 0.005
+    ap_table.write(f, PROV, tmp_path / "t")
+    t = ap_table.load(tmp_path / "t")
+    rng = np.random.default_rng(3)
+    g = 3000
+    q = dict(fused=rng.uniform(size=(g, 4)) < 0.7,
+             alpha=rng.choice(t.cells.alpha, (g, 4)), latency_ms=rng.uniform(0, 600, (g, 4)),
+             distance_m=rng.uniform(*t.distance_range_m, (g, 4)))
+    got = t.predict_metrics(**q)
+    assert list(got) == ["ap50", "ap70", "bev_iou"]
+    ap50, ap70 = t.predict(**q)
+    for name, want in (("ap50", ap50), ("ap70", ap70), ("bev_iou", t.predict_bev_iou(**q))):
+        assert got[name].dtype == np.float64
+        assert got[name].tobytes() == want.tobytes(), name
+    plain = ap_table.load(tmp_path / "t")
+    plain_frame = mitigated_frame()
+    ap_table.write(plain_frame, PROV, tmp_path / "p")
+    only_ap = ap_table.load(tmp_path / "p").predict_metrics(**q)
+    assert list(only_ap) == ["ap50", "ap70"]
+    assert plain.metrics == ("ap50", "ap70", "bev_iou")

@@ -94,7 +94,9 @@ class Interpolator:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Cells:
-    """One AP convention's cells as arrays (index 0 of the leading axis: AP@0.5, 1: AP@0.7).
+    """One AP convention's cells as arrays (index 0 of the leading axis: AP@0.5, 1: AP@0.7;
+    2: the BEV IoU in the cells of a rule that reads all three at once; the shapes below
+    write that axis as 2).
 
     Attributes:
         source: the table's path, for messages.
@@ -168,10 +170,11 @@ def _fmt(v) -> str:
         return repr(v)
 
 
-def build_cells(frame: pd.DataFrame, columns: tuple[str, str], source, *,
+def build_cells(frame: pd.DataFrame, columns: tuple[str, ...], source, *,
                 binned_distance: bool) -> Cells:
-    """Check a table's frame and hold the cells of the AP columns ``columns`` (AP@0.5,
-    AP@0.7) as arrays. ``binned_distance``: probe cells are placed at their distance bin's
+    """Check a table's frame and hold the cells of the metric columns ``columns`` (AP@0.5,
+    AP@0.7, and the BEV IoU where a rule reads all three at once) as arrays, one entry of
+    their leading axis per column. ``binned_distance``: probe cells are placed at their distance bin's
     centre (else every probe cell at distance 0, one bin).
 
     Raises:
@@ -214,12 +217,12 @@ def build_cells(frame: pd.DataFrame, columns: tuple[str, str], source, *,
                                                       strict=True))
     shape = (len(n_vals), len(d_vals), len(a_vals), len(l_vals))
     _check_complete(probe, idx, shape, source)
-    arr = np.full((2, *shape), np.nan)
+    arr = np.full((len(columns), *shape), np.nan)
     for m, col in enumerate(columns):
         arr[(m, *idx)] = probe[col].to_numpy(float)
     base = f[f["role"] == "baseline"]
     _check_unique(base, ["n_collaborators"], source)
-    baseline = np.full((2, MAX_COLLABORATORS + 1), np.nan)
+    baseline = np.full((len(columns), MAX_COLLABORATORS + 1), np.nan)
     for m, col in enumerate(columns):
         baseline[m, base["n_collaborators"].astype(int).to_numpy()] = base[col].to_numpy(float)
     if np.isnan(baseline[:, 0]).any():
@@ -290,7 +293,7 @@ def _check_complete(probe: pd.DataFrame, idx, shape, source) -> None:
 def _uniform_cells(uni: pd.DataFrame, columns, n_vals, a_vals, l_vals, source) -> np.ndarray:
     """Uniform cells ``[2, N, A, L]`` on the probe grid (NaN where not measured)."""
     _check_unique(uni, ["n_collaborators", "alpha", "latency_ms"], source)
-    out = np.full((2, len(n_vals), len(a_vals), len(l_vals)), np.nan)
+    out = np.full((len(columns), len(n_vals), len(a_vals), len(l_vals)), np.nan)
     for (col, grid), name in zip(((uni["n_collaborators"].astype(int), n_vals),
                                     (uni["alpha"], a_vals), (uni["latency_ms"], l_vals)),
                                    ("n_collaborators", "alpha", "latency_ms"), strict=True):

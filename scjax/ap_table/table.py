@@ -96,8 +96,9 @@ class APTable:
         self.join_rule = self._rule_cls.name
         conventions.check_declared_copy(frame, declared, path)
         _check_alpha_used(frame, path)
-        self.cells: Cells = build_cells(frame, conventions.ap_columns(self.convention, declared),
-                                        path, binned_distance=self._rule_cls.binned_distance)
+        self._ap_columns = conventions.ap_columns(self.convention, declared)
+        self.cells: Cells = build_cells(frame, self._ap_columns, path,
+                                        binned_distance=self._rule_cls.binned_distance)
         self.rule = self._rule_cls.fit(self.cells)
         self._views: dict[str, APTable] = {self.convention: self}
         has_bev = all(c in frame.columns for c in BEV_COLUMNS)
@@ -242,6 +243,31 @@ class APTable:
                             _clamp_of(clamp_latency, readings))
         return self._run(rule, query)[0].astype(np.float64)
 
+    def predict_metrics(self, *, fused, alpha, latency_ms, distance_m,
+                        clamp_latency: bool | None = None, readings=None) -> dict:
+        """Every metric the table predicts, from one query: ``{metric: [G]}`` (float64,
+        clipped to [0, 1]) for each of :attr:`metrics`; the arguments as :meth:`predict`.
+        The values are :meth:`predict`'s and :meth:`predict_bev_iou`'s bit for bit (the rule
+        reads each metric's cells on its own), in one pass of the rule over the three
+        metrics' cells where the table has the BEV IoU.
+
+        Raises:
+            TableError: as :meth:`predict`.
+        """
+        query = self._query(fused, alpha, latency_ms, distance_m,
+                            _clamp_of(clamp_latency, readings))
+        rule = self._all_rule if "bev_iou" in self.metrics else self.rule
+        out = self._run(rule, query).astype(np.float64)
+        return dict(zip(self.metrics, out, strict=True))
+
+    @functools.cached_property
+    def _all_rule(self):
+        """The join rule over AP@0.5, AP@0.7 and the BEV IoU at once (a table with it)."""
+        self.bev_rule  # noqa: B018 -- the BEV IoU's own checks and message
+        cols = (*self._ap_columns, "bev_iou")
+        return self._rule_cls.fit(build_cells(self.frame, cols, self.path,
+                                              binned_distance=self._rule_cls.binned_distance))
+
     def clamp_count(self, *, fused, latency_ms) -> ClampCount:
         """How many of the fused links (``fused [G, K]``) have an age (``latency_ms``,
         broadcast) beyond the table's largest, so that :meth:`predict` with
@@ -282,10 +308,11 @@ class APTable:
         return Query(fused, arrs["alpha"], lat, arrs["distance_m"])
 
     def _run(self, rule, query: Query) -> np.ndarray:
-        """``[2, G]`` of a fitted rule, block by block, clipped to [0, 1]."""
+        """``[M, G]`` of a fitted rule (M metrics), block by block, clipped to [0, 1]."""
         g = query.fused.shape[0]
+        m = rule.cells.probe.shape[0]
         out = np.concatenate([rule.predict(query[i:i + _BLOCK])
-                              for i in range(0, g, _BLOCK)] or [np.zeros((2, 0))], axis=1)
+                              for i in range(0, g, _BLOCK)] or [np.zeros((m, 0))], axis=1)
         if np.isnan(out).any():
             raise TableError(f"table {self.path}: a queried cell is missing (NaN)")
         return np.clip(out, 0.0, 1.0)

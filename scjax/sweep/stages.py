@@ -31,7 +31,7 @@ from scjax.sweep.keys import SCENE_STAGES, Settings, as_settings
 from scjax.sweep.scenes import SceneChunk, latency_key, links
 
 __all__ = ["RD_METRIC", "Stages", "clamp_count", "codec_of", "link_table_of", "metrics_of",
-           "nothing_fused", "predict", "table_sha256"]
+           "nothing_fused", "predict", "predict_metrics", "table_sha256"]
 
 #: IoU of the AP the ``rd`` adjuster maximises (Table II's AP@0.7).
 RD_METRIC = "ap70"
@@ -49,6 +49,21 @@ def predict(table, scene: SceneChunk, fused, alpha, age_s, *, clamp_latency: boo
     ap50, ap70 = table.predict(fused=fused, alpha=alpha, latency_ms=np.asarray(age_s) * 1e3,
                                distance_m=scene.distance_m, clamp_latency=clamp_latency)
     return np.asarray(ap50, np.float64), np.asarray(ap70, np.float64)
+
+
+def predict_metrics(table, scene: SceneChunk, fused, alpha, age_s, *, clamp_latency: bool
+                    ) -> dict[str, np.ndarray]:
+    """Per-geometry ``{metric: [G]}`` float64 for every metric the table predicts (AP@0.5,
+    AP@0.7 and, where measured, ``bev_iou``) from one query (``APTable.predict_metrics``;
+    a table without that method gives its ``predict``'s two AP arrays); the arguments as
+    :func:`predict`."""
+    q = dict(fused=fused, alpha=alpha, latency_ms=np.asarray(age_s) * 1e3,
+             distance_m=scene.distance_m, clamp_latency=clamp_latency)
+    if hasattr(table, "predict_metrics"):
+        out = table.predict_metrics(**q)
+    else:
+        out = dict(zip(("ap50", "ap70"), table.predict(**q), strict=True))
+    return {m: np.asarray(v, np.float64) for m, v in out.items()}
 
 
 def metrics_of(table) -> tuple[str, ...]:
@@ -298,6 +313,14 @@ class Stages:
         s: Settings = as_settings(point)
         return predict(self.table(s.ap_table, s.ap_convention), scene, res["fused"],
                        res["alpha"], res["age_s"], clamp_latency=s.readings().clamp_latency)
+
+    def predict_metrics(self, point, scene: SceneChunk, res: dict) -> dict[str, np.ndarray]:
+        """Per-geometry ``{metric: [G]}`` of a delivery under the setting's AP table, every
+        metric it has from one query (:func:`predict_metrics`)."""
+        s: Settings = as_settings(point)
+        return predict_metrics(self.table(s.ap_table, s.ap_convention), scene, res["fused"],
+                               res["alpha"], res["age_s"],
+                               clamp_latency=s.readings().clamp_latency)
 
     def predict_stacked(self, point, scene: SceneChunk, runs: list[dict]
                         ) -> tuple[np.ndarray, np.ndarray]:

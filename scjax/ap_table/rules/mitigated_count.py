@@ -96,8 +96,8 @@ def fit_harm_cap(cells: Cells, baseline: np.ndarray, model, rule: str) -> np.nda
         raise TableError(f"{cells.source}: the {rule} rule needs role='uniform' rows "
                          "(n_collaborators >= 2)")
     a1, l0 = cells.grid_index(alpha=1.0, latency_ms=0.0)
-    out = np.empty(2)
-    for m in range(2):
+    out = np.empty(cells.probe.shape[0])  # one per metric
+    for m in range(len(out)):
         sse = np.zeros(len(HARM_CAPS))
         for i in rows:
             n = int(cells.n_values[i])
@@ -147,7 +147,7 @@ class MitigatedCount:
             query.distance_m, query.alpha, query.latency_ms)))  # [F, 2, N]
         rows = np.arange(probe.shape[-1])  # row m - 1
         out = []
-        for m in range(2):
+        for m in range(len(self.harm_cap)):  # each metric of the cells in turn
             curve = BaselineCurve(self.baseline[m], self.harm_cap[m])
             worth = curve.count_of_ap(probe[:, m, :]) - rows  # [F, N]: w_k(row)
             help_ = np.zeros(fused.size)

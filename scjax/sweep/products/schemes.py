@@ -252,28 +252,33 @@ class SchemeComparison(ProductDefaults):
         clamped = ClampCount()
         done: dict[str, tuple] = {}
 
-        def run(name: str) -> tuple[dict, tuple[np.ndarray, np.ndarray]]:
-            """A scheme's delivery and AP, once per chunk (the oracle reads one too)."""
+        def run(name: str) -> tuple[dict, dict[str, np.ndarray]]:
+            """A scheme's delivery and its every metric, once per chunk (the oracle reads
+            one too)."""
             if name not in done:
                 res = stages.delivered(s, name, scene, keep)
-                done[name] = (res, stages.predict(s, scene, res))
+                done[name] = (res, stages.predict_metrics(s, scene, res))
             return done[name]
 
         for name in in_turn(tuple(task.options), task_turn(task.n_cavs, task.chunk_index)):
             if name in SCHEMES:
                 res, values = run(name)
             else:  # the oracle judger, the one row that is not an allocation scheme
+                known = None
+                if EVERYONE is not None:
+                    every, every_values = run(EVERYONE)
+                    known = (every, (every_values["ap50"], every_values["ap70"]))
                 best = judgers.oracle_delivery(
                     scene.present, scene.n_cavs - 1,
                     lambda mask: stages.delivered(s, judgers.BASE, scene, mask),
                     lambda runs: stages.predict_stacked(s, scene, runs),
-                    lambda: nothing_fused(scene),
-                    everyone=None if EVERYONE is None else run(EVERYONE))
-                res, values = best["delivery"], (best["ap50"], best["ap70"])
-            for m, v in zip(METRICS, values, strict=True):
-                ap[m][name] = v[:n]
-            if bev:
-                ap["bev_iou"][name] = stages.predict_bev_iou(s, scene, res)[:n]
+                    lambda: nothing_fused(scene), everyone=known)
+                res = best["delivery"]
+                values = dict(ap50=best["ap50"], ap70=best["ap70"])
+                if bev:
+                    values["bev_iou"] = stages.predict_bev_iou(s, scene, res)
+            for m in metrics:
+                ap[m][name] = values[m][:n]
             sums[name] = LinkSums.of(res, scene.present, n)
             clamped = clamped + stages.clamped(s, res, n)
             bins[name] = LinkBins().part(scene.distance_m[:n], scene.present[:n],
