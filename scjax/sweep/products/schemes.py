@@ -194,6 +194,13 @@ class _Reduction:
 
     def rows(self) -> tuple[list[dict], list[dict]]:
         """The setting's rows of results.csv and contrasts.csv (every chunk added)."""
+        # the link summaries first, each scheme's link values let go once read, so that they
+        # and the whole per-geometry AP arrays are never held at once (the 1M peak)
+        medians, links = {}, []
+        for scheme in self.schemes:
+            medians[scheme] = self.bins[scheme].medians()
+            links += [dict(scheme=scheme, **row) for row in self.bins[scheme].rows()]
+            self.bins[scheme].parts = []
         ap = {}
         for m in self.metrics:  # the chunks' arrays let go as each metric is whole
             ap[m], self.ap[m] = np.concatenate(self.ap[m]), None
@@ -206,7 +213,7 @@ class _Reduction:
             for m in self.interval:
                 row[f"{m}_ci_low"] = float(low[self.columns["scheme", m, j]])
                 row[f"{m}_ci_high"] = float(high[self.columns["scheme", m, j]])
-            rows.append(row | self.stats[scheme].row(self.bins[scheme].medians()))
+            rows.append(row | self.stats[scheme].row(medians[scheme]))
         contrasts = []
         # one difference column at a time
         for (contrast, metric), (better, base) in regimes.contrast_pairs(
@@ -215,8 +222,6 @@ class _Reduction:
             d = ap[metric][:, better] - ap[metric][:, base]
             contrasts.append(dict(contrast=contrast, metric=metric, difference=float(d.mean()),
                                   ci_low=float(low[j]), ci_high=float(high[j])))
-        links = [dict(scheme=scheme, **row) for scheme in self.schemes
-                 for row in self.bins[scheme].rows()]
         return rows, contrasts, links
 
 
