@@ -196,3 +196,20 @@ def test_import_eval_file_named_directly(tmp_path):
     with pytest.raises(TableError, match="cannot tell the AP convention of 'mine.yaml'") as e:
         opencood.import_runs(manifest)
     assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize(("name", "level"), [("default", 0.0), ("pose_noise", 0.2),
+                                             ("pose_noise_strong", 0.6)])
+def test_every_shipped_table_loads_with_its_pose_noise_and_bev_iou(name, level):
+    """The three shipped tables of the third build: each loads (its checksum verified), says
+    its localisation error and carries the map-view vehicle IoU; the noisy ones evaluate
+    the default's weights."""
+    t = ap_table.load(name)
+    assert t.provenance["pose_noise"] == {"position_m": level, "yaw_deg": level}
+    assert t.metrics == ("ap50", "ap70", "bev_iou")
+    assert t.provenance["max_cell_se"]["all"] <= 0.01
+    for m in ("", "_bev_iou"):
+        assert t.provenance[f"join_mae{m}"] <= 0.02
+    if level:
+        default = ap_table.load("default").provenance["model_sha256"]
+        assert t.provenance["weights_reused_from"]["sha256"] == default

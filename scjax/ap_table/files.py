@@ -27,7 +27,7 @@ TABLE_FILE = "table.csv"
 PROVENANCE_FILE = "provenance.json"
 REQUIRED_PROVENANCE = ("sha256", "join_mae", "seed", "model_sha256", "n_scenes",
                        "code_version", "date", "join_rule")
-NAMED_TABLES = ("default", "pose_noise")
+NAMED_TABLES = ("default", "pose_noise", "pose_noise_strong")
 _SHOWN = 80  # characters of a user-given name shown in a message
 
 
