@@ -99,3 +99,13 @@ def test_judger_sentences_name_the_flipping_readings():
     assert "Oracle +2.00 to +2.00 points (holds in 2/2 cells); SmartCooper +1.00 to +1.00" in text
     # the panels of the heat maps carry the timing keys
     assert len(regimes._panels(frame[frame.claim != regimes.MINBW_CLAIM])) == 8
+
+
+def test_claim_sentences_do_not_run_a_gap_together():
+    """A cell that holds between two that fail splits the failing bandwidths into two runs
+    along the panel's axis (10 and 50 MHz, not 10-50 MHz)."""
+    rows = [dict(contrast="smartcooper_vs_caol", metric="ap70", difference=d,
+                 ci_low=d - 0.001, ci_high=d + 0.001, power_mw=8.0, bandwidth_mhz=w)
+            for w, d in ((10.0, -0.01), (20.0, 0.01), (50.0, -0.01))]
+    text = "\n".join(regimes.claim_sentences(regimes.regime_frame(pd.DataFrame(rows), None)))
+    assert "holds at 8 mW: 20 MHz; fails at 8 mW: 10, 50 MHz" in text

@@ -281,10 +281,13 @@ def _hatch(x, y):
     return Rectangle((x - 0.5, y - 0.5), 1, 1, fill=False, hatch="///", lw=0, color="0.4")
 
 
-def _ranges(sub: pd.DataFrame) -> str:
-    """``"2 mW: 100-400 MHz; 4 mW: 50, 200-400 MHz"``: where ``sub`` (cells) lies, by power."""
+def _ranges(sub: pd.DataFrame, bandwidths_mhz=None) -> str:
+    """``"2 mW: 100-400 MHz; 4 mW: 50, 200-400 MHz"``: where ``sub`` (cells) lies, by power,
+    its bandwidths run together along ``bandwidths_mhz`` (the panel's axis; default the
+    bandwidths of ``sub`` itself)."""
     parts = []
-    all_bw = sorted(sub.bandwidth_mhz.dropna().unique())
+    all_bw = sorted((sub if bandwidths_mhz is None else pd.DataFrame(
+        dict(bandwidth_mhz=bandwidths_mhz))).bandwidth_mhz.dropna().unique())
     for p, s in sub.groupby("power_mw"):
         bws = sorted(s.bandwidth_mhz.unique())
         parts.append(f"{format_value(float(p))} mW: {_runs(bws, all_bw)} MHz")
@@ -329,7 +332,7 @@ def claim_sentences(frame: pd.DataFrame, *, metric: str = "ap70") -> list[str]:
             for word in ("holds", "fails"):
                 where = cell[cell.verdict == word]
                 if 0 < len(where) < n:
-                    text += f"; {word} at {_ranges(where)}"
+                    text += f"; {word} at {_ranges(where, cell.bandwidth_mhz)}"
             lines.append("  - " + text)
         out.append("\n".join(lines))
     mb = frame[frame.claim == MINBW_CLAIM]
