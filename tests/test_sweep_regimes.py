@@ -70,7 +70,7 @@ def test_claim_sentences_state_counts_and_ranges():
 def test_regime_figure_draws_every_panel():
     fig = regimes.regime_figure(regimes.regime_frame(_contrasts(), _minbw()))
     titled = [ax for ax in fig.axes if ax.get_title()]
-    assert len(titled) == len(regimes.CONTRASTS) * len(regimes.METRICS) * 4 + 1
+    assert len(titled) == len(regimes.CONTRASTS) * len(regimes.FIGURE_METRICS) * 4 + 1
 
 
 def _timeline_contrasts():

@@ -172,10 +172,15 @@ def _panel_label(panel: tuple, sep: str = ", ") -> str:
 
 #: The metric of the stacked single-power panels in the figure (regimes.csv has both).
 STACK_METRIC = "ap70"
+#: The metrics the figure draws a row of heat maps for: Table II's AP@0.7 and the BEV IoU,
+#: the two readings of the paper's "AP@IoU" (AP@0.5 is in regimes.csv; a third row per
+#: contrast made the figure half as slow again to draw as the sweep it summarises).
+FIGURE_METRICS = ("ap70", "bev_iou")
 
 
 def regime_figure(frame: pd.DataFrame) -> Figure:
-    """Heat maps: one row per contrast and metric (one symmetric colour scale per row), one
+    """Heat maps: one row per contrast and metric of :data:`FIGURE_METRICS` the frame has
+    (one symmetric colour scale per row), one
     column per panel of several powers (bandwidth (x) by power (y)) and one more for the
     panels of a single power (the timing readings), stacked as its rows (at
     :data:`STACK_METRIC` only, which keeps the figure quick to draw); the difference in
@@ -191,7 +196,8 @@ def regime_figure(frame: pd.DataFrame) -> Figure:
     multi = [p for p in panels if ap[_in_panel(ap, p)].power_mw.nunique() > 1]
     single = [p for p in panels if p not in multi]
     columns = [("grid", [p]) for p in multi] + ([("stack", single)] if single else [])
-    quantities = list(dict.fromkeys(zip(ap.quantity, ap.metric, strict=True)))
+    quantities = [q for q in dict.fromkeys(zip(ap.quantity, ap.metric, strict=True))
+                  if q[1] in FIGURE_METRICS]
     n_rows = len(quantities) + (1 if len(mb) else 0)
     n_cols = max(len(columns), 1)
     tall = max(1.0, len(single) / 12)  # the stacked map's rows need room for their labels
@@ -417,6 +423,6 @@ def _show(v) -> str:
     return format_value(v) if isinstance(v, float) else str(v)
 
 
-__all__ = ["CONTRASTS", "METRICS", "METRIC_TEXT", "MINBW_CLAIM", "Contrast", "claim_sentences",
+__all__ = ["CONTRASTS", "FIGURE_METRICS", "METRICS", "METRIC_TEXT", "MINBW_CLAIM", "Contrast", "claim_sentences",
            "contrast_columns", "contrast_pairs", "judger_sentences", "reduction_percent",
            "regime_figure", "regime_frame", "verdict"]
