@@ -519,7 +519,8 @@ class DaskExecutor(Executor):
                     pending.discard(fut)
                     i = index[fut.key]
                     try:
-                        result = fut.result()  # a task's own exception is raised as it is
+                        # a task's own exception is raised as it is
+                        result = self._result(fut, len(pending) + 1, len(keys))
                     except tuple(lost) as exc:
                         why = next(v for k, v in lost.items() if isinstance(exc, k))
                         raise ScjaxError(f"dask: task {i} of {len(keys)} could not finish "
@@ -546,6 +547,26 @@ class DaskExecutor(Executor):
             if left and reachable:
                 with contextlib.suppress(Exception):
                     self.client.cancel(left)
+
+    def _result(self, fut, left: int, total: int):
+        """A finished future's result. Its data may sit on a worker that has just died: the
+        client then reschedules the task and waits for a worker to compute it again, so the
+        wait is bounded as :meth:`map`'s is, by ``worker_timeout_s`` with no worker."""
+        alone_since = None
+        while True:
+            try:
+                return fut.result(timeout=_POLL_S)
+            except TimeoutError:
+                if fut.status == "error":  # the task's own TimeoutError
+                    raise
+                n = self._workers_now()
+                if n:
+                    alone_since = None
+                    continue
+                now = time.monotonic()
+                alone_since = now if alone_since is None else alone_since
+                if now - alone_since >= self.worker_timeout_s:
+                    raise ScjaxError(self._no_workers(left, total, n is not None)) from None
 
     def _no_workers(self, left: int, total: int, reachable: bool) -> str:
         where = (f"scheduler {self.scheduler}" if self.scheduler is not None
