@@ -406,7 +406,13 @@ class DaskExecutor(Executor):
         _LOGS.add(path)
         handler = logging.FileHandler(path, encoding="utf-8", delay=True)
         handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
-        for name in ("distributed", "tornado", "asyncio"):
+        roots = ("distributed", "tornado", "asyncio")
+        # dask gives some children handlers of their own (distributed.client's warnings
+        # went to stderr beside the file): those are routed too
+        children = [n for n, lg in list(logging.root.manager.loggerDict.items())
+                    if n.split(".")[0] in roots and n not in roots
+                    and isinstance(lg, logging.Logger) and lg.handlers]
+        for name in (*roots, *children):
             logger = logging.getLogger(name)
             self._routed.append((logger, list(logger.handlers), logger.propagate))
             logger.handlers = [handler]
