@@ -303,6 +303,9 @@ _CHILD = textwrap.dedent("""
     # keeps ignored, as it should); T_SIGINT=ignored: as nohup starts it
     signal.signal(signal.SIGINT, signal.SIG_IGN if os.environ.get("T_SIGINT") == "ignored"
                   else signal.default_int_handler)
+    # SIGHUP as a terminal's session starts with it (a test run under nohup inherits it
+    # ignored, which the command keeps ignored, as it should)
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
     sig = getattr(signal, os.environ["T_SIGNAL"])
     when = os.environ["T_WHEN"]
     delay = float(os.environ.get("T_DELAY", "0"))
