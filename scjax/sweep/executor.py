@@ -510,15 +510,7 @@ class DaskExecutor(Executor):
                 except TimeoutError:  # (dask's is Python's since 3.11)
                     finished = ()
                 if not finished:  # nothing finished for a while: is anyone there?
-                    n = self._workers_now()
-                    reachable = n is not None
-                    if n:
-                        alone_since = None
-                        continue
-                    now = time.monotonic()
-                    alone_since = now if alone_since is None else alone_since
-                    if now - alone_since >= self.worker_timeout_s:
-                        raise ScjaxError(self._no_workers(len(pending), len(keys), reachable))
+                    alone_since, reachable = self._alone(alone_since, len(pending), len(keys))
                     continue
                 alone_since = None
                 for fut in sorted(finished, key=lambda f: index[f.key]):
@@ -565,14 +557,23 @@ class DaskExecutor(Executor):
             except TimeoutError:
                 if fut.status == "error":  # the task's own TimeoutError
                     raise
-                n = self._workers_now()
-                if n:
-                    alone_since = None
-                    continue
-                now = time.monotonic()
-                alone_since = now if alone_since is None else alone_since
-                if now - alone_since >= self.worker_timeout_s:
-                    raise ScjaxError(self._no_workers(left, total, n is not None)) from None
+            alone_since, _ = self._alone(alone_since, left, total)
+
+    def _alone(self, since: float | None, left: int, total: int) -> tuple[float | None, bool]:
+        """One poll that found nothing finished: ``(since, reachable)``, ``since`` the time
+        the scheduler was first seen without a worker (None while it has one).
+
+        Raises:
+            ScjaxError: no worker for ``worker_timeout_s`` (one line, :meth:`_no_workers`).
+        """
+        n = self._workers_now()
+        if n:
+            return None, True
+        now = time.monotonic()
+        since = now if since is None else since
+        if now - since >= self.worker_timeout_s:
+            raise ScjaxError(self._no_workers(left, total, n is not None))
+        return since, n is not None
 
     def _no_workers(self, left: int, total: int, reachable: bool) -> str:
         where = (f"scheduler {self.scheduler}" if self.scheduler is not None
