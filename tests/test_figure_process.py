@@ -55,7 +55,7 @@ def test_the_helper_draws_the_bytes_this_process_would(tmp_path, monkeypatch, sw
     calls = _counting_draw(monkeypatch)
     assert cli.main([*sweep, "--out", str(tmp_path / "helper"), "--quiet"]) == 0
     assert calls == []  # every figure came from the helper
-    monkeypatch.setattr(FigureProcess, "start", classmethod(lambda cls: None))
+    monkeypatch.setattr(FigureProcess, "start", classmethod(lambda cls, split=False: None))
     assert cli.main([*sweep, "--out", str(tmp_path / "here"), "--quiet"]) == 0
     builders = {"min_bandwidth": "figures:min_bandwidth_figure", "regimes": "regimes:regime_figure",
                 "score_distance": "figures:score_distance_figure"}
@@ -88,7 +88,8 @@ def test_a_run_that_fails_after_the_handover_leaves_no_helper_and_no_files(tmp_p
     started = []
     real_start = FigureProcess.start.__func__
     monkeypatch.setattr(FigureProcess, "start",
-                        classmethod(lambda cls: started.append(real_start(cls)) or started[-1]))
+                        classmethod(lambda cls, split=False: started.append(
+                            real_start(cls, split)) or started[-1]))
 
     def fail(self, ctx, study, rows):
         raise RuntimeError("the schemes failed")
@@ -98,6 +99,71 @@ def test_a_run_that_fails_after_the_handover_leaves_no_helper_and_no_files(tmp_p
         cli.main([*EARLY, "--out", str(tmp_path / "o"), "--quiet"])
     assert started and started[0].submitted and started[0]._proc.poll() is not None
     assert list(tmp_path.iterdir()) == []  # no staging folder, no --out
+
+
+def _laid_out_figure():
+    """A figure whose constrained layout depends on its text (labels, a title, a legend)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(4.0, 3.0), layout="constrained")
+    axes = fig.subplots(1, 2, sharey=True)
+    for i, ax in enumerate(axes):
+        ax.plot([1, 10, 100], [3, 30, 300], marker="o", label=f"line {i}, a longer label")
+        ax.set_yscale("log")
+        ax.set_xlabel("transmit power per CAV (mW)")
+        ax.legend(fontsize=7)
+    axes[0].set_ylabel("minimum bandwidth (MHz)")
+    fig.suptitle("a title that takes room\non two lines", fontsize=9)
+    return fig
+
+
+def test_a_pdf_alone_is_the_pdf_written_after_the_png(tmp_path):
+    from scjax.sweep.writers import save_figure
+
+    assert save_figure(_laid_out_figure(), tmp_path / "both") == ["both.png", "both.pdf"]
+    assert save_figure(_laid_out_figure(), tmp_path / "alone", ("pdf",)) == ["alone.pdf"]
+    assert save_figure(_laid_out_figure(), tmp_path / "png", ("png",)) == ["png.png"]
+    assert not (tmp_path / "alone.png").exists() and not (tmp_path / "png.pdf").exists()
+    assert (tmp_path / "alone.pdf").read_bytes() == (tmp_path / "both.pdf").read_bytes()
+    assert (tmp_path / "png.png").read_bytes() == (tmp_path / "both.png").read_bytes()
+    # the PNG's layout is what makes them equal: the PDF's own (at 72 dpi) is another page
+    fig = _laid_out_figure()
+    fig.savefig(tmp_path / "own.pdf", metadata={"CreationDate": None, "ModDate": None,
+                                                "Producer": None, "Creator": None})
+    assert (tmp_path / "own.pdf").read_bytes() != (tmp_path / "both.pdf").read_bytes()
+    with pytest.raises(ValueError, match="formats=\\('svg',\\)"):
+        save_figure(_laid_out_figure(), tmp_path / "x", ("svg",))
+
+
+def test_split_formats_gives_the_pngs_and_the_pdfs(tmp_path):
+    both, png = _job(tmp_path, "a"), FigureJob(*PLAIN, stem=tmp_path / "b", formats=("png",))
+    pdf = FigureJob(*PLAIN, stem=tmp_path / "c", formats=("pdf",))
+    first, second = figure_process.split_formats([both, png, pdf])
+    assert [(j.stem.name, j.formats) for j in first] == [("a", ("png",)), ("b", ("png",)),
+                                                         ("c", ("pdf",))]
+    assert [(j.stem.name, j.formats) for j in second] == [("a", ("pdf",))]
+
+
+def test_a_split_pair_of_helpers_draws_the_pngs_and_the_pdfs_at_once(tmp_path):
+    helper = FigureProcess.start(split=True)
+    assert helper is not None and helper._partner is not None
+    partner = helper._partner
+    helper.submit([_job(tmp_path, "a"), _job(tmp_path, "b")])
+    assert [j.formats for j in helper._jobs] == [("png",), ("png",)]
+    assert [j.formats for j in partner._jobs] == [("pdf",), ("pdf",)]
+    assert helper.finish() == ["a.png", "b.png", "a.pdf", "b.pdf"]
+    assert helper._proc.returncode == 0 and partner._proc.returncode == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.pdf", "a.png", "b.pdf", "b.png"]
+
+
+def test_a_failed_partner_leaves_its_pdfs_to_this_process(tmp_path, monkeypatch):
+    calls = _counting_draw(monkeypatch)
+    helper = FigureProcess.start()
+    helper._partner = _helper("import sys; sys.exit(3)")
+    helper.submit([_job(tmp_path)])
+    assert helper.finish() == ["plain.png", "plain.pdf"]
+    assert calls == [PLAIN[0]]  # the PDF, drawn here
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plain.pdf", "plain.png"]
 
 
 def test_a_real_helper_returns_the_files_and_exits(tmp_path):

@@ -181,10 +181,12 @@ def _run(plan: config.Plan, args: argparse.Namespace) -> int:
         # The figures' process (launched by __main__ before JAX's import, so that its own
         # imports ran on the core that import left idle; else launched here) draws into
         # the staging folder while the scheme tasks still run when the figures
-        # need nothing of theirs (pipeline.early_figures), else once everything is in.
+        # need nothing of theirs (pipeline.early_figures), else once everything is in;
+        # then a second helper draws their PDFs beside the first's PNGs (on the core this
+        # process leaves idle while it waits for them).
         painter = None
         if pipeline.draws_figures(plan):
-            painter = FigureProcess.start()
+            painter = FigureProcess.start(split=not pipeline.early_figures(plan))
         else:
             discard_early()
         try:

@@ -11,6 +11,13 @@ leaves idle. :func:`scjax.sweep.outputs.render` hands it
 the figures (:class:`FigureJob`: the function that builds one, its arguments and the stem
 of its files in the staging folder) and writes the tables meanwhile.
 
+Figures handed over only once every task is done (a regime map needs the whole scheme
+comparison) are drawn by two helpers at once, one writing their PNGs, the other their PDFs
+(:meth:`FigureProcess.start` with ``split``; each builds and lays out the figure, the PDF
+with the PNG renderer's layout, so the bytes are those of one process writing both): this
+process only waits then, and the regime map's figure, a third of a grid's time, is drawn
+on both cores.
+
 The helper draws with the very functions the command would call (``scjax.sweep.figures``,
 ``scjax.sweep.regimes`` and :func:`scjax.sweep.writers.save_figure`), so the files are the
 same bytes. When it cannot be started, dies, times out or reports an error, the figures it
@@ -32,7 +39,7 @@ import threading
 from pathlib import Path
 
 __all__ = ["FigureJob", "FigureProcess", "discard_early", "draw", "matplotlib_dir",
-           "remove_temporary", "serve", "start_early"]
+           "remove_temporary", "serve", "split_formats", "start_early"]
 
 #: Seconds the command waits for the helper's figures before drawing them itself.
 TIMEOUT_S = 60.0
@@ -48,12 +55,14 @@ _BOOT = ("import sys; sys.path.insert(0, sys.argv[1]); "
 @dataclasses.dataclass(frozen=True)
 class FigureJob:
     """One figure: ``target`` ("module:function") builds it from ``args``/``kwargs`` and
-    :func:`scjax.sweep.writers.save_figure` writes ``stem.png`` and ``stem.pdf``."""
+    :func:`scjax.sweep.writers.save_figure` writes ``stem.png`` and ``stem.pdf`` (those of
+    ``formats``)."""
 
     target: str
     args: tuple
     kwargs: dict
     stem: Path
+    formats: tuple[str, ...] = ("png", "pdf")
 
 
 def draw(job: FigureJob) -> list[str]:
@@ -62,29 +71,56 @@ def draw(job: FigureJob) -> list[str]:
 
     module, name = job.target.split(":")
     fig = getattr(importlib.import_module(module), name)(*job.args, **job.kwargs)
-    return save_figure(fig, Path(job.stem))
+    return save_figure(fig, Path(job.stem), job.formats)
+
+
+def split_formats(jobs: list[FigureJob]) -> tuple[list[FigureJob], list[FigureJob]]:
+    """The jobs' PNGs and their PDFs as two lists of jobs, for two processes to draw at
+    once (each builds the figure and lays it out; the bytes are those of one process
+    writing both)."""
+    first, second = [], []
+    for job in jobs:
+        formats = [f for f in job.formats if f != "pdf"]
+        if formats:
+            first.append(dataclasses.replace(job, formats=tuple(formats)))
+        if "pdf" in job.formats:
+            (second if formats else first).append(dataclasses.replace(job, formats=("pdf",)))
+    return first, second
 
 
 class FigureProcess:
     """The helper process (see the module docstring); use :meth:`start`."""
 
-    def __init__(self, proc: subprocess.Popen):
+    def __init__(self, proc: subprocess.Popen, partner: FigureProcess | None = None):
         self._proc = proc
+        self._partner = partner  # a second helper that draws the PDFs (start(split=True))
         self._jobs: list[FigureJob] = []
         self._sent = False  # the jobs were handed to the writer thread whole
         self._writer: threading.Thread | None = None
 
     @classmethod
-    def start(cls) -> FigureProcess | None:
+    def start(cls, split: bool = False) -> FigureProcess | None:
         """The helper :func:`start_early` launched, if it still runs, else a new one; None
         where no interpreter can be started (then the figures are drawn in this
-        process)."""
+        process).
+
+        ``split``: launch a second helper too, which draws the figures' PDFs while the
+        first draws their PNGs (:func:`split_formats`). For figures handed over once every
+        task is done, when this process only waits for them and a core would stay idle;
+        figures handed over while the tasks run are drawn by one helper, which lays each
+        out once for both files (the CPU the second layout takes would come from the
+        tasks)."""
+        helper = None
         if _EARLY:
             early = _EARLY.pop()
             if early._proc.poll() is None:
-                return early
-            early.close()
-        return cls.launch()
+                helper = early
+            else:
+                early.close()
+        helper = helper or cls.launch()
+        if helper is not None and split:
+            helper._partner = cls.launch()
+        return helper
 
     @classmethod
     def launch(cls) -> FigureProcess | None:
@@ -112,6 +148,9 @@ class FigureProcess:
         be warming up, and the command goes on meanwhile)."""
         if self.submitted:
             raise RuntimeError("the figures' helper takes one batch")
+        if self._partner is not None:
+            jobs, pdfs = split_formats(list(jobs))
+            self._partner.submit(pdfs)
         self._jobs = list(jobs)
         stdin, self._proc.stdin = self._proc.stdin, None  # communicate() only reads the reply
         try:
@@ -132,14 +171,21 @@ class FigureProcess:
             except (subprocess.TimeoutExpired, OSError, ValueError, EOFError,
                     pickle.UnpicklingError):
                 reply = None
-        self.close()
+        self._close_own()
         done = reply.get("files") if isinstance(reply, dict) and reply.get("ok") else None
-        if done is not None:
-            return list(done)
-        return [name for job in self._jobs for name in draw(job)]
+        if done is None:
+            done = [name for job in self._jobs for name in draw(job)]
+        if self._partner is not None:
+            done = [*done, *self._partner.finish()]
+        return list(done)
 
     def close(self) -> None:
-        """End the helper if it still runs (idempotent)."""
+        """End the helper (and its partner) if it still runs (idempotent)."""
+        self._close_own()
+        if self._partner is not None:
+            self._partner.close()
+
+    def _close_own(self) -> None:
         if self._proc.poll() is None:
             self._proc.kill()
         self._proc.wait()

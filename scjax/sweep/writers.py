@@ -17,7 +17,7 @@ import pandas as pd
 from scjax.errors import OutputError
 from scjax.sweep import files
 
-__all__ = ["FLOAT_FORMAT", "save_figure", "table_meta", "write_csv", "write_json",
+__all__ = ["FIGURE_FORMATS", "FLOAT_FORMAT", "PNG_DPI", "save_figure", "table_meta", "write_csv", "write_json",
            "write_parquet", "write_text", "writing"]
 
 FLOAT_FORMAT = "%.6g"
@@ -53,18 +53,49 @@ def write_parquet(path: Path, frame: pd.DataFrame) -> None:
         frame.to_parquet(path, index=False, engine="pyarrow")
 
 
-def save_figure(fig, stem: Path) -> list[str]:
-    """Write ``stem.png`` and ``stem.pdf`` without dates in their metadata. The layout is
-    computed once, for the PNG, and the PDF keeps it (figure-relative positions: the same
-    page, and half the layout work, the larger part of drawing these figures)."""
+#: The formats every figure is written in, and the PNG's resolution.
+FIGURE_FORMATS = ("png", "pdf")
+PNG_DPI = 150
+
+
+def save_figure(fig, stem: Path, formats: tuple[str, ...] = FIGURE_FORMATS) -> list[str]:
+    """Write ``stem.png`` and ``stem.pdf`` (or those of ``formats``) without dates in their
+    metadata; the names of the files written. The layout is computed once, for the PNG,
+    and the PDF keeps it (figure-relative positions: the same page, and half the layout
+    work, the larger part of drawing these figures). A PDF alone gets the layout the PNG
+    would: computed by the PNG's renderer at its resolution, then kept (the same bytes
+    as written after the PNG: tests/test_figure_process.py), so two processes can write
+    the two formats of one figure at once."""
+    unknown = set(formats) - set(FIGURE_FORMATS)
+    if unknown or not formats:
+        raise ValueError(f"formats={tuple(formats)!r}: each of {FIGURE_FORMATS}")
     png, pdf = stem.with_suffix(".png"), stem.with_suffix(".pdf")
-    with writing(png):
-        fig.savefig(png, dpi=150, metadata={"Software": None})
+    if "png" in formats:
+        with writing(png):
+            fig.savefig(png, dpi=PNG_DPI, metadata={"Software": None})
+    else:
+        _png_layout(fig)
+    if "pdf" not in formats:
+        return [png.name]
     fig.set_layout_engine("none")
     with writing(pdf):
         fig.savefig(pdf, metadata={"CreationDate": None, "ModDate": None, "Producer": None,
                                    "Creator": None})
-    return [png.name, pdf.name]
+    return [p.name for p, f in ((png, "png"), (pdf, "pdf")) if f in formats]
+
+
+def _png_layout(fig) -> None:
+    """Lay ``fig`` out as its PNG's ``savefig`` does (the layout engine run with the PNG
+    renderer's text metrics, at :data:`PNG_DPI`), without rendering it."""
+    from matplotlib import cbook
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    engine = fig.get_layout_engine()
+    if engine is None:
+        return
+    FigureCanvasAgg(fig)  # the canvas savefig would switch to for a PNG
+    with cbook._setattr_cm(fig, dpi=PNG_DPI):
+        engine.execute(fig)
 
 
 def table_meta(results, values) -> dict:
