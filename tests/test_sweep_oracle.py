@@ -56,6 +56,20 @@ def test_oracle_is_the_brute_force_best_subset(tmp_path):
     np.testing.assert_array_equal(ap["ap70"][judgers.ORACLE], want)
 
 
+def test_oracle_reads_every_metric_of_its_chosen_subsets_own_delivery(tmp_path):
+    # each metric of the oracle row is that of the subset it chose, read as that subset's
+    # delivery is read on its own (its ages in their own dtype, as every scheme's are)
+    runner, s, scene, n, ap = next(_chunks(tmp_path, ["processing_latency=30"]))
+    masks = oracle.subset_masks(scene.present, scene.n_cavs - 1)
+    reads = [runner.stages.predict_metrics(s, scene, runner.stages.delivered(
+        s, "SmartCooper", scene, mask)) for mask in masks]
+    chosen = np.argmax(np.stack([r["ap70"][:n] for r in reads]), axis=0)
+    assert len(ap) == 3  # the shipped table's AP@0.5, AP@0.7 and BEV IoU
+    for metric, got in ap.items():
+        want = np.stack([r[metric][:n] for r in reads])[chosen, np.arange(n)]
+        np.testing.assert_array_equal(got[judgers.ORACLE], want)
+
+
 def test_oracle_row_links_csv_and_table2(tmp_path):
     out = tmp_path / "pt"
     assert cli.main(["--sweep", "point", *TINY, "processing_latency=30", "--out", str(out),

@@ -66,6 +66,27 @@ def test_stacked_predictions_are_each_deliverys_own(chunk):
         np.testing.assert_array_equal(ap70[i], one70)
 
 
+@pytest.mark.parametrize("stack_rows", [1, 3 * 10**9])  # a call per delivery; all in one
+def test_stacked_metrics_are_each_deliverys_own(chunk, monkeypatch, stack_rows):
+    """predict_metrics_stacked over every scheme's delivery and one with nothing sent
+    equals predict_metrics of each, bit for bit, however many deliveries a call reads."""
+    from scjax.sweep import stages as stages_module
+    from scjax.sweep.stages import nothing_fused
+
+    monkeypatch.setattr(stages_module, "STACK_ROWS", stack_rows)
+    s, scene = chunk
+    stages = Stages()
+    keep = stages.keep(s, scene)
+    runs = [stages.delivered(s, name, scene, keep) for name in allocation.SCHEMES]
+    runs.insert(1, nothing_fused(scene))  # float64 ages among float32 ones
+    got = stages.predict_metrics_stacked(s, scene, runs)
+    assert list(got) == list(stages.metrics(s))
+    for i, res in enumerate(runs):
+        for metric, values in stages.predict_metrics(s, scene, res).items():
+            assert got[metric].shape == (len(runs), scene.distance_m.shape[0])
+            np.testing.assert_array_equal(got[metric][i], values)
+
+
 def test_a_run_whose_tasks_share_no_allocation_holds_none(chunk, monkeypatch):
     """Stages.expect: tasks that read one chunk under allocation settings differing only
     in later keys (age) turn the holding on; one setting's tasks alone turn it off."""

@@ -21,12 +21,35 @@ import numpy as np
 
 from scjax import oracle
 
-__all__ = ["BASE", "ORACLE", "oracle_delivery"]
+__all__ = ["BASE", "ORACLE", "choose_delivery", "oracle_delivery", "subset_runs"]
 
 #: The scheme row of the oracle judger, and the scheme whose rule runs over its subset.
 ORACLE = "Oracle"
 BASE = "SmartCooper"
 
+
+
+def subset_runs(present: np.ndarray, members: int, delivered: Callable[[np.ndarray], dict],
+                nothing: Callable[[], dict], everyone: dict | None = None) -> list[dict]:
+    """The deliveries of every subset of one chunk, in :func:`scjax.oracle.subset_masks`'
+    order (``2^members`` of them); the arguments as :func:`oracle_delivery`, ``everyone``
+    the delivery of the last subset (every collaborator) where the caller has it."""
+    masks = oracle.subset_masks(present, members)
+    last = len(masks) - 1
+    return [everyone if i == last and everyone is not None
+            else delivered(mask) if mask.any() else nothing() for i, mask in enumerate(masks)]
+
+
+def choose_delivery(present: np.ndarray, members: int, runs: list[dict], ap50, ap70) -> dict:
+    """The oracle's choice over one chunk from its subsets' deliveries ``runs``
+    (:func:`subset_runs`) and their AP ``ap50``, ``ap70`` (``[2^members, c]`` each): the
+    dictionary of :func:`oracle_delivery`."""
+    best = oracle.oracle(lambda _masks: (ap50, ap70), present, members)
+    g = np.arange(present.shape[0])
+    chosen = {k: np.stack([np.asarray(r[k]) for r in runs])[best["subset"], g]
+              for k in runs[0]}
+    return dict(delivery=chosen, ap50=best["ap50"], ap70=best["ap70"], subset=best["subset"],
+                ap70_subsets=best["ap70_subsets"])
 
 
 def oracle_delivery(present: np.ndarray, members: int,
@@ -53,24 +76,15 @@ def oracle_delivery(present: np.ndarray, members: int,
         ``delivery`` (the chosen subset's, per scene), ``ap50``, ``ap70`` (``[c]``),
         ``subset`` (``[c]``), ``ap70_subsets`` (``[2^members, c]``).
     """
-    masks = oracle.subset_masks(present, members)
-    last = len(masks) - 1 if everyone is not None else None
-    runs = [everyone[0] if i == last else delivered(mask) if mask.any() else nothing()
-            for i, mask in enumerate(masks)]
-
-    def evaluate(_masks):
-        if last is None:
-            return predict(runs)
+    runs = subset_runs(present, members, delivered, nothing,
+                       None if everyone is None else everyone[0])
+    if everyone is None:
+        ap50, ap70 = predict(runs)
+    else:
         none = np.zeros((0, present.shape[0]))
-        parts = predict(runs[:last]) if last else (none, none)
-        return tuple(np.concatenate([np.asarray(part, np.float64),
-                                     np.asarray(known, np.float64)[None]])
-                     for part, known in zip(parts, everyone[1], strict=True))
-
-    best = oracle.oracle(evaluate, present, members)
-    g = np.arange(present.shape[0])
-    chosen = {k: np.stack([np.asarray(r[k]) for r in runs])[best["subset"], g]
-              for k in runs[0]}
-    return dict(delivery=chosen, ap50=best["ap50"], ap70=best["ap70"], subset=best["subset"],
-                ap70_subsets=best["ap70_subsets"])
-
+        parts = predict(runs[:-1]) if len(runs) > 1 else (none, none)
+        ap50, ap70 = (np.concatenate([np.asarray(part, np.float64),
+                                      np.asarray(known, np.float64)[None]])
+                      for part, known in zip(parts, everyone[1], strict=True))
+    return choose_delivery(present, members, runs, np.asarray(ap50, np.float64),
+                           np.asarray(ap70, np.float64))

@@ -35,6 +35,10 @@ __all__ = ["RD_METRIC", "Stages", "clamp_count", "codec_of", "link_table_of", "m
 
 #: IoU of the AP the ``rd`` adjuster maximises (Table II's AP@0.7).
 RD_METRIC = "ap70"
+#: Geometries (rows) one stacked AP-table call reads at most
+#: (:meth:`Stages.predict_metrics_stacked`): a chunk's deliveries of every scheme and
+#: oracle subset in one call where they fit, so the join's temporaries stay bounded.
+STACK_ROWS = 1 << 16
 #: Bytes of allocations :class:`Stages` holds for the settings that share them (those that
 #: differ only in keys after the allocation, e.g. ``age``).
 ALLOCATION_MEMO_BYTES = 16 << 20
@@ -57,8 +61,12 @@ def predict_metrics(table, scene: SceneChunk, fused, alpha, age_s, *, clamp_late
     AP@0.7 and, where measured, ``bev_iou``) from one query (``APTable.predict_metrics``;
     a table without that method gives its ``predict``'s two AP arrays); the arguments as
     :func:`predict`."""
-    q = dict(fused=fused, alpha=alpha, latency_ms=np.asarray(age_s) * 1e3,
-             distance_m=scene.distance_m, clamp_latency=clamp_latency)
+    return _table_metrics(table, fused=fused, alpha=alpha, latency_ms=np.asarray(age_s) * 1e3,
+                          distance_m=scene.distance_m, clamp_latency=clamp_latency)
+
+
+def _table_metrics(table, **q) -> dict[str, np.ndarray]:
+    """``{metric: [G]}`` float64 of one query ``q`` (``APTable.predict``'s arguments)."""
     if hasattr(table, "predict_metrics"):
         out = table.predict_metrics(**q)
     else:
@@ -337,6 +345,31 @@ class Stages:
         shape = (len(runs), scene.distance_m.shape[0])
         return (np.asarray(ap50, np.float64).reshape(shape),
                 np.asarray(ap70, np.float64).reshape(shape))
+
+    def predict_metrics_stacked(self, point, scene: SceneChunk, runs: list[dict]
+                                ) -> dict[str, np.ndarray]:
+        """``{metric: [S, c]}``: :meth:`predict_metrics` of ``S`` deliveries over the same
+        chunk, read with the deliveries stacked along the geometries, as many per call as
+        :data:`STACK_ROWS` holds (at least one). The join is per geometry, so the values
+        are :meth:`predict_metrics`'s of each, bit for bit; only the number of calls, each
+        with its checks and the rule's two dozen array operations, goes down."""
+        s: Settings = as_settings(point)
+        table = self.table(s.ap_table, s.ap_convention)
+        c = scene.distance_m.shape[0]
+        per_call = max(1, STACK_ROWS // max(c, 1))
+        parts: dict[str, list[np.ndarray]] = {}
+        for start in range(0, len(runs), per_call):
+            group = runs[start:start + per_call]
+            cat = lambda f, g=group: np.concatenate([f(r) for r in g])  # noqa: E731
+            out = _table_metrics(
+                table, fused=cat(lambda r: np.asarray(r["fused"])),
+                alpha=cat(lambda r: np.asarray(r["alpha"])),
+                latency_ms=cat(lambda r: np.asarray(r["age_s"]) * 1e3),  # each in its dtype
+                distance_m=np.tile(scene.distance_m, (len(group), 1)),
+                clamp_latency=s.readings().clamp_latency)
+            for m, v in out.items():
+                parts.setdefault(m, []).append(v.reshape(len(group), c))
+        return {m: np.concatenate(v) for m, v in parts.items()}
 
     def metrics(self, point) -> tuple[str, ...]:
         """What the setting's AP table predicts (:func:`metrics_of`)."""

@@ -247,47 +247,56 @@ class SchemeComparison(ProductDefaults):
         return scene_tasks(self.name, s, options, ctx.stages.table_sha256(s.ap_table))
 
     def chunk(self, ctx: Context, task: Task, scene: SceneChunk) -> SchemesChunk:
+        """Every scheme's delivery over the chunk (the oracle's: each subset's), in the
+        task's turn, then every metric of all of them from the AP table in one stacked
+        read (:meth:`~scjax.sweep.stages.Stages.predict_metrics_stacked`: the values of
+        reading each on its own, bit for bit)."""
         s, n, stages = task.settings, task.n_valid, ctx.stages
         keep = stages.keep(s, scene)
-        bev = "bev_iou" in stages.metrics(s)
-        metrics = METRICS + (("bev_iou",) if bev else ())
-        ap = {m: dict.fromkeys(task.options) for m in metrics}  # filled in the task's turn
+        res: dict[str, dict] = {}
+        subsets: list[dict] | None = None
+        members = scene.n_cavs - 1
+        for name in in_turn(tuple(task.options), task_turn(task.n_cavs, task.chunk_index)):
+            if name in SCHEMES:
+                res.setdefault(name, stages.delivered(s, name, scene, keep))
+                continue
+            # the oracle judger, the one row that is not an allocation scheme; its subset of
+            # every collaborator is C-AOL's delivery (EVERYONE)
+            if EVERYONE is not None and EVERYONE not in res:
+                res[EVERYONE] = stages.delivered(s, EVERYONE, scene, keep)
+            subsets = judgers.subset_runs(
+                scene.present, members, lambda mask: stages.delivered(s, judgers.BASE, scene, mask),
+                lambda: nothing_fused(scene), res.get(EVERYONE))
+        names = list(res)
+        # the subsets that are not a scheme's delivery already (the last one is C-AOL's)
+        extra = ([] if subsets is None else
+                 subsets[:-1] if EVERYONE is not None else subsets)
+        values = stages.predict_metrics_stacked(s, scene, [res[m] for m in names] + extra)
+        metrics = tuple(values)
+        ap = {m: dict.fromkeys(task.options) for m in metrics}
         sums = dict.fromkeys(task.options)
         bins = dict.fromkeys(task.options)
         clamped = ClampCount()
-        done: dict[str, tuple] = {}
-
-        def run(name: str) -> tuple[dict, dict[str, np.ndarray]]:
-            """A scheme's delivery and its every metric, once per chunk (the oracle reads
-            one too)."""
-            if name not in done:
-                res = stages.delivered(s, name, scene, keep)
-                done[name] = (res, stages.predict_metrics(s, scene, res))
-            return done[name]
-
-        for name in in_turn(tuple(task.options), task_turn(task.n_cavs, task.chunk_index)):
+        for name in task.options:
             if name in SCHEMES:
-                res, values = run(name)
-            else:  # the oracle judger, the one row that is not an allocation scheme
-                known = None
+                row = names.index(name)
+                delivery = res[name]
+                got = {m: values[m][row] for m in metrics}
+            else:
+                rows = list(range(len(names), len(names) + len(extra)))
                 if EVERYONE is not None:
-                    every, every_values = run(EVERYONE)
-                    known = (every, (every_values["ap50"], every_values["ap70"]))
-                best = judgers.oracle_delivery(
-                    scene.present, scene.n_cavs - 1,
-                    lambda mask: stages.delivered(s, judgers.BASE, scene, mask),
-                    lambda runs: stages.predict_stacked(s, scene, runs),
-                    lambda: nothing_fused(scene), everyone=known)
-                res = best["delivery"]
-                values = dict(ap50=best["ap50"], ap70=best["ap70"])
-                if bev:
-                    values["bev_iou"] = stages.predict_bev_iou(s, scene, res)
+                    rows.append(names.index(EVERYONE))
+                best = judgers.choose_delivery(scene.present, members, subsets,
+                                               values["ap50"][rows], values["ap70"][rows])
+                delivery = best["delivery"]
+                g = np.arange(scene.present.shape[0])
+                got = {m: values[m][rows][best["subset"], g] for m in metrics}
             for m in metrics:
-                ap[m][name] = values[m][:n]
-            sums[name] = LinkSums.of(res, scene.present, n)
-            clamped = clamped + stages.clamped(s, res, n)
+                ap[m][name] = got[m][:n]
+            sums[name] = LinkSums.of(delivery, scene.present, n)
+            clamped = clamped + stages.clamped(s, delivery, n)
             bins[name] = LinkBins().part(scene.distance_m[:n], scene.present[:n],
-                                         {k: np.asarray(v)[:n] for k, v in res.items()})
+                                         {k: np.asarray(v)[:n] for k, v in delivery.items()})
         return SchemesChunk(ap, sums, bins, dataclasses.asdict(clamped) if clamped.links else {})
 
     def decode(self, tree: dict) -> SchemesChunk:
