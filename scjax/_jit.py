@@ -26,13 +26,15 @@ compiling): otherwise a kernel is exactly its ``jax.jit``. On, a call is looked 
 
 The first call of a signature in a process loads ``<hash>.xla`` from the ``executables``
 folder of the cache directory, or, when it is not there, lowers and compiles the kernel
-with ``jax.jit`` (which reads JAX's own cache) and writes the file: a temporary file
+with ``jax.jit`` and writes the file: a temporary file
 renamed into place, so a reader sees it whole or not at all. Only an executable compiled
 in this process is written: one that JAX loaded from its own cache serialises without its
 code on XLA's CPU backend (a file of a few kB that loads and then fails to run, "Function
-... not found"), so a kernel whose program JAX's cache already holds (after a change to
-scjax's sources that left the program as it was) is traced and lowered as before until
-JAX compiles it anew. The file starts with a format line, the sha256 of its signature
+... not found"). So a kernel to be kept is compiled with JAX's cache passed by
+(:func:`scjax._cache.compiling_anew`): after a change to scjax's sources that left its
+program as it was, JAX's cache would hand back its old executable, nothing could be
+written, and the kernel would be traced and lowered again in every later process.
+The file starts with a format line, the sha256 of its signature
 text (which names the versions of jax and jaxlib, the backend, its devices, this CPU's
 instruction set and scjax's code) and the sha256 of the rest, the payload: both are
 checked before anything is unpickled or handed to XLA, so a flipped bit on the disk is
@@ -282,8 +284,13 @@ class CachedJit:
         _watch_cache_hits()
         hits = getattr(_HITS, "n", 0)
         options = _STATE["options"]
-        compiled = _unless_unknown_options(
-            lambda: self._jit.lower(*bound.args, **bound.kwargs).compile())
+        from scjax._cache import compiling_anew  # (imports this module)
+
+        # compiled anew, not loaded from JAX's cache, where it is to be kept on disk: an
+        # executable JAX loaded cannot be written (see the module docstring)
+        with compiling_anew() if on_disk else contextlib.nullcontext():
+            compiled = _unless_unknown_options(
+                lambda: self._jit.lower(*bound.args, **bound.kwargs).compile())
         # written when compiled here, not loaded by JAX, and as ``text`` says (not in the
         # compile that found this XLA without the options: the text names them)
         if on_disk and getattr(_HITS, "n", 0) == hits and _STATE["options"] == options:

@@ -213,6 +213,36 @@ def test_an_executable_jax_loaded_from_its_cache_is_not_written(cache_dir, tmp_p
     assert _bytes(first) == _bytes(again) == _bytes(third)
 
 
+def test_a_kernel_jaxs_cache_holds_is_compiled_anew_and_written(cache_dir, tmp_path):
+    # after a change to scjax's sources that left a program as it was, JAX's cache (the
+    # project's own, _cache.AtomicFileCache) holds it but the executables folder does not:
+    # the kernel is compiled anew, JAX's cache passed by, so that it can be written, and
+    # the next process loads it without tracing
+    from jax._src import compilation_cache as cc
+
+    (tmp_path / "jax").mkdir()
+    _jax_cache(tmp_path / "jax")
+    assert _cache._install(cc, tmp_path / "jax")
+    x, y = _args()
+    first = _make(static_argnames=("n",))(x, y, n=3)
+    assert list((tmp_path / "jax").glob("*-cache"))  # JAX's cache holds the program
+    (written,) = cache_dir.glob("*.xla")
+    written.unlink()
+    hits = []
+    jax.monitoring.register_event_listener(
+        lambda event, **_: hits.append(event) if event.endswith("cache_hits") else None)
+    again = _make(static_argnames=("n",))(x, y, n=3)
+    assert hits == [] and TRACES == ["kernel", "kernel"]  # compiled, not loaded
+    assert len(list(cache_dir.glob("*.xla"))) == 1  # so written
+    TRACES.clear()
+    third = _make(static_argnames=("n",))(x, y, n=3)
+    assert TRACES == []
+    assert _bytes(first) == _bytes(again) == _bytes(third)
+    with _cache.compiling_anew():  # in this thread only, and undone on leaving
+        assert _cache._PASSED_BY.on
+    assert not _cache._PASSED_BY.on
+
+
 def test_under_disable_jit_it_runs_eagerly_as_jax_jit_does(cache_dir):
     x, y = _args()
     with jax.disable_jit():
