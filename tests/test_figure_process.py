@@ -135,6 +135,26 @@ def test_a_pdf_alone_is_the_pdf_written_after_the_png(tmp_path):
         save_figure(_laid_out_figure(), tmp_path / "x", ("svg",))
 
 
+def test_each_format_is_drawn_once_and_the_png_is_matplotlibs_own(tmp_path, monkeypatch):
+    """The layout is run once, then frozen: each savefig draws the figure once (with a
+    layout engine, even the placeholder "none", matplotlib draws it twice), and the PNG
+    is the bytes of matplotlib's own savefig under the constrained engine."""
+    import matplotlib
+    from matplotlib.figure import Figure
+
+    from scjax.sweep.writers import PNG_DPI, save_figure
+
+    fig = _laid_out_figure()
+    fig.savefig(tmp_path / "own.png", dpi=PNG_DPI, metadata={"Software": None})
+    draws = []
+    real_draw = Figure.draw
+    monkeypatch.setattr(Figure, "draw", lambda self, r: draws.append(1) or real_draw(self, r))
+    with matplotlib.rc_context({"figure.autolayout": True}):  # a user's rc: no re-layout
+        assert save_figure(_laid_out_figure(), tmp_path / "ours") == ["ours.png", "ours.pdf"]
+    assert len(draws) == 2
+    assert (tmp_path / "ours.png").read_bytes() == (tmp_path / "own.png").read_bytes()
+
+
 def test_split_formats_gives_the_pngs_and_the_pdfs(tmp_path):
     both, png = _job(tmp_path, "a"), FigureJob(*PLAIN, stem=tmp_path / "b", formats=("png",))
     pdf = FigureJob(*PLAIN, stem=tmp_path / "c", formats=("pdf",))

@@ -65,23 +65,37 @@ def save_figure(fig, stem: Path, formats: tuple[str, ...] = FIGURE_FORMATS) -> l
     work, the larger part of drawing these figures). A PDF alone gets the layout the PNG
     would: computed by the PNG's renderer at its resolution, then kept (the same bytes
     as written after the PNG: tests/test_figure_process.py), so two processes can write
-    the two formats of one figure at once."""
+    the two formats of one figure at once. Either format is then drawn once
+    (:func:`_freeze_layout`)."""
     unknown = set(formats) - set(FIGURE_FORMATS)
     if unknown or not formats:
         raise ValueError(f"formats={tuple(formats)!r}: each of {FIGURE_FORMATS}")
     png, pdf = stem.with_suffix(".png"), stem.with_suffix(".pdf")
-    if "png" in formats:
-        with writing(png):
-            fig.savefig(png, dpi=PNG_DPI, metadata={"Software": None})
-    else:
-        _png_layout(fig)
-    if "pdf" not in formats:
-        return [png.name]
-    fig.set_layout_engine("none")
-    with writing(pdf):
-        fig.savefig(pdf, metadata={"CreationDate": None, "ModDate": None, "Producer": None,
-                                   "Creator": None})
+    _png_layout(fig)
+    with _frozen_layout(fig):
+        if "png" in formats:
+            with writing(png):
+                fig.savefig(png, dpi=PNG_DPI, metadata={"Software": None})
+        if "pdf" in formats:
+            with writing(pdf):
+                fig.savefig(pdf, metadata={"CreationDate": None, "ModDate": None,
+                                           "Producer": None, "Creator": None})
     return [p.name for p, f in ((png, "png"), (pdf, "pdf")) if f in formats]
+
+
+@contextlib.contextmanager
+def _frozen_layout(fig):
+    """Keep ``fig``'s positions as they are while it is saved: no layout engine at all.
+    With one, even matplotlib's placeholder ``"none"``, every ``savefig`` draws the whole
+    figure once more, its output switched off, before the real drawing (to run the
+    engine): about a fifth of the regime map's drawing, for the same bytes."""
+    import matplotlib
+
+    # no engine is what None means while these rcParams are off (a user's rc may set them)
+    with matplotlib.rc_context({"figure.autolayout": False,
+                                "figure.constrained_layout.use": False}):
+        fig.set_layout_engine(None)
+        yield
 
 
 def _png_layout(fig) -> None:
