@@ -207,7 +207,7 @@ def test_checkpoints_with_dask_equal_serial(pickle_here, local2, tmp_path):
     ex, _ = local2
     ck = Checkpoints(tmp_path / "ck", {"a": 1})
     out = dict(run_tasks(_toy, KEYS, executor=ex, checkpoints=ck))
-    assert len(list((tmp_path / "ck").glob("*.npz"))) == len(KEYS)
+    assert len(list((tmp_path / "ck").glob("*.ckpt"))) == len(KEYS)
     again = dict(run_tasks(_toy, KEYS, checkpoints=Checkpoints(tmp_path / "ck", {"a": 1},
                                                               resume=True, report=lambda s: None)))
     serial = _serial()
@@ -372,7 +372,7 @@ def test_resume_reuses_finished_tasks_and_reports(tmp_path):
     for _ in range(7):  # a run killed after 7 tasks
         next(first)
     first.close()
-    assert len(list(d.glob("*.npz"))) == 7
+    assert len(list(d.glob("*.ckpt"))) == 7
     calls.clear()
     lines = []
     ck = Checkpoints(d, {"seed": 0}, resume=True, report=lines.append)

@@ -154,7 +154,7 @@ def test_sigkill_then_resume_writes_the_same_bytes(reference, tmp_path):
     try:
         deadline = time.monotonic() + 300
         while time.monotonic() < deadline and proc.poll() is None:
-            if len(list(ckdir.glob("*.npz"))) >= 5:
+            if len(list(ckdir.glob("*.ckpt"))) >= 5:
                 break
             time.sleep(0.05)
         assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
@@ -165,7 +165,7 @@ def test_sigkill_then_resume_writes_the_same_bytes(reference, tmp_path):
             proc.kill()
             proc.wait(30)
     assert not out.exists()  # killed before writing anything
-    done = len(list(ckdir.glob("*.npz")))
+    done = len(list(ckdir.glob("*.ckpt")))
     res = subprocess.run([sys.executable, "-m", "scjax.sweep", *SMALL, "--out", str(out),
                           "--quiet", "--resume"], env=env, capture_output=True, text=True,
                          timeout=300)
@@ -233,7 +233,7 @@ def test_sigterm_with_local_workers_leaves_no_process_and_resumes(reference, tmp
         deadline = time.monotonic() + 300
         while time.monotonic() < deadline and proc.poll() is None:
             kids |= {p.pid for p in psutil.Process(proc.pid).children(recursive=True)}
-            if len(list(ckdir.glob("*.npz"))) >= 3:
+            if len(list(ckdir.glob("*.ckpt"))) >= 3:
                 break
             time.sleep(0.05)
         assert proc.poll() is None, proc.stderr.read()[-2000:]
@@ -251,7 +251,7 @@ def test_sigterm_with_local_workers_leaves_no_process_and_resumes(reference, tmp
     import tempfile
 
     assert not list(Path(tempfile.gettempdir()).glob(f"scjax-dask-{proc.pid}-*.log"))
-    done = len(list(ckdir.glob("*.npz")))
+    done = len(list(ckdir.glob("*.ckpt")))
     assert 3 <= done < 32 and not out.exists()
     res = subprocess.run([*cmd, "--resume"], env=env, capture_output=True, text=True,
                          timeout=300)
@@ -338,7 +338,7 @@ def test_a_sweep_whose_last_worker_died_fails_after_the_worker_timeout(tmp_path)
         procs.append(sweep_proc)
         deadline = time.monotonic() + 300
         while time.monotonic() < deadline and sweep_proc.poll() is None:
-            if len(list(ckdir.glob("*.npz"))) >= 2:
+            if len(list(ckdir.glob("*.ckpt"))) >= 2:
                 break
             time.sleep(0.05)
         assert sweep_proc.poll() is None, sweep_proc.stderr.read()[-2000:]

@@ -18,13 +18,17 @@ collision, a disk error) is recomputed. A run without ``resume`` starts afresh a
 what an earlier run left; a finished run removes its checkpoints (only files named as this
 module names them are ever removed).
 
-Format: a header line, the sha256 of the rest (checked before the rest is parsed: the
-zip format's CRC-32 covers its members, not its directory, where a flipped bit raised
-zipfile's ``NotImplementedError`` out of the load), then one ``.npz``
-(``numpy.load(..., allow_pickle=False)``: loading a checkpoint never runs code) holding the result's arrays and a JSON description of the rest. A result is a
-tree of ``dict`` (string keys), ``list``, ``tuple``, NumPy arrays and scalars, Python
-``bool``/``int``/``float``/``str`` and ``None``; every value reads back bit for bit
-(floats are written with ``repr``, which round-trips exactly).
+Format (``scjax-checkpoint/3``): a header line, the sha256 of the rest (checked before
+the rest is parsed), then the body: the length of a JSON head (8 bytes, little-endian),
+the head (the format, the configuration's digest, the key, a description of the result
+and of each array: its dtype as NumPy's ``.npy`` header writes it, shape and offset), and
+the arrays' bytes, each at a multiple of 64 bytes. Loading parses JSON and copies bytes:
+it never runs code (no pickle). A result is a tree of ``dict`` (string keys), ``list``,
+``tuple``, NumPy arrays and scalars, Python ``bool``/``int``/``float``/``str`` and
+``None``; every value reads back bit for bit (floats are written with ``repr``, which
+round-trips exactly). Version 2 was an ``.npz``: its zip members' CRC-32, computed on
+every save, took about 0.9 s of the 96-setting grid's 2 s of saving (192 files, 141 MB),
+the zip's headers of 61 arrays a file most of the rest (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -32,7 +36,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
-import io
 import json
 import math
 import os
@@ -55,13 +58,16 @@ __all__ = [
     "run_tasks",
 ]
 
-_FORMAT = "scjax-checkpoint/2"
-#: A file's first line; then the sha256 (hex) of the ``.npz`` that follows, and a newline.
-_HEADER = b"scjax-checkpoint/2\n"
-_SUFFIX = ".npz"
+_FORMAT = "scjax-checkpoint/3"
+#: A file's first line; then the sha256 (hex) of the body that follows, and a newline.
+_HEADER = b"scjax-checkpoint/3\n"
+_SUFFIX = ".ckpt"
 _NAME_CHARS = 40  # hex digits of a checkpoint's name
-#: The files this module writes: checkpoints and the temporary files of unfinished saves.
-_OURS = re.compile(rf"[0-9a-f]{{{_NAME_CHARS}}}\.npz|\.[0-9a-f]{{{_NAME_CHARS}}}\.[^/]*\.tmp")
+_ALIGN = 64  # each array's bytes start at a multiple of this within the body
+#: The files this module writes: checkpoints (and the ``.npz`` of version 2, which a
+#: fresh run removes too) and the temporary files of unfinished saves.
+_OURS = re.compile(rf"[0-9a-f]{{{_NAME_CHARS}}}\.(?:ckpt|npz)"
+                   rf"|\.[0-9a-f]{{{_NAME_CHARS}}}\.[^/]*\.tmp")
 
 
 def checkpoint_dir(out: Path) -> Path:
@@ -146,14 +152,12 @@ class Checkpoints:
         except OSError:  # missing (the usual case) or unreadable: the task runs again
             return False, None
         try:
-            npz = _verified(raw)
-            with np.load(io.BytesIO(npz), allow_pickle=False) as data:
-                head = json.loads(bytes(data["__tree__"]).decode())
-                if (head.get("format") != _FORMAT or head.get("config") != self.digest
-                        or head.get("key") != _canonical(key)):
-                    return False, None
-                result = _unflatten(head["tree"], data)
-        except Exception:  # noqa: BLE001 (damaged or not ours, whatever numpy or zipfile
+            head, data = _parsed(_verified(raw))
+            if (head.get("format") != _FORMAT or head.get("config") != self.digest
+                    or head.get("key") != _canonical(key)):
+                return False, None
+            result = _unflatten(head["tree"], data)
+        except Exception:  # noqa: BLE001 (damaged or not ours, whatever json or numpy
             return False, None  # made of it: the task runs again)
         return True, result
 
@@ -167,14 +171,12 @@ class Checkpoints:
         arrays: dict[str, np.ndarray] = {}
         tree = _flatten(result, arrays)
         head = {"format": _FORMAT, "config": self.digest, "key": _canonical(key), "tree": tree}
-        arrays["__tree__"] = np.frombuffer(json.dumps(head).encode(), dtype=np.uint8)
-        buf = io.BytesIO()
-        np.savez(buf, **arrays)
-        npz = buf.getvalue()
+        body = _body(head, arrays)
         final = self.path(key)
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
-            write_atomic(final, _HEADER + hashlib.sha256(npz).hexdigest().encode() + b"\n" + npz)
+            write_atomic(final, _HEADER + hashlib.sha256(body).hexdigest().encode() + b"\n"
+                         + body)
         except OSError as exc:  # disk full, permission: one line naming the file
             what = f"{self.out}'s checkpoint {final}" if self.out is not None else final
             raise OutputError(f"cannot write {what}: {exc.strerror or exc}") from None
@@ -295,15 +297,47 @@ def _unflatten(tree: Any, data) -> Any:
     raise ValueError(f"checkpoint: unknown entry {kind!r}")
 
 
+def _body(head: dict, arrays: dict[str, np.ndarray]) -> bytes:
+    """A checkpoint's body: ``head`` (with each array's dtype, shape and offset added under
+    ``"arrays"``) as JSON after its length, then the arrays' bytes (C order), each at a
+    multiple of :data:`_ALIGN` past the end of the head."""
+    specs, chunks, at = {}, [], 0
+    for name, arr in arrays.items():
+        data = arr if arr.flags.c_contiguous else arr.copy(order="C")  # (0-d stays 0-d)
+        pad = -at % _ALIGN
+        chunks += [bytes(pad), data.reshape(-1).view(np.uint8)]
+        specs[name] = [np.lib.format.dtype_to_descr(data.dtype), list(data.shape), at + pad]
+        at += pad + data.nbytes
+    text = json.dumps({**head, "arrays": specs}).encode()
+    return b"".join([len(text).to_bytes(8, "little"), text, *chunks])
+
+
+def _parsed(body: bytes) -> tuple[dict, dict[str, np.ndarray]]:
+    """``(head, arrays)`` of a body :func:`_body` wrote (each array a copy of its bytes:
+    aligned and writable); ValueError (or another of json's and numpy's) when it is not."""
+    n = int.from_bytes(body[:8], "little")
+    head = json.loads(body[8:8 + n].decode())
+    start, arrays = 8 + n, {}
+    for name, (descr, shape, offset) in head["arrays"].items():
+        dtype = np.lib.format.descr_to_dtype(descr)
+        if dtype.hasobject:
+            raise ValueError("object arrays are never saved")
+        count = math.prod(shape)
+        if offset < 0 or start + offset + count * dtype.itemsize > len(body):
+            raise ValueError("an array beyond the end of the file")
+        arrays[name] = np.frombuffer(body, dtype, count, start + offset).reshape(shape).copy()
+    return head, arrays
+
+
 def _verified(raw: bytes) -> bytes:
-    """The ``.npz`` bytes of a checkpoint file's bytes ``raw``, after its header line and
-    their sha256; ValueError when they do not match (a disk's error, a crash's zeros)."""
+    """The body of a checkpoint file's bytes ``raw``, after its header line and its
+    sha256; ValueError when they do not match (a disk's error, a crash's zeros)."""
     if not raw.startswith(_HEADER):
         raise ValueError("not a checkpoint of this format")
-    digest, sep, npz = raw[len(_HEADER):].partition(b"\n")
-    if not sep or digest != hashlib.sha256(npz).hexdigest().encode():
+    digest, sep, body = raw[len(_HEADER):].partition(b"\n")
+    if not sep or digest != hashlib.sha256(body).hexdigest().encode():
         raise ValueError("digest mismatch")
-    return npz
+    return body
 
 
 def _stderr(line: str) -> None:
