@@ -73,6 +73,31 @@ def test_regime_figure_draws_every_panel():
     assert len(titled) == len(regimes.CONTRASTS) * len(regimes.FIGURE_METRICS) * 4 + 1
 
 
+@pytest.mark.parametrize("labels", [None, ["c", "a", "z"]])
+def test_a_heat_maps_cells_are_what_pivot_table_gives(labels):
+    """The regime map's cells against pandas' pivot_table (the reference it replaced):
+    missing cells, a cell of two values (their mean, NaN skipped), a column and a row
+    with no value (left out), -0.0 kept, an undecided cell, rows ordered by labels."""
+    sub = pd.DataFrame(dict(
+        r=["a", "a", "b", "b", "c", "c", "c", "d", None],
+        bandwidth_mhz=[10.0, 50.0, 10.0, 400.0, 50.0, 50.0, 10.0, 10.0, 10.0],
+        value=[-0.0, 1.5, 2.0, np.nan, 3.0, np.nan, 0.25, np.nan, 9.0],
+        verdict=["holds", "undecided", "fails", "undecided", "holds", "undecided", "holds",
+                 "holds", "holds"]))
+    rows, cols, grid, und = regimes._cells(sub, "r", labels)
+    ref = sub.pivot_table(index="r", columns="bandwidth_mhz", values="value")
+    ref_u = sub.assign(u=(sub.verdict == "undecided").astype(float)).pivot_table(
+        index="r", columns="bandwidth_mhz", values="u").reindex(index=ref.index,
+                                                                columns=ref.columns)
+    if labels is not None:
+        ref, ref_u = ref.reindex(labels), ref_u.reindex(labels)
+    assert list(rows) == list(ref.index) and list(cols) == list(ref.columns) == [10.0, 50.0]
+    np.testing.assert_array_equal(grid, ref.to_numpy())
+    assert np.signbit(grid[list(rows).index("a"), 0])  # -0.0 stays -0.0
+    np.testing.assert_array_equal(und, ref_u.fillna(0).to_numpy() > 0)
+    assert und.any()
+
+
 def _timeline_contrasts():
     rows = []
     for lat, charge, adj, w in itertools.product((0.0, 30.0), ("sent", "budget"),

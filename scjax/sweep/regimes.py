@@ -231,22 +231,16 @@ def regime_figure(frame: pd.DataFrame) -> Figure:
                 fixed = [k for k in range(len(PANEL_COLUMNS)) if k not in varying]
                 title = _panel_label(tuple(members[0][k] if k in fixed else np.nan
                                            for k in range(len(PANEL_COLUMNS))), chr(10))
-            grid = sub.pivot_table(index=index, columns="bandwidth_mhz", values="value")
-            und = sub.assign(u=(sub.verdict == "undecided").astype(float)).pivot_table(
-                index=index, columns="bandwidth_mhz", values="u")
-            if labels is not None:
-                grid, und = grid.reindex(labels), und.reindex(labels)
-            image = ax.imshow(grid.to_numpy(), cmap="RdBu", vmin=-lim, vmax=lim, aspect="auto",
+            ys, xs, grid, und = _cells(sub, index, labels)
+            image = ax.imshow(grid, cmap="RdBu", vmin=-lim, vmax=lim, aspect="auto",
                               origin="lower")
-            for (yi, xi), val in np.ndenumerate(grid.to_numpy()):
-                if und.to_numpy()[yi, xi] > 0:
+            for (yi, xi), val in np.ndenumerate(grid):
+                if und[yi, xi]:
                     ax.add_patch(_hatch(xi, yi))
                 ax.text(xi, yi, f"{val:+.1f}", ha="center", va="center", fontsize=5)
-            ax.set_xticks(range(grid.shape[1]), [format_value(float(x)) for x in grid.columns],
-                          fontsize=6)
-            ylabels = (labels if labels is not None
-                       else [format_value(float(y)) for y in grid.index])
-            ax.set_yticks(range(grid.shape[0]), ylabels, fontsize=5 if labels else 6)
+            ax.set_xticks(range(len(xs)), [format_value(float(x)) for x in xs], fontsize=6)
+            ylabels = labels if labels is not None else [format_value(float(y)) for y in ys]
+            ax.set_yticks(range(len(ys)), ylabels, fontsize=5 if labels else 6)
             ax.set_title(f"{qty}, {metric_text}\n{title}", fontsize=6)
             if i == len(quantities) - 1:
                 ax.set_xlabel("bandwidth (MHz)", fontsize=7)
@@ -275,6 +269,36 @@ def regime_figure(frame: pd.DataFrame) -> Figure:
     fig.suptitle("Regime map: better - base in AP points (colour scale per row); hatched: the "
                  "95% paired interval contains 0", fontsize=8)
     return fig
+
+
+def _cells(sub: pd.DataFrame, index: str, labels: list | None = None):
+    """``(rows, bandwidths, value, undecided)`` of one heat map: its rows (the sorted
+    values of ``sub[index]``, or ``labels`` in their order), its columns (the sorted
+    bandwidths) and ``[rows, bandwidths]`` grids of the cells' values (NaN where none) and
+    of whether a verdict there is undecided. What ``pivot_table`` gave (a cell the mean of
+    its values, NaN skipped; rows and columns with no value left out, then ``labels``
+    reindexed), at a tenth of its cost: 80 of them were a third of building the map."""
+    ok = (pd.notna(sub[index]) & pd.notna(sub.bandwidth_mhz)).to_numpy()
+    keys, bws = sub[index].to_numpy()[ok], sub.bandwidth_mhz.to_numpy(float)[ok]
+    value, undecided = sub.value.to_numpy(float)[ok], (sub.verdict == "undecided").to_numpy()[ok]
+    finite = ~np.isnan(value)
+    rows = np.unique(keys[finite]) if labels is None else np.asarray(labels, dtype=object)
+    cols = np.unique(bws[finite])
+    r_of = {r: i for i, r in enumerate(rows.tolist())}
+    c_of = {c: j for j, c in enumerate(cols.tolist())}
+    total, count = np.zeros((len(rows), len(cols))), np.zeros((len(rows), len(cols)))
+    und = np.zeros(total.shape, bool)
+    for r, c, v, u in zip(keys.tolist(), bws.tolist(), value.tolist(), undecided.tolist(),
+                          strict=True):
+        i, j = r_of.get(r), c_of.get(c)
+        if i is None or j is None:  # a row or column with no value, or not in labels
+            continue
+        und[i, j] |= u
+        if v == v:  # not NaN (the first value as it is: -0.0 stays -0.0)
+            total[i, j] = total[i, j] + v if count[i, j] else v
+            count[i, j] += 1
+    with np.errstate(invalid="ignore"):
+        return rows, cols, np.where(count > 0, total / count, np.nan), und
 
 
 def _eq(series: pd.Series, value) -> pd.Series:
