@@ -21,7 +21,6 @@ import uuid
 from collections.abc import Callable
 from typing import Any
 
-import jax.numpy as jnp
 import numpy as np
 
 from scjax import allocation, ap_table, delivery
@@ -300,10 +299,12 @@ class Stages:
         timing = s.readings().timing
         table = (self.link_table(s.ap_table, s.ap_convention)
                  if timing.adjuster.needs_link_table else None)
-        out = delivery.deliver(jnp.asarray(alloc["capacity_bps"]), jnp.asarray(alloc["transmits"]),
+        # NumPy arrays straight into the kernel (its call converts them as jnp.asarray
+        # would, without three eager dispatches: a tenth of the grid's delivery time)
+        out = delivery.deliver(alloc["capacity_bps"], alloc["transmits"],
                                compresses=SCHEMES[scheme].compresses, timing=timing,
                                codec=self.codec(s.ap_table),
-                               distance_m=jnp.asarray(scene.distance_m), link_table=table,
+                               distance_m=scene.distance_m, link_table=table,
                                key=latency_key(scene) if timing.latency_jitter_s > 0 else None)
         res = {f.name: np.asarray(getattr(out, f.name)) for f in dataclasses.fields(out)}
         return res | dict(transmits=alloc["transmits"], bandwidth_hz=alloc["bandwidth_hz"],
