@@ -172,6 +172,29 @@ def test_mitigated_count_fits_the_harm_cap(table):
     np.testing.assert_allclose(table.rule.harm_cap, CAP, rtol=0.02)
 
 
+def test_a_fitted_cap_is_reused_only_for_the_same_cells():
+    """The fits are kept by the cells they read: a table whose uniform cells follow
+    another cap fits that cap (never a kept one), and a kept cap is what fitting afresh
+    gives (the three-metric rule's caps are the AP rule's and the BEV rule's)."""
+    from scjax.ap_table.rules import mitigated_count
+
+    first = ap_table.from_frame(mitigated_frame(cap=0.25), PROV).rule.harm_cap
+    other = ap_table.from_frame(mitigated_frame(cap=0.5), PROV).rule.harm_cap
+    again = ap_table.from_frame(mitigated_frame(cap=0.25), PROV).rule.harm_cap
+    np.testing.assert_allclose(first, 0.25, rtol=0.02)
+    np.testing.assert_allclose(other, 0.5, rtol=0.02)
+    mitigated_count._FITTED.clear()
+    fresh = ap_table.from_frame(mitigated_frame(cap=0.25), PROV).rule.harm_cap
+    np.testing.assert_array_equal(again, fresh)
+    np.testing.assert_array_equal(first, fresh)
+    t = ap_table.load("default")
+    all_caps = t._all_rule.harm_cap
+    np.testing.assert_array_equal(all_caps, [*t.rule.harm_cap, t.bev_rule.harm_cap[0]])
+    mitigated_count._FITTED.clear()
+    np.testing.assert_array_equal(mitigated_count.MitigatedCount.fit(t._all_rule.cells).harm_cap,
+                                  all_caps)
+
+
 def test_mitigated_count_matches_closed_form(table):
     """Against a loop over configurations and collaborators."""
     cap = table.rule.harm_cap[0]

@@ -30,6 +30,7 @@ Needs probe rows n = 1..N, clean baselines 0..N rising in n, and uniform cells.
 from __future__ import annotations
 
 import dataclasses
+import threading
 from typing import ClassVar
 
 import numpy as np
@@ -97,7 +98,15 @@ def fit_harm_cap(cells: Cells, baseline: np.ndarray, model, rule: str) -> np.nda
                          "(n_collaborators >= 2)")
     a1, l0 = cells.grid_index(alpha=1.0, latency_ms=0.0)
     out = np.empty(cells.probe.shape[0])  # one per metric
+    axes = (cells.n_values, cells.alpha, cells.latency_ms, cells.probe.shape[1:])
     for m in range(len(out)):
+        key = (model, tuple(rows), *(a.tobytes() for a in axes[:3]), axes[3],
+               *(a.tobytes() for a in (cells.probe[m], cells.uniform[m], baseline[m])))
+        with _FITTED_LOCK:
+            cap = _FITTED.get(key)
+        if cap is not None:
+            out[m] = cap
+            continue
         sse = np.zeros(len(HARM_CAPS))
         for i in rows:
             n = int(cells.n_values[i])
@@ -110,7 +119,20 @@ def fit_harm_cap(cells: Cells, baseline: np.ndarray, model, rule: str) -> np.nda
             mod = model(cells.probe[m], baseline[m], HARM_CAPS, n)  # [C, A, L]
             sse += np.nansum((mod - mod[:, a1, l0][:, None, None] - rel) ** 2, axis=(1, 2))
         out[m] = HARM_CAPS[np.argmin(sse)]
+        with _FITTED_LOCK:
+            _FITTED[key] = out[m]
+            while len(_FITTED) > _FITTED_MAX:
+                _FITTED.pop(next(iter(_FITTED)))
     return out
+
+
+#: Fitted caps by everything a metric's fit reads (the model, the rows it fits, the grid
+#: and that metric's probe, uniform and baseline cells): a table's AP rule, its BEV rule
+#: (the BEV IoU's cells twice) and the rule of all three metrics at once fit seven
+#: metrics' cells of which three differ, 0.05 s each (docs/performance.md).
+_FITTED: dict = {}
+_FITTED_MAX = 64
+_FITTED_LOCK = threading.Lock()
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
