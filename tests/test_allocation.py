@@ -766,3 +766,32 @@ def test_a_keep_mask_of_the_wrong_shape_or_type_is_refused_by_every_scheme(schem
     gains = np.full((4, 3), 1e-9)
     with pytest.raises(InputError, match=rf"^keep must be .*{needle}"):
         allocate(scheme, gain_linear=gains, tx_power_mw=8.0, bandwidth_hz=2e8, keep=keep)
+
+
+@pytest.mark.parametrize("joint", [False, True])
+def test_two_threads_solving_one_program_each_get_their_own_answer(joint):
+    """The cvxpy programs are shared by (kind, n): two threads using one at once (the
+    sweep's two workers, solver=cvxpy) must neither fail ("Already mutably borrowed" in
+    Clarabel, before programs were locked) nor read each other's parameters. (Clarabel
+    reuses its solver between solves, so another order of solves moves the answers by
+    ~1e-11 of W: well inside its 1e-10 tolerances.)"""
+    import concurrent.futures
+
+    from scjax.allocation import cvx
+
+    rng = np.random.default_rng(5)
+    jobs = [(rng.uniform(0.5, 40.0, (6, 3)), rng.uniform(0.1, 1.0, (6, 3))) for _ in range(8)]
+    active = np.ones((6, 3), bool)
+
+    def solve(job):
+        a, w = job
+        if joint:
+            return cvx.joint_shares(a, w, active, np.ones_like(a), maxmin=False)
+        return cvx.weighted_shares(a, w, active)
+
+    alone = [solve(job) for job in jobs]
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        for _ in range(3):
+            together = list(pool.map(solve, jobs))
+            for one, other in zip(alone, together, strict=True):
+                np.testing.assert_allclose(np.asarray(other), np.asarray(one), atol=1e-8)

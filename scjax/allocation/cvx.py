@@ -22,12 +22,19 @@ Programs (``beta``, ``q`` variables; the rest parameters):
 * ``minbw_proportional``: min ``x`` s.t. ``-rel_entr(x, x + S) >= S / min_k s_k`` (TWD's
   proportional split ``b_k = x s_k / S`` at its least total: the weakest link reaches 1).
 
+Threads: a program is one cvxpy problem whose parameters are set and then solved (and
+Clarabel's solver object is reused between solves), so one thread at a time uses it: each
+program holds a lock over setting, solving and reading back (without it the sweep's two
+worker threads, ``solver=cvxpy joint_power=true``, failed in Clarabel with "Already
+mutably borrowed", and one thread's solve could read another's parameters).
+
 A status other than optimal raises :class:`~scjax.errors.SolverError` (or
 :class:`~scjax.errors.InfeasibleError`) naming the geometry index and the status.
 """
 
 from __future__ import annotations
 
+import threading
 import warnings
 
 import cvxpy as cp
@@ -45,6 +52,7 @@ _ACCEPTED = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
 _INFEASIBLE = (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE, cp.UNBOUNDED, cp.UNBOUNDED_INACCURATE)
 
 _CACHE: dict = {}
+_CACHE_LOCK = threading.Lock()
 
 
 class _Program:
@@ -56,8 +64,13 @@ class _Program:
         self.problem = problem
         self.params = params
         self.out = out
+        self.lock = threading.Lock()  # one solve at a time (the module docstring)
 
     def solve(self, geometry_index: int, kind: str, **values):
+        with self.lock:
+            return self._solve(geometry_index, kind, values)
+
+    def _solve(self, geometry_index: int, kind: str, values: dict):
         for name, value in values.items():
             self.params[name].value = value
         try:
@@ -128,9 +141,10 @@ def _build(kind: str, n: int) -> _Program:
 def program(kind: str, n: int) -> _Program:
     """The cached program ``kind`` over ``n`` links (built on first use)."""
     key = (kind, n)
-    if key not in _CACHE:
-        _CACHE[key] = _build(kind, n)
-    return _CACHE[key]
+    with _CACHE_LOCK:
+        if key not in _CACHE:
+            _CACHE[key] = _build(kind, n)
+        return _CACHE[key]
 
 
 def _clean_shares(beta):
