@@ -135,3 +135,60 @@ def test_the_subset_of_everyone_is_caols_delivery_bit_for_bit(overrides):
         assert mine.keys() == theirs.keys()
         for k in mine:
             np.testing.assert_array_equal(mine[k], theirs[k], err_msg=f"{n_cavs} CAVs: {k}")
+
+
+@pytest.mark.parametrize("overrides", [
+    [],
+    ["processing_latency=30", "adjuster=deadline", "age_charge=sent", "late=drop"],
+    ["processing_latency=10", "latency_jitter=20", "age=continuous", "allocation=weighted"],
+    ["n_cavs=2,3,4", "adjuster=rd"],
+])
+def test_smartcooper_read_off_the_oracles_subsets_is_smartcooper_delivered(tmp_path,
+                                                                          overrides):
+    """Where the oracle runs, SmartCooper's row is read off its subsets (each scene's
+    subset its judger keeps): the arrays, dtypes and metrics of delivering SmartCooper
+    itself, bit for bit, and its links.csv parts and sums."""
+    from scjax.sweep.links import LinkBins
+    from scjax.sweep.products.schemes import LinkSums, SchemeComparison
+    from scjax.sweep.stages import nothing_fused
+
+    plan = config.resolve(None, [*TINY, "bandwidth=100", *overrides], str(tmp_path / "o"))
+    runner = pipeline.Runner(plan)
+    runner.load_tables()
+    ctx, product = runner.context, products.PRODUCTS["schemes"]
+    for point in plan.study("schemes").points:
+        s = keys.as_settings(point)
+        for task in product.tasks(ctx, s, SCHEME_ROWS):
+            scene = ctx.scenes.get(task.settings, task.n_cavs, task.chunk_index, task.size)
+            if scene.n_cavs == 1:
+                continue
+            got = product.chunk(ctx, task, scene)
+            keep = runner.stages.keep(s, scene)
+            real = runner.stages.delivered(s, judgers.BASE, scene, keep)
+            runs = judgers.subset_runs(
+                scene.present, scene.n_cavs - 1,
+                lambda mask, s=s, scene=scene: runner.stages.delivered(s, judgers.BASE, scene,
+                                                                       mask),
+                lambda scene=scene: nothing_fused(scene))
+            values = runner.stages.predict_metrics_stacked(s, scene, runs)
+            mine, metrics = products.schemes._judged_rows(keep, scene.present, runs, values)
+            assert mine.keys() == real.keys()
+            for k in real:
+                assert mine[k].dtype == np.asarray(real[k]).dtype, k
+                np.testing.assert_array_equal(mine[k], real[k], err_msg=k)
+            n = task.n_valid
+            want = runner.stages.predict_metrics(s, scene, real)
+            for m, v in want.items():
+                np.testing.assert_array_equal(got.ap[m][judgers.BASE], v[:n], err_msg=m)
+                np.testing.assert_array_equal(metrics[m][:n], v[:n], err_msg=m)
+            assert _same_tree(got.links[judgers.BASE], LinkSums.of(real, scene.present, n))
+            part = LinkBins().part(scene.distance_m[:n], scene.present[:n],
+                                   {k: np.asarray(v)[:n] for k, v in real.items()})
+            assert _same_tree(got.bins[judgers.BASE], part)
+            assert isinstance(product, SchemeComparison)
+
+
+def _same_tree(a, b) -> bool:
+    import pickle
+
+    return pickle.dumps(a) == pickle.dumps(b)

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from scjax import oracle
 from scjax.allocation import SCHEMES
 from scjax.ap_table.table import ClampCount
 from scjax.sweep import judgers, regimes
@@ -225,6 +226,22 @@ class _Reduction:
         return rows, contrasts, links
 
 
+def _judged_rows(keep: np.ndarray, present: np.ndarray, subsets: list[dict],
+                 values: dict[str, np.ndarray]) -> tuple[dict, dict[str, np.ndarray]]:
+    """SmartCooper's delivery and metrics of a chunk read off the oracle's subsets: each
+    scene's row of the subset its judger keeps (``keep [c, K]``; ``subsets`` in
+    :func:`scjax.oracle.subset_masks`' order, ``values`` ``{metric: [2^members, c]}`` their
+    metrics). The same bits as delivering SmartCooper itself: its allocation, delivery and
+    join are per scene and it runs the subsets' kernels on the same inputs but the mask,
+    which is the same in the row read (the empty subset's zeros are what nobody sending
+    delivers). Each array keeps the dtype of a delivery computed (the last subset's)."""
+    idx = oracle.subset_index(keep, present)
+    g = np.arange(len(idx))
+    delivery = {k: np.stack([np.asarray(r[k]) for r in subsets])[idx, g].astype(
+        np.asarray(subsets[-1][k]).dtype, copy=False) for k in subsets[-1]}
+    return delivery, {m: v[idx, g] for m, v in values.items()}
+
+
 class SchemeComparison(ProductDefaults):
     """The scheme comparison: one row per scheme and setting (results.csv, Table II)."""
 
@@ -250,15 +267,22 @@ class SchemeComparison(ProductDefaults):
         """Every scheme's delivery over the chunk (the oracle's: each subset's), in the
         task's turn, then every metric of all of them from the AP table in one stacked
         read (:meth:`~scjax.sweep.stages.Stages.predict_metrics_stacked`: the values of
-        reading each on its own, bit for bit)."""
+        reading each on its own, bit for bit). Where the oracle runs, SmartCooper's
+        delivery and metrics are not computed again: each scene's are those of the oracle's
+        subset its judger keeps (:func:`_judged_rows`)."""
         s, n, stages = task.settings, task.n_valid, ctx.stages
         keep = stages.keep(s, scene)
         res: dict[str, dict] = {}
         subsets: list[dict] | None = None
         members = scene.n_cavs - 1
+        # SmartCooper is the oracle's base rule under its judger's mask: with the oracle's
+        # subsets at hand, it is read off them
+        judged = (judgers.ORACLE in task.options and judgers.BASE in task.options
+                  and keep is not None)
         for name in in_turn(tuple(task.options), task_turn(task.n_cavs, task.chunk_index)):
             if name in SCHEMES:
-                res.setdefault(name, stages.delivered(s, name, scene, keep))
+                if not (judged and name == judgers.BASE):
+                    res.setdefault(name, stages.delivered(s, name, scene, keep))
                 continue
             # the oracle judger, the one row that is not an allocation scheme; its subset of
             # every collaborator is C-AOL's delivery (EVERYONE)
@@ -273,19 +297,24 @@ class SchemeComparison(ProductDefaults):
                  subsets[:-1] if EVERYONE is not None else subsets)
         values = stages.predict_metrics_stacked(s, scene, [res[m] for m in names] + extra)
         metrics = tuple(values)
+        rows = list(range(len(names), len(names) + len(extra)))  # the subsets' rows in values
+        if EVERYONE is not None and subsets is not None:
+            rows.append(names.index(EVERYONE))
+        if judged:
+            res[judgers.BASE], base_values = _judged_rows(keep, scene.present, subsets,
+                                                          {m: values[m][rows] for m in metrics})
         ap = {m: dict.fromkeys(task.options) for m in metrics}
         sums = dict.fromkeys(task.options)
         bins = dict.fromkeys(task.options)
         clamped = ClampCount()
         for name in task.options:
-            if name in SCHEMES:
+            if judged and name == judgers.BASE:
+                delivery, got = res[name], base_values
+            elif name in SCHEMES:
                 row = names.index(name)
                 delivery = res[name]
                 got = {m: values[m][row] for m in metrics}
             else:
-                rows = list(range(len(names), len(names) + len(extra)))
-                if EVERYONE is not None:
-                    rows.append(names.index(EVERYONE))
                 best = judgers.choose_delivery(scene.present, members, subsets,
                                                values["ap50"][rows], values["ap70"][rows])
                 delivery = best["delivery"]
