@@ -136,8 +136,11 @@ class LinkBins:
             x, at = self._every(name), self._every(f"{who}_bin")
             if f is np.mean:
                 x = x.astype(np.float64)
-            for b in range(n_bins):
-                sel = x[at == b]
+            # the values grouped by bin, each group in link order (a stable sort): the
+            # elements and order of x[at == b], in one pass instead of one per bin
+            order = np.argsort(at, kind="stable")
+            groups = np.split(x[order], np.cumsum(np.bincount(at, minlength=n_bins))[:-1])
+            for b, sel in enumerate(groups[:n_bins]):
                 stat[name, b] = float(f(sel)) if sel.size else float("nan")
         out = []
         for b in range(n_bins):
