@@ -38,11 +38,12 @@ import contextlib
 import hashlib
 import os
 import sys
-import threading
 from pathlib import Path
 
 from scjax._files import (  # noqa: F401 (re-exported)
+    _PASSED_BY,
     code_fingerprint,
+    compiling_anew,
     warn_damaged,
     warn_unwritable,
     write_atomic,
@@ -202,27 +203,6 @@ class AtomicFileCache:
             write_atomic(entry, data, prefix=f".{key}.")
         except OSError as exc:
             warn_unwritable(entry, exc)
-
-
-_PASSED_BY = threading.local()  # this thread compiles anew: JAX's cache is not read
-
-
-@contextlib.contextmanager
-def compiling_anew():
-    """While inside, in this thread, JAX's persistent cache (:class:`AtomicFileCache`) is
-    not read: a program is compiled, not loaded (and written there as usual).
-
-    :mod:`scjax._jit` compiles so a kernel whose executable it is to keep on disk: one
-    that JAX loaded from its own cache serialises without its code on XLA's CPU backend,
-    so after a change to scjax's sources that leaves a kernel's program as it was, the
-    kernel was otherwise traced and lowered again in every later process (a warm start a
-    second slower, for as long as JAX's entry lasted)."""
-    before = getattr(_PASSED_BY, "on", False)
-    _PASSED_BY.on = True
-    try:
-        yield
-    finally:
-        _PASSED_BY.on = before
 
 
 def _decompresses(decompress, data: bytes) -> bool:

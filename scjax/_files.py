@@ -4,16 +4,19 @@ scjax import but the version)."""
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import os
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 from scjax._version import __version__
 
-__all__ = ["code_fingerprint", "warn_damaged", "warn_unwritable", "write_atomic"]
+__all__ = ["code_fingerprint", "compiling_anew", "warn_damaged", "warn_unwritable",
+           "write_atomic"]
 
 
 @functools.cache
@@ -67,3 +70,24 @@ def warn_unwritable(path: Path, exc: OSError) -> None:
         reason = exc.strerror or str(exc)
         print(f"scjax: warning: compilation cache not written ({path.parent}: {reason}); "
               "the run goes on without it", file=sys.stderr)
+
+
+_PASSED_BY = threading.local()  # this thread compiles anew: JAX's cache is not read
+
+
+@contextlib.contextmanager
+def compiling_anew():
+    """While inside, in this thread, JAX's persistent cache
+    (:class:`scjax._cache.AtomicFileCache`) is not read: a program is compiled, not loaded (and written there as usual).
+
+    :mod:`scjax._jit` compiles so a kernel whose executable it is to keep on disk: one
+    that JAX loaded from its own cache serialises without its code on XLA's CPU backend,
+    so after a change to scjax's sources that leaves a kernel's program as it was, the
+    kernel was otherwise traced and lowered again in every later process (a warm start a
+    second slower, for as long as JAX's entry lasted)."""
+    before = getattr(_PASSED_BY, "on", False)
+    _PASSED_BY.on = True
+    try:
+        yield
+    finally:
+        _PASSED_BY.on = before

@@ -31,7 +31,7 @@ renamed into place, so a reader sees it whole or not at all. Only an executable 
 in this process is written: one that JAX loaded from its own cache serialises without its
 code on XLA's CPU backend (a file of a few kB that loads and then fails to run, "Function
 ... not found"). So a kernel to be kept is compiled with JAX's cache passed by
-(:func:`scjax._cache.compiling_anew`): after a change to scjax's sources that left its
+(:func:`scjax._files.compiling_anew`): after a change to scjax's sources that left its
 program as it was, JAX's cache would hand back its old executable, nothing could be
 written, and the kernel would be traced and lowered again in every later process.
 The file starts with a format line, the sha256 of its signature
@@ -80,7 +80,13 @@ from pathlib import Path
 
 import jax
 
-from scjax._files import code_fingerprint, warn_damaged, warn_unwritable, write_atomic
+from scjax._files import (
+    code_fingerprint,
+    compiling_anew,
+    warn_damaged,
+    warn_unwritable,
+    write_atomic,
+)
 
 __all__ = ["cached_jit", "directory", "set_directory"]
 
@@ -284,8 +290,6 @@ class CachedJit:
         _watch_cache_hits()
         hits = getattr(_HITS, "n", 0)
         options = _STATE["options"]
-        from scjax._cache import compiling_anew  # (imports this module)
-
         # compiled anew, not loaded from JAX's cache, where it is to be kept on disk: an
         # executable JAX loaded cannot be written (see the module docstring)
         with compiling_anew() if on_disk else contextlib.nullcontext():
