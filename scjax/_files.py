@@ -1,6 +1,7 @@
-"""Files the caches and checkpoints share: the fingerprint of scjax's own source, and the
-atomic write every cache entry, executable and checkpoint goes through (layer 0: no
-scjax import but the version)."""
+"""Files the caches and checkpoints share: the fingerprint of scjax's own source, the
+atomic write every cache entry, executable and checkpoint goes through, and the
+thread's flag (:func:`compiling_anew`) by which :mod:`scjax._jit` has JAX's cache
+(:mod:`scjax._cache`) passed by (layer 0: no scjax import but the version)."""
 
 from __future__ import annotations
 
