@@ -15,7 +15,9 @@ loop (every program already built, each geometry a re-solve), timed on the first
 ``--cvxpy-geometries`` geometries (default 1000; best of ``--cvxpy-repeats``) and scaled
 to G: the loop solves one geometry at a time, so its cost is linear in G (say
 ``--cvxpy-geometries 10000`` to time it at full size). ``max_rel_gap`` is the largest
-relative difference of the two objectives over the geometries both solved.
+relative difference of the two objectives over the geometries both solved. The summary
+line gives the slowest scheme whose rule optimises (a closed form, Eq. 1's equal split,
+has no program for cvxpy to solve either).
 
 Links: highway LOS path loss (3GPP TR 37.885) over 5-70 m, 3 dB shadowing, Rayleigh
 fading, 8 mW, 200 MHz, ``--collaborators`` per geometry (default 3); importance weights
@@ -37,8 +39,13 @@ import numpy as np
 from scjax import units
 from scjax.allocation import allocate
 from scjax.allocation._synthetic import distance_keep, sample_links
+from scjax.allocation.schemes import scheme_of
 
 SCHEMES = ("TWF", "TWD", "C-AOL", "SmartCooper")
+#: Rules with nothing to optimise (cvxpy solves no program for them either): left out of
+#: the summary line's slowest scheme (under the default allocation reading, C-AOL's and
+#: SmartCooper's Eq. 1 split, a few-x "speed-up" over a loop that only assembles).
+CLOSED_FORM = ("equal_split", "none")
 
 
 def _links(n_geometries, n_links, seed):
@@ -100,12 +107,14 @@ def main(argv=None):
                 oa = np.asarray(a.objective)[:m]
                 gap = float(np.max(np.abs(oa - ob[:m]) / np.maximum(np.abs(ob[:m]), 1e-300)))
                 ratio = per_geometry * g / jax_s
-                worst[g] = min(worst.get(g, np.inf), ratio)
+                if scheme_of(scheme, None, None).allocation_rule not in CLOSED_FORM:
+                    worst[g] = min(worst.get(g, np.inf), ratio)
                 print(f"{scheme} geometries={g} jax_ms={jax_s * 1e3:.3f} "
                       f"jax_median_ms={jax_med * 1e3:.3f} cvxpy_ms={per_geometry * g * 1e3:.0f} "
                       f"speedup={ratio:.0f} max_rel_gap={gap:.2e}", flush=True)
     for g, r in worst.items():
-        print(f"slowest scheme at {g} geometries: {r:.0f}x")
+        print(f"slowest optimising scheme at {g} geometries: {r:.0f}x (rules "
+              f"{', '.join(CLOSED_FORM)} left out: closed forms)")
     print(f"# cvxpy timed on {n_cvx} geometries; cpu_count={os.cpu_count()} "
           f"jax={jax.__version__} backend={jax.default_backend()} "
           f"loadavg={' '.join(f'{x:.2f}' for x in os.getloadavg())}")
