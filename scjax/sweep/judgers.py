@@ -21,7 +21,7 @@ import numpy as np
 
 from scjax import oracle
 
-__all__ = ["BASE", "ORACLE", "choose_delivery", "oracle_delivery", "subset_runs"]
+__all__ = ["BASE", "ORACLE", "choose_delivery", "oracle_delivery", "rows_of", "subset_runs"]
 
 #: The scheme row of the oracle judger, and the scheme whose rule runs over its subset.
 ORACLE = "Oracle"
@@ -40,14 +40,28 @@ def subset_runs(present: np.ndarray, members: int, delivered: Callable[[np.ndarr
             else delivered(mask) if mask.any() else nothing() for i, mask in enumerate(masks)]
 
 
+def rows_of(runs: list[dict], index: np.ndarray, dtypes: dict | None = None) -> dict:
+    """Each geometry's row of the run ``index`` names: ``{k: [c, K]}`` with row ``g`` of
+    ``runs[index[g]][k]``, in the dtype NumPy stacks the runs' arrays to (``dtypes``: the
+    dtype of each key instead). Only the rows taken are copied."""
+    index = np.asarray(index)
+    taken = [(s, index == s) for s in np.unique(index).tolist()]
+    out = {}
+    for k in runs[0]:
+        parts = [np.asarray(r[k]) for r in runs]
+        a = np.empty(parts[0].shape, np.result_type(*parts) if dtypes is None else dtypes[k])
+        for s, rows in taken:
+            a[rows] = parts[s][rows]
+        out[k] = a
+    return out
+
+
 def choose_delivery(present: np.ndarray, members: int, runs: list[dict], ap50, ap70) -> dict:
     """The oracle's choice over one chunk from its subsets' deliveries ``runs``
     (:func:`subset_runs`) and their AP ``ap50``, ``ap70`` (``[2^members, c]`` each): the
     dictionary of :func:`oracle_delivery`."""
     best = oracle.oracle(lambda _masks: (ap50, ap70), present, members)
-    g = np.arange(present.shape[0])
-    chosen = {k: np.stack([np.asarray(r[k]) for r in runs])[best["subset"], g]
-              for k in runs[0]}
+    chosen = rows_of(runs, best["subset"])
     return dict(delivery=chosen, ap50=best["ap50"], ap70=best["ap70"], subset=best["subset"],
                 ap70_subsets=best["ap70_subsets"])
 

@@ -66,11 +66,15 @@ def predict_metrics(table, scene: SceneChunk, fused, alpha, age_s, *, clamp_late
 
 def _table_metrics(table, **q) -> dict[str, np.ndarray]:
     """``{metric: [G]}`` float64 of one query ``q`` (``APTable.predict``'s arguments)."""
-    if hasattr(table, "predict_metrics"):
-        out = table.predict_metrics(**q)
-    else:
-        out = dict(zip(("ap50", "ap70"), table.predict(**q), strict=True))
-    return {m: np.asarray(v, np.float64) for m, v in out.items()}
+    if not hasattr(table, "predict_metrics"):
+        return _table_ap(table, **q)
+    return {m: np.asarray(v, np.float64) for m, v in table.predict_metrics(**q).items()}
+
+
+def _table_ap(table, **q) -> dict[str, np.ndarray]:
+    """``{"ap50": [G], "ap70": [G]}`` float64 of one query ``q``: the AP rule alone."""
+    return {m: np.asarray(v, np.float64)
+            for m, v in zip(("ap50", "ap70"), table.predict(**q), strict=True)}
 
 
 def metrics_of(table) -> tuple[str, ...]:
@@ -334,18 +338,9 @@ class Stages:
     def predict_stacked(self, point, scene: SceneChunk, runs: list[dict]
                         ) -> tuple[np.ndarray, np.ndarray]:
         """``(ap50, ap70)``, ``[S, c]`` each: :meth:`predict` of ``S`` deliveries over the
-        same chunk, read in one call with the deliveries stacked along the geometries (the
-        table's join is per geometry: the values are :meth:`predict`'s of each)."""
-        s: Settings = as_settings(point)
-        cat = lambda f: np.concatenate([f(r) for r in runs])  # noqa: E731
-        ap50, ap70 = self.table(s.ap_table, s.ap_convention).predict(
-            fused=cat(lambda r: np.asarray(r["fused"])), alpha=cat(lambda r: np.asarray(r["alpha"])),
-            latency_ms=cat(lambda r: np.asarray(r["age_s"]) * 1e3),  # each in its own dtype
-            distance_m=np.tile(scene.distance_m, (len(runs), 1)),
-            clamp_latency=s.readings().clamp_latency)
-        shape = (len(runs), scene.distance_m.shape[0])
-        return (np.asarray(ap50, np.float64).reshape(shape),
-                np.asarray(ap70, np.float64).reshape(shape))
+        same chunk, read stacked (:meth:`predict_metrics_stacked`, the AP rule alone)."""
+        out = self._stacked(point, scene, runs, _table_ap)
+        return out["ap50"], out["ap70"]
 
     def predict_metrics_stacked(self, point, scene: SceneChunk, runs: list[dict]
                                 ) -> dict[str, np.ndarray]:
@@ -354,20 +349,26 @@ class Stages:
         :data:`STACK_ROWS` holds (at least one). The join is per geometry, so the values
         are :meth:`predict_metrics`'s of each, bit for bit; only the number of calls, each
         with its checks and the rule's two dozen array operations, goes down."""
+        return self._stacked(point, scene, runs, _table_metrics)
+
+    def _stacked(self, point, scene: SceneChunk, runs: list[dict], read
+                 ) -> dict[str, np.ndarray]:
+        """``read(table, **query) -> {metric: [G]}`` of the deliveries ``runs`` stacked
+        along the geometries, :data:`STACK_ROWS` rows a call: ``{metric: [S, c]}``."""
         s: Settings = as_settings(point)
         table = self.table(s.ap_table, s.ap_convention)
+        clamp = s.readings().clamp_latency
         c = scene.distance_m.shape[0]
         per_call = max(1, STACK_ROWS // max(c, 1))
         parts: dict[str, list[np.ndarray]] = {}
         for start in range(0, len(runs), per_call):
             group = runs[start:start + per_call]
             cat = lambda f, g=group: np.concatenate([f(r) for r in g])  # noqa: E731
-            out = _table_metrics(
-                table, fused=cat(lambda r: np.asarray(r["fused"])),
-                alpha=cat(lambda r: np.asarray(r["alpha"])),
-                latency_ms=cat(lambda r: np.asarray(r["age_s"]) * 1e3),  # each in its dtype
-                distance_m=np.tile(scene.distance_m, (len(group), 1)),
-                clamp_latency=s.readings().clamp_latency)
+            out = read(table, fused=cat(lambda r: np.asarray(r["fused"])),
+                       alpha=cat(lambda r: np.asarray(r["alpha"])),
+                       latency_ms=cat(lambda r: np.asarray(r["age_s"]) * 1e3),  # own dtype
+                       distance_m=np.tile(scene.distance_m, (len(group), 1)),
+                       clamp_latency=clamp)
             for m, v in out.items():
                 parts.setdefault(m, []).append(v.reshape(len(group), c))
         return {m: np.concatenate(v) for m, v in parts.items()}
@@ -376,14 +377,6 @@ class Stages:
         """What the setting's AP table predicts (:func:`metrics_of`)."""
         s: Settings = as_settings(point)
         return metrics_of(self.table(s.ap_table, s.ap_convention))
-
-    def predict_bev_iou(self, point, scene: SceneChunk, res: dict) -> np.ndarray:
-        """Per-geometry map-view vehicle IoU of a delivery under the setting's AP table
-        (one that has it, :meth:`metrics`)."""
-        s: Settings = as_settings(point)
-        return np.asarray(self.table(s.ap_table, s.ap_convention).predict_bev_iou(
-            fused=res["fused"], alpha=res["alpha"], latency_ms=np.asarray(res["age_s"]) * 1e3,
-            distance_m=scene.distance_m, clamp_latency=s.readings().clamp_latency), np.float64)
 
     def clamped(self, point, res: dict, n: int) -> ClampCount:
         """:func:`clamp_count` of a delivery under the setting's AP table (none counted

@@ -237,8 +237,8 @@ def _judged_rows(keep: np.ndarray, present: np.ndarray, subsets: list[dict],
     delivers). Each array keeps the dtype of a delivery computed (the last subset's)."""
     idx = oracle.subset_index(keep, present)
     g = np.arange(len(idx))
-    delivery = {k: np.stack([np.asarray(r[k]) for r in subsets])[idx, g].astype(
-        np.asarray(subsets[-1][k]).dtype, copy=False) for k in subsets[-1]}
+    delivery = judgers.rows_of(subsets, idx, {k: np.asarray(v).dtype
+                                              for k, v in subsets[-1].items()})
     return delivery, {m: v[idx, g] for m, v in values.items()}
 
 
