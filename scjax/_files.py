@@ -79,7 +79,8 @@ _PASSED_BY = threading.local()  # this thread compiles anew: JAX's cache is not 
 @contextlib.contextmanager
 def compiling_anew():
     """While inside, in this thread, JAX's persistent cache
-    (:class:`scjax._cache.AtomicFileCache`) is not read: a program is compiled, not loaded (and written there as usual).
+    (:class:`scjax._cache.AtomicFileCache`) is not read: a program is compiled, not
+    loaded (and written there as usual).
 
     :mod:`scjax._jit` compiles so a kernel whose executable it is to keep on disk: one
     that JAX loaded from its own cache serialises without its code on XLA's CPU backend,

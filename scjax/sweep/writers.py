@@ -17,8 +17,8 @@ import pandas as pd
 from scjax.errors import OutputError
 from scjax.sweep import files
 
-__all__ = ["FIGURE_FORMATS", "FLOAT_FORMAT", "PNG_DPI", "save_figure", "table_meta", "write_csv", "write_json",
-           "write_parquet", "write_text", "writing"]
+__all__ = ["FIGURE_FORMATS", "FLOAT_FORMAT", "PNG_DPI", "save_figure", "table_meta",
+           "write_csv", "write_json", "write_parquet", "write_text", "writing"]
 
 FLOAT_FORMAT = "%.6g"
 
@@ -66,7 +66,7 @@ def save_figure(fig, stem: Path, formats: tuple[str, ...] = FIGURE_FORMATS) -> l
     would: computed by the PNG's renderer at its resolution, then kept (the same bytes
     as written after the PNG: tests/test_figure_process.py), so two processes can write
     the two formats of one figure at once. Either format is then drawn once
-    (:func:`_freeze_layout`)."""
+    (:func:`_frozen_layout`)."""
     unknown = set(formats) - set(FIGURE_FORMATS)
     if unknown or not formats:
         raise ValueError(f"formats={tuple(formats)!r}: each of {FIGURE_FORMATS}")
