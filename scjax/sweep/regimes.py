@@ -316,8 +316,8 @@ def _ranges(sub: pd.DataFrame, bandwidths_mhz=None) -> str:
     its bandwidths run together along ``bandwidths_mhz`` (the panel's axis; default the
     bandwidths of ``sub`` itself)."""
     parts = []
-    all_bw = sorted((sub if bandwidths_mhz is None else pd.DataFrame(
-        dict(bandwidth_mhz=bandwidths_mhz))).bandwidth_mhz.dropna().unique())
+    all_bw = sorted(pd.Series(sub.bandwidth_mhz if bandwidths_mhz is None
+                              else bandwidths_mhz).dropna().unique())
     for p, s in sub.groupby("power_mw"):
         bws = sorted(s.bandwidth_mhz.unique())
         parts.append(f"{format_value(float(p))} mW: {_runs(bws, all_bw)} MHz")
@@ -447,6 +447,6 @@ def _show(v) -> str:
     return format_value(v) if isinstance(v, float) else str(v)
 
 
-__all__ = ["CONTRASTS", "FIGURE_METRICS", "METRICS", "METRIC_TEXT", "MINBW_CLAIM", "Contrast", "claim_sentences",
-           "contrast_columns", "contrast_pairs", "judger_sentences", "reduction_percent",
-           "regime_figure", "regime_frame", "verdict"]
+__all__ = ["CONTRASTS", "FIGURE_METRICS", "METRICS", "METRIC_TEXT", "MINBW_CLAIM", "Contrast",
+           "claim_sentences", "contrast_columns", "contrast_pairs", "judger_sentences",
+           "reduction_percent", "regime_figure", "regime_frame", "verdict"]
