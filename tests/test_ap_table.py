@@ -537,7 +537,9 @@ def test_clamped_ages_are_counted(table):
 
 def test_predict_metrics_is_predict_and_predict_bev_iou_bit_for_bit(tmp_path):
     """One query, one pass of the rule over the three metrics' cells: the values of
-    ``predict`` and ``predict_bev_iou`` (each metric's cells are read on their own)."""
+    ``predict`` and ``predict_bev_iou``, and those of the AP rule and the BEV rule fitted
+    on their own (each metric's cells are read on their own, so reading all three at once,
+    as all three methods do, changes no bit)."""
     f = mitigated_frame()
     f["bev_iou"], f["bev_iou_se"] = (f["ap50"] * 0.9 + 0.05).clip(0, 1), 0.005
     ap_table.write(f, PROV, tmp_path / "t")
@@ -553,6 +555,11 @@ def test_predict_metrics_is_predict_and_predict_bev_iou_bit_for_bit(tmp_path):
     for name, want in (("ap50", ap50), ("ap70", ap70), ("bev_iou", t.predict_bev_iou(**q))):
         assert got[name].dtype == np.float64
         assert got[name].tobytes() == want.tobytes(), name
+    query = t._query(q["fused"], q["alpha"], q["latency_ms"], q["distance_m"], True)
+    alone = {"ap50": t._run(t.rule, query)[0], "ap70": t._run(t.rule, query)[1],
+             "bev_iou": t._run(t.bev_rule, query)[0]}
+    for name, want in alone.items():
+        assert got[name].tobytes() == want.astype(np.float64).tobytes(), name
     plain = ap_table.load(tmp_path / "t")
     plain_frame = mitigated_frame()
     ap_table.write(plain_frame, PROV, tmp_path / "p")

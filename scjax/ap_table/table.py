@@ -226,7 +226,7 @@ class APTable:
         """
         query = self._query(fused, alpha, latency_ms, distance_m,
                             _clamp_of(clamp_latency, readings))
-        out = self._run(self.rule, query)
+        out = self._run(self._ap_rule, query)
         return out[0].astype(np.float64), out[1].astype(np.float64)
 
     def predict_bev_iou(self, *, fused, alpha, latency_ms, distance_m,
@@ -238,10 +238,10 @@ class APTable:
         Raises:
             TableError: as :meth:`predict`, or the table has no BEV IoU (:attr:`metrics`).
         """
-        rule = self.bev_rule
+        self.bev_rule  # noqa: B018 -- the table has a BEV IoU (else says how to get one)
         query = self._query(fused, alpha, latency_ms, distance_m,
                             _clamp_of(clamp_latency, readings))
-        return self._run(rule, query)[0].astype(np.float64)
+        return self._run(self._all_rule, query)[2].astype(np.float64)
 
     def predict_metrics(self, *, fused, alpha, latency_ms, distance_m,
                         clamp_latency: bool | None = None, readings=None) -> dict:
@@ -259,6 +259,21 @@ class APTable:
         rule = self._all_rule if "bev_iou" in self.metrics else self.rule
         out = self._run(rule, query).astype(np.float64)
         return dict(zip(self.metrics, out, strict=True))
+
+    @functools.cached_property
+    def _ap_rule(self):
+        """The rule :meth:`predict` reads AP from: the rule over all three metrics where
+        the table has a BEV IoU it can read (the rule reads each metric's cells on its
+        own, so AP@0.5 and AP@0.7 are the AP rule's bits; one rule for every method, so
+        one compiled program of its per-link kernel, :mod:`~scjax.ap_table.rules.probe_worth`,
+        per table), else the AP rule (a table without the BEV IoU, or whose BEV IoU
+        cells :meth:`predict_bev_iou` refuses: AP still works)."""
+        if "bev_iou" in self.metrics:
+            try:
+                return self._all_rule
+            except TableError:
+                pass
+        return self.rule
 
     @functools.cached_property
     def _all_rule(self):

@@ -38,6 +38,7 @@ import numpy as np
 from scjax.ap_table.grid import Cells
 from scjax.ap_table.rules.base import Query
 from scjax.ap_table.rules.count_curve import BaselineCurve, at_row
+from scjax.ap_table.rules.probe_worth import probe_worth
 from scjax.errors import TableError
 
 __all__ = ["HARM_CAPS", "MitigatedCount", "check_count_baselines", "uniform_prediction"]
@@ -165,13 +166,12 @@ class MitigatedCount:
         flat = np.flatnonzero(fused)
         gi = flat // fused.shape[1]
         row_n = self.cells.row_index(n)[gi] + 1.0  # [F] the configuration's own row n
-        probe = self.cells.probe_interpolator(*(np.take(a, flat) for a in (
-            query.distance_m, query.alpha, query.latency_ms)))  # [F, 2, N]
-        rows = np.arange(probe.shape[-1])  # row m - 1
+        worth_all = probe_worth(self.cells.probe_interpolator, self.baseline, self.harm_cap, *(
+            np.take(a, flat) for a in (query.distance_m, query.alpha, query.latency_ms)))
         out = []
         for m in range(len(self.harm_cap)):  # each metric of the cells in turn
             curve = BaselineCurve(self.baseline[m], self.harm_cap[m])
-            worth = curve.count_of_ap(probe[:, m, :]) - rows  # [F, N]: w_k(row)
+            worth = worth_all[:, m, :]  # [F, N]: w_k(row), the probe cells read as worth
             help_ = np.zeros(fused.size)
             help_[flat] = np.maximum(at_row(worth, row_n, axis=-1), 0.0)
             help_ = help_.reshape(fused.shape)
