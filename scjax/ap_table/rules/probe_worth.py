@@ -17,15 +17,16 @@ of their bits), with two provisions for the bits:
   Each corner's product passes through a select on its own NaN test
   (``where(isnan(p), nan, p)``, the same value) before it is added: the compiler cannot
   see through it, so the product is rounded on its own, as in NumPy.
-* A link whose probe cells read below the clean baseline (a harmful collaborator, the
-  log branch of the curve's inverse; 0.2-2% of the default table's cells in a 1M-geometry
-  sweep) is flagged by the kernel and evaluated again by the reference: XLA's ``log1p`` is
-  its own polynomial, not the C library's, and computing it for every cell (a select
-  evaluates both branches) cost more than everything else in the kernel.
+* The kernel reads every cell by the linear branch of the curve's inverse and marks a
+  cell below the clean baseline (a harmful collaborator: the log branch; 0.2-2% of the
+  default table's cells in a 1M-geometry sweep) NaN; a link with such a cell is
+  evaluated again by the reference: XLA's ``log1p`` is its own polynomial, not the C
+  library's, and computing it for every cell (a select evaluates both branches) cost
+  more than everything else in the kernel.
 
-tests/test_ap_table.py holds the kernel to the reference bit for bit, flagged links and
+tests/test_probe_worth.py holds the kernel to the reference bit for bit, flagged links and
 blocks included. The table's corner values are an argument (one device copy per
-interpolator); its grids, baselines and caps, a few dozen floats, are constants of the
+interpolator); its grids and clean baselines, a few dozen floats, are constants of the
 program. Links are evaluated in blocks of :data:`BLOCK_LINKS` (the last one padded), so a
 sweep compiles one program per table; a link's value depends on its own inputs only, not
 on its block or its place in it, so the schemes and the Oracle's subsets read the same
@@ -47,10 +48,10 @@ from scjax.ap_table.rules.count_curve import BaselineCurve
 
 __all__ = ["BLOCK_LINKS", "probe_worth", "probe_worth_reference"]
 
-#: Links per evaluation block: 8,192 x 12 cells of float64 (0.8 MB of output); smaller
-#: blocks cost more per link, larger ones no less; a query of a few links pays for one
-#: block (about 0.3 ms).
-BLOCK_LINKS = 1 << 13
+#: Links per evaluation block: 4,096 x 12 cells of float64 (0.4 MB of output); 2,048
+#: cost a sixth more per link, 16,384 a tenth less; a query of a few links pays for one
+#: block (about 0.2 ms).
+BLOCK_LINKS = 1 << 12
 
 _CORNERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # interpolator -> device
 _CORNERS_LOCK = threading.Lock()
@@ -86,10 +87,10 @@ def probe_worth(interpolator: Interpolator, baseline: np.ndarray, caps: np.ndarr
         corners = _device_corners(interpolator)
         parts = [_worth(*(x[i:i + BLOCK_LINKS] for x in padded), corners, **consts)
                  for i in range(0, f + pad, BLOCK_LINKS)]
-        worth = np.concatenate([np.asarray(w) for w, _ in parts])[:f]
-        again = np.flatnonzero(np.concatenate([np.asarray(h) for _, h in parts])[:f]
-                               .any(axis=1))
-    worth = worth.reshape(f, m_count, n_rows)
+        worth = np.concatenate([np.asarray(c) for c in parts])[:f].reshape(f, m_count, n_rows)
+    # a link's sum is NaN where a cell of it is (the bounded worths of the others add up
+    # to a finite sum)
+    again = np.flatnonzero(np.isnan(worth.reshape(f, -1).sum(axis=1)))
     if len(again):  # the log branch: the reference's own values
         worth[again] = probe_worth_reference(interpolator, baseline, caps,
                                              *(x[again] for x in links))
@@ -133,10 +134,10 @@ def _axis(grid: np.ndarray, x):
 
 @cached_jit(static_argnames=("grids", "baseline"))
 def _worth(distance_m, alpha, latency_ms, corners, *, grids, baseline):
-    """A block of B links: worth ``[B, M * N]`` (the log branch's cells not final) and
-    ``[B]`` bool, the links with a cell on the log branch (or NaN). ``corners [8, D*A*L,
-    M*N]``; ``grids`` and ``baseline`` (M tuples of N + 1) tuples of floats (the harm caps
-    only enter the log branch, which the reference evaluates)."""
+    """A block of B links: their worth ``[B, M * N]`` by the linear branch of
+    count_of_ap, NaN where a cell is on the log branch (or NaN).
+    ``corners [8, D*A*L, M*N]``; ``grids`` and ``baseline`` (M tuples of N + 1) tuples of
+    floats (the harm caps only enter the log branch, which the reference evaluates)."""
     grids = [np.asarray(g) for g in grids]
     _, n_a, n_l = (len(g) for g in grids)
     (i_d, w_d), (i_a, w_a), (i_l, w_l) = (
@@ -160,5 +161,9 @@ def _worth(distance_m, alpha, latency_ms, corners, *, grids, baseline):
     for k in range(1, len(knots) - 1):
         lo = jnp.where(i == k, knots[k], lo)
         step = jnp.where(i == k, knots[k + 1] - knots[k], step)
+    count = i + (probe - lo) / step
     rows = np.tile(np.arange(n_rows, dtype=np.float64), len(baseline))
-    return i + (probe - lo) / step - rows, ~(probe >= knots[0])
+    # NaN marks the log branch's cells: the count is >= 0 exactly where the cell reads at
+    # or above the clean baseline (count_of_ap's test ap >= B_0; below it, it is (ap -
+    # B_0) / (B_1 - B_0) < 0), and a NaN cell fails the test too
+    return jnp.where(count >= 0.0, count - rows, jnp.nan)
