@@ -295,7 +295,13 @@ class APTable:
                           float(lat[over].max()) if over.any() else 0.0)
 
     def _query(self, fused, alpha, latency_ms, distance_m, clamp_latency) -> Query:
-        """The checked query (ages clamped when asked)."""
+        """The checked query (ages clamped when asked).
+
+        Each value is read where fused (0 elsewhere) and checked on that masked array in
+        a pass or two (a finiteness test, its minimum and maximum); only a query that
+        fails one is checked again entry by entry, for the message naming its first bad
+        value.
+        """
         fused = np.asarray(fused, bool)
         if fused.ndim != 2 or fused.shape[1] > MAX_COLLABORATORS:
             raise TableError(f"fused must be [G, K] with K <= {MAX_COLLABORATORS}, "
@@ -304,23 +310,26 @@ class APTable:
         for name, val in (("alpha", alpha), ("latency_ms", latency_ms),
                           ("distance_m", distance_m)):
             a = np.broadcast_to(np.asarray(val, float), fused.shape)
-            ok = np.isfinite(a)
-            if clamp_latency and name == "latency_ms":
-                ok = ok | (a == np.inf)  # never delivered in time: as stale as it gets
-            bad = fused & ~ok
-            if bad.any():
-                raise TableError(f"{name} must be finite where fused, got {float(a[bad][0])}")
             arrs[name] = np.where(fused, a, 0.0)
-        self._check_range("alpha", arrs["alpha"], fused, *self.alpha_range)
-        lat = arrs["latency_ms"]
+            if not np.isfinite(arrs[name]).all():
+                self._check_finite(name, a, fused, clamp_latency and name == "latency_ms")
         lat_lo, lat_hi = self.latency_range_ms
-        if clamp_latency:
-            self._check_range("latency_ms", lat, fused, lat_lo, np.inf)
-            lat = np.minimum(lat, self.cells.latency_ms[-1])
-        else:
-            self._check_range("latency_ms", lat, fused, lat_lo, lat_hi)
+        self._check_range("alpha", arrs["alpha"], fused, *self.alpha_range)
+        self._check_range("latency_ms", arrs["latency_ms"], fused, lat_lo,
+                          np.inf if clamp_latency else lat_hi)
         self._check_range("distance_m", arrs["distance_m"], fused, *self.distance_range_m)
-        return Query(fused, arrs["alpha"], lat, arrs["distance_m"])
+        if clamp_latency:
+            np.minimum(arrs["latency_ms"], self.cells.latency_ms[-1], out=arrs["latency_ms"])
+        return Query(fused, arrs["alpha"], arrs["latency_ms"], arrs["distance_m"])
+
+    @staticmethod
+    def _check_finite(name, a, fused, inf_ok):
+        """Every fused entry of ``a`` finite (``inf`` too where ``inf_ok``: an age never
+        delivered in time, as stale as it gets); else the first that is not, named."""
+        ok = np.isfinite(a) | (a == np.inf) if inf_ok else np.isfinite(a)
+        bad = fused & ~ok
+        if bad.any():
+            raise TableError(f"{name} must be finite where fused, got {float(a[bad][0])}")
 
     def _run(self, rule, query: Query) -> np.ndarray:
         """``[M, G]`` of a fitted rule (M metrics), block by block, clipped to [0, 1]."""
@@ -333,6 +342,10 @@ class APTable:
         return np.clip(out, 0.0, 1.0)
 
     def _check_range(self, name, a, fused, lo, hi):
+        """Every fused entry of ``a`` (0 where not fused) in ``[lo, hi]`` (to 1e-9)."""
+        if lo - 1e-9 <= 0.0 <= hi + 1e-9 and (a.size == 0 or (
+                a.min() >= lo - 1e-9 and a.max() <= hi + 1e-9)):
+            return  # (the entries not fused, 0, are in range: a's extremes decide)
         bad = fused & ((a < lo - 1e-9) | (a > hi + 1e-9))
         if bad.any():
             raise TableError(f"{name}={float(a[bad][0])} is outside the table's range "
