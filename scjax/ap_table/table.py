@@ -226,7 +226,7 @@ class APTable:
         """
         query = self._query(fused, alpha, latency_ms, distance_m,
                             _clamp_of(clamp_latency, readings))
-        out = self._run(self._ap_rule, query)
+        out = self._run(self._joint_rule or self.rule, query)
         return out[0].astype(np.float64), out[1].astype(np.float64)
 
     def predict_bev_iou(self, *, fused, alpha, latency_ms, distance_m,
@@ -241,7 +241,10 @@ class APTable:
         self.bev_rule  # noqa: B018 -- the table has a BEV IoU (else says how to get one)
         query = self._query(fused, alpha, latency_ms, distance_m,
                             _clamp_of(clamp_latency, readings))
-        return self._run(self._all_rule, query)[2].astype(np.float64)
+        joint = self._joint_rule
+        out = self._run(joint, query)[2] if joint is not None else self._run(
+            self.bev_rule, query)[0]
+        return out.astype(np.float64)
 
     def predict_metrics(self, *, fused, alpha, latency_ms, distance_m,
                         clamp_latency: bool | None = None, readings=None) -> dict:
@@ -261,19 +264,20 @@ class APTable:
         return dict(zip(self.metrics, out, strict=True))
 
     @functools.cached_property
-    def _ap_rule(self):
-        """The rule :meth:`predict` reads AP from: the rule over all three metrics where
-        the table has a BEV IoU it can read (the rule reads each metric's cells on its
-        own, so AP@0.5 and AP@0.7 are the AP rule's bits; one rule for every method, so
-        one compiled program of its per-link kernel, :mod:`~scjax.ap_table.rules.probe_worth`,
-        per table), else the AP rule (a table without the BEV IoU, or whose BEV IoU
-        cells :meth:`predict_bev_iou` refuses: AP still works)."""
-        if "bev_iou" in self.metrics:
-            try:
-                return self._all_rule
-            except TableError:
-                pass
-        return self.rule
+    def _joint_rule(self):
+        """The rule over all three metrics, which :meth:`predict` and
+        :meth:`predict_bev_iou` read from where the table has a BEV IoU, its rule reads any
+        number of metrics (``any_metrics``: mitigated_count; second_order's arrays are AP's
+        two) and the BEV cells are readable (else None: each method its own rule). The rule
+        reads each metric's cells on its own, so these are the AP rule's and the BEV rule's
+        bits (tested), from one compiled program of the per-link kernel
+        (:mod:`~scjax.ap_table.rules.probe_worth`) per table."""
+        if "bev_iou" not in self.metrics or not getattr(self._rule_cls, "any_metrics", False):
+            return None
+        try:
+            return self._all_rule
+        except TableError:  # a BEV IoU predict_bev_iou refuses: AP still works
+            return None
 
     @functools.cached_property
     def _all_rule(self):

@@ -143,6 +143,8 @@ class MitigatedCount:
 
     name: ClassVar[str] = "mitigated_count"
     binned_distance: ClassVar[bool] = True
+    #: Fits and predicts cells of any number of metrics (the table reads all three at once).
+    any_metrics: ClassVar[bool] = True
 
     cells: Cells
     baseline: np.ndarray
