@@ -13,16 +13,16 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Programs the default sweep compiles (documented in docs/design.md, "Invariants"): 14 of
+#: Programs the default sweep compiles (documented in docs/design.md, "Invariants"): 15 of
 #: the project's kernels (the allocation kernel of TWF, of TWD and the one C-AOL and
 #: SmartCooper share, No Fusion needing none; min_bandwidth_units for its three rules; the
 #: scene stage's keys, sampler, link gain, coverage scores and blockage test; delivery
-#: twice, compressed and not; the AP-table join's per-link kernel, one per table) and 2 of
-#: JAX's own (staging of host values). Counted on the
+#: twice, compressed and not; the AP-table join's per-link and per-geometry kernels) and 2
+#: of JAX's own (staging of host values). Counted on the
 #: serial executor: on threads a kernel two threads meet first is compiled once (one jit;
 #: hence the chunk keys are one program rather than JAX's per-operation ones), but JAX's
 #: own staging programs can, rarely, be compiled twice.
-DEFAULT_SWEEP_PROGRAMS = 16
+DEFAULT_SWEEP_PROGRAMS = 17
 
 
 def _programs(tmp_path, *overrides):

@@ -1,6 +1,7 @@
-"""The count rules' compiled per-link kernel (``scjax.ap_table.rules.probe_worth``): the
-NumPy reference's bits on the shipped table and a synthetic one, whatever the block, the
-place in it, or the branch of the baseline curve a cell reads."""
+"""The join rule's compiled kernels: the per-link worth (``scjax.ap_table.rules.probe_worth``)
+and the mitigated_count rule's per-geometry part (``mitigated_combine``) give the NumPy
+references' bits on the shipped table and a synthetic one, whatever the block, the place
+in it, the collaborator count, or the branch of the baseline curve a value reads."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from scjax import ap_table
+from scjax.ap_table.rules import mitigated_combine as mc
 from scjax.ap_table.rules import mitigated_count
 from scjax.ap_table.rules import probe_worth as pw
 
@@ -79,7 +81,7 @@ def test_no_links_is_an_empty_answer(rules):
 
 
 def test_the_rule_predicts_the_references_values(rules, monkeypatch):
-    """MitigatedCount.predict through the kernel == through the NumPy reference."""
+    """MitigatedCount.predict through the kernels == through the NumPy references."""
     table = ap_table.load("default")
     rng = np.random.default_rng(4)
     g = 3000
@@ -88,6 +90,47 @@ def test_the_rule_predicts_the_references_values(rules, monkeypatch):
              distance_m=rng.uniform(0, 80, (g, 3)))
     got = table.predict_metrics(fused=fused, **q)
     monkeypatch.setattr(mitigated_count, "probe_worth", pw.probe_worth_reference)
+    monkeypatch.setattr(mitigated_count, "combine", mc.combine_reference)
     want = table.predict_metrics(fused=fused, **q)
     for metric in table.metrics:
         np.testing.assert_array_equal(got[metric], want[metric])
+
+
+def _geometries(rule, g, k, seed, p_fused=0.7, stale=0.3):
+    """Worth of the fused links of g geometries of k slots, and what combine reads."""
+    rng = np.random.default_rng(seed)
+    fused = rng.uniform(size=(g, k)) < p_fused
+    links = _links(rule, int(fused.sum()), seed + 1, stale)
+    worth = pw.probe_worth_reference(rule.cells.probe_interpolator, rule.baseline,
+                                     rule.harm_cap, *links)
+    row_n = rule.cells.row_index(fused.sum(axis=1)) + 1.0
+    return worth, fused, row_n, rule.baseline, rule.harm_cap
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 4])
+@pytest.mark.parametrize("name", ["default", "synthetic"])
+def test_combine_gives_the_references_bits(rules, name, k):
+    rule = rules[name]
+    args = _geometries(rule, mc.BLOCK_GEOMETRIES + 321, k, seed=k)
+    got, want = mc.combine(*args), mc.combine_reference(*args)
+    assert got.shape == want.shape == (rule.baseline.shape[0], mc.BLOCK_GEOMETRIES + 321)
+    np.testing.assert_array_equal(got, want)
+
+
+def test_combine_reads_harmful_sums_from_the_reference(rules):
+    """Mostly stale collaborators: many sums are negative (the curve's exp branch, which
+    the kernel leaves to the reference), and the values still match bit for bit."""
+    rule = rules["default"]
+    worth, fused, row_n, base, caps = args = _geometries(rule, 2000, 4, seed=9, stale=0.9)
+    got = mc.combine(*args)
+    np.testing.assert_array_equal(got, mc.combine_reference(*args))
+    assert (got < base[:, :1]).any()  # below the ego alone: a harmful sum was read
+
+
+@settings(max_examples=15, deadline=None)
+@given(g=st.integers(0, 60), k=st.integers(1, 4), seed=st.integers(0, 10_000),
+       stale=st.floats(0.0, 1.0), p_fused=st.floats(0.0, 1.0))
+def test_combine_of_a_few_geometries_gives_the_references_bits(rules, g, k, seed, stale,
+                                                               p_fused):
+    args = _geometries(rules["default"], g, k, seed, p_fused, stale)
+    np.testing.assert_array_equal(mc.combine(*args), mc.combine_reference(*args))

@@ -38,6 +38,7 @@ import numpy as np
 from scjax.ap_table.grid import Cells
 from scjax.ap_table.rules.base import Query
 from scjax.ap_table.rules.count_curve import BaselineCurve, at_row
+from scjax.ap_table.rules.mitigated_combine import combine
 from scjax.ap_table.rules.probe_worth import probe_worth
 from scjax.errors import TableError
 
@@ -160,25 +161,15 @@ class MitigatedCount:
         return cls(cells, base, fit_harm_cap(cells, base, uniform_prediction, cls.name))
 
     def predict(self, query: Query) -> np.ndarray:
-        """``[2, G]`` AP of the query's configurations (see the module docstring)."""
+        """``[2, G]`` AP of the query's configurations (see the module docstring): each
+        fused link's worth at every probe row (:func:`.probe_worth.probe_worth`), then each
+        geometry's rows, worths and curve (:func:`.mitigated_combine.combine`), both
+        compiled, with the NumPy references' bits."""
         fused = query.fused & (query.alpha > 0.0)  # nothing fits the budget: not fused at all
-        n = fused.sum(axis=1)
+        row_n = self.cells.row_index(fused.sum(axis=1)) + 1.0  # [G] the configuration's row n
         # per-collaborator work on the fused entries only, addressed by their flat index
-        # into [G, K] (one index array gathers and scatters faster than a (g, k) pair)
+        # into [G, K] (one index array gathers faster than a (g, k) pair)
         flat = np.flatnonzero(fused)
-        gi = flat // fused.shape[1]
-        row_n = self.cells.row_index(n)[gi] + 1.0  # [F] the configuration's own row n
-        worth_all = probe_worth(self.cells.probe_interpolator, self.baseline, self.harm_cap, *(
+        worth = probe_worth(self.cells.probe_interpolator, self.baseline, self.harm_cap, *(
             np.take(a, flat) for a in (query.distance_m, query.alpha, query.latency_ms)))
-        out = []
-        for m in range(len(self.harm_cap)):  # each metric of the cells in turn
-            curve = BaselineCurve(self.baseline[m], self.harm_cap[m])
-            worth = worth_all[:, m, :]  # [F, N]: w_k(row), the probe cells read as worth
-            help_ = np.zeros(fused.size)
-            help_[flat] = np.maximum(at_row(worth, row_n, axis=-1), 0.0)
-            help_ = help_.reshape(fused.shape)
-            row = 1.0 + help_.sum(axis=-1, keepdims=True) - help_  # [G, K]
-            w = np.zeros(fused.size)
-            w[flat] = at_row(worth, np.take(row, flat), axis=-1)
-            out.append(curve.ap_of_count(w.reshape(fused.shape).sum(axis=-1)))
-        return np.stack(out)
+        return combine(worth, fused, row_n, self.baseline, self.harm_cap)

@@ -88,9 +88,9 @@ def probe_worth(interpolator: Interpolator, baseline: np.ndarray, caps: np.ndarr
         parts = [_worth(*(x[i:i + BLOCK_LINKS] for x in padded), corners, **consts)
                  for i in range(0, f + pad, BLOCK_LINKS)]
         worth = np.concatenate([np.asarray(c) for c in parts])[:f].reshape(f, m_count, n_rows)
-    # a link's sum is NaN where a cell of it is (the bounded worths of the others add up
-    # to a finite sum)
-    again = np.flatnonzero(np.isnan(worth.reshape(f, -1).sum(axis=1)))
+    # a link's sum is NaN where a cell of it is (the others' bounded worths add up to a
+    # finite sum; a matrix-vector product sums twelve values faster than NumPy's sum)
+    again = np.flatnonzero(np.isnan(worth.reshape(f, -1) @ np.ones(m_count * n_rows)))
     if len(again):  # the log branch: the reference's own values
         worth[again] = probe_worth_reference(interpolator, baseline, caps,
                                              *(x[again] for x in links))

@@ -1,0 +1,148 @@
+"""The mitigated_count rule's per-geometry part in one compiled program: each fused
+collaborator's row from its others' help, its worth there, and the curve at their sum.
+
+Given each fused link's worth ``w_k(row)`` at the probe rows (:mod:`.probe_worth`), the
+rule (:mod:`.mitigated_count`'s docstring) is, per geometry and metric,
+
+    h_k = max(0, w_k(n)),  m_k = 1 + sum_j h_j - h_k,  AP = B(sum_k w_k(m_k)),
+
+with ``w_k`` read at a fractional row by :func:`~.count_curve.at_row` and ``B`` the
+baseline curve (:meth:`~.count_curve.BaselineCurve.ap_of_count`). :func:`combine_reference`
+is that in NumPy (the reference, the rule's code until this module); :func:`combine` gives
+its bits in one XLA loop over the geometries instead of a dozen NumPy passes a metric,
+with the provisions of :mod:`.probe_worth`: every product that a sum takes next passes
+through ``where(isnan(p), nan, p)``, so XLA cannot fuse the two into one multiply-add
+(rounded once where NumPy rounds twice); the sums over a geometry's collaborators add them
+in NumPy's order (first to last: ``sum`` over an axis of at most four does); and a
+geometry whose sum is negative (harmful collaborators: the curve's ``exp`` branch, which
+XLA rounds otherwise than the C library) is marked NaN and evaluated by the reference
+(tests/test_probe_worth.py holds the two to the same bits).
+
+The geometries go in blocks of :data:`BLOCK_GEOMETRIES` (the last one padded), so a
+sweep compiles one program per table and collaborator count.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from scjax._jit import cached_jit
+from scjax.ap_table.rules.count_curve import BaselineCurve, at_row
+
+__all__ = ["BLOCK_GEOMETRIES", "combine", "combine_reference"]
+
+#: Geometries per evaluation block (4,096 x 4 collaborators x 12 cells of float64, 1.6 MB).
+BLOCK_GEOMETRIES = 1 << 12
+
+
+def combine_reference(worth: np.ndarray, fused: np.ndarray, row_n: np.ndarray,
+                      baseline: np.ndarray, caps: np.ndarray) -> np.ndarray:
+    """``[M, G]`` AP of the rule, NumPy: ``worth [F, M, N]`` of the fused links (row-major
+    order of ``fused [G, K]``), ``row_n [G]`` each geometry's own probe row n (1-based,
+    float), ``baseline [M, >= N + 1]`` and ``caps [M]`` the curves'."""
+    flat = np.flatnonzero(fused)
+    row_link = row_n[flat // fused.shape[1]]
+    out = []
+    for m in range(worth.shape[1]):  # each metric of the cells in turn
+        curve = BaselineCurve(baseline[m], caps[m])
+        w_m = worth[:, m, :]  # [F, N]: w_k(row)
+        help_ = np.zeros(fused.size)
+        help_[flat] = np.maximum(at_row(w_m, row_link, axis=-1), 0.0)
+        help_ = help_.reshape(fused.shape)
+        row = 1.0 + help_.sum(axis=-1, keepdims=True) - help_  # [G, K]
+        w = np.zeros(fused.size)
+        w[flat] = at_row(w_m, np.take(row, flat), axis=-1)
+        out.append(curve.ap_of_count(w.reshape(fused.shape).sum(axis=-1)))
+    return np.stack(out) if out else np.zeros((0, fused.shape[0]))
+
+
+def combine(worth: np.ndarray, fused: np.ndarray, row_n: np.ndarray,
+            baseline: np.ndarray, caps: np.ndarray) -> np.ndarray:
+    """:func:`combine_reference`'s values, bit for bit, from one compiled program (see the
+    module docstring); the same arguments."""
+    g, k = fused.shape
+    m_count, n_rows = worth.shape[1:]
+    if g == 0:
+        return np.zeros((m_count, 0))
+    flat = np.flatnonzero(fused)
+    pad = -g % BLOCK_GEOMETRIES  # padded geometries: nothing fused, row 1
+    dense = np.zeros(((g + pad) * k, m_count * n_rows))
+    dense[flat] = worth.reshape(len(flat), m_count * n_rows)
+    dense = dense.reshape(g + pad, k, -1)
+    row_n = np.asarray(row_n, np.float64)
+    fused_p = np.concatenate([fused, np.zeros((pad, k), bool)]) if pad else fused
+    row_p = np.concatenate([row_n, np.ones(pad)]) if pad else row_n
+    consts = dict(baseline=tuple(tuple(map(float, BaselineCurve(baseline[m], 0.0).baseline))
+                                 for m in range(m_count)), n_rows=int(n_rows))
+    with jax.enable_x64(True):
+        parts = [_combine(dense[i:i + BLOCK_GEOMETRIES], fused_p[i:i + BLOCK_GEOMETRIES],
+                          row_p[i:i + BLOCK_GEOMETRIES], **consts)
+                 for i in range(0, g + pad, BLOCK_GEOMETRIES)]
+        out = np.concatenate([np.asarray(p) for p in parts], axis=1)[:, :g]
+    again = np.flatnonzero(np.isnan(out).any(axis=0))
+    if len(again):  # a negative sum (the curve's exp branch) or a NaN cell: the reference
+        sub = fused[again]
+        links = dense[again].reshape(len(again) * k, m_count, n_rows)[np.flatnonzero(sub)]
+        out[:, again] = combine_reference(links, sub, row_n[again], baseline, caps)
+    return out
+
+
+def _rounded(p):
+    """``p`` itself, through a select XLA cannot see through: a product so marked is
+    rounded before the sum that takes it (no fused multiply-add)."""
+    return jnp.where(jnp.isnan(p), jnp.nan, p)
+
+
+def _pick(cols, i):
+    """``cols[i]`` elementwise: ``cols`` a list of arrays, ``i`` an index array."""
+    out = cols[0]
+    for j in range(1, len(cols)):
+        out = jnp.where(i == j, cols[j], out)
+    return out
+
+
+def _at_row(cols, row):
+    """:func:`~.count_curve.at_row` over the rows ``cols`` (N arrays) at ``row``."""
+    n_top = len(cols)
+    row = jnp.clip(row, 1.0, n_top)
+    lo = jnp.minimum(jnp.floor(row).astype(jnp.int32), max(n_top - 1, 1))
+    frac = row - lo
+    hi = jnp.minimum(lo, n_top - 1)
+    return _rounded((1.0 - frac) * _pick(cols, lo - 1)) + _rounded(frac * _pick(cols, hi))
+
+
+def _slot_sum(xs):
+    """A geometry's sum over its collaborators in NumPy's order (first to last)."""
+    out = xs[0]
+    for x in xs[1:]:
+        out = out + x
+    return out
+
+
+@cached_jit(static_argnames=("baseline", "n_rows"))
+def _combine(worth, fused, row_n, *, baseline, n_rows):
+    """``[M, B]`` AP of a block of B geometries, NaN where the sum is negative (or a cell
+    NaN): ``worth [B, K, M*N]`` (0 where not fused), ``fused [B, K]``, ``row_n [B]``;
+    ``baseline`` M tuples of the clean baselines (N + 1 floats each)."""
+    k_count = fused.shape[1]
+    out = []
+    for m, b in enumerate(map(np.asarray, baseline)):
+        cols = [[worth[:, k, m * n_rows + r] for r in range(n_rows)] for k in range(k_count)]
+        help_ = [jnp.where(fused[:, k], jnp.maximum(_at_row(cols[k], row_n), 0.0), 0.0)
+                 for k in range(k_count)]
+        total_help = _slot_sum(help_)
+        w = [jnp.where(fused[:, k], _at_row(cols[k], (1.0 + total_help) - help_[k]), 0.0)
+             for k in range(k_count)]
+        count = _slot_sum(w)
+        # BaselineCurve.ap_of_count's branch for count >= 0 (knots at 0, 1, 2, ...)
+        i = jnp.zeros(count.shape, jnp.int32)
+        for knot in range(1, len(b) - 1):
+            i = i + (count >= knot).astype(jnp.int32)
+        lo, step = jnp.full(count.shape, b[0]), jnp.full(count.shape, b[1] - b[0])
+        for j in range(1, len(b) - 1):
+            lo = jnp.where(i == j, b[j], lo)
+            step = jnp.where(i == j, b[j + 1] - b[j], step)
+        out.append(jnp.where(count >= 0.0, lo + _rounded((count - i) * step), jnp.nan))
+    return jnp.stack(out)
