@@ -73,6 +73,23 @@ def test_regime_figure_draws_every_panel():
     assert len(titled) == len(regimes.CONTRASTS) * len(regimes.FIGURE_METRICS) * 4 + 1
 
 
+def test_the_cells_values_and_hatches_leave_the_layout_as_it_was():
+    """The cells' values and hatches are out of the layout (in_layout=False): the layout
+    engine puts every axes where it did with them in."""
+    from scjax.sweep import writers
+
+    frame = regimes.regime_frame(_contrasts(), _minbw())
+    out, within = regimes.regime_figure(frame), regimes.regime_figure(frame)
+    inside = [a for ax in within.axes for a in (*ax.texts, *ax.patches)]
+    assert inside and not any(a.get_in_layout() for a in inside)
+    for a in inside:
+        a.set_in_layout(True)
+    for fig in (out, within):
+        writers._png_layout(fig)
+    for a, b in zip(out.axes, within.axes, strict=True):
+        np.testing.assert_array_equal(a.get_position().bounds, b.get_position().bounds)
+
+
 @pytest.mark.parametrize("labels", [None, ["c", "a", "z"]])
 def test_a_heat_maps_cells_are_what_pivot_table_gives(labels):
     """The regime map's cells against pandas' pivot_table (the reference it replaced):

@@ -234,10 +234,13 @@ def regime_figure(frame: pd.DataFrame) -> Figure:
             ys, xs, grid, und = _cells(sub, index, labels)
             image = ax.imshow(grid, cmap="RdBu", vmin=-lim, vmax=lim, aspect="auto",
                               origin="lower")
+            # the cells' values and hatches sit inside their cells: not part of the layout
+            # (which reads every artist's extent: a quarter of its time went to them)
             for (yi, xi), val in np.ndenumerate(grid):
                 if und[yi, xi]:
                     ax.add_patch(_hatch(xi, yi))
-                ax.text(xi, yi, f"{val:+.1f}", ha="center", va="center", fontsize=5)
+                ax.text(xi, yi, f"{val:+.1f}", ha="center", va="center", fontsize=5,
+                        in_layout=False)
             ax.set_xticks(range(len(xs)), [format_value(float(x)) for x in xs], fontsize=6)
             ylabels = labels if labels is not None else [format_value(float(y)) for y in ys]
             ax.set_yticks(range(len(ys)), ylabels, fontsize=5 if labels else 6)
@@ -308,7 +311,8 @@ def _eq(series: pd.Series, value) -> pd.Series:
 def _hatch(x, y):
     from matplotlib.patches import Rectangle
 
-    return Rectangle((x - 0.5, y - 0.5), 1, 1, fill=False, hatch="///", lw=0, color="0.4")
+    return Rectangle((x - 0.5, y - 0.5), 1, 1, fill=False, hatch="///", lw=0, color="0.4",
+                     in_layout=False)
 
 
 def _ranges(sub: pd.DataFrame, bandwidths_mhz=None) -> str:
