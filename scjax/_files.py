@@ -34,7 +34,8 @@ def code_fingerprint() -> str:
 
 
 def write_atomic(path: Path, data, *, prefix: str | None = None) -> None:
-    """Write ``data`` (bytes-like) to ``path`` whole or not at all: into a temporary file
+    """Write ``data`` (bytes-like, or a list of bytes-like parts written one after the
+    other) to ``path`` whole or not at all: into a temporary file
     in the same folder (``prefix``, default ``.<stem>.``; suffix ``.tmp``), renamed over
     ``path`` (``os.replace`` is atomic on POSIX and Windows). The temporary file is
     removed on any failure, which is raised. The cache's entries, the executables and the
@@ -44,7 +45,8 @@ def write_atomic(path: Path, data, *, prefix: str | None = None) -> None:
                                suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+            for part in data if isinstance(data, list) else [data]:
+                fh.write(part)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

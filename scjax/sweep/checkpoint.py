@@ -171,12 +171,14 @@ class Checkpoints:
         arrays: dict[str, np.ndarray] = {}
         tree = _flatten(result, arrays)
         head = {"format": _FORMAT, "config": self.digest, "key": _canonical(key), "tree": tree}
-        body = _body(head, arrays)
+        body = _body(head, arrays)  # its parts, written as they are (no copy of the arrays)
+        digest = hashlib.sha256()
+        for part in body:
+            digest.update(part)
         final = self.path(key)
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
-            write_atomic(final, _HEADER + hashlib.sha256(body).hexdigest().encode() + b"\n"
-                         + body)
+            write_atomic(final, [_HEADER + digest.hexdigest().encode() + b"\n", *body])
         except OSError as exc:  # disk full, permission: one line naming the file
             what = f"{self.out}'s checkpoint {final}" if self.out is not None else final
             raise OutputError(f"cannot write {what}: {exc.strerror or exc}") from None
@@ -297,8 +299,9 @@ def _unflatten(tree: Any, data) -> Any:
     raise ValueError(f"checkpoint: unknown entry {kind!r}")
 
 
-def _body(head: dict, arrays: dict[str, np.ndarray]) -> bytes:
-    """A checkpoint's body: ``head`` (with each array's dtype, shape and offset added under
+def _body(head: dict, arrays: dict[str, np.ndarray]) -> list:
+    """A checkpoint's body, as the list of its consecutive parts (bytes, and each array's
+    own bytes as a view): ``head`` (with each array's dtype, shape and offset added under
     ``"arrays"``) as JSON after its length, then the arrays' bytes (C order), each at a
     multiple of :data:`_ALIGN` past the end of the head."""
     specs, chunks, at = {}, [], 0
@@ -309,7 +312,7 @@ def _body(head: dict, arrays: dict[str, np.ndarray]) -> bytes:
         specs[name] = [np.lib.format.dtype_to_descr(data.dtype), list(data.shape), at + pad]
         at += pad + data.nbytes
     text = json.dumps({**head, "arrays": specs}).encode()
-    return b"".join([len(text).to_bytes(8, "little"), text, *chunks])
+    return [len(text).to_bytes(8, "little"), text, *chunks]
 
 
 def _parsed(body: bytes) -> tuple[dict, dict[str, np.ndarray]]:

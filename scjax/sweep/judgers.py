@@ -45,7 +45,8 @@ def rows_of(runs: list[dict], index: np.ndarray, dtypes: dict | None = None) -> 
     ``runs[index[g]][k]``, in the dtype NumPy stacks the runs' arrays to (``dtypes``: the
     dtype of each key instead). Only the rows taken are copied."""
     index = np.asarray(index)
-    taken = [(s, index == s) for s in np.unique(index).tolist()]
+    # each run's rows as indices, found once (a boolean mask is searched again per key)
+    taken = [(s, np.flatnonzero(index == s)) for s in np.unique(index).tolist()]
     out = {}
     for k in runs[0]:
         parts = [np.asarray(r[k]) for r in runs]
