@@ -33,7 +33,8 @@ from scjax.ap_table.rules.count_curve import BaselineCurve, at_row
 
 __all__ = ["BLOCK_GEOMETRIES", "combine", "combine_reference"]
 
-#: Geometries per evaluation block (4,096 x 4 collaborators x 12 cells of float64, 1.6 MB).
+#: Geometries per evaluation block (4,096 x 4 collaborators x 12 cells of float64, 1.6 MB,
+#: the most a call holds beside its arguments).
 BLOCK_GEOMETRIES = 1 << 12
 
 
@@ -66,26 +67,28 @@ def combine(worth: np.ndarray, fused: np.ndarray, row_n: np.ndarray,
     m_count, n_rows = worth.shape[1:]
     if g == 0:
         return np.zeros((m_count, 0))
-    flat = np.flatnonzero(fused)
-    pad = -g % BLOCK_GEOMETRIES  # padded geometries: nothing fused, row 1
-    dense = np.zeros(((g + pad) * k, m_count * n_rows))
-    dense[flat] = worth.reshape(len(flat), m_count * n_rows)
-    dense = dense.reshape(g + pad, k, -1)
+    flat = np.flatnonzero(fused)  # row-major: a block's links are a run of them
+    cells = worth.reshape(len(flat), m_count * n_rows)
     row_n = np.asarray(row_n, np.float64)
-    fused_p = np.concatenate([fused, np.zeros((pad, k), bool)]) if pad else fused
-    row_p = np.concatenate([row_n, np.ones(pad)]) if pad else row_n
     consts = dict(baseline=tuple(tuple(map(float, BaselineCurve(baseline[m], 0.0).baseline))
                                  for m in range(m_count)), n_rows=int(n_rows))
+    parts = []
     with jax.enable_x64(True):
-        parts = [_combine(dense[i:i + BLOCK_GEOMETRIES], fused_p[i:i + BLOCK_GEOMETRIES],
-                          row_p[i:i + BLOCK_GEOMETRIES], **consts)
-                 for i in range(0, g + pad, BLOCK_GEOMETRIES)]
+        for i in range(0, g, BLOCK_GEOMETRIES):
+            stop = min(i + BLOCK_GEOMETRIES, g)
+            lo, hi = np.searchsorted(flat, [i * k, stop * k])
+            dense = np.zeros((BLOCK_GEOMETRIES * k, m_count * n_rows))  # padded: nothing fused
+            dense[flat[lo:hi] - i * k] = cells[lo:hi]
+            fused_b, row_b = np.zeros((BLOCK_GEOMETRIES, k), bool), np.ones(BLOCK_GEOMETRIES)
+            fused_b[:stop - i], row_b[:stop - i] = fused[i:stop], row_n[i:stop]
+            parts.append(_combine(dense.reshape(BLOCK_GEOMETRIES, k, -1), fused_b, row_b,
+                                  **consts))
         out = np.concatenate([np.asarray(p) for p in parts], axis=1)[:, :g]
     again = np.flatnonzero(np.isnan(out).any(axis=0))
     if len(again):  # a negative sum (the curve's exp branch) or a NaN cell: the reference
-        sub = fused[again]
-        links = dense[again].reshape(len(again) * k, m_count, n_rows)[np.flatnonzero(sub)]
-        out[:, again] = combine_reference(links, sub, row_n[again], baseline, caps)
+        links = np.isin(flat // k, again)
+        out[:, again] = combine_reference(worth[links], fused[again], row_n[again],
+                                          baseline, caps)
     return out
 
 
