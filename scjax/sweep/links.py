@@ -131,15 +131,20 @@ class LinkBins:
         for p in self.parts:
             counts[:, :p["counts"].shape[1]] += p["counts"]
         stat = {}  # (name, bin) -> mean or median, one value array at a time
+        grouping = {}  # who -> (order, group ends): the fused links' and the sent ones'
         for name, who, f in (("alpha", "fused", np.mean), ("bits", "sent", np.mean),
                              ("transmit_ms", "sent", np.median), ("age_ms", "fused", np.median)):
-            x, at = self._every(name), self._every(f"{who}_bin")
+            x = self._every(name)
             if f is np.mean:
                 x = x.astype(np.float64)
             # the values grouped by bin, each group in link order (a stable sort): the
             # elements and order of x[at == b], in one pass instead of one per bin
-            order = np.argsort(at, kind="stable")
-            groups = np.split(x[order], np.cumsum(np.bincount(at, minlength=n_bins))[:-1])
+            if who not in grouping:
+                at = self._every(f"{who}_bin")
+                grouping[who] = (np.argsort(at, kind="stable"),
+                                 np.cumsum(np.bincount(at, minlength=n_bins))[:-1])
+            order, ends = grouping[who]
+            groups = np.split(x[order], ends)
             for b, sel in enumerate(groups[:n_bins]):
                 stat[name, b] = float(f(sel)) if sel.size else float("nan")
         out = []
