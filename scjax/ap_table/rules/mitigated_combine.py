@@ -128,24 +128,27 @@ def _slot_sum(xs):
 def _combine(worth, fused, row_n, *, baseline, n_rows):
     """``[M, B]`` AP of a block of B geometries, NaN where the sum is negative (or a cell
     NaN): ``worth [B, K, M*N]`` (0 where not fused), ``fused [B, K]``, ``row_n [B]``;
-    ``baseline`` M tuples of the clean baselines (N + 1 floats each)."""
-    k_count = fused.shape[1]
-    out = []
-    for m, b in enumerate(map(np.asarray, baseline)):
-        cols = [[worth[:, k, m * n_rows + r] for r in range(n_rows)] for k in range(k_count)]
-        help_ = [jnp.where(fused[:, k], jnp.maximum(_at_row(cols[k], row_n), 0.0), 0.0)
-                 for k in range(k_count)]
-        total_help = _slot_sum(help_)
-        w = [jnp.where(fused[:, k], _at_row(cols[k], (1.0 + total_help) - help_[k]), 0.0)
-             for k in range(k_count)]
-        count = _slot_sum(w)
-        # BaselineCurve.ap_of_count's branch for count >= 0 (knots at 0, 1, 2, ...)
-        i = jnp.zeros(count.shape, jnp.int32)
-        for knot in range(1, len(b) - 1):
-            i = i + (count >= knot).astype(jnp.int32)
-        lo, step = jnp.full(count.shape, b[0]), jnp.full(count.shape, b[1] - b[0])
-        for j in range(1, len(b) - 1):
-            lo = jnp.where(i == j, b[j], lo)
-            step = jnp.where(i == j, b[j + 1] - b[j], step)
-        out.append(jnp.where(count >= 0.0, lo + _rounded((count - i) * step), jnp.nan))
-    return jnp.stack(out)
+    ``baseline`` M tuples of the clean baselines (N + 1 floats each). The metrics are
+    the leading axis of every step (one program a third the size of one per metric)."""
+    b_count, k_count = fused.shape
+    m_count = len(baseline)
+    cells = worth.reshape(b_count, k_count, m_count, n_rows).transpose(1, 3, 2, 0)  # [K,N,M,B]
+    slot = fused.T[:, None, :]  # [K, 1, B]
+    help_ = [jnp.where(slot[k], jnp.maximum(_at_row(list(cells[k]), row_n), 0.0), 0.0)
+             for k in range(k_count)]  # [M, B] each
+    total_help = _slot_sum(help_)
+    w = [jnp.where(slot[k], _at_row(list(cells[k]), (1.0 + total_help) - help_[k]), 0.0)
+         for k in range(k_count)]
+    count = _slot_sum(w)
+    # BaselineCurve.ap_of_count's branch for count >= 0 (knots at 0, 1, 2, ...), each
+    # metric's baseline a column of constants
+    b = np.asarray(baseline, np.float64)  # [M, N + 1]
+    i = jnp.zeros(count.shape, jnp.int32)
+    for knot in range(1, b.shape[1] - 1):
+        i = i + (count >= knot).astype(jnp.int32)
+    lo = jnp.broadcast_to(b[:, :1], count.shape)
+    step = jnp.broadcast_to(b[:, 1:2] - b[:, :1], count.shape)
+    for j in range(1, b.shape[1] - 1):
+        lo = jnp.where(i == j, b[:, j:j + 1], lo)
+        step = jnp.where(i == j, b[:, j + 1:j + 2] - b[:, j:j + 1], step)
+    return jnp.where(count >= 0.0, lo + _rounded((count - i) * step), jnp.nan)
