@@ -107,6 +107,20 @@ def _geometries(rule, g, k, seed, p_fused=0.7, stale=0.3):
     return worth, fused, row_n, rule.baseline, rule.harm_cap
 
 
+@pytest.mark.parametrize("g", [0, 5])
+def test_a_query_without_collaborator_slots_is_the_ego_alone(rules, g):
+    """``fused [G, 0]`` (no slots) and no geometries at all: the reference's answers."""
+    rule = rules["default"]
+    args = _geometries(rule, g, 0, seed=1)
+    got, want = mc.combine(*args), mc.combine_reference(*args)
+    assert got.shape == want.shape == (3, g)
+    np.testing.assert_array_equal(got, want)
+    table = ap_table.load("default")
+    q = {name: np.zeros((g, 0)) for name in ("alpha", "latency_ms", "distance_m")}
+    ap50, _ = table.predict(fused=np.zeros((g, 0), bool), **q)
+    np.testing.assert_array_equal(ap50, np.full(g, table.rule.baseline[0, 0]))
+
+
 @pytest.mark.parametrize("k", [1, 2, 3, 4])
 @pytest.mark.parametrize("name", ["default", "synthetic"])
 def test_combine_gives_the_references_bits(rules, name, k):

@@ -65,8 +65,8 @@ def combine(worth: np.ndarray, fused: np.ndarray, row_n: np.ndarray,
     module docstring); the same arguments."""
     g, k = fused.shape
     m_count, n_rows = worth.shape[1:]
-    if g == 0:
-        return np.zeros((m_count, 0))
+    if g == 0 or k == 0:  # (no collaborator slots: the ego alone, B(0), all the same)
+        return combine_reference(worth, fused, row_n, baseline, caps)
     flat = np.flatnonzero(fused)  # row-major: a block's links are a run of them
     cells = worth.reshape(len(flat), m_count * n_rows)
     row_n = np.asarray(row_n, np.float64)
