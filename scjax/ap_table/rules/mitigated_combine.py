@@ -10,8 +10,8 @@ with ``w_k`` read at a fractional row by :func:`~.count_curve.at_row` and ``B`` 
 baseline curve (:meth:`~.count_curve.BaselineCurve.ap_of_count`). :func:`combine_reference`
 is that in NumPy (the reference, the rule's code until this module); :func:`combine` gives
 its bits in one XLA loop over the geometries instead of a dozen NumPy passes a metric,
-with the provisions of :mod:`.probe_worth`: every product that a sum takes next passes
-through ``where(isnan(p), nan, p)``, so XLA cannot fuse the two into one multiply-add
+with the provisions of :mod:`.probe_worth` (its ``pick`` and ``rounded``): every product
+that a sum takes next passes through ``where(isnan(p), nan, p)``, so XLA cannot fuse the two into one multiply-add
 (rounded once where NumPy rounds twice); the sums over a geometry's collaborators add them
 in NumPy's order (first to last: ``sum`` over an axis of at most four does); and a
 geometry whose sum is negative (harmful collaborators: the curve's ``exp`` branch, which
@@ -30,6 +30,7 @@ import numpy as np
 
 from scjax._jit import cached_jit
 from scjax.ap_table.rules.count_curve import BaselineCurve, at_row
+from scjax.ap_table.rules.probe_worth import pick, rounded
 
 __all__ = ["BLOCK_GEOMETRIES", "combine", "combine_reference"]
 
@@ -92,20 +93,6 @@ def combine(worth: np.ndarray, fused: np.ndarray, row_n: np.ndarray,
     return out
 
 
-def _rounded(p):
-    """``p`` itself, through a select XLA cannot see through: a product so marked is
-    rounded before the sum that takes it (no fused multiply-add)."""
-    return jnp.where(jnp.isnan(p), jnp.nan, p)
-
-
-def _pick(cols, i):
-    """``cols[i]`` elementwise: ``cols`` a list of arrays, ``i`` an index array."""
-    out = cols[0]
-    for j in range(1, len(cols)):
-        out = jnp.where(i == j, cols[j], out)
-    return out
-
-
 def _at_row(cols, row):
     """:func:`~.count_curve.at_row` over the rows ``cols`` (N arrays) at ``row``."""
     n_top = len(cols)
@@ -113,7 +100,7 @@ def _at_row(cols, row):
     lo = jnp.minimum(jnp.floor(row).astype(jnp.int32), max(n_top - 1, 1))
     frac = row - lo
     hi = jnp.minimum(lo, n_top - 1)
-    return _rounded((1.0 - frac) * _pick(cols, lo - 1)) + _rounded(frac * _pick(cols, hi))
+    return rounded((1.0 - frac) * pick(cols, lo - 1)) + rounded(frac * pick(cols, hi))
 
 
 def _slot_sum(xs):
@@ -146,9 +133,6 @@ def _combine(worth, fused, row_n, *, baseline, n_rows):
     i = jnp.zeros(count.shape, jnp.int32)
     for knot in range(1, b.shape[1] - 1):
         i = i + (count >= knot).astype(jnp.int32)
-    lo = jnp.broadcast_to(b[:, :1], count.shape)
-    step = jnp.broadcast_to(b[:, 1:2] - b[:, :1], count.shape)
-    for j in range(1, b.shape[1] - 1):
-        lo = jnp.where(i == j, b[:, j:j + 1], lo)
-        step = jnp.where(i == j, b[:, j + 1:j + 2] - b[:, j:j + 1], step)
-    return jnp.where(count >= 0.0, lo + _rounded((count - i) * step), jnp.nan)
+    lo = pick(list(b[:, :-1, None].transpose(1, 0, 2)), i)  # each knot a [M, 1] column
+    step = pick(list(np.diff(b, axis=1)[:, :, None].transpose(1, 0, 2)), i)
+    return jnp.where(count >= 0.0, lo + rounded((count - i) * step), jnp.nan)

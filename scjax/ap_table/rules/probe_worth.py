@@ -81,12 +81,10 @@ def probe_worth(interpolator: Interpolator, baseline: np.ndarray, caps: np.ndarr
     base = [BaselineCurve(baseline[m], 0.0).baseline for m in range(m_count)]
     consts = dict(grids=tuple(tuple(map(float, g)) for g in interpolator.grids),
                   baseline=tuple(tuple(map(float, b)) for b in base))
-    pad = -f % BLOCK_LINKS
-    padded = [np.pad(x, (0, pad)) for x in links] if pad else links
     with jax.enable_x64(True):
         corners = _device_corners(interpolator)
-        parts = [_worth(*(x[i:i + BLOCK_LINKS] for x in padded), corners, **consts)
-                 for i in range(0, f + pad, BLOCK_LINKS)]
+        parts = [_worth(*(_block(x, i) for x in links), corners, **consts)
+                 for i in range(0, f, BLOCK_LINKS)]
         worth = np.concatenate([np.asarray(c) for c in parts])[:f].reshape(f, m_count, n_rows)
     # a link's sum is NaN where a cell of it is (the others' bounded worths add up to a
     # finite sum; a matrix-vector product sums twelve values faster than NumPy's sum)
@@ -95,6 +93,13 @@ def probe_worth(interpolator: Interpolator, baseline: np.ndarray, caps: np.ndarr
         worth[again] = probe_worth_reference(interpolator, baseline, caps,
                                              *(x[again] for x in links))
     return worth
+
+
+def _block(x: np.ndarray, start: int) -> np.ndarray:
+    """The links ``start:start + BLOCK_LINKS`` of ``x``, the last block padded with zeros
+    (a view of ``x`` for every other block)."""
+    part = x[start:start + BLOCK_LINKS]
+    return part if len(part) == BLOCK_LINKS else np.pad(part, (0, BLOCK_LINKS - len(part)))
 
 
 def _device_corners(interpolator: Interpolator):
@@ -114,13 +119,22 @@ def _segment(x, knots):
     return i
 
 
-def _pick(values: np.ndarray, i):
-    """``values[i]`` for a few constant ``values`` and segment indices ``i``: a chain of
-    selects (an XLA CPU gather costs more than the arithmetic around it)."""
-    out = jnp.full(i.shape, values[0])
+def pick(values, i):
+    """``values[i]`` elementwise for a short sequence ``values`` (constants, or arrays that
+    broadcast against the index array ``i``): a chain of selects (an XLA CPU gather costs
+    more than the arithmetic around it). Shared with :mod:`.mitigated_combine`."""
+    out = jnp.asarray(values[0])
+    out = jnp.broadcast_to(out, jnp.broadcast_shapes(out.shape, i.shape))
     for k in range(1, len(values)):
         out = jnp.where(i == k, values[k], out)
     return out
+
+
+def rounded(p):
+    """``p`` itself, through a select on its own NaN test, which XLA cannot see through:
+    a product so passed is rounded before the sum that takes it (no fused multiply-add,
+    NumPy's two roundings). Shared with :mod:`.mitigated_combine`."""
+    return jnp.where(jnp.isnan(p), jnp.nan, p)
 
 
 def _axis(grid: np.ndarray, x):
@@ -129,7 +143,7 @@ def _axis(grid: np.ndarray, x):
         return jnp.zeros(x.shape, jnp.int32), jnp.zeros(x.shape, x.dtype)
     xc = jnp.clip(x, grid[0], grid[-1])
     i = _segment(xc, grid)
-    return i, (xc - _pick(grid, i)) / _pick(np.diff(grid), i)
+    return i, (xc - pick(grid, i)) / pick(np.diff(grid), i)
 
 
 @cached_jit(static_argnames=("grids", "baseline"))
@@ -147,21 +161,14 @@ def _worth(distance_m, alpha, latency_ms, corners, *, grids, baseline):
     probe = None
     for corner in range(8):  # Interpolator.__call__
         w = wts[0][corner & 1] * wts[1][(corner >> 1) & 1] * wts[2][(corner >> 2) & 1]
-        part = jnp.take(corners[corner], flat, axis=0) * w[:, None]
-        part = jnp.where(jnp.isnan(part), jnp.nan, part)  # rounded before the sum: no FMA
+        part = rounded(jnp.take(corners[corner], flat, axis=0) * w[:, None])  # no FMA
         probe = part if probe is None else probe + part
     # count_of_ap's linear branch on [B, M*N] at once, each column against its metric's
     # baseline (the constants laid out [knot, column]): one loop with the gathers
     n_rows = len(baseline[0]) - 1
     knots = np.repeat(np.asarray(baseline, np.float64).T, n_rows, axis=1)  # [N + 1, M*N]
-    i = jnp.zeros(probe.shape, jnp.int32)
-    for k in knots[1:-1]:
-        i = i + (probe >= k).astype(jnp.int32)
-    lo, step = jnp.full(probe.shape, knots[0]), jnp.full(probe.shape, knots[1] - knots[0])
-    for k in range(1, len(knots) - 1):
-        lo = jnp.where(i == k, knots[k], lo)
-        step = jnp.where(i == k, knots[k + 1] - knots[k], step)
-    count = i + (probe - lo) / step
+    i = _segment(probe, knots)
+    count = i + (probe - pick(knots[:-1], i)) / pick(np.diff(knots, axis=0), i)
     rows = np.tile(np.arange(n_rows, dtype=np.float64), len(baseline))
     # NaN marks the log branch's cells: the count is >= 0 exactly where the cell reads at
     # or above the clean baseline (count_of_ap's test ap >= B_0; below it, it is (ap -
