@@ -26,15 +26,28 @@ first for a warm figure.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from ab import PRESETS  # noqa: E402  (the same sweeps as the A/B benchmark)
+
+def _ab():
+    """benchmarks/ab.py, loaded from its path: this folder is not put on ``sys.path``,
+    where its ``distributed.py`` would hide dask's ``distributed`` package."""
+    module = sys.modules.get("ab")
+    if module is None:
+        spec = importlib.util.spec_from_file_location("ab", ROOT / "benchmarks" / "ab.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["ab"] = module  # (dataclasses look their module up)
+        spec.loader.exec_module(module)
+    return module
+
+
+PRESETS = _ab().PRESETS  # the same sweeps as the A/B benchmark
 
 _COMPUTE = r"""
 import pickle, sys, time

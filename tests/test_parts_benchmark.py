@@ -44,3 +44,12 @@ def test_each_preset_resolves_to_the_command_lines_plan(preset):
 def test_bad_arguments_name_themselves(argv, message):
     with pytest.raises(SystemExit, match=message):
         parts.sweep_keys(argv)
+
+
+def test_loading_it_leaves_the_import_path_alone():
+    """benchmarks/ holds a distributed.py: on sys.path it would hide dask's package (it did,
+    and every dask test after this module's failed)."""
+    import distributed
+
+    assert str(ROOT / "benchmarks") not in sys.path
+    assert Path(distributed.__file__).parent.name == "distributed"
