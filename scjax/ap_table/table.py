@@ -238,13 +238,13 @@ class APTable:
         Raises:
             TableError: as :meth:`predict`, or the table has no BEV IoU (:attr:`metrics`).
         """
-        self.bev_rule  # noqa: B018 -- the table has a BEV IoU (else says how to get one)
+        # the three-metric rule's third row, or the BEV rule's (which refuses a table
+        # without a BEV IoU, saying how to get one)
+        joint = self._joint_rule
+        rule, row = (joint, 2) if joint is not None else (self.bev_rule, 0)
         query = self._query(fused, alpha, latency_ms, distance_m,
                             _clamp_of(clamp_latency, readings))
-        joint = self._joint_rule
-        out = self._run(joint, query)[2] if joint is not None else self._run(
-            self.bev_rule, query)[0]
-        return out.astype(np.float64)
+        return self._run(rule, query)[row].astype(np.float64)
 
     def predict_metrics(self, *, fused, alpha, latency_ms, distance_m,
                         clamp_latency: bool | None = None, readings=None) -> dict:
